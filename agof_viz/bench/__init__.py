@@ -1,0 +1,1 @@
+"""Benchmarks: ``python -m agof_viz.bench speed`` (more subcommands come with later issues)."""

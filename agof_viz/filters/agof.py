@@ -1,0 +1,982 @@
+"""The adaptive-gain orientation filter (AGOF) of Tian, Wei and Tan (IEEE TNSRE 2012).
+
+One implementation: :func:`_step` is a numba-compiled update over plain floats. :class:`Agof` calls it
+once per sample (the live path) and :func:`agof_batch` loops it over arrays (the batch path), so both
+always give the same numbers. The algorithm, its errata (E1–E20) and the fixes are restated in
+``shared/docs/agof-spec.md``; comments below cite that page's sections.
+
+Two presets (:meth:`AgofParams.paper`, :meth:`AgofParams.recommended`) select the printed algorithm with
+only the crash/divergence errata fixed, or the fixes of agof-spec §3. Every option can also be set alone.
+
+Conventions: quaternions ``[w, x, y, z]``; ``q`` rotates sensor vectors into the earth frame; the filter
+works in ENU internally and rotates only its output into NED or NWU; rad/s, m/s², µT, seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from agof_viz.quaternion import (
+    exp_s,
+    from_matrix_s,
+    mul_s,
+    normalize_s,
+    rotate_inv_s,
+    rotate_s,
+)
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+Jacobian = Literal["paper", "homogeneous", "tangent"]
+Solver = Literal["solve", "pinv", "lm"]
+Init = Literal["identity", "tilt", "triad"]
+Selection = Literal["off", "replace", "predicted"]
+MagCorrection = Literal["full", "heading_only"]
+MagRef = Literal["fixed", "dip_adaptive"]
+Integrator = Literal["euler", "exp"]
+UpdateRule = Literal["eq18", "eq17"]
+EarthFrame = Literal["ENU", "NED", "NWU"]
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "jacobian": ("paper", "homogeneous", "tangent"),
+    "solver": ("solve", "pinv", "lm"),
+    "init": ("identity", "tilt", "triad"),
+    "selection": ("off", "replace", "predicted"),
+    "mag_correction": ("full", "heading_only"),
+    "mag_ref": ("fixed", "dip_adaptive"),
+    "integrator": ("euler", "exp"),
+    "update_rule": ("eq18", "eq17"),
+    "frame": ("ENU", "NED", "NWU"),
+}
+
+# Rotation from ENU into each earth frame (v_frame = c ⊗ v_enu ⊗ c*).
+_FRAME_QUAT: dict[str, tuple[float, float, float, float]] = {
+    "ENU": (1.0, 0.0, 0.0, 0.0),
+    "NED": (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0),  # 180° about (1, 1, 0)/√2
+    "NWU": (math.sqrt(0.5), 0.0, 0.0, -math.sqrt(0.5)),  # −90° about up
+}
+
+# Readings beyond these are not physical for any MARG board: treated as invalid, never as data.
+GYR_LIMIT = 1e3  # rad/s
+ACC_LIMIT = 1e4  # m/s²
+MAG_LIMIT = 1e5  # µT
+# Consecutive samples behind the last accepted time, increasing among themselves, after which the
+# filter takes them as a restarted device clock instead of skipping everything that follows.
+RESYNC_SAMPLES = 5
+
+
+@dataclass
+class AgofParams:
+    """Gains, thresholds and options of one AGOF.
+
+    The defaults are the recommended mode with the paper's gains; :meth:`paper` gives the printed
+    algorithm. Units are in each field's comment.
+    """
+
+    beta: float = 0.0756
+    """Correction rate β (rad/s): the vector observations turn the estimate by at most 2β rad/s.
+    0.0756 = √(3/4)·5 °/s per axis (eq. 20, E15)."""
+    zeta: float = 0.003
+    """Gyro-bias learning rate ζ (rad/s²), eq. 19; 0.003 = √(3/4)·0.2 °/s² per axis (eq. 21)."""
+    rho_acc: float = 1.0
+    """Weight ρ_a of the accelerometer rows of ε (eq. 11)."""
+    rho_mag: float = 1.0
+    """Weight ρ_m of the magnetometer rows of ε (eq. 11)."""
+    eps_acc: float = 0.25
+    """ε_a (m/s²): the accelerometer is used only while | ‖a‖ − g | ≤ ε_a (§IV-D2)."""
+    eps_mag: float = 2.0
+    """ε_m (µT; the paper's 0.02 gauss): the magnetometer is used only while | ‖m‖ − ‖m₀‖ | ≤ ε_m."""
+    eps_mag_rel: float | None = None
+    """ε_m as a fraction of ‖m₀‖ (for boards in arbitrary units); replaces ``eps_mag`` when set."""
+    eps_dip: float | None = None
+    """Dip-angle disturbance test (rad): also reject the magnetometer when its dip differs from the
+    reference dip by more than this (agof-spec §3.5); ``None`` turns the test off."""
+    gravity: float = 9.81
+    """‖g‖ (m/s²) of the accelerometer test."""
+
+    jacobian: Jacobian = "tangent"
+    """'paper': the 6×4 Jacobian of eq. 13 (entries E2–E4 corrected), singular at identity (E7);
+    'homogeneous': the same with 1 = ‖q‖² written out; 'tangent': 3-parameter Gauss-Newton (§2.3)."""
+    solver: Solver = "solve"
+    """How the 4×4 forms solve JᵀJ Δ = Jᵀε: 'solve' (plain inverse, pseudo-inverse only when exactly
+    singular), 'pinv' (relative cut-off ``rcond``), 'lm' (JᵀJ + μI, μ = ``lm_mu``)."""
+    rcond: float = 1e-3
+    """Relative eigenvalue cut-off of ``solver='pinv'``."""
+    lm_mu: float = 1e-2
+    """Damping μ of ``solver='lm'``."""
+    selection: Selection = "replace"
+    """Vector selection (§IV-D2, reconstructed in agof-spec §2.1): 'replace' substitutes a rejected
+    vector by its prediction from the current estimate (the paper); 'predicted' keeps the trusted
+    magnetic reference and predicts the measurement; 'off' always uses both sensors."""
+    mag_correction: MagCorrection = "heading_only"
+    """'full': the magnetometer rows act on all three axes (the paper); 'heading_only': they may
+    only turn the estimate about the vertical, so tilt comes from the accelerometer alone (§3.3)."""
+    mag_ref: MagRef = "dip_adaptive"
+    """'fixed': the earth-frame reference ᵉz_m from initialisation (the paper); 'dip_adaptive': its
+    horizontal direction from initialisation, its dip from the current sample (§3.3)."""
+    delta_floor: float = math.radians(2.0)
+    """Soft normalisation (rad): q̇_ε = Δ/max(‖Δ‖, floor/2), so errors below the floor are corrected
+    proportionally instead of by a full step (§3.6); 0 gives the printed Δ/‖Δ‖."""
+    bias_freeze: bool = True
+    """Do not learn gyro bias on samples where a sensor is rejected (§3.7)."""
+    bias_max: float = 0.2
+    """Clamp of ‖ω_b‖ (rad/s); ``inf`` for none."""
+    integrator: Integrator = "exp"
+    """'euler': q + q̇Δt then normalise (eq. 18); 'exp': the exact rotation of the rate over Δt."""
+    update_rule: UpdateRule = "eq18"
+    """'eq18': the practical update; 'eq17': the literal blend with finite α, which scales the step by
+    (1 − k_t) and so stops all correction at rest (E9)."""
+    alpha: float = 10.0
+    """α of eq. 16 (> 1), used for the gain k_t = β/(β + α‖q̇_ω‖) of eq. 17."""
+    dt_max: float = 0.1
+    """Longest Δt (s) applied to the β and ζ terms; longer gaps hold the gyro rate only (§3.9)."""
+    dt_hold_max: float = 1.0
+    """Longest Δt (s) over which the gyro rate is held and integrated; longer gaps are cut to this."""
+
+    init: Init = "triad"
+    """Initial orientation from a still window: 'triad' (gravity + field, heading = magnetic north),
+    'tilt' (gravity only, heading = the sensor's initial heading), 'identity' (the paper as printed:
+    correct only for a level sensor facing the reference heading, E16)."""
+    init_window: float = 1.0
+    """Length (s) of the still window averaged for initialisation (§3.2); 0 uses the first sample."""
+    init_timeout: float = 3.0
+    """If no still window is found within this time (s), initialise from whatever was seen."""
+    init_gyr_max: float = 0.2
+    """A sample counts as still while ‖ω‖ ≤ this (rad/s)."""
+    init_acc_max: float = 1.0
+    """… and | ‖a‖ − g | ≤ this (m/s²)."""
+    frame: EarthFrame = "ENU"
+    """Earth frame of the output quaternion; the filter always works in ENU."""
+
+    def __post_init__(self) -> None:
+        for name, options in _CHOICES.items():
+            if getattr(self, name) not in options:
+                raise ValueError(f"{name} must be one of {options}, not {getattr(self, name)!r}")
+        for name in ("beta", "zeta", "rho_acc", "rho_mag", "eps_acc", "eps_mag", "gravity", "rcond",
+                     "lm_mu", "delta_floor", "bias_max", "alpha", "dt_max", "dt_hold_max",
+                     "init_window", "init_timeout", "init_gyr_max", "init_acc_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+                raise ValueError(f"{name} must be a number, not {value!r}")
+            if value < 0:
+                raise ValueError(f"{name} must be ≥ 0, got {value}")
+        for name in ("eps_mag_rel", "eps_dip"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, (int, float)) or not value >= 0):
+                raise ValueError(f"{name} must be None or a number ≥ 0, got {value!r}")
+        if self.mag_correction == "heading_only" and self.jacobian != "tangent":
+            raise ValueError("mag_correction='heading_only' needs jacobian='tangent'")
+        if self.dt_max <= 0 or self.dt_hold_max <= 0:
+            raise ValueError("dt_max and dt_hold_max must be > 0")
+
+    @classmethod
+    def paper(cls, **changes: object) -> AgofParams:
+        """The algorithm as printed, with only the errata fixed that make it diverge, crash or settle on
+        a wrong attitude: sign of Δ (E6), operator order of (11) (E1), Jacobian entries (E2–E4),
+        singular JᵀJ guard (E7), 0/0 guard (E14), normalisation (E12), initialisation from the first
+        still window (E16), predictions from q̂_f,t (E11, E13, E17)."""
+        base = dict(
+            jacobian="paper", solver="solve", selection="replace", mag_correction="full",
+            mag_ref="fixed", eps_dip=None, delta_floor=0.0, bias_freeze=False, bias_max=math.inf,
+            integrator="euler", update_rule="eq18", dt_max=math.inf,
+        )
+        base.update(changes)
+        return cls(**base)  # type: ignore[arg-type]
+
+    @classmethod
+    def recommended(cls, **changes: object) -> AgofParams:
+        """The project's best filter: the fixes of agof-spec §3 with the paper's gains."""
+        base: dict[str, object] = dict(eps_dip=math.radians(5.0))
+        base.update(changes)
+        return cls(**base)  # type: ignore[arg-type]
+
+    def replace(self, **changes: object) -> AgofParams:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def to_array(self) -> FloatArray:
+        """The packed form the compiled kernel reads."""
+        p = np.zeros(_NP)
+        p[P_BETA], p[P_ZETA] = self.beta, self.zeta
+        p[P_RHO_ACC], p[P_RHO_MAG] = self.rho_acc, self.rho_mag
+        p[P_EPS_ACC], p[P_EPS_MAG], p[P_GRAVITY] = self.eps_acc, self.eps_mag, self.gravity
+        p[P_EPS_MAG_REL] = math.nan if self.eps_mag_rel is None else self.eps_mag_rel
+        p[P_EPS_DIP] = math.inf if self.eps_dip is None else self.eps_dip
+        p[P_RCOND], p[P_LM_MU] = self.rcond, self.lm_mu
+        p[P_DELTA_FLOOR], p[P_BIAS_MAX], p[P_ALPHA] = self.delta_floor, self.bias_max, self.alpha
+        p[P_DT_MAX], p[P_DT_HOLD_MAX] = self.dt_max, self.dt_hold_max
+        p[P_INIT_WINDOW], p[P_INIT_TIMEOUT] = self.init_window, self.init_timeout
+        p[P_INIT_GYR_MAX], p[P_INIT_ACC_MAX] = self.init_gyr_max, self.init_acc_max
+        p[P_BIAS_FREEZE] = float(self.bias_freeze)
+        for index, name in ((P_JACOBIAN, "jacobian"), (P_SOLVER, "solver"), (P_INIT, "init"),
+                            (P_SELECTION, "selection"), (P_MAG_CORRECTION, "mag_correction"),
+                            (P_MAG_REF, "mag_ref"), (P_INTEGRATOR, "integrator"),
+                            (P_UPDATE_RULE, "update_rule")):
+            p[index] = _CHOICES[name].index(getattr(self, name))
+        p[P_FRAME:P_FRAME + 4] = _FRAME_QUAT[self.frame]
+        return p
+
+
+# Packed parameter layout.
+(P_BETA, P_ZETA, P_RHO_ACC, P_RHO_MAG, P_EPS_ACC, P_EPS_MAG, P_EPS_MAG_REL, P_EPS_DIP, P_GRAVITY,
+ P_RCOND, P_LM_MU, P_DELTA_FLOOR, P_BIAS_MAX, P_ALPHA, P_DT_MAX, P_DT_HOLD_MAX, P_INIT_WINDOW,
+ P_INIT_TIMEOUT, P_INIT_GYR_MAX, P_INIT_ACC_MAX, P_BIAS_FREEZE, P_JACOBIAN, P_SOLVER, P_INIT,
+ P_SELECTION, P_MAG_CORRECTION, P_MAG_REF, P_INTEGRATOR, P_UPDATE_RULE) = range(29)
+P_FRAME = 29  # 4 entries
+_NP = 33
+# Codes of the options, as packed.
+JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = 0, 1, 2
+SOLVE, PINV, LM = 0, 1, 2
+INIT_IDENTITY, INIT_TILT, INIT_TRIAD = 0, 1, 2
+SEL_OFF, SEL_REPLACE, SEL_PREDICTED = 0, 1, 2
+MAG_FULL, MAG_HEADING = 0, 1
+REF_FIXED, REF_DIP = 0, 1
+INT_EULER, INT_EXP = 0, 1
+RULE_EQ18, RULE_EQ17 = 0, 1
+
+# State layout (one float64 array per filter; the kernel is its only writer).
+S_Q = 0  # 4: internal estimate q̂_f (ENU)
+S_BIAS = 4  # 3: ˢω_b
+S_MREF = 7  # 3: ᵉz_m (unit)
+S_H = 10  # 2: horizontal direction of ᵉz_m (unit, ENU x/y)
+S_M0 = 12  # ‖m₀‖
+S_HAS_MREF = 13
+S_T_PREV = 14
+S_HAS_T = 15
+S_INITIALISED = 16
+S_T_FIRST = 17
+S_T_WIN = 18
+S_SUM_A = 19  # 3
+S_N_A = 22
+S_SUM_M = 23  # 3
+S_SUM_MN = 26
+S_N_M = 27
+S_T_BACK = 28  # last timestamp seen behind S_T_PREV
+S_N_BACK = 29  # how many consecutive such samples
+S_OUT_Q = 30  # 4: output quaternion (output frame, w ≥ 0)
+S_ACC_REJ = 34
+S_MAG_REJ = 35
+S_CORR = 36
+S_KT = 37
+S_USED = 38  # 1 when the last sample was applied, 0 when skipped
+S_C_SAMPLES = 39  # counters from here on
+S_C_BAD_TIME = 40
+S_C_BAD_GYR = 41
+S_C_ACC_INVALID = 42
+S_C_MAG_INVALID = 43
+S_C_ACC_REJ = 44
+S_C_MAG_REJ = 45
+S_C_MAG_MISSING = 46
+S_INIT_STARTED = 47
+_NS = 48
+COUNTERS = {
+    "samples": S_C_SAMPLES,
+    "bad_time": S_C_BAD_TIME,
+    "bad_gyr": S_C_BAD_GYR,
+    "acc_invalid": S_C_ACC_INVALID,
+    "mag_invalid": S_C_MAG_INVALID,
+    "acc_rejected": S_C_ACC_REJ,
+    "mag_rejected": S_C_MAG_REJ,
+    "mag_missing": S_C_MAG_MISSING,
+}
+
+
+def new_state() -> FloatArray:
+    """A fresh, uninitialised filter state."""
+    s = np.zeros(_NS)
+    s[S_Q] = 1.0
+    s[S_OUT_Q] = 1.0
+    return s
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Compiled kernel.
+
+
+@njit(cache=True)
+def _cross(ax, ay, az, bx, by, bz):
+    return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+
+
+@njit(cache=True)
+def half_form(q0, qx, qy, qz, dx, dy, dz):
+    """The printed expansion of q* ⊗ d ⊗ q (eq. 11 rows, '½-form'), equal to R(q)ᵀd on ‖q‖ = 1 (E1)."""
+    return (
+        2.0 * dx * (0.5 - qy * qy - qz * qz) + 2.0 * dy * (q0 * qz + qx * qy) + 2.0 * dz * (qx * qz - q0 * qy),
+        2.0 * dx * (qx * qy - q0 * qz) + 2.0 * dy * (0.5 - qx * qx - qz * qz) + 2.0 * dz * (q0 * qx + qy * qz),
+        2.0 * dx * (q0 * qy + qx * qz) + 2.0 * dy * (qy * qz - q0 * qx) + 2.0 * dz * (0.5 - qx * qx - qy * qy),
+    )
+
+
+@njit(cache=True)
+def half_form_jacobian(q0, qx, qy, qz, dx, dy, dz, homogeneous, out, row):
+    """3×4 Jacobian of :func:`half_form` w.r.t. q into ``out[row:row+3]`` (eq. 13 corrected, E2–E5).
+
+    With ``homogeneous`` the constant ½ is written as ½‖q‖², which adds 2 d qᵀ (agof-spec §2.3)."""
+    out[row, 0] = 2 * dy * qz - 2 * dz * qy
+    out[row, 1] = 2 * dy * qy + 2 * dz * qz
+    out[row, 2] = -4 * dx * qy + 2 * dy * qx - 2 * dz * q0
+    out[row, 3] = -4 * dx * qz + 2 * dy * q0 + 2 * dz * qx
+    out[row + 1, 0] = -2 * dx * qz + 2 * dz * qx
+    out[row + 1, 1] = 2 * dx * qy - 4 * dy * qx + 2 * dz * q0
+    out[row + 1, 2] = 2 * dx * qx + 2 * dz * qz
+    out[row + 1, 3] = -2 * dx * q0 - 4 * dy * qz + 2 * dz * qy
+    out[row + 2, 0] = 2 * dx * qy - 2 * dy * qx
+    out[row + 2, 1] = 2 * dx * qz - 2 * dy * q0 - 4 * dz * qx
+    out[row + 2, 2] = 2 * dx * q0 + 2 * dy * qz - 4 * dz * qy
+    out[row + 2, 3] = 2 * dx * qx + 2 * dy * qy
+    if homogeneous:
+        d = (dx, dy, dz)
+        q = (q0, qx, qy, qz)
+        for i in range(3):
+            for j in range(4):
+                out[row + i, j] += 2.0 * d[i] * q[j]
+
+
+@njit(cache=True)
+def sym_pinv_solve(a, b, n, rcond, v, x):
+    """x = A⁺ b for symmetric A (n×n, overwritten) by cyclic Jacobi; eigenvalues below rcond·λ_max
+    are dropped. ``v`` is n×n workspace."""
+    for i in range(n):
+        for j in range(n):
+            v[i, j] = 1.0 if i == j else 0.0
+    for _sweep in range(30):
+        off = 0.0
+        scale = 0.0
+        for i in range(n):
+            scale += a[i, i] * a[i, i]
+            for j in range(i + 1, n):
+                off += a[i, j] * a[i, j]
+        if off <= 1e-30 * scale or off == 0.0:
+            break
+        for p in range(n - 1):
+            for r in range(p + 1, n):
+                if a[p, r] == 0.0:
+                    continue
+                theta = (a[r, r] - a[p, p]) / (2.0 * a[p, r])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    akp, akr = a[k, p], a[k, r]
+                    a[k, p] = c * akp - s * akr
+                    a[k, r] = s * akp + c * akr
+                for k in range(n):
+                    apk, ark = a[p, k], a[r, k]
+                    a[p, k] = c * apk - s * ark
+                    a[r, k] = s * apk + c * ark
+                for k in range(n):
+                    vkp, vkr = v[k, p], v[k, r]
+                    v[k, p] = c * vkp - s * vkr
+                    v[k, r] = s * vkp + c * vkr
+    lam_max = 0.0
+    for i in range(n):
+        lam_max = max(lam_max, abs(a[i, i]))
+    for i in range(n):
+        x[i] = 0.0
+    if lam_max == 0.0:
+        return
+    for k in range(n):
+        lam = a[k, k]
+        if abs(lam) <= rcond * lam_max:
+            continue
+        proj = 0.0
+        for i in range(n):
+            proj += v[i, k] * b[i]
+        proj /= lam
+        for i in range(n):
+            x[i] += proj * v[i, k]
+
+
+@njit(cache=True)
+def lu_solve(a, b, n, x):
+    """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten). Returns False when A
+    is singular to working precision, as ``np.linalg.inv`` would raise."""
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(a[i, j]))
+    if scale == 0.0:
+        return False
+    for col in range(n):
+        piv = col
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if abs(a[piv, col]) <= 1e-15 * scale:
+            return False
+        if piv != col:
+            for k in range(n):
+                a[col, k], a[piv, k] = a[piv, k], a[col, k]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, n):
+            f = a[r, col] / a[col, col]
+            for k in range(col, n):
+                a[r, k] -= f * a[col, k]
+            b[r] -= f * b[col]
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for k in range(i + 1, n):
+            acc -= a[i, k] * x[k]
+        x[i] = acc / a[i, i]
+    return True
+
+
+@njit(cache=True)
+def _solve_normal(p, ws, n):
+    """Solve the normal equations in the workspace (A n×n, b) into its x, as ``solver`` says."""
+    a = ws[_W_A:_W_A + n * n].reshape((n, n))
+    v = ws[_W_V:_W_V + n * n].reshape((n, n))
+    a2 = ws[_W_A2:_W_A2 + n * n].reshape((n, n))
+    b, b2, x = ws[_W_B:_W_B + n], ws[_W_B2:_W_B2 + n], ws[_W_X:_W_X + n]
+    solver = int(p[P_SOLVER])
+    if solver == LM:
+        for i in range(n):
+            a[i, i] += p[P_LM_MU]
+        if not lu_solve(a, b, n, x):
+            for i in range(n):
+                x[i] = 0.0
+    elif solver == PINV:
+        sym_pinv_solve(a, b, n, p[P_RCOND], v, x)
+    else:
+        for i in range(n):  # keep a copy: lu_solve destroys a and b
+            b2[i] = b[i]
+            for j in range(n):
+                a2[i, j] = a[i, j]
+        if not lu_solve(a, b, n, x):
+            sym_pinv_solve(a2, b2, n, 1e-15, v, x)
+
+
+# Scratch layout of the kernel's workspace: one flat array (a tuple of arrays would make every call
+# from Python pay numba's type check per member).
+_W_J, _W_E, _W_A, _W_B, _W_X, _W_V, _W_A2, _W_B2, _NW = 0, 24, 30, 46, 50, 54, 70, 86, 90
+
+
+def new_workspace() -> FloatArray:
+    """Scratch space for :func:`step` (allocated once per filter or per batch, never per sample)."""
+    return np.zeros(_NW)
+
+
+@njit(cache=True)
+def _tilt_quat(ax, ay, az):
+    """Orientation with yaw 0 whose predicted gravity is a (roll = atan2(a_y, a_z), agof-spec §2.0)."""
+    roll = math.atan2(ay, az)
+    pitch = math.atan2(-ax, math.sqrt(ay * ay + az * az))
+    qy = exp_s(0.0, pitch, 0.0)
+    qx = exp_s(roll, 0.0, 0.0)
+    return mul_s(qy[0], qy[1], qy[2], qy[3], qx[0], qx[1], qx[2], qx[3])
+
+
+@njit(cache=True)
+def _triad_quat(ax, ay, az, mx, my, mz):
+    """ENU orientation from gravity and field (TRIAD): up from a, east = m × up, north = up × east."""
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    ux, uy, uz = ax / an, ay / an, az / an
+    ex, ey, ez = _cross(mx, my, mz, ux, uy, uz)
+    en = math.sqrt(ex * ex + ey * ey + ez * ez)
+    mn = math.sqrt(mx * mx + my * my + mz * mz)
+    if not (en > 1e-3 * mn):  # field parallel to gravity: no heading information
+        return _tilt_quat(ax, ay, az)
+    ex, ey, ez = ex / en, ey / en, ez / en
+    nx, ny, nz = _cross(ux, uy, uz, ex, ey, ez)
+    # rows of R (sensor → earth) are the earth axes written in the sensor frame
+    return from_matrix_s(ex, ey, ez, nx, ny, nz, ux, uy, uz)
+
+
+@njit(cache=True)
+def _set_mag_reference(s, mx, my, mz, mnorm):
+    """ᵉz_m = q̂ ⊗ M ⊗ q̂* (E16) and its magnitude, dip and horizontal direction."""
+    q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
+    rx, ry, rz = rotate_s(q0, qx, qy, qz, mx / mnorm, my / mnorm, mz / mnorm)
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    s[S_MREF], s[S_MREF + 1], s[S_MREF + 2] = rx / rn, ry / rn, rz / rn
+    h = math.sqrt(rx * rx + ry * ry)
+    if h > 1e-9:
+        s[S_H], s[S_H + 1] = rx / h, ry / h
+    else:
+        s[S_H], s[S_H + 1] = 0.0, 1.0
+    s[S_M0] = mnorm
+    s[S_HAS_MREF] = 1.0
+
+
+@njit(cache=True)
+def _write_output(s, p):
+    c0, c1, c2, c3 = p[P_FRAME], p[P_FRAME + 1], p[P_FRAME + 2], p[P_FRAME + 3]
+    w, x, y, z = mul_s(c0, c1, c2, c3, s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3])
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s[S_OUT_Q], s[S_OUT_Q + 1], s[S_OUT_Q + 2], s[S_OUT_Q + 3] = w, x, y, z
+
+
+@njit(cache=True)
+def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok):
+    """Accumulate the first still window; initialise from its means when it is long enough (§2.0)."""
+    if s[S_INIT_STARTED] == 0:
+        s[S_INIT_STARTED] = 1.0
+        s[S_T_FIRST] = t
+        s[S_T_WIN] = t
+    an = math.sqrt(ax * ax + ay * ay + az * az) if acc_ok else 0.0
+    still = acc_ok and gnorm <= p[P_INIT_GYR_MAX] and abs(an - p[P_GRAVITY]) <= p[P_INIT_ACC_MAX]
+    timed_out = t - s[S_T_FIRST] >= p[P_INIT_TIMEOUT]
+    if not still and not timed_out:
+        for i in range(3):
+            s[S_SUM_A + i] = 0.0
+            s[S_SUM_M + i] = 0.0
+        s[S_N_A] = 0.0
+        s[S_N_M] = 0.0
+        s[S_SUM_MN] = 0.0
+        s[S_T_WIN] = t
+        if acc_ok:  # show the provisional tilt while waiting
+            q = _tilt_quat(ax, ay, az)
+            s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = q
+        return
+    if acc_ok:
+        s[S_SUM_A] += ax
+        s[S_SUM_A + 1] += ay
+        s[S_SUM_A + 2] += az
+        s[S_N_A] += 1.0
+    if mag_ok:
+        s[S_SUM_M] += mx
+        s[S_SUM_M + 1] += my
+        s[S_SUM_M + 2] += mz
+        s[S_SUM_MN] += mnorm
+        s[S_N_M] += 1.0
+    if s[S_N_A] == 0:
+        return
+    a0, a1, a2 = s[S_SUM_A] / s[S_N_A], s[S_SUM_A + 1] / s[S_N_A], s[S_SUM_A + 2] / s[S_N_A]
+    have_m = s[S_N_M] > 0
+    m0, m1, m2 = 0.0, 0.0, 0.0
+    if have_m:
+        m0, m1, m2 = s[S_SUM_M] / s[S_N_M], s[S_SUM_M + 1] / s[S_N_M], s[S_SUM_M + 2] / s[S_N_M]
+    mode = int(p[P_INIT])
+    if mode == INIT_IDENTITY:
+        q = (1.0, 0.0, 0.0, 0.0)
+    elif mode == INIT_TRIAD and have_m:
+        q = _triad_quat(a0, a1, a2, m0, m1, m2)
+    else:
+        q = _tilt_quat(a0, a1, a2)
+    s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = q
+    if t - s[S_T_WIN] >= p[P_INIT_WINDOW] or timed_out:
+        if have_m:
+            mean_norm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            if mean_norm > 0:
+                _set_mag_reference(s, m0, m1, m2, mean_norm)
+                s[S_M0] = s[S_SUM_MN] / s[S_N_M]
+        s[S_INITIALISED] = 1.0
+
+
+@njit(cache=True)
+def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
+    """One AGOF update (agof-spec §2.7) of state ``s`` with packed parameters ``p``.
+
+    ``has_mag`` False means the board sent no new magnetometer reading. Results are left in ``s``
+    (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``); invalid input is counted there and never propagates."""
+    s[S_C_SAMPLES] += 1.0
+    s[S_USED] = 0.0
+    s[S_ACC_REJ] = 1.0
+    s[S_MAG_REJ] = 1.0 if has_mag else 0.0
+    s[S_CORR] = 0.0
+    s[S_KT] = 0.0
+
+    # --- time (§3.9): timestamps only; skip repeated/backwards ones, follow a restarted clock --------
+    if not math.isfinite(t):
+        s[S_C_BAD_TIME] += 1.0
+        return
+    dt = 0.0
+    if s[S_HAS_T] > 0:
+        dt = t - s[S_T_PREV]
+        if not (dt > 0.0):
+            s[S_C_BAD_TIME] += 1.0
+            if s[S_N_BACK] > 0 and t > s[S_T_BACK]:
+                s[S_N_BACK] += 1.0
+            else:
+                s[S_N_BACK] = 1.0
+            s[S_T_BACK] = t
+            if s[S_N_BACK] >= RESYNC_SAMPLES:
+                s[S_T_PREV] = t
+                s[S_N_BACK] = 0.0
+            return
+    s[S_N_BACK] = 0.0
+
+    # --- validity of the readings (§3.10) ------------------------------------------------------------
+    gnorm = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if not (gnorm <= GYR_LIMIT):  # NaN, inf or absurd: the gyro drives the update, so skip it
+        s[S_C_BAD_GYR] += 1.0
+        return
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    acc_ok = an > 1e-9 and an <= ACC_LIMIT
+    mnorm = 0.0
+    mag_ok = False
+    if has_mag:
+        mnorm = math.sqrt(mx * mx + my * my + mz * mz)
+        mag_ok = mnorm > 1e-9 and mnorm <= MAG_LIMIT
+    else:
+        s[S_C_MAG_MISSING] += 1.0
+    if not acc_ok:
+        s[S_C_ACC_INVALID] += 1.0
+    if has_mag and not mag_ok:
+        s[S_C_MAG_INVALID] += 1.0
+
+    if s[S_INITIALISED] == 0:
+        _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok)
+        s[S_T_PREV] = t
+        s[S_HAS_T] = 1.0
+        s[S_USED] = 1.0
+        s[S_ACC_REJ] = 0.0 if acc_ok else 1.0
+        s[S_MAG_REJ] = 1.0 if has_mag and not mag_ok else 0.0
+        _write_output(s, p)
+        return
+    s[S_T_PREV] = t
+    dt_c = min(dt, p[P_DT_MAX])
+    dt_i = min(dt, p[P_DT_HOLD_MAX])
+
+    q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
+    selection = int(p[P_SELECTION])
+    jac = int(p[P_JACOBIAN])
+
+    # --- vector selection (§2.1); predictions use q̂_f,t (E17) ------------------------------------
+    pax, pay, paz = rotate_inv_s(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
+    acc_used = acc_ok and (selection == SEL_OFF or abs(an - p[P_GRAVITY]) <= p[P_EPS_ACC])
+    if acc_used:
+        Ax, Ay, Az = ax / an, ay / an, az / an
+    else:
+        Ax, Ay, Az = pax, pay, paz
+
+    mag_rows = False
+    mag_used = False
+    Mx, My, Mz = 0.0, 0.0, 0.0
+    rx, ry, rz = 0.0, 0.0, 0.0  # ᵉz_m,t used on this sample
+    if mag_ok:
+        Mx, My, Mz = mx / mnorm, my / mnorm, mz / mnorm
+        if s[S_HAS_MREF] == 0:  # first field reading after a mag-less start
+            _set_mag_reference(s, mx, my, mz, mnorm)
+        up_m = max(-1.0, min(1.0, pax * Mx + pay * My + paz * Mz))  # sin of −dip, measured
+        if int(p[P_MAG_REF]) == REF_DIP:
+            c = math.sqrt(1.0 - up_m * up_m)
+            rx, ry, rz = s[S_H] * c, s[S_H + 1] * c, up_m
+        else:
+            rx, ry, rz = s[S_MREF], s[S_MREF + 1], s[S_MREF + 2]
+        eps_m = p[P_EPS_MAG]
+        if math.isfinite(p[P_EPS_MAG_REL]):
+            eps_m = p[P_EPS_MAG_REL] * s[S_M0]
+        disturbed = abs(mnorm - s[S_M0]) > eps_m
+        if math.isfinite(p[P_EPS_DIP]):
+            ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
+            if abs(math.asin(up_m) - math.asin(ref_up)) > p[P_EPS_DIP]:
+                disturbed = True
+        mag_used = selection == SEL_OFF or not disturbed
+        mag_rows = True
+        if not mag_used:
+            if selection == SEL_PREDICTED:
+                Mx, My, Mz = rotate_inv_s(q0, qx, qy, qz, rx, ry, rz)
+            else:  # the paper: adaptive reference q̂ ⊗ M ⊗ q̂*
+                rx, ry, rz = rotate_s(q0, qx, qy, qz, Mx, My, Mz)
+    s[S_ACC_REJ] = 0.0 if acc_used else 1.0
+    s[S_MAG_REJ] = 1.0 if has_mag and not mag_used else 0.0
+    if not acc_used:
+        s[S_C_ACC_REJ] += 1.0
+    if has_mag and not mag_used:
+        s[S_C_MAG_REJ] += 1.0
+
+    # --- Gauss-Newton direction Δq (ascent sense, E6) ----------------------------------------------
+    rho_a, rho_m = p[P_RHO_ACC], p[P_RHO_MAG]
+    dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
+    if jac == JAC_TANGENT:
+        pmx, pmy, pmz = 0.0, 0.0, 0.0
+        if mag_rows:
+            pmx, pmy, pmz = rotate_inv_s(q0, qx, qy, qz, rx, ry, rz)
+        gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
+        if int(p[P_MAG_CORRECTION]) == MAG_HEADING:
+            ux, uy, uz = 0.0, 0.0, 0.0
+            if rho_a > 0:
+                ux, uy, uz = gax, gay, gaz
+            if mag_rows and rho_m > 0:
+                cpa = pax * pmx + pay * pmy + paz * pmz
+                s2 = 1.0 - cpa * cpa
+                if s2 > 1e-6:
+                    gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
+                    k = (pax * gmx + pay * gmy + paz * gmz) / s2
+                    ux += k * pax
+                    uy += k * pay
+                    uz += k * paz
+        else:
+            a = ws[_W_A:_W_A + 9].reshape((3, 3))
+            b = ws[_W_B:_W_B + 3]
+            ra2, rm2 = rho_a * rho_a, (rho_m * rho_m if mag_rows else 0.0)
+            pa = (pax, pay, paz)
+            pm = (pmx, pmy, pmz)
+            for i in range(3):
+                for j in range(3):
+                    a[i, j] = (ra2 + rm2 if i == j else 0.0) - ra2 * pa[i] * pa[j] - rm2 * pm[i] * pm[j]
+            gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
+            b[0] = ra2 * gax + rm2 * gmx
+            b[1] = ra2 * gay + rm2 * gmy
+            b[2] = ra2 * gaz + rm2 * gmz
+            _solve_normal(p, ws, 3)
+            ux, uy, uz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2]
+        # q ⊗ exp(u/2) − q ≈ ½ q ⊗ [0 u]
+        dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ux, 0.5 * uy, 0.5 * uz)
+    else:
+        jm = ws[_W_J:_W_J + 24].reshape((6, 4))
+        e = ws[_W_E:_W_E + 6]
+        a = ws[_W_A:_W_A + 16].reshape((4, 4))
+        b = ws[_W_B:_W_B + 4]
+        homogeneous = jac == JAC_HOMOGENEOUS
+        half_form_jacobian(q0, qx, qy, qz, 0.0, 0.0, 1.0, homogeneous, jm, 0)
+        fa = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)
+        e[0], e[1], e[2] = fa[0] - Ax, fa[1] - Ay, fa[2] - Az
+        rows = 3
+        if mag_rows:
+            half_form_jacobian(q0, qx, qy, qz, rx, ry, rz, homogeneous, jm, 3)
+            fm = half_form(q0, qx, qy, qz, rx, ry, rz)
+            e[3], e[4], e[5] = fm[0] - Mx, fm[1] - My, fm[2] - Mz
+            rows = 6
+        for i in range(4):
+            b[i] = 0.0
+            for j in range(4):
+                a[i, j] = 0.0
+        for r in range(rows):
+            w2 = rho_a * rho_a if r < 3 else rho_m * rho_m
+            for i in range(4):
+                b[i] += w2 * jm[r, i] * e[r]
+                for j in range(4):
+                    a[i, j] += w2 * jm[r, i] * jm[r, j]
+        _solve_normal(p, ws, 4)
+        dq0, dqx, dqy, dqz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2], ws[_W_X + 3]
+
+    # --- normalised direction q̇_ε (eq. 18) with the 0/0 guard (E14) and optional soft floor ---------
+    dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
+    s[S_CORR] = dnorm
+    have_dir = math.isfinite(dnorm) and dnorm > 1e-15
+    ex, ey, ez = 0.0, 0.0, 0.0  # ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec (E13)
+    if have_dir:
+        den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])
+        dq0, dqx, dqy, dqz = dq0 / den, dqx / den, dqy / den, dqz / den
+        we = mul_s(q0, -qx, -qy, -qz, dq0, dqx, dqy, dqz)
+        ex, ey, ez = 2.0 * we[1], 2.0 * we[2], 2.0 * we[3]
+    else:
+        dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
+
+    # --- gyro bias (eq. 19) -------------------------------------------------------------------------
+    bx, by, bz = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
+    frozen = p[P_BIAS_FREEZE] > 0 and (not acc_used or (has_mag and not mag_used))
+    if have_dir and not frozen:
+        zdt = p[P_ZETA] * dt_c
+        bx, by, bz = bx + zdt * ex, by + zdt * ey, bz + zdt * ez
+        bn = math.sqrt(bx * bx + by * by + bz * bz)
+        if bn > p[P_BIAS_MAX]:
+            f = p[P_BIAS_MAX] / bn
+            bx, by, bz = bx * f, by * f, bz * f
+        s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2] = bx, by, bz
+    wx, wy, wz = gx - bx, gy - by, gz - bz
+
+    # --- implicit gain of eq. 17 and the update (eq. 18, E9–E12) -----------------------------------
+    beta = p[P_BETA]
+    qdot_w = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    denom_k = beta + p[P_ALPHA] * qdot_w
+    k_t = beta / denom_k if denom_k > 0 else 1.0
+    s[S_KT] = k_t
+    scale = 1.0 - k_t if int(p[P_UPDATE_RULE]) == RULE_EQ17 else 1.0
+    if int(p[P_INTEGRATOR]) == INT_EXP:
+        r = exp_s(scale * (wx * dt_i - beta * dt_c * ex),
+                  scale * (wy * dt_i - beta * dt_c * ey),
+                  scale * (wz * dt_i - beta * dt_c * ez))
+        n = mul_s(q0, qx, qy, qz, r[0], r[1], r[2], r[3])
+    else:
+        w = mul_s(q0, qx, qy, qz, 0.0, 0.5 * wx, 0.5 * wy, 0.5 * wz)
+        n = (q0 + scale * (w[0] * dt_i - beta * dq0 * dt_c),
+             qx + scale * (w[1] * dt_i - beta * dqx * dt_c),
+             qy + scale * (w[2] * dt_i - beta * dqy * dt_c),
+             qz + scale * (w[3] * dt_i - beta * dqz * dt_c))
+    n = normalize_s(n[0], n[1], n[2], n[3])
+    s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = n
+    s[S_USED] = 1.0
+    _write_output(s, p)
+
+
+@njit(cache=True)
+def update_one(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
+    """Compiled entry point of the live path (scalars in, so the call from Python stays cheap)."""
+    step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag)
+
+
+@njit(cache=True)
+def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt):
+    """The batch path: :func:`step` over every row. A mag row that is all NaN means "no reading".
+
+    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied."""
+    for i in range(t.shape[0]):
+        has_mag = not (math.isnan(mag[i, 0]) and math.isnan(mag[i, 1]) and math.isnan(mag[i, 2]))
+        step(s, p, ws, t[i], gyr[i, 0], gyr[i, 1], gyr[i, 2], acc[i, 0], acc[i, 1], acc[i, 2],
+             mag[i, 0], mag[i, 1], mag[i, 2], has_mag)
+        for k in range(4):
+            out_q[i, k] = s[S_OUT_Q + k]
+        for k in range(3):
+            out_bias[i, k] = s[S_BIAS + k]
+        out_flags[i] = (int(s[S_ACC_REJ]) | (int(s[S_MAG_REJ]) << 1) | (int(s[S_INITIALISED]) << 2)
+                        | (int(s[S_USED]) << 3))
+        out_corr[i] = s[S_CORR]
+        out_kt[i] = s[S_KT]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Python API.
+
+
+@dataclass(frozen=True)
+class AgofResult:
+    """Outputs of :func:`agof_batch`, one row per input sample (internal states as Fusion exposes them)."""
+
+    quat: FloatArray
+    """(N, 4) orientation, sensor → earth frame of ``params.frame``, w ≥ 0."""
+    bias: FloatArray
+    """(N, 3) gyro-bias estimate ˢω_b (rad/s)."""
+    acc_rejected: BoolArray
+    """(N,) the accelerometer was not used (disturbed or invalid)."""
+    mag_rejected: BoolArray
+    """(N,) a magnetometer reading was present but not used (disturbed or invalid)."""
+    correction: FloatArray
+    """(N,) ‖Δq‖ of the Gauss-Newton step (≈ half its rotation angle, rad)."""
+    k_t: FloatArray
+    """(N,) implicit gain k_t of eq. 17."""
+    initialised: BoolArray
+    """(N,) the initial still window was complete."""
+    applied: BoolArray
+    """(N,) the sample was applied (False: skipped for a bad timestamp or gyro reading)."""
+    counts: dict[str, int] = field(default_factory=dict)
+    """Totals: samples, bad_time, bad_gyr, acc_invalid, mag_invalid, acc_rejected, mag_rejected,
+    mag_missing."""
+
+
+def _as_rows(name: str, values: npt.ArrayLike, n: int) -> FloatArray:
+    arr = np.ascontiguousarray(np.asarray(values, dtype=np.float64))
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {arr.shape}")
+    return arr
+
+
+def agof_batch(
+    t: npt.ArrayLike,
+    gyr: npt.ArrayLike,
+    acc: npt.ArrayLike,
+    mag: npt.ArrayLike | None = None,
+    params: AgofParams | None = None,
+) -> AgofResult:
+    """Run one AGOF over a whole recording.
+
+    ``t`` (N,) in s, ``gyr`` (N, 3) rad/s, ``acc`` (N, 3) m/s², ``mag`` (N, 3) µT or ``None`` (a row of
+    NaN means no reading on that sample). Same kernel as :meth:`Agof.update`, so the result equals a
+    per-sample loop exactly."""
+    times = np.ascontiguousarray(np.asarray(t, dtype=np.float64).reshape(-1))
+    n = times.shape[0]
+    g = _as_rows("gyr", gyr, n)
+    a = _as_rows("acc", acc, n)
+    m = np.full((n, 3), np.nan) if mag is None else _as_rows("mag", mag, n)
+    p = (params or AgofParams()).to_array()
+    s = new_state()
+    out_q = np.empty((n, 4))
+    out_b = np.empty((n, 3))
+    flags = np.empty(n, dtype=np.int64)
+    corr = np.empty(n)
+    kt = np.empty(n)
+    run_batch(s, p, new_workspace(), times, g, a, m, out_q, out_b, flags, corr, kt)
+    return AgofResult(
+        quat=out_q, bias=out_b, acc_rejected=(flags & 1) > 0, mag_rejected=(flags & 2) > 0,
+        correction=corr, k_t=kt, initialised=(flags & 4) > 0, applied=(flags & 8) > 0,
+        counts={name: int(s[i]) for name, i in COUNTERS.items()},
+    )
+
+
+class Agof:
+    """One AGOF for one sensor, updated sample by sample (the live path).
+
+    ``params`` may be replaced between two samples: the state (orientation, bias, references) is kept.
+    """
+
+    def __init__(self, params: AgofParams | None = None) -> None:
+        self._params = params or AgofParams()
+        self._packed = self._params.to_array()
+        self._state = new_state()
+        self._ws = new_workspace()
+
+    @property
+    def params(self) -> AgofParams:
+        """The parameters in force."""
+        return self._params
+
+    @params.setter
+    def params(self, value: AgofParams) -> None:
+        if not isinstance(value, AgofParams):
+            raise TypeError("params must be an AgofParams")
+        self._packed = value.to_array()
+        self._params = value
+
+    def reset(self) -> None:
+        """Forget everything: the next samples initialise the filter again."""
+        self._state = new_state()
+
+    def update(
+        self,
+        t: float,
+        gyr: npt.ArrayLike,
+        acc: npt.ArrayLike,
+        mag: npt.ArrayLike | None = None,
+    ) -> FloatArray:
+        """Apply one sample (t in s, gyr rad/s, acc m/s², mag µT or None) and return the orientation."""
+        g, a = gyr, acc
+        if mag is None:
+            mx = my = mz = math.nan
+        else:
+            mx, my, mz = float(mag[0]), float(mag[1]), float(mag[2])  # type: ignore[index]
+        has_mag = not (mx != mx and my != my and mz != mz)  # all NaN: no reading
+        update_one(self._state, self._packed, self._ws, float(t), float(g[0]), float(g[1]),  # type: ignore[index]
+                   float(g[2]), float(a[0]), float(a[1]), float(a[2]), mx, my, mz, has_mag)  # type: ignore[index]
+        return self._state[S_OUT_Q:S_OUT_Q + 4].copy()
+
+    @property
+    def quat(self) -> FloatArray:
+        """Orientation [w, x, y, z], sensor → earth frame of ``params.frame``, w ≥ 0."""
+        return self._state[S_OUT_Q:S_OUT_Q + 4].copy()
+
+    @property
+    def bias(self) -> FloatArray:
+        """Gyro-bias estimate ˢω_b (rad/s)."""
+        return self._state[S_BIAS:S_BIAS + 3].copy()
+
+    @property
+    def acc_rejected(self) -> bool:
+        """The last sample's accelerometer was not used."""
+        return bool(self._state[S_ACC_REJ])
+
+    @property
+    def mag_rejected(self) -> bool:
+        """The last sample had a magnetometer reading that was not used."""
+        return bool(self._state[S_MAG_REJ])
+
+    @property
+    def correction(self) -> float:
+        """‖Δq‖ of the last Gauss-Newton step."""
+        return float(self._state[S_CORR])
+
+    @property
+    def k_t(self) -> float:
+        """Implicit gain k_t of eq. 17 on the last sample."""
+        return float(self._state[S_KT])
+
+    @property
+    def initialised(self) -> bool:
+        """The initial still window is complete."""
+        return bool(self._state[S_INITIALISED])
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Totals since the last reset (see :attr:`AgofResult.counts`)."""
+        return {name: int(self._state[i]) for name, i in COUNTERS.items()}
