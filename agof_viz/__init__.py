@@ -3,4 +3,4 @@
 from agof_viz.filters.agof import Agof, AgofParams, AgofResult, agof_batch
 
 __version__ = "0.1.0"
-__all__ = ["Agof", "AgofParams", "AgofResult", "agof_batch", "__version__"]
+__all__ = ["Agof", "AgofParams", "AgofResult", "__version__", "agof_batch"]

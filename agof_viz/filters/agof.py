@@ -28,7 +28,6 @@ from agof_viz.quaternion import (
     from_matrix_s,
     mul_s,
     normalize_s,
-    rotate_inv_s,
     rotate_s,
 )
 
@@ -77,8 +76,8 @@ RESYNC_SAMPLES = 5
 class AgofParams:
     """Gains, thresholds and options of one AGOF.
 
-    The defaults are the recommended mode with the paper's gains; :meth:`paper` gives the printed
-    algorithm. Units are in each field's comment.
+    The defaults are the recommended mode (:meth:`recommended`) with the paper's gains; :meth:`paper`
+    gives the printed algorithm. Units are in each field's comment.
     """
 
     beta: float = 0.0756
@@ -96,7 +95,7 @@ class AgofParams:
     """ε_m (µT; the paper's 0.02 gauss): the magnetometer is used only while | ‖m‖ − ‖m₀‖ | ≤ ε_m."""
     eps_mag_rel: float | None = None
     """ε_m as a fraction of ‖m₀‖ (for boards in arbitrary units); replaces ``eps_mag`` when set."""
-    eps_dip: float | None = None
+    eps_dip: float | None = math.radians(5.0)
     """Dip-angle disturbance test (rad): also reject the magnetometer when its dip differs from the
     reference dip by more than this (agof-spec §3.5); ``None`` turns the test off."""
     gravity: float = 9.81
@@ -194,9 +193,7 @@ class AgofParams:
     @classmethod
     def recommended(cls, **changes: object) -> AgofParams:
         """The project's best filter: the fixes of agof-spec §3 with the paper's gains."""
-        base: dict[str, object] = dict(eps_dip=math.radians(5.0))
-        base.update(changes)
-        return cls(**base)  # type: ignore[arg-type]
+        return cls(**changes)  # type: ignore[arg-type]
 
     def replace(self, **changes: object) -> AgofParams:
         """A copy with some fields changed (validated)."""
@@ -310,9 +307,9 @@ def _cross(ax, ay, az, bx, by, bz):
 def half_form(q0, qx, qy, qz, dx, dy, dz):
     """The printed expansion of q* ⊗ d ⊗ q (eq. 11 rows, '½-form'), equal to R(q)ᵀd on ‖q‖ = 1 (E1)."""
     return (
-        2.0 * dx * (0.5 - qy * qy - qz * qz) + 2.0 * dy * (q0 * qz + qx * qy) + 2.0 * dz * (qx * qz - q0 * qy),
-        2.0 * dx * (qx * qy - q0 * qz) + 2.0 * dy * (0.5 - qx * qx - qz * qz) + 2.0 * dz * (q0 * qx + qy * qz),
-        2.0 * dx * (q0 * qy + qx * qz) + 2.0 * dy * (qy * qz - q0 * qx) + 2.0 * dz * (0.5 - qx * qx - qy * qy),
+        2 * dx * (0.5 - qy * qy - qz * qz) + 2 * dy * (q0 * qz + qx * qy) + 2 * dz * (qx * qz - q0 * qy),
+        2 * dx * (qx * qy - q0 * qz) + 2 * dy * (0.5 - qx * qx - qz * qz) + 2 * dz * (q0 * qx + qy * qz),
+        2 * dx * (q0 * qy + qx * qz) + 2 * dy * (qy * qz - q0 * qx) + 2 * dz * (0.5 - qx * qx - qy * qy),
     )
 
 
@@ -643,7 +640,9 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     jac = int(p[P_JACOBIAN])
 
     # --- vector selection (§2.1); predictions use q̂_f,t (E17) ------------------------------------
-    pax, pay, paz = rotate_inv_s(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
+    # Every prediction R(q)ᵀd goes through half_form, so a replaced vector gives a residual of exactly 0
+    # (a rounding-level residual would otherwise be normalised into a full step in a random direction).
+    pax, pay, paz = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
     acc_used = acc_ok and (selection == SEL_OFF or abs(an - p[P_GRAVITY]) <= p[P_EPS_ACC])
     if acc_used:
         Ax, Ay, Az = ax / an, ay / an, az / an
@@ -676,9 +675,10 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         mag_rows = True
         if not mag_used:
             if selection == SEL_PREDICTED:
-                Mx, My, Mz = rotate_inv_s(q0, qx, qy, qz, rx, ry, rz)
-            else:  # the paper: adaptive reference q̂ ⊗ M ⊗ q̂*
+                Mx, My, Mz = half_form(q0, qx, qy, qz, rx, ry, rz)
+            else:  # the paper: adaptive reference q̂ ⊗ M ⊗ q̂*, so that M = q̂* ⊗ ᵉz_m,t ⊗ q̂
                 rx, ry, rz = rotate_s(q0, qx, qy, qz, Mx, My, Mz)
+                Mx, My, Mz = half_form(q0, qx, qy, qz, rx, ry, rz)
     s[S_ACC_REJ] = 0.0 if acc_used else 1.0
     s[S_MAG_REJ] = 1.0 if has_mag and not mag_used else 0.0
     if not acc_used:
@@ -692,7 +692,7 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     if jac == JAC_TANGENT:
         pmx, pmy, pmz = 0.0, 0.0, 0.0
         if mag_rows:
-            pmx, pmy, pmz = rotate_inv_s(q0, qx, qy, qz, rx, ry, rz)
+            pmx, pmy, pmz = half_form(q0, qx, qy, qz, rx, ry, rz)
         gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
         if int(p[P_MAG_CORRECTION]) == MAG_HEADING:
             ux, uy, uz = 0.0, 0.0, 0.0
@@ -755,7 +755,7 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     # --- normalised direction q̇_ε (eq. 18) with the 0/0 guard (E14) and optional soft floor ---------
     dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
     s[S_CORR] = dnorm
-    have_dir = math.isfinite(dnorm) and dnorm > 1e-15
+    have_dir = math.isfinite(dnorm) and dnorm > 1e-12
     ex, ey, ez = 0.0, 0.0, 0.0  # ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec (E13)
     if have_dir:
         den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])

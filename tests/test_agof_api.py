@@ -1,0 +1,159 @@
+"""The filter's public API: one compiled implementation behind the live and the batch path."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agof_viz import quaternion as qt
+from agof_viz.filters.agof import Agof, AgofParams, agof_batch
+from agof_viz.synthetic import agof_scenario
+
+CONFIGS = {
+    "recommended": {},
+    "paper": {"preset": "paper"},
+    "tangent-full": {"mag_correction": "full", "mag_ref": "fixed"},
+    "homogeneous-pinv": {"preset": "paper", "jacobian": "homogeneous", "solver": "pinv"},
+    "paper-lm-eq17": {"preset": "paper", "solver": "lm", "update_rule": "eq17"},
+    "predicted-ned": {"selection": "predicted", "frame": "NED", "init": "tilt"},
+}
+
+
+def make_params(spec: dict) -> AgofParams:
+    spec = dict(spec)
+    preset = spec.pop("preset", "recommended")
+    return getattr(AgofParams, preset)(**spec)
+
+
+_SUBPROCESS = """
+import json, sys
+import numpy as np
+from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.synthetic import agof_scenario
+configs = json.loads(sys.argv[1])
+sc = agof_scenario(5, duration=25.0)
+mag = sc.mag.copy(); mag[::7] = np.nan
+out = {}
+for name, spec in configs.items():
+    spec = dict(spec); preset = spec.pop("preset", "recommended")
+    r = agof_batch(sc.t, sc.gyr, sc.acc, mag, getattr(AgofParams, preset)(**spec))
+    out[name] = np.hstack([r.quat, r.bias, r.correction[:, None], r.k_t[:, None]]).tolist()
+json.dump(out, sys.stdout)
+"""
+
+
+def test_compiled_equals_interpreted():
+    """The numba kernel and the same Python code run by the interpreter give identical numbers."""
+    results = {}
+    for jit in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit)
+        proc = subprocess.run([sys.executable, "-c", _SUBPROCESS, json.dumps(CONFIGS)], env=env,
+                              capture_output=True, text=True, check=True, timeout=600)
+        results[jit] = json.loads(proc.stdout)
+    for name in CONFIGS:
+        a, b = np.array(results["0"][name]), np.array(results["1"][name])
+        assert a.shape == b.shape
+        assert np.max(np.abs(a - b)) <= 1e-12, name
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_batch_equals_per_sample_loop(name):
+    params = make_params(CONFIGS[name])
+    sc = agof_scenario(4, duration=30.0)
+    mag = sc.mag.copy()
+    mag[::5] = np.nan
+    res = agof_batch(sc.t, sc.gyr, sc.acc, mag, params)
+    f = Agof(params)
+    for i in range(sc.t.shape[0]):
+        m = None if i % 5 == 0 else mag[i]
+        q = f.update(sc.t[i], sc.gyr[i], sc.acc[i], m)
+        assert np.array_equal(q, res.quat[i])
+        assert np.array_equal(f.bias, res.bias[i])
+        assert f.acc_rejected == res.acc_rejected[i]
+        assert f.mag_rejected == res.mag_rejected[i]
+        assert f.correction == res.correction[i]
+        assert f.k_t == res.k_t[i]
+        assert f.initialised == res.initialised[i]
+    assert f.counts == res.counts
+
+
+def test_params_replaced_between_samples_keep_state():
+    sc = agof_scenario(0, duration=60.0)
+    f = Agof(AgofParams.recommended())
+    half = sc.t.shape[0] // 2
+    for i in range(half):
+        f.update(sc.t[i], sc.gyr[i], sc.acc[i], sc.mag[i])
+    q_before, b_before = f.quat, f.bias
+    f.params = AgofParams.paper(beta=0.03)
+    assert f.initialised
+    assert np.array_equal(f.quat, q_before) and np.array_equal(f.bias, b_before)
+    f.update(sc.t[half], sc.gyr[half], sc.acc[half], sc.mag[half])
+    assert qt.angle_between(f.quat, q_before) < math.radians(1.0)  # no jump, just one more sample
+    assert f.params.beta == 0.03
+    f.reset()
+    assert not f.initialised and f.counts["samples"] == 0
+
+
+def test_frames_rotate_only_the_output():
+    """A level sensor facing magnetic north: ENU Rz(90°), NED 180° about x, NWU identity."""
+    q_enu = qt.from_rotvec([0.0, 0.0, math.pi / 2])
+    field = np.array([0.0, 20.0, -45.0])
+    n = 300
+    t = np.arange(n) / 100.0
+    acc = np.tile(qt.rotate_inverse(q_enu, [0, 0, 9.81]), (n, 1))
+    mag = np.tile(qt.rotate_inverse(q_enu, field), (n, 1))
+    gyr = np.zeros((n, 3))
+    expected = {"ENU": q_enu, "NED": [0.0, 1.0, 0.0, 0.0], "NWU": [1.0, 0.0, 0.0, 0.0]}
+    for frame, q in expected.items():
+        res = agof_batch(t, gyr, acc, mag, AgofParams(frame=frame))
+        assert qt.angle_between(res.quat[-1], q) < 1e-7, frame
+        assert res.quat[-1][0] >= 0
+
+
+def test_relative_magnetic_threshold():
+    """Boards in arbitrary magnetometer units: ε_m as a share of ‖m₀‖."""
+    sc = agof_scenario(0, duration=30.0)
+    scaled = sc.mag / 50.0  # a normalised field, ‖m‖ ≈ 1
+    res_abs = agof_batch(sc.t, sc.gyr, sc.acc, scaled, AgofParams())  # 2 µT ≫ the whole field
+    res_rel = agof_batch(sc.t, sc.gyr, sc.acc, scaled, AgofParams(eps_mag_rel=0.04))
+    res_ut = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, AgofParams())
+    assert np.array_equal(res_rel.mag_rejected, res_ut.mag_rejected)
+    assert res_abs.mag_rejected.sum() <= res_rel.mag_rejected.sum()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{"jacobian": "qr"}, {"beta": -1.0}, {"beta": float("nan")}, {"eps_dip": -0.1},
+     {"mag_correction": "heading_only", "jacobian": "paper"}, {"frame": "XYZ"}, {"dt_max": 0.0},
+     {"beta": "fast"}],
+)
+def test_invalid_params_raise(changes):
+    with pytest.raises(ValueError):
+        AgofParams(**changes)
+
+
+def test_presets():
+    assert AgofParams() == AgofParams.recommended()
+    paper = AgofParams.paper()
+    assert (paper.jacobian, paper.mag_correction, paper.mag_ref, paper.delta_floor) == (
+        "paper", "full", "fixed", 0.0)
+    assert (paper.beta, paper.zeta, paper.eps_acc, paper.eps_mag) == (0.0756, 0.003, 0.25, 2.0)
+    assert paper.init == "triad"  # E16: every mode starts from the first still window
+
+
+def test_initialisation_waits_for_a_still_window():
+    """Moving at switch-on: the filter waits for stillness, then starts from the still window."""
+    sc = agof_scenario(0, duration=30.0)
+    t = sc.t
+    gyr = sc.gyr.copy()
+    gyr[t < 0.5] += 1.0  # turning during the first half second
+    res = agof_batch(t, gyr, sc.acc, sc.mag)
+    first = int(np.argmax(res.initialised))
+    assert 1.4 <= t[first] <= 1.6  # 0.5 s of motion, then a full 1 s window
+    assert qt.angle_between(res.quat[first], sc.quat[first]) < math.radians(1.0)

@@ -1,0 +1,34 @@
+"""The benchmark commands run and write what they print (figures are measured, never asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_speed_bench_writes_every_line_it_prints(tmp_path):
+    out = tmp_path / "speed.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "agof_viz.bench", "speed", "--samples", "3000", "--update-samples", "500",
+         "--repeat", "1", "--json", str(out)],
+        capture_output=True, text=True, check=True, timeout=300,
+    )
+    data = json.loads(out.read_text())
+    assert {"agof-batch", "agof-paper-batch", "agof-update"} <= set(data)
+    for name, value in data.items():
+        assert value > 0
+        assert name in proc.stdout
+    try:
+        import vqf  # noqa: F401
+    except ImportError:
+        assert "vqf: skipped" in proc.stdout
+    else:
+        assert {"vqf-batch", "vqf-update"} <= set(data)
+        assert "ratio agof-batch / vqf-batch" in proc.stdout
+
+
+def test_demo_runs():
+    proc = subprocess.run([sys.executable, "launch.py"], capture_output=True, text=True, check=True,
+                          timeout=300)
+    assert "AGOF recommended" in proc.stdout and "gyro integration" in proc.stdout
