@@ -29,6 +29,15 @@ def test_speed_bench_writes_every_line_it_prints(tmp_path):
 
 
 def test_demo_runs():
-    proc = subprocess.run([sys.executable, "launch.py"], capture_output=True, text=True, check=True,
-                          timeout=300)
+    proc = subprocess.run([sys.executable, "launch.py", "--demo"], capture_output=True, text=True,
+                          check=True, timeout=300)
     assert "AGOF recommended" in proc.stdout and "gyro integration" in proc.stdout
+
+
+def test_launch_tracks_the_simulator():
+    """The README's first command: the simulated arm through the live path, errors against its truth."""
+    proc = subprocess.run([sys.executable, "launch.py", "--seconds", "3"], capture_output=True, text=True,
+                          check=True, timeout=300)
+    lines = [line for line in proc.stdout.splitlines() if "upper_arm" in line and "forearm" in line]
+    assert len(lines) >= 2
+    assert all("err" in line and "Hz" in line for line in lines)

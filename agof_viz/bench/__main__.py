@@ -5,17 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agof_viz.bench import speed
+from agof_viz.bench import parsers, speed
+
+BENCHES = {"speed": speed, "parsers": parsers}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m agof_viz.bench", description=__doc__)
     sub = parser.add_subparsers(dest="bench", required=True)
-    speed.add_arguments(sub.add_parser("speed", help=speed.__doc__.splitlines()[0]))
+    for name, module in BENCHES.items():
+        module.add_arguments(sub.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0]))
     args = parser.parse_args(argv)
-    if args.bench == "speed":
-        return speed.run(args)
-    return 2
+    return BENCHES[args.bench].run(args)
 
 
 if __name__ == "__main__":

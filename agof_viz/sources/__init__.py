@@ -1,0 +1,155 @@
+"""Where samples come from: serial boards, recordings, the simulator — all behind :func:`open_source`.
+
+Every source yields :class:`MargSample` in canonical units (rad/s, m/s², µT, s) from a background
+thread, and has ``.stats`` (a :class:`SourceStats` snapshot for the GUI), ``.read(timeout)`` and
+``.close()``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from urllib.parse import parse_qsl, urlsplit
+
+from agof_viz.sources.base import MargSample, ParseEvent
+from agof_viz.sources.files import CsvRecordingWriter, Recording, is_recording_path, read_recording
+from agof_viz.sources.remap import AxisRemap, SensorMapping
+from agof_viz.sources.replay import PacedSource, ReplaySource
+from agof_viz.sources.serial_source import SerialSource, list_serial_ports
+from agof_viz.sources.source import SensorStats, SourceStats, ThreadedSource
+
+__all__ = [
+    "AxisRemap", "CsvRecordingWriter", "MargSample", "MultiSource", "ParseEvent", "Recording",
+    "ReplaySource", "SensorMapping", "SensorStats", "SerialSource", "SourceStats", "ThreadedSource",
+    "list_serial_ports", "open_source", "read_recording", "simulator_source",
+]
+
+
+def _query_value(text: str) -> object:
+    low = text.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
+                     mappings: dict[int, SensorMapping] | None = None) -> PacedSource:
+    """The simulated two-sensor arm, e.g. ``sim://arm?seed=3&rate=100`` (any ``SimConfig`` field as a
+    query option; ``speed=0`` runs as fast as the consumer takes samples)."""
+    from agof_viz.sources.simulator import Simulator
+
+    parts = urlsplit(url if "://" in url else "sim://arm")
+    options = {k: _query_value(v) for k, v in parse_qsl(parts.query)}
+    query_speed = options.pop("speed", 1.0)
+    play_speed = float(query_speed if speed is None else speed)  # type: ignore[arg-type]
+    try:
+        sim = Simulator(**options)
+    except TypeError as exc:
+        raise ValueError(f"{url}: {exc}") from exc
+    names = dict(enumerate(Simulator.SENSOR_NAMES))
+    maps = {sid: SensorMapping(name=name) for sid, name in names.items()}
+    for sid, m in (mappings or {}).items():
+        maps[sid] = m if m.name else replace(m, name=names.get(sid))
+    source = PacedSource(url, sim.stream, speed=play_speed, mappings=maps)
+    source._tracker.format = "simulator"
+    return source
+
+
+class MultiSource(ThreadedSource):
+    """Several boards as one source (e.g. one board per arm segment on two ports). Each board keeps its
+    device clock mapped onto host time, so samples of both share one time base."""
+
+    def __init__(self, sources: Sequence[ThreadedSource]) -> None:
+        super().__init__(" + ".join(s.url for s in sources), live=True)
+        self.sources = list(sources)
+
+    def _produce(self) -> None:
+        for s in self.sources:
+            s.start()
+        self._tracker.set_state("connected")
+        while not self._stop.is_set():
+            got = False
+            for s in self.sources:
+                batch = s.read(timeout=0.0)
+                if batch:
+                    got = True
+                    self._emit(batch)
+            if not got:
+                if all(s.stats.state in ("finished", "closed") for s in self.sources):
+                    return
+                self._stop.wait(0.002)
+
+    @property
+    def stats(self) -> SourceStats:
+        parts = [s.stats for s in self.sources]
+        sensors: dict[int, SensorStats] = {}
+        for p in parts:
+            sensors.update(p.sensors)
+        states = {p.state for p in parts}
+        state = next((st for st in ("disconnected", "connecting", "connected", "finished", "closed")
+                      if st in states), "closed")
+        errors = [p.last_error for p in parts if p.last_error]
+        return SourceStats(self.url, state, "+".join(p.format for p in parts), sensors,  # type: ignore[arg-type]
+                           sum(p.parse_errors for p in parts), sum(p.checksum_errors for p in parts),
+                           sum(p.ignored_lines for p in parts), sum(p.no_checksum for p in parts),
+                           sum(p.overflow for p in parts) + self._tracker.snapshot().overflow,
+                           sum(p.reconnects for p in parts), errors[-1] if errors else "")
+
+    def close(self) -> None:
+        for s in self.sources:
+            s.close()
+        super().close()
+
+
+def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 115200, *,
+                speed: float | None = None, loop: bool = False, strict: bool = False,
+                mappings: dict[int, SensorMapping] | None = None) -> ThreadedSource:
+    """Open any source by name and start reading it in the background.
+
+    - ``sim://arm?seed=3&rate=100`` (or ``sim``): the simulated arm;
+    - a path ending in ``.csv``, ``.mat``, ``.hdf5``: a recording replayed at ``speed`` (default 1 =
+      real time, 0 = flat out), looping when ``loop``;
+    - anything else: a serial port name (``/dev/ttyUSB0``, ``COM3``) or a pyserial URL (``socket://``,
+      ``loop://``, ``rfc2217://``), read in wire ``format`` ("auto", "marg", "motioncal", "ximu3");
+    - a list of ports: several boards, their clocks mapped onto host time (sensor ids of single-sensor
+      formats follow the list order).
+    """
+    if not isinstance(url, str):
+        urls = list(url)
+        if len(urls) == 1:
+            return open_source(urls[0], format, baud, speed=speed, loop=loop, strict=strict,
+                               mappings=mappings)
+        children: list[ThreadedSource] = [
+            SerialSource(u, format, baud, sensor=i, strict=strict, time_base="host", mappings=mappings)
+            for i, u in enumerate(urls)
+        ]
+        return MultiSource(children).start()
+    text = url.strip()
+    if not text:
+        raise ValueError("no source given: a port, a pyserial URL, a recording path or sim://arm")
+    if text == "sim" or text.startswith("sim://"):
+        return simulator_source(text, speed=speed, mappings=mappings).start()
+    if is_recording_path(text):
+        return ReplaySource(text, speed=1.0 if speed is None else speed, loop=loop, mappings=mappings).start()
+    return SerialSource(text, format, baud, strict=strict, mappings=mappings).start()
+
+
+def wait_for(source: ThreadedSource, condition: Callable[[SourceStats], bool], timeout: float = 5.0) -> bool:
+    """Poll ``condition(source.stats)`` until true or ``timeout`` (s); for tests and scripts."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition(source.stats):
+            return True
+        time.sleep(0.01)
+    return False
+

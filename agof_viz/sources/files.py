@@ -1,0 +1,223 @@
+"""Recording files: the project's own CSV (reader and a plain writer), BROAD trials, Fusion's CSV layout.
+
+The project's recording format, version 1, is a CSV file that a spreadsheet opens as it is::
+
+    # agof-viz recording v1
+    # units: t s, gyr rad/s, acc m/s^2, mag uT; q = reference orientation sensor->ENU [w x y z]
+    sensor,t,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz
+    0,0.010000000,0.00123,...
+
+Empty magnetometer cells mean "no new reading"; empty ``q`` cells mean "no reference". Further ``#``
+lines may carry metadata; rows are in time order. A file cut short by a crash reads up to its last
+complete row.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agof_viz.sources.base import MargSample
+
+MAGIC = "# agof-viz recording v1"
+COLUMNS = ("sensor", "t", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz", "qw", "qx", "qy", "qz")
+FUSION_COLUMNS = ("Time (s)", "Gyroscope X (deg/s)", "Gyroscope Y (deg/s)", "Gyroscope Z (deg/s)",
+                  "Accelerometer X (g)", "Accelerometer Y (g)", "Accelerometer Z (g)")
+FUSION_MAG = ("Magnetometer X (uT)", "Magnetometer Y (uT)", "Magnetometer Z (uT)")
+STANDARD_GRAVITY = 9.80665
+
+
+@dataclass
+class Recording:
+    """Samples read from a file, in time order, with what the reader noticed."""
+
+    samples: list[MargSample]
+    kind: str
+    """'agof-csv', 'broad' or 'fusion-csv'."""
+    skipped_rows: int = 0
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        return self.samples[-1].t - self.samples[0].t if self.samples else 0.0
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+class CsvRecordingWriter:
+    """Writes samples as they arrive (a plain writer; crash safety and sidecars come with sessions)."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self._fh = open(self.path, "w", encoding="utf-8", newline="")
+        self._fh.write(MAGIC + "\n")
+        self._fh.write("# units: t s, gyr rad/s, acc m/s^2, mag uT; q = reference orientation sensor->ENU"
+                       " [w x y z]\n")
+        for key, value in (metadata or {}).items():
+            self._fh.write(f"# {key}: {value}\n")
+        self._fh.write(",".join(COLUMNS) + "\n")
+        self.rows = 0
+
+    def write(self, s: MargSample) -> None:
+        mag = ("", "", "") if s.mag is None else tuple(_fmt(v) for v in s.mag)
+        truth = ("", "", "", "") if s.truth is None else tuple(_fmt(v) for v in s.truth)
+        cells = (str(s.sensor), _fmt(s.t), *(_fmt(v) for v in s.gyr), *(_fmt(v) for v in s.acc), *mag, *truth)
+        self._fh.write(",".join(cells) + "\n")
+        self.rows += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> CsvRecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _floats(cells: list[str]) -> tuple[float, ...] | None:
+    """Empty cells → None (all empty) ; partly empty or non-finite → ValueError."""
+    if all(c == "" for c in cells):
+        return None
+    values = tuple(float(c) for c in cells)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("non-finite value")
+    return values
+
+
+def read_agof_csv(path: str | Path) -> Recording:
+    """The project's own recordings (rows that cannot be read, e.g. a last line cut by a crash, are
+    skipped and counted)."""
+    text = Path(path).read_text(encoding="utf-8", errors="replace")
+    lines = text.splitlines()
+    if not lines or lines[0].strip() != MAGIC:
+        raise ValueError(f"{path}: not an agof-viz recording (first line must be {MAGIC!r})")
+    metadata: dict[str, str] = {}
+    body = []
+    for line in lines[1:]:
+        if line.startswith("#"):
+            key, _, value = line[1:].partition(":")
+            metadata[key.strip()] = value.strip()
+        else:
+            body.append(line)
+    samples: list[MargSample] = []
+    skipped = 0
+    reader = csv.reader(io.StringIO("\n".join(body)))
+    header = next(reader, None)
+    if header is None or tuple(header[:11]) != COLUMNS[:11]:
+        raise ValueError(f"{path}: unexpected columns {header}")
+    has_truth = len(header) >= 15
+    for row in reader:
+        try:
+            if len(row) != len(header):
+                raise ValueError("wrong number of cells")
+            gyr, acc = _floats(row[2:5]), _floats(row[5:8])
+            if gyr is None or acc is None:
+                raise ValueError("missing gyro or accelerometer")
+            truth = _floats(row[11:15]) if has_truth else None
+            samples.append(MargSample(int(row[0]), float(row[1]), gyr, acc, _floats(row[8:11]), truth))  # type: ignore[arg-type]
+        except ValueError:
+            skipped += 1
+    return Recording(samples, "agof-csv", skipped, metadata)
+
+
+def _row(x: np.ndarray, i: int) -> tuple[float, float, float]:
+    return (float(x[i, 0]), float(x[i, 1]), float(x[i, 2]))
+
+
+def read_broad(path: str | Path) -> Recording:
+    """A BROAD trial (``.mat`` with scipy, ``.hdf5``/``.h5`` with h5py), one sensor, with the optical
+    reference orientation (sensor → ENU) as ``truth`` (None where the markers were lost)."""
+    p = Path(path)
+    if p.suffix.lower() == ".mat":
+        from scipy.io import loadmat
+
+        data = loadmat(p)
+        get = lambda k: np.asarray(data[k], dtype=float)  # noqa: E731
+    else:
+        try:
+            import h5py
+        except ImportError as exc:
+            raise ValueError(f"{p}: reading BROAD .hdf5 needs h5py (pip install h5py)") from exc
+        with h5py.File(p, "r") as f:
+            arrays = {k: np.asarray(f[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag",
+                                                                 "opt_quat", "sampling_rate")}
+        get = lambda k: arrays[k]  # noqa: E731
+
+    gyr, acc, mag = get("imu_gyr"), get("imu_acc"), get("imu_mag")
+    quat = get("opt_quat")
+    if gyr.shape[0] != acc.shape[0] and gyr.shape[1] == acc.shape[0]:  # column-major files
+        gyr, acc, mag, quat = gyr.T, acc.T, mag.T, quat.T
+    rate = float(np.ravel(get("sampling_rate"))[0])
+    n = gyr.shape[0]
+    samples = []
+    for i in range(n):
+        q = quat[i]
+        truth = (float(q[0]), float(q[1]), float(q[2]), float(q[3])) if np.all(np.isfinite(q)) else None
+        m = mag[i]
+        samples.append(MargSample(0, i / rate, _row(gyr, i), _row(acc, i),
+                                  _row(mag, i) if np.all(np.isfinite(m)) else None, truth))
+    return Recording(samples, "broad", metadata={"sampling_rate": f"{rate}", "trial": p.stem})
+
+
+def read_fusion_csv(path: str | Path) -> Recording:
+    """Fusion's ``sensor_data.csv`` layout (seconds, deg/s, g, optional µT)."""
+    with open(path, encoding="utf-8", newline="") as fh:
+        reader = csv.reader(fh)
+        header = [h.strip() for h in next(reader)]
+        try:
+            idx = [header.index(c) for c in FUSION_COLUMNS]
+        except ValueError as exc:
+            raise ValueError(f"{path}: not a Fusion sensor_data.csv ({exc})") from exc
+        midx = [header.index(c) for c in FUSION_MAG] if all(c in header for c in FUSION_MAG) else None
+        samples = []
+        skipped = 0
+        d2r = math.pi / 180.0
+        for row in reader:
+            try:
+                v = [float(row[i]) for i in idx]
+                mag = tuple(float(row[i]) for i in midx) if midx else None
+                if not all(math.isfinite(x) for x in v):
+                    raise ValueError("non-finite")
+            except (ValueError, IndexError):
+                skipped += 1
+                continue
+            samples.append(MargSample(0, v[0], (v[1] * d2r, v[2] * d2r, v[3] * d2r),
+                                      (v[4] * STANDARD_GRAVITY, v[5] * STANDARD_GRAVITY,
+                                       v[6] * STANDARD_GRAVITY), mag))  # type: ignore[arg-type]
+    return Recording(samples, "fusion-csv", skipped)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Any recording the project reads, chosen by suffix and first line."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no such recording: {p}")
+    suffix = p.suffix.lower()
+    if suffix in (".mat", ".hdf5", ".h5"):
+        return read_broad(p)
+    with open(p, encoding="utf-8", errors="replace") as fh:
+        first = fh.readline().strip()
+    if first == MAGIC:
+        return read_agof_csv(p)
+    if first.startswith("Time (s)"):
+        return read_fusion_csv(p)
+    raise ValueError(f"{p}: unknown recording format (expected an agof-viz CSV, a BROAD .mat/.hdf5 "
+                     "or a Fusion sensor_data.csv)")
+
+
+def is_recording_path(url: str) -> bool:
+    """Whether ``open_source`` should treat ``url`` as a file to replay."""
+    p = Path(url)
+    return p.suffix.lower() in (".csv", ".mat", ".hdf5", ".h5") and "://" not in url
