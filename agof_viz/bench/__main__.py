@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agof_viz.bench import parsers, speed
+from agof_viz.bench import limb, parsers, speed
 
-BENCHES = {"speed": speed, "parsers": parsers}
+BENCHES = {"speed": speed, "parsers": parsers, "limb": limb}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -58,6 +58,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz.limb import body_frame, forearm_from_angles, humerus_from_angles
 from agof_viz.sources.base import MargSample
 from agof_viz.synthetic import earth_field, marg_from_motion
 
@@ -260,38 +261,11 @@ def default_disturbances() -> tuple[MagDisturbance, ...]:
 # Kinematics
 
 
-def _axis_quat(axis: int, angle_deg: npt.ArrayLike) -> FloatArray:
-    """Rotations about one coordinate axis (N, 4), angles in degrees."""
-    a = np.atleast_1d(np.asarray(angle_deg, dtype=np.float64))
-    rv = np.zeros((a.shape[0], 3))
-    rv[:, axis] = np.radians(a)
-    return qt.from_rotvec(rv)
-
-
-def thorax_quat(heading: float = 0.0) -> FloatArray:
-    """Thorax → ENU for a subject facing the compass bearing ``heading`` (degrees, 0 = north, 90 = east)."""
-    psi = math.radians(heading)
-    fwd = (math.sin(psi), math.cos(psi), 0.0)
-    right = (math.cos(psi), -math.sin(psi), 0.0)
-    return qt.from_matrix(np.column_stack([fwd, (0.0, 0.0, 1.0), right]))
-
-
-def compose_humerus(
-    thorax: npt.ArrayLike, plane: npt.ArrayLike, elevation: npt.ArrayLike, axial: npt.ArrayLike
-) -> FloatArray:
-    """Humerus → ENU (N, 4) = thorax ⊗ R_Y(plane) ⊗ R_X(elevation) ⊗ R_Y(axial), angles in degrees."""
-    q = qt.multiply(thorax, _axis_quat(1, plane))
-    q = qt.multiply(q, _axis_quat(0, elevation))
-    return qt.multiply(q, _axis_quat(1, axial))
-
-
-def compose_forearm(
-    humerus: npt.ArrayLike, flexion: npt.ArrayLike, carrying: npt.ArrayLike, pronation: npt.ArrayLike
-) -> FloatArray:
-    """Forearm → ENU (N, 4) = humerus ⊗ R_Z(flexion) ⊗ R_X(carrying) ⊗ R_Y(pronation), degrees."""
-    q = qt.multiply(humerus, _axis_quat(2, flexion))
-    q = qt.multiply(q, _axis_quat(0, carrying))
-    return qt.multiply(q, _axis_quat(1, pronation))
+# The frames and angle sequences are the limb model's (agof_viz.limb): the simulator composes segments
+# exactly as the limb decomposes them.
+thorax_quat = body_frame
+compose_humerus = humerus_from_angles
+compose_forearm = forearm_from_angles
 
 
 def default_mounting() -> FloatArray:
