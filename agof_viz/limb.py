@@ -36,12 +36,16 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from agof_viz import quaternion as qt
+from agof_viz.calibration import CalibrationError
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Side = Literal["right", "left"]
 Pose = Literal["n_pose", "t_pose"]
 Palm = Literal["forward", "thumbs_forward", "down"]
+
+__all__ = ["CalibrationError", "LimbPose", "SegmentCalibration", "UpperLimb", "body_frame",
+           "forearm_from_angles", "humerus_from_angles", "shoulder_yxy"]
 
 WINTER = {"upper_arm": 0.186, "forearm": 0.146, "hand": 0.108}
 """Segment lengths as fractions of body height (Winter, after Drillis & Contini)."""
@@ -50,10 +54,6 @@ GIMBAL_MARGIN = 15.0
 LIMITATION = ("Two sensors measure the upper arm and the forearm only: the body frame is fixed at "
               "calibration, so trunk lean or rotation afterwards shows up as shoulder motion.")
 _MIRROR = np.diag([1.0, 1.0, -1.0])  # reflection through the sagittal plane (body Z)
-
-
-class CalibrationError(ValueError):
-    """A calibration that cannot be trusted, with the reason in words a user can act on."""
 
 
 # ---------------------------------------------------------------------------------------------------------

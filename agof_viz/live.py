@@ -10,10 +10,12 @@ import argparse
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from agof_viz import quaternion as qt
+from agof_viz.calibration import load_calibrations
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.sources import open_source
 from agof_viz.sources.source import ThreadedSource
@@ -28,14 +30,18 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", default="sim://arm", help="simulator URL, e.g. sim://arm?seed=3&rate=100")
     parser.add_argument("--mode", default="recommended", choices=("recommended", "paper"),
                         help="AGOF mode (default recommended)")
+    parser.add_argument("--calibration", default="calibration", metavar="DIR",
+                        help="saved sensor calibrations, applied by sensor name (default ./calibration)")
 
 
 def source_from_args(args: argparse.Namespace) -> ThreadedSource:
+    folder = Path(args.calibration)
+    calibrations = dict(load_calibrations(folder)) if folder.is_dir() else None
     if args.port:
-        return open_source(args.port, args.format, args.baud)
+        return open_source(args.port, args.format, args.baud, calibrations=calibrations)
     if args.replay:
-        return open_source(args.replay)
-    return open_source(args.sim)
+        return open_source(args.replay, calibrations=calibrations)
+    return open_source(args.sim, calibrations=calibrations)
 
 
 def track(source: ThreadedSource, params: AgofParams, seconds: float = 0.0,

@@ -411,3 +411,29 @@ def test_virtual_board_over_tcp():
         proc.terminate()
         proc.wait(10)
     assert len(got) >= 100
+
+
+def test_saved_calibration_applied_by_sensor_name(tmp_path):
+    """Calibrations saved per sensor are found by the sensor's name and applied at the source edge."""
+    from agof_viz.calibration import SensorCalibration, load_calibrations
+
+    cal = SensorCalibration("forearm").with_gyr_bias(np.array([0.01, -0.02, 0.03]))
+    cal.save(tmp_path)
+    loaded = load_calibrations(tmp_path)
+    with open_source("sim://arm?noise=false&speed=0", calibrations=loaded) as src:
+        raw = open_source("sim://arm?noise=false&speed=0")
+        got, ref = [], []
+        for s in src:
+            got.append(s)
+            if len(got) >= 10:
+                break
+        for s in raw:
+            ref.append(s)
+            if len(ref) >= 10:
+                break
+        raw.close()
+    for g, r in zip(got, ref, strict=True):
+        if g.sensor == 1:
+            assert np.allclose(np.subtract(r.gyr, g.gyr), [0.01, -0.02, 0.03], atol=1e-12)
+        else:
+            assert g.gyr == r.gyr

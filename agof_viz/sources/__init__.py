@@ -14,7 +14,7 @@ from urllib.parse import parse_qsl, urlsplit
 
 from agof_viz.sources.base import MargSample, ParseEvent
 from agof_viz.sources.files import CsvRecordingWriter, Recording, is_recording_path, read_recording
-from agof_viz.sources.remap import AxisRemap, SensorMapping
+from agof_viz.sources.remap import AxisRemap, SampleCalibration, SensorMapping
 from agof_viz.sources.replay import PacedSource, ReplaySource
 from agof_viz.sources.serial_source import SerialSource, list_serial_ports
 from agof_viz.sources.source import SensorStats, SourceStats, ThreadedSource
@@ -43,7 +43,8 @@ def _query_value(text: str) -> object:
 
 
 def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
-                     mappings: dict[int, SensorMapping] | None = None) -> PacedSource:
+                     mappings: dict[int, SensorMapping] | None = None,
+                     calibrations: dict[str, SampleCalibration] | None = None) -> PacedSource:
     """The simulated two-sensor arm, e.g. ``sim://arm?seed=3&rate=100`` (any ``SimConfig`` field as a
     query option; ``speed=0`` runs as fast as the consumer takes samples)."""
     from agof_viz.sources.simulator import Simulator
@@ -60,7 +61,7 @@ def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
     maps = {sid: SensorMapping(name=name) for sid, name in names.items()}
     for sid, m in (mappings or {}).items():
         maps[sid] = m if m.name else replace(m, name=names.get(sid))
-    source = PacedSource(url, sim.stream, speed=play_speed, mappings=maps)
+    source = PacedSource(url, sim.stream, speed=play_speed, mappings=maps, calibrations=calibrations)
     source._tracker.format = "simulator"
     return source
 
@@ -113,7 +114,8 @@ class MultiSource(ThreadedSource):
 
 def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 115200, *,
                 speed: float | None = None, loop: bool = False, strict: bool = False,
-                mappings: dict[int, SensorMapping] | None = None) -> ThreadedSource:
+                mappings: dict[int, SensorMapping] | None = None,
+                calibrations: dict[str, SampleCalibration] | None = None) -> ThreadedSource:
     """Open any source by name and start reading it in the background.
 
     - ``sim://arm?seed=3&rate=100`` (or ``sim``): the simulated arm;
@@ -123,14 +125,19 @@ def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 1152
       ``loop://``, ``rfc2217://``), read in wire ``format`` ("auto", "marg", "motioncal", "ximu3");
     - a list of ports: several boards, their clocks mapped onto host time (sensor ids of single-sensor
       formats follow the list order).
+
+    ``mappings`` sets names, axis remaps and calibrations per sensor id; ``calibrations`` are saved
+    sensor calibrations found by sensor name (``agof_viz.calibration.load_calibrations(folder)``), applied
+    after the remap.
     """
     if not isinstance(url, str):
         urls = list(url)
         if len(urls) == 1:
             return open_source(urls[0], format, baud, speed=speed, loop=loop, strict=strict,
-                               mappings=mappings)
+                               mappings=mappings, calibrations=calibrations)
         children: list[ThreadedSource] = [
-            SerialSource(u, format, baud, sensor=i, strict=strict, time_base="host", mappings=mappings)
+            SerialSource(u, format, baud, sensor=i, strict=strict, time_base="host", mappings=mappings,
+                         calibrations=calibrations)
             for i, u in enumerate(urls)
         ]
         return MultiSource(children).start()
@@ -138,10 +145,12 @@ def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 1152
     if not text:
         raise ValueError("no source given: a port, a pyserial URL, a recording path or sim://arm")
     if text == "sim" or text.startswith("sim://"):
-        return simulator_source(text, speed=speed, mappings=mappings).start()
+        return simulator_source(text, speed=speed, mappings=mappings, calibrations=calibrations).start()
     if is_recording_path(text):
-        return ReplaySource(text, speed=1.0 if speed is None else speed, loop=loop, mappings=mappings).start()
-    return SerialSource(text, format, baud, strict=strict, mappings=mappings).start()
+        return ReplaySource(text, speed=1.0 if speed is None else speed, loop=loop, mappings=mappings,
+                            calibrations=calibrations).start()
+    return SerialSource(text, format, baud, strict=strict, mappings=mappings,
+                        calibrations=calibrations).start()
 
 
 def wait_for(source: ThreadedSource, condition: Callable[[SourceStats], bool], timeout: float = 5.0) -> bool:

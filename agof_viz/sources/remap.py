@@ -13,10 +13,11 @@ from __future__ import annotations
 import itertools
 import re
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from agof_viz.sources.base import Vec3
+from agof_viz.sources.base import MargSample, Vec3
 
 _AXES = "xyz"
 _TOKEN = re.compile(r"([+-]|P|N)([xyzXYZ])")
@@ -83,10 +84,24 @@ def all_remaps() -> list[AxisRemap]:
 IDENTITY = AxisRemap()
 
 
+class SampleCalibration(Protocol):
+    """Anything that corrects a sample's vectors (``agof_viz.calibration.SensorCalibration``)."""
+
+    def apply(self, sample: MargSample) -> MargSample: ...
+
+
 @dataclass(frozen=True)
 class SensorMapping:
-    """Per-sensor edge settings: a display name and the remaps of gyro/accelerometer and magnetometer."""
+    """Per-sensor edge settings: a display name, the remaps of gyro/accelerometer and magnetometer
+    (applied first, into the board's common axes) and a sensor calibration (applied after)."""
 
     name: str | None = None
     imu: AxisRemap = IDENTITY
     mag: AxisRemap = IDENTITY
+    calibration: SampleCalibration | None = None
+
+    def apply(self, s: MargSample) -> MargSample:
+        if not (self.imu.is_identity and self.mag.is_identity):
+            s = MargSample(s.sensor, s.t, self.imu.apply(s.gyr), self.imu.apply(s.acc),
+                           None if s.mag is None else self.mag.apply(s.mag), s.truth)
+        return s if self.calibration is None else self.calibration.apply(s)

@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 from agof_viz.sources.base import MargSample, ParseEvent
 from agof_viz.sources.files import Recording, read_recording
-from agof_viz.sources.remap import SensorMapping
+from agof_viz.sources.remap import SampleCalibration, SensorMapping
 from agof_viz.sources.source import ThreadedSource
 
 BATCH_MAX = 500  # samples handed over at once when running flat out
@@ -18,8 +18,9 @@ class PacedSource(ThreadedSource):
     the consumer takes them (nothing is ever dropped: the producer waits for a slow consumer)."""
 
     def __init__(self, url: str, samples: Callable[[], Iterable[MargSample]], *, speed: float = 1.0,
-                 mappings: dict[int, SensorMapping] | None = None) -> None:
-        super().__init__(url, mappings, live=False, maxlen=20_000)
+                 mappings: dict[int, SensorMapping] | None = None,
+                 calibrations: dict[str, SampleCalibration] | None = None) -> None:
+        super().__init__(url, mappings, live=False, maxlen=20_000, calibrations=calibrations)
         if not speed >= 0:
             raise ValueError(f"speed must be ≥ 0 (0 = as fast as possible), got {speed}")
         self.speed = float(speed)
@@ -70,10 +71,12 @@ class ReplaySource(PacedSource):
     """A recording (agof-viz CSV, BROAD .mat/.hdf5, Fusion CSV) played back, optionally looping."""
 
     def __init__(self, path: str, *, speed: float = 1.0, loop: bool = False,
-                 mappings: dict[int, SensorMapping] | None = None) -> None:
+                 mappings: dict[int, SensorMapping] | None = None,
+                 calibrations: dict[str, SampleCalibration] | None = None) -> None:
         self.recording = read_recording(path)  # read now: a bad file fails at open, with its reason
         self.loop = loop
-        super().__init__(path, lambda: _looped(self.recording, loop), speed=speed, mappings=mappings)
+        super().__init__(path, lambda: _looped(self.recording, loop), speed=speed, mappings=mappings,
+                         calibrations=calibrations)
         self._tracker.format = self.recording.kind
         if self.recording.skipped_rows:
             n = self.recording.skipped_rows

@@ -17,7 +17,7 @@ import serial.tools.list_ports
 from agof_viz.sources.base import MargSample
 from agof_viz.sources.clock import ClockSync
 from agof_viz.sources.formats import make_parser
-from agof_viz.sources.remap import SensorMapping
+from agof_viz.sources.remap import SampleCalibration, SensorMapping
 from agof_viz.sources.source import ThreadedSource
 
 BACKOFF = (0.1, 0.2, 0.5, 1.0, 2.0)  # s between reconnection attempts
@@ -48,8 +48,9 @@ class SerialSource(ThreadedSource):
 
     def __init__(self, url: str, format: str = "auto", baud: int = 115200, *,
                  sensor: int = 0, strict: bool = False, time_base: str = "device",
-                 mappings: dict[int, SensorMapping] | None = None) -> None:
-        super().__init__(url, mappings, live=True)
+                 mappings: dict[int, SensorMapping] | None = None,
+                 calibrations: dict[str, SampleCalibration] | None = None) -> None:
+        super().__init__(url, mappings, live=True, calibrations=calibrations)
         if time_base not in ("device", "host"):
             raise ValueError("time_base must be 'device' or 'host'")
         self.baud = int(baud)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from agof_viz.sources.base import MargSample, ParseEvent
-from agof_viz.sources.remap import SensorMapping
+from agof_viz.sources.remap import SampleCalibration, SensorMapping
 
 SourceState = Literal["connecting", "connected", "disconnected", "finished", "closed"]
 RATE_WINDOW = 2.0  # s of arrivals over which the received rate is measured
@@ -155,6 +155,10 @@ class StatsTracker:
                     if name and not (mapped is not None and mapped.name):
                         c.name = name
 
+    def name_of(self, sid: int) -> str:
+        with self._lock:
+            return self._sensor(sid).name
+
     def error(self, text: str, state: SourceState | None = None) -> None:
         with self._lock:
             self._last_error = text
@@ -229,9 +233,11 @@ class ThreadedSource:
     and hands samples to :meth:`_emit` until :attr:`_stop` is set or the data ends."""
 
     def __init__(self, url: str, mappings: dict[int, SensorMapping] | None = None, *,
-                 live: bool, maxlen: int = 200_000) -> None:
+                 live: bool, maxlen: int = 200_000,
+                 calibrations: dict[str, SampleCalibration] | None = None) -> None:
         self.url = url
         self._mappings = mappings or {}
+        self._calibrations = calibrations or {}
         self._tracker = StatsTracker(url, self._mappings)
         self._queue = SampleQueue(maxlen, drop_oldest=live)
         self._stop = threading.Event()
@@ -260,7 +266,7 @@ class ThreadedSource:
     def _emit(self, batch: list[MargSample], t_host: float | None = None) -> None:
         if not batch:
             return
-        if self._mappings:
+        if self._mappings or self._calibrations:
             batch = [self._map(s) for s in batch]
         self._tracker.samples(batch, time.monotonic() if t_host is None else t_host)
         dropped = self._queue.put(batch, self._stop)
@@ -269,10 +275,17 @@ class ThreadedSource:
 
     def _map(self, s: MargSample) -> MargSample:
         m = self._mappings.get(s.sensor)
-        if m is None or (m.imu.is_identity and m.mag.is_identity):
-            return s
-        return MargSample(s.sensor, s.t, m.imu.apply(s.gyr), m.imu.apply(s.acc),
-                          None if s.mag is None else m.mag.apply(s.mag), s.truth)
+        if m is not None:
+            s = m.apply(s)
+        if self._calibrations and (m is None or m.calibration is None):
+            cal = self._calibrations.get(self._tracker.name_of(s.sensor))
+            if cal is not None:  # saved calibrations are found by the sensor's name
+                s = cal.apply(s)
+        return s
+
+    def set_calibrations(self, calibrations: dict[str, SampleCalibration]) -> None:
+        """Calibrations to apply from now on, by sensor name (e.g. ``load_calibrations(folder)``)."""
+        self._calibrations = dict(calibrations)
 
     @property
     def stats(self) -> SourceStats:
