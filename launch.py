@@ -1,17 +1,19 @@
-"""What a user runs: ``python launch.py`` tracks the built-in simulated arm (``--port``, ``--replay``
-for real boards and recordings; ``--demo`` for the batch demo on the synthetic scenario).
+"""What a user runs: ``python launch.py`` opens the viewer on the built-in simulated arm and prints its URL.
 
-The browser viewer is being built; until it lands this shows the live tracking in the terminal."""
+    python launch.py                                   # simulator, http://localhost:8080
+    python launch.py --port /dev/ttyUSB0 --baud 115200 [--format marg|motioncal|ximu3]
+    python launch.py --replay recordings/session.csv
+    python launch.py --host 0.0.0.0 --http-port 8081   # reachable from other machines (only if you want)
+    python launch.py --config my-setup.json            # the same options as JSON keys
+    python launch.py --terminal                        # no browser: a status line per second
+    python launch.py --demo                            # batch demo on the synthetic scenario
+"""
 
 from __future__ import annotations
 
 import sys
 
 if __name__ == "__main__":
-    if "--demo" in sys.argv[1:]:
-        from agof_viz.demo import main
-
-        sys.exit(main([a for a in sys.argv[1:] if a != "--demo"]))
-    from agof_viz.live import main
+    from agof_viz.cli import main
 
     sys.exit(main(sys.argv[1:]))

@@ -1,12 +1,11 @@
 """Live tracking in the terminal: a source, one AGOF per sensor, a status line per second.
 
-This is what ``python launch.py`` runs until the browser viewer lands: it exercises the whole live path
-(source thread → filters → consumer) on the simulator, a serial board or a replayed recording.
+``python launch.py --terminal``: the whole live path (source thread → filters → consumer) on the
+simulator, a serial board or a replayed recording, without a browser.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from collections.abc import Callable
@@ -21,27 +20,10 @@ from agof_viz.sources import open_source
 from agof_viz.sources.source import ThreadedSource
 
 
-def add_source_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--port", help="serial port or pyserial URL (default: the built-in simulator)")
-    parser.add_argument("--baud", type=int, default=115200, help="baud rate (default 115200)")
-    parser.add_argument("--format", default="auto", choices=("auto", "marg", "motioncal", "ximu3"),
-                        help="wire format of --port (default auto)")
-    parser.add_argument("--replay", metavar="FILE", help="replay a recording (.csv, BROAD .mat/.hdf5)")
-    parser.add_argument("--sim", default="sim://arm", help="simulator URL, e.g. sim://arm?seed=3&rate=100")
-    parser.add_argument("--mode", default="recommended", choices=("recommended", "paper"),
-                        help="AGOF mode (default recommended)")
-    parser.add_argument("--calibration", default="calibration", metavar="DIR",
-                        help="saved sensor calibrations, applied by sensor name (default ./calibration)")
-
-
-def source_from_args(args: argparse.Namespace) -> ThreadedSource:
-    folder = Path(args.calibration)
-    calibrations = dict(load_calibrations(folder)) if folder.is_dir() else None
-    if args.port:
-        return open_source(args.port, args.format, args.baud, calibrations=calibrations)
-    if args.replay:
-        return open_source(args.replay, calibrations=calibrations)
-    return open_source(args.sim, calibrations=calibrations)
+def saved_calibrations(folder: str | Path) -> dict[str, object] | None:
+    """Calibrations saved in ``folder`` (by sensor name), or None when there is no such folder."""
+    path = Path(folder)
+    return dict(load_calibrations(path)) if path.is_dir() else None
 
 
 def track(source: ThreadedSource, params: AgofParams, seconds: float = 0.0,
@@ -103,16 +85,15 @@ def _status(source: ThreadedSource, filters: dict[int, Agof], errors: dict[int, 
     return " | ".join(parts)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    add_source_arguments(parser)
-    parser.add_argument("--seconds", type=float, default=0.0, help="stop after N s (default: Ctrl-C)")
-    args = parser.parse_args(argv)
-    params = AgofParams.recommended() if args.mode == "recommended" else AgofParams.paper()
-    source = source_from_args(args)
-    print(f"agof-viz: tracking {source.url} with AGOF {args.mode} mode (Ctrl-C to stop)")
+def run_terminal(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0) -> int:
+    """``launch.py --terminal``: track the configured source and print a status line per second."""
+    from agof_viz.cli import source_url
+
+    url, options = source_url(cfg)
+    source = open_source(url, calibrations=saved_calibrations(str(cfg["calibration"])), **options)  # type: ignore[arg-type]
+    print(f"agof-viz: tracking {source.url} with AGOF {cfg['mode']} mode (Ctrl-C to stop)")
     try:
-        track(source, params, args.seconds)
+        track(source, params, seconds)
     except KeyboardInterrupt:
         pass
     finally:

@@ -8,6 +8,7 @@ protocols.md §1.3, clock and sequence wrap, raw scales, MotionCal variants, the
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import struct
@@ -72,7 +73,8 @@ def outcomes(samples: list[MargSample], events: list[ParseEvent]) -> int:
 
 def comparable(events: list[ParseEvent]) -> tuple[list[ParseEvent], int]:
     """Events with the per-feed ``no_checksum`` aggregate replaced by its total (it depends on chunking)."""
-    return [e for e in events if e.kind != "no_checksum"], sum(e.count for e in events if e.kind == "no_checksum")
+    total = sum(e.count for e in events if e.kind == "no_checksum")
+    return [e for e in events if e.kind != "no_checksum"], total
 
 
 def assert_no_internal_error(events: list[ParseEvent]) -> None:
@@ -116,7 +118,8 @@ def _gdeg(q: float) -> float:
 
 def _marg(strict: bool = False, checksum: bool = True, raw: bool = False) -> Codec:
     name = "marr" if raw else "marg-strict" if strict else "marg" if checksum else "marg-nocs"
-    tol = (_gdeg(1 / 14.375), 0.5 / 1024 * GRAVITY, 0.5 / 13) if raw else (_gdeg(1e-3), 0.5e-4 * GRAVITY, 0.005)
+    tol = ((_gdeg(1 / 14.375), 0.5 / 1024 * GRAVITY, 0.5 / 13) if raw
+           else (_gdeg(1e-3), 0.5e-4 * GRAVITY, 0.005))
     return Codec(name, lambda: MargParser(strict=strict),
                  lambda s, i: encode_marg(s, i, t_us_of(i), checksum=checksum, raw=raw), tol,
                  multi_sensor=True, checksummed=strict, nan_fields=tuple(range(4, 13)))
@@ -199,7 +202,8 @@ def _fields_edit(codec: Codec, line: bytes, edit: Callable[[list[bytes]], list[b
 
 
 @st.composite
-def bad_line(draw: st.DrawFn, codec: Codec, s: MargSample, s2: MargSample, i: int, j: int) -> tuple[str, bytes]:
+def bad_line(draw: st.DrawFn, codec: Codec, s: MargSample, s2: MargSample, i: int,
+             j: int) -> tuple[str, bytes]:
     """One damaged line (no terminator) and its kind."""
     kinds = [k for k in BAD_KINDS
              if not (k in ("checksum", "corrupt") and codec.name not in ("marg", "marg-strict", "marr"))
@@ -266,7 +270,7 @@ def test_good_lines_come_through_whatever_the_chunking_and_endings(codec: Codec,
     for i, (got, want) in enumerate(zip(samples, sent, strict=True)):
         assert matches(codec, got, want, i), (got, want)
     ts = [s.t for s in samples]
-    assert all(b > a for a, b in zip(ts, ts[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(ts))
     if codec.name == "marg-nocs":
         assert comparable(events)[1] == len(sent)
 
@@ -276,21 +280,20 @@ def test_good_lines_come_through_whatever_the_chunking_and_endings(codec: Codec,
 @given(data=st.data())
 def test_every_bad_line_is_counted_once(codec: Codec, data: st.DataObject) -> None:
     n = data.draw(st.integers(1, 10))
+    # x-IMU3 samples without magnetometer: an M line is folded into the next sample, not an outcome
+    with_mag = False if codec.name.startswith("ximu3") else None
     items: list[tuple[str, bytes, MargSample | None, int]] = []
-    for i in range(n):
-        s = data.draw(samples_for(codec, with_mag=None if not codec.name.startswith("ximu3") else False))
+    for i in range(n):  # item i uses sequence number i (bad ones n + i for a merged second line)
+        s = data.draw(samples_for(codec, with_mag=with_mag))
         if data.draw(st.booleans()):
-            (line,) = codec.lines(s, i) if len(codec.lines(s, i)) == 1 else (None,)
-            if line is not None:
-                items.append(("good", line, s, i))
-                continue
-        s2 = data.draw(samples_for(codec, with_mag=False if codec.name.startswith("ximu3") else None))
-        s = MargSample(s.sensor, s.t, s.gyr, s.acc, None) if codec.name.startswith("ximu3") else s
-        kind, line = data.draw(bad_line(codec, s, s2, i, n + i))
-        items.append((kind, line, None, i))
+            (line,) = codec.lines(s, i)
+            items.append(("good", line, s, i))
+        else:
+            s2 = data.draw(samples_for(codec, with_mag=with_mag))
+            kind, line = data.draw(bad_line(codec, s, s2, i, n + i))
+            items.append((kind, line, None, i))
     stream = b"".join(line + data.draw(st.sampled_from(codec.endings)) for _, line, _, _ in items)
-    whole = feed_chunks(codec.make(), stream)
-    samples, events = whole
+    samples, events = feed_chunks(codec.make(), stream)
     assert_no_internal_error(events)
 
     # exactly one outcome per line; detectable damage never yields a sample
@@ -314,11 +317,11 @@ def test_every_bad_line_is_counted_once(codec: Codec, data: st.DataObject) -> No
 
 @pytest.mark.parametrize("codec", CODECS, ids=CODEC_IDS)
 @settings(max_examples=60, deadline=None)
-@given(garbage=st.binary(max_size=3000), cut_points=st.lists(st.integers(0, 3000), max_size=20), data=st.data())
-def test_random_bytes_never_raise_and_the_next_line_resyncs(codec: Codec, garbage: bytes, cut_points: list[int],
+@given(garbage=st.binary(max_size=3000), cuts=st.lists(st.integers(0, 3000), max_size=20), data=st.data())
+def test_random_bytes_never_raise_and_the_next_line_resyncs(codec: Codec, garbage: bytes, cuts: list[int],
                                                             data: st.DataObject) -> None:
     parser = codec.make()
-    samples, events = feed_chunks(parser, garbage, [c for c in cut_points if c <= len(garbage)])
+    _, events = feed_chunks(parser, garbage, [c for c in cuts if c <= len(garbage)])
     assert_no_internal_error(events)
     s = data.draw(samples_for(codec, with_mag=False if codec.mag_optional else True))
     i = 60_000  # a sequence number random bytes will not have used
@@ -340,7 +343,8 @@ def test_ten_kilobyte_line_costs_one_error(codec: Codec) -> None:
 
 @pytest.mark.parametrize("codec", LINE_CODECS, ids=[c.name for c in LINE_CODECS])
 def test_cr_lf_and_crlf_endings_read_the_same(codec: Codec) -> None:
-    sent = [MargSample(0, 0.0, (0.1 * i, 0.2, -0.3), (0.5, -0.1, 9.7), (20.0, 1.0 * i, -40.0)) for i in range(5)]
+    sent = [MargSample(0, 0.0, (0.1 * i, 0.2, -0.3), (0.5, -0.1, 9.7), (20.0, 1.0 * i, -40.0))
+            for i in range(5)]
     lines = [x for i, s in enumerate(sent) for x in codec.lines(s, i)]
     results = [feed_chunks(codec.make(), b"".join(x + end for x in lines))[0] for end in codec.endings]
     assert len(results[0]) == 5
@@ -399,12 +403,12 @@ def test_device_time_is_unwrapped_across_the_32_bit_microsecond_wrap() -> None:
     for sensor in (0, 1):
         stream = b"".join(encode_marg(MargSample(sensor, 0.0, (0.0,) * 3, (0.0, 0.0, 9.8), None), k, t)
                           for k, t in enumerate(true_us))
-        assert b",0," not in stream.split(b"\r\n")[3][:20] or True
         samples, events = parser.feed(stream, 0.0)
         assert [s.t for s in samples] == pytest.approx([t / 1e6 for t in true_us])
-        assert all(b > a for a, b in zip(samples, samples[1:], strict=False) for a, b in [(a.t, b.t)])
+        assert all(b.t > a.t for a, b in itertools.pairwise(samples))
         assert not [e for e in events if e.kind in OUTCOMES]
-    assert encode_marg(MargSample(0, 0.0, (0.0,) * 3, (0.0,) * 3, None), 0, 2**32 + 5).startswith(b"$MARG,0,0,5,")
+    wrapped = encode_marg(MargSample(0, 0.0, (0.0,) * 3, (0.0,) * 3, None), 65536 + 3, 2**32 + 5)
+    assert wrapped.startswith(b"$MARG,0,3,5,")
 
 
 def _seq_line(seq: int, sensor: int = 0) -> bytes:
@@ -419,7 +423,9 @@ def test_sequence_gaps_are_reported_with_their_size_across_the_uint16_wrap() -> 
     samples, events = parser.feed(_seq_line(65534) + _seq_line(2) + _seq_line(65010, sensor=1), 0.0)
     assert len(samples) == 3
     assert [(e.kind, e.sensor, e.count) for e in events] == [
-        ("dropped", 0, 65534 - 1 - 1), ("dropped", 0, 3), ("dropped", 1, 9)]  # 2..65533; 65535, 0, 1; 65001..9
+        ("dropped", 0, 65532),  # 2..65533 after 1
+        ("dropped", 0, 3),  # 65535, 0, 1 across the wrap
+        ("dropped", 1, 9)]  # 65001..65009
 
 
 def test_a_repeated_sequence_number_is_dropped_as_a_duplicate() -> None:
@@ -472,10 +478,12 @@ def test_marr_uses_the_paper_scales_until_a_raw_line_says_otherwise() -> None:
 
 @given(st.lists(samples_for(CODECS[0]), min_size=1, max_size=5), st.tuples(*[st.floats(1.0, 20000.0)] * 3))
 @settings(max_examples=30, deadline=None)
-def test_marr_round_trips_at_any_declared_scales(sent: list[MargSample], scales: tuple[float, float, float]) -> None:
+def test_marr_round_trips_at_any_declared_scales(sent: list[MargSample],
+                                                 scales: tuple[float, float, float]) -> None:
     parser = MargParser()
     head = marg_header(40.0, {s.sensor: "x" for s in sent}, {s.sensor: scales for s in sent})
-    stream = head + b"".join(encode_marg(s, i, t_us_of(i), raw=True, raw_scales=scales) for i, s in enumerate(sent))
+    records = (encode_marg(s, i, t_us_of(i), raw=True, raw_scales=scales) for i, s in enumerate(sent))
+    stream = head + b"".join(records)
     samples, events = parser.feed(stream, 0.0)
     assert len(samples) == len(sent), events
     g, a, m = scales
@@ -511,8 +519,10 @@ def test_motioncal_raw_counts_float_raw_and_uni() -> None:
     samples, events = parser.feed(lines, 10.0)
     a, b = samples
     assert a.sensor == 2 and a.acc == pytest.approx((GRAVITY, 0.0, -0.5 * GRAVITY))
-    assert a.gyr == pytest.approx((DEG_TO_RAD, -2 * DEG_TO_RAD, 0.0)) and a.mag == pytest.approx((10.0, -5.0, 0.0))
-    assert b.acc == pytest.approx((0.1, -9.81, 0.0)) and b.gyr == pytest.approx((1.0, 0.0, -1.5 * DEG_TO_RAD), rel=1e-5)
+    assert a.gyr == pytest.approx((DEG_TO_RAD, -2 * DEG_TO_RAD, 0.0))
+    assert a.mag == pytest.approx((10.0, -5.0, 0.0))
+    assert b.acc == pytest.approx((0.1, -9.81, 0.0))
+    assert b.gyr == pytest.approx((1.0, 0.0, -1.5 * DEG_TO_RAD), rel=1e-5)
     assert b.mag == pytest.approx((20.0, -3.5, 40.25))
     assert (a.t, b.t) == (10.0, pytest.approx(10.0 + 1e-6))
     assert [e.kind for e in events] == ["metadata", "metadata", "info"]
@@ -566,6 +576,8 @@ def test_ximu3_stuffing_round_trips_lf_and_esc_bytes() -> None:
     stuffed = ximu3_stuff(payload)
     assert b"\n" not in stuffed and ximu3_unstuff(stuffed) == payload
     assert ximu3_unstuff(b"\xc9\xdb\x00") is None and ximu3_unstuff(b"\xc9\xdb") is None
+    _, events = XImu3Parser().feed(b"\xdb\xdc\n\xdb\xdd\n", 0.0)  # no id: an escaped LF, a bare ESC
+    assert [e.kind for e in events] == ["parse_error", "info"]
     # a frame whose float bytes contain 0x0A, 0xDB and 0x0D still decodes
     values = struct.unpack("<6f", struct.pack("<6I", 0x3F0A0ADB, 0x3FDBDB0A, 0x0D0D0A3F, 0, 0, 0x3F800000))
     s = MargSample(0, 0.0, tuple(v * DEG_TO_RAD for v in values[:3]), tuple(v * GRAVITY for v in values[3:]),
@@ -574,11 +586,13 @@ def test_ximu3_stuffing_round_trips_lf_and_esc_bytes() -> None:
     assert raw.count(b"\n") == 2
     (got,), events = XImu3Parser().feed(raw, 0.0)
     assert events == [] and got.t == 0x0A0ADBDB0A / 1e6
-    assert close(got.gyr, s.gyr, 0.0, 1e-7) and close(got.acc, s.acc, 0.0, 1e-7) and got.mag == (0.0, 0.0, 0.0)
+    assert close(got.gyr, s.gyr, 0.0, 1e-7) and close(got.acc, s.acc, 0.0, 1e-7)
+    assert got.mag == (0.0, 0.0, 0.0)
 
 
 def test_ximu3_binary_frames_of_wrong_length_unknown_id_and_mixed_ascii() -> None:
-    good = encode_ximu3_binary(MargSample(0, 0.0, (0.0,) * 3, (0.0, 0.0, GRAVITY), (1.0, 2.0, 3.0)), 2_000_000)
+    sample = MargSample(0, 0.0, (0.0,) * 3, (0.0, 0.0, GRAVITY), (1.0, 2.0, 3.0))
+    good = encode_ximu3_binary(sample, 2_000_000)
     stream = (b"\xc9\x00\x01\n" + ximu3_stuff(struct.pack("<BQ4f", 0xD1, 5, 1, 0, 0, 0)) + b"\n"
               + b"I,1000000,0,0,0,0,0,1\r\n" + good + b"M,3000000,7,8,9\n" + b"\xc9\xdb\x01\n")
     samples, events = XImu3Parser().feed(stream, 0.0)
@@ -628,7 +642,8 @@ def test_auto_parser_gives_up_after_64_kb_and_keeps_trying() -> None:
 
 
 def test_make_parser_names_the_choices() -> None:
-    assert isinstance(make_parser("marg", strict=True), MargParser) and make_parser("marg", strict=True).strict
+    marg = make_parser("marg", strict=True)
+    assert isinstance(marg, MargParser) and marg.strict
     assert isinstance(make_parser("motioncal", sensor=1), MotionCalParser)
     assert isinstance(make_parser("ximu3"), XImu3Parser) and isinstance(make_parser("auto"), AutoParser)
     with pytest.raises(ValueError, match="auto, marg, motioncal, ximu3"):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import struct
+from types import MappingProxyType
 from typing import Protocol
 
 from agof_viz.sources.base import MargSample, ParseEvent, Vec3
@@ -47,7 +48,8 @@ _XIMU3_INERTIAL = 0x80 + ord("I")
 _XIMU3_MAGNETOMETER = 0x80 + ord("M")
 _XIMU3_I_STRUCT = struct.Struct("<B Q 6f")
 _XIMU3_M_STRUCT = struct.Struct("<B Q 3f")
-_XIMU3_DETECT_LENGTHS = {0xC9: 33, 0xCD: 21, 0xD1: 25}  # I, M and Q (quaternion: 4 floats) unstuffed
+# unstuffed frame lengths of I, M and Q (quaternion: 4 floats), the messages detection trusts
+_XIMU3_DETECT_LENGTHS = MappingProxyType({0xC9: 33, 0xCD: 21, 0xD1: 25})
 # canonical units per count: (rad/s, m/s², µT) for $MARR, (m/s², rad/s, µT) for MotionCal's field order
 _PAPER_FACTORS = (DEG_TO_RAD / PAPER_RAW_SCALES[0], GRAVITY / PAPER_RAW_SCALES[1], 1.0 / PAPER_RAW_SCALES[2])
 _MOTIONCAL_FACTORS = (GRAVITY / MOTIONCAL_SCALES[0], DEG_TO_RAD / MOTIONCAL_SCALES[1],
@@ -466,6 +468,9 @@ class MotionCalParser:
                 mag = (values[6], values[7], values[8])
             elif line.startswith((b"Cal1:", b"Cal2:")):
                 text = line.decode("ascii", "replace").strip()
+                if "\ufffd" in text:
+                    events.append(ParseEvent("parse_error", self.sensor, f"non-ASCII: {_excerpt(line)}"))
+                    continue
                 key, _, values_text = text.partition(":")
                 events.append(ParseEvent("metadata", self.sensor, text, fields=((key, values_text.strip()),)))
                 continue
@@ -628,6 +633,9 @@ class XImu3Parser:
             events.append(ParseEvent("parse_error", self.sensor, "x-IMU3 binary frame with a bad escape"))
             return
         ident = payload[0]
+        if ident < 0x80:  # an escaped LF where the message id belongs
+            events.append(ParseEvent("parse_error", self.sensor, "x-IMU3 binary frame without a message id"))
+            return
         if ident == _XIMU3_INERTIAL:
             layout = _XIMU3_I_STRUCT
         elif ident == _XIMU3_MAGNETOMETER:
@@ -694,7 +702,7 @@ class AutoParser:
         self.sensor = sensor
         self.strict = strict
         self.format_name = "auto"
-        self.parser: MargParser | MotionCalParser | XImu3Parser | None = None
+        self.parser: Parser | None = None
         self._buf = bytearray()
         self._scanned = 0  # bytes of _buf already seen by detect_format (up to a terminator)
 
@@ -717,11 +725,12 @@ class AutoParser:
             name = detect_format(bytes(self._buf[self._scanned:end]))
             self._scanned = end
             if name is not None:
-                self.parser = make_parser(name, self.sensor, self.strict)  # type: ignore[assignment]
+                parser = make_parser(name, self.sensor, self.strict)
+                self.parser = parser
                 self.format_name = name
                 buffered = bytes(self._buf)
                 self._buf.clear()
-                samples, events = self.parser.feed(buffered, t_host)
+                samples, events = parser.feed(buffered, t_host)
                 return samples, [ParseEvent("info", text=f"format detected: {name}"), *events]
         if len(self._buf) > DETECT_LIMIT:
             self._buf.clear()

@@ -1,0 +1,92 @@
+"""End-to-end live performance: simulator → pipeline → viser → headless Chromium, per sensor rate.
+
+For each rate the simulated arm streams two sensors for ``--seconds`` while a headless Chromium page
+shows the viewer. Reported: the pipeline thread's CPU share and the whole server process's, samples
+processed vs produced (a backlog means the pipeline fell behind), and the latency from a sample's
+arrival at the pipeline (the simulator emits each sample at its own time stamp, so this is sample time)
+to the browser applying the scene update that carries it (p50, p95), read from the page's latency probe.
+Targets: no backlog at 2 × 1000 Hz; p95 latency ≤ 100 ms on this machine."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import time
+
+import numpy as np
+
+from agof_viz.viewer import browser
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=30.0, help="seconds per rate (default 30)")
+    parser.add_argument("--rates", default="100,1000", help="sensor rates in Hz (default 100,1000)")
+    parser.add_argument("--json", metavar="FILE", help="write the figures per rate as JSON")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def measure(rate: float, seconds: float) -> dict[str, float]:
+    """Run one rate; figures as the module docstring describes."""
+    from agof_viz.pipeline import Pipeline
+    from agof_viz.viewer.app import ViewerApp
+
+    pipeline = Pipeline(f"sim://arm?rate={rate:g}").start()
+    app = ViewerApp(pipeline, port=free_port())
+    try:
+        with browser.page(app.url) as pg:
+            pg.wait_for_function("() => window.__viserMutable && "
+                                 "window.__viserMutable.nodeRefFromName['/latency_probe']", timeout=120_000)
+            pg.evaluate(browser.LATENCY_JS)
+            time.sleep(1.0)  # let the page settle before counting
+            pg.evaluate("window.__agofLatency = []")
+            cpu0, proc0, wall0 = pipeline.cpu_seconds, time.process_time(), time.monotonic()
+            snap0 = pipeline.snapshot()
+            time.sleep(seconds)
+            lat = np.array(pg.evaluate("window.__agofLatency"), dtype=float)
+            wall = time.monotonic() - wall0
+            cpu = pipeline.cpu_seconds - cpu0
+            proc = time.process_time() - proc0
+            snap = pipeline.snapshot()
+    finally:
+        app.close()
+        pipeline.close()
+    produced = snap.stats.received if snap.stats else 0
+    return {
+        "rate_hz": rate,
+        "seconds": wall,
+        "pipeline_cpu_share": cpu / wall,
+        "process_cpu_share": proc / wall,
+        "produced": float(produced),
+        "processed": float(snap.processed),
+        "backlog": float(produced - snap.processed),
+        "processed_per_s": (snap.processed - snap0.processed) / wall,
+        "latency_updates": float(lat.size),
+        "latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat.size else float("nan"),
+        "latency_p95_ms": float(np.percentile(lat, 95) * 1e3) if lat.size else float("nan"),
+        "viewer_frames_per_s": app.frames / max(wall, 1e-9),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    if not browser.available():
+        print("live bench: needs Debian's chromium (/usr/bin/chromium) and the playwright package")
+        return 1
+    results = [measure(float(r), args.seconds) for r in args.rates.split(",")]
+    print(f"Live pipeline with a headless browser, {args.seconds:g} s per rate, 2 sensors")
+    print(f"  {'rate':>9s} {'pipeline CPU':>13s} {'process CPU':>12s} {'produced':>9s} {'processed':>10s} "
+          f"{'backlog':>8s} {'latency p50':>12s} {'p95':>8s} {'updates':>8s}")
+    for r in results:
+        print(f"  {2:d}×{r['rate_hz']:<6.0f}{100 * r['pipeline_cpu_share']:12.1f}% "
+              f"{100 * r['process_cpu_share']:11.1f}% {r['produced']:9.0f} {r['processed']:10.0f} "
+              f"{r['backlog']:8.0f} {r['latency_p50_ms']:10.1f}ms {r['latency_p95_ms']:6.1f}ms "
+              f"{r['latency_updates']:8.0f}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(results, fh, indent=2)
+    return 0

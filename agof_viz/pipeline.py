@@ -1,0 +1,429 @@
+"""The live pipeline: one background thread from the source to an immutable snapshot.
+
+    source ──MargSample──▶ one AGOF per sensor ──▶ UpperLimb ──▶ Snapshot ──▶ viewer (≤ 60 Hz)
+                                                        └──────────────────▶ recorder
+
+The pipeline thread is the only writer of filter and limb state. The GUI never touches them: it posts
+requests (new parameters, reset, calibrate, connect, record) that the thread applies between two
+batches of samples, and it reads :meth:`Pipeline.snapshot`, a copy that nothing changes afterwards.
+Nothing here waits on a serial port: sources read in their own threads.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz import quaternion as qt
+from agof_viz.calibration import CalibrationError
+from agof_viz.filters.agof import Agof, AgofParams
+from agof_viz.limb import UpperLimb, check_still
+from agof_viz.sources import open_source
+from agof_viz.sources.base import MargSample
+from agof_viz.sources.files import CsvRecordingWriter
+from agof_viz.sources.source import SourceStats, ThreadedSource
+
+FloatArray = npt.NDArray[np.float64]
+
+HISTORY_SECONDS = 10.0
+HISTORY_RATE = 100.0  # Hz: plots never need more, whatever the sensors' rate
+UPPER, FORE = 0, 1  # sensor ids of the upper-arm and forearm sensors
+SERIES = ("elbow_flexion", "shoulder_elevation", "shoulder_plane", "elbow_pronation")
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
+
+
+def recording_path(folder: Path, name: str) -> Path:
+    """Where a recording called ``name`` goes: always inside ``folder`` (or ValueError saying why)."""
+    base = name.strip()
+    if base.lower().endswith(".csv"):
+        base = base[:-4]
+    if not base or "/" in base or "\\" in base or ".." in base or not _SAFE_NAME.match(base):
+        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.', "
+                         "no folders (recordings always go into the recordings folder)")
+    path = (folder / f"{base}.csv").resolve()
+    if path.parent != folder.resolve():
+        raise ValueError(f"file name {name!r} would leave the recordings folder")
+    return path
+
+
+@dataclass(frozen=True)
+class SensorView:
+    """One sensor's state for display."""
+
+    sensor: int
+    name: str
+    t: float
+    quat: FloatArray
+    """(4,) sensor → ENU."""
+    bias: FloatArray
+    acc_rejected: bool
+    mag_rejected: bool
+    initialised: bool
+    truth: FloatArray | None
+    error_deg: float | None
+    """Angle between estimate and the source's truth, when it has one."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything the viewer shows at one instant; immutable (arrays are copies)."""
+
+    seq: int
+    t: float
+    arrival_wall: float
+    """``time.time()`` when the newest sample reached the pipeline (for end-to-end latency)."""
+    sensors: dict[int, SensorView]
+    calibrated: bool
+    angles: dict[str, float]
+    unreliable: dict[str, bool]
+    positions: dict[str, FloatArray]
+    """shoulder, elbow, wrist, hand (m, ENU, shoulder at the origin)."""
+    segments: dict[str, FloatArray]
+    """humerus and forearm orientations (→ ENU); before calibration the sensors' own."""
+    truth_positions: dict[str, FloatArray] | None
+    history: dict[str, FloatArray]
+    """Last 10 s at ≤ 100 Hz: 't', the joint angles of ``SERIES``, per sensor 'roll_i', 'pitch_i',
+    'yaw_i', 'bias_i' (norm, °/s), 'acc_rej_i', 'mag_rej_i'."""
+    stats: SourceStats | None
+    params: dict[int, AgofParams]
+    recording: str | None
+    processed: int
+    messages: tuple[str, ...]
+    calibration_state: str
+    """'' or a human line such as 'N-pose in 2 s: stand still' or 'N-pose done'."""
+
+
+@dataclass
+class _Calibrating:
+    start: float  # host monotonic time when the window starts (after the countdown)
+    duration: float
+    facing: float
+    q: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
+    g: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
+
+
+class Pipeline:
+    """Source → filters → limb → snapshot, in one background thread.
+
+    ``auto_calibrate`` does the N-pose calibration by itself in the first still seconds (for the
+    simulator, whose script starts in the N-pose)."""
+
+    def __init__(self, source_url: str = "sim://arm", *, params: AgofParams | None = None,
+                 limb: UpperLimb | None = None, recordings: str | Path = "recordings",
+                 auto_calibrate: bool | None = None, facing: float = 0.0,
+                 open_fn: Callable[..., ThreadedSource] = open_source, **source_options: object) -> None:
+        self._open = open_fn
+        self._source_options = dict(source_options)
+        self._url = source_url
+        self._base_params = params or AgofParams.recommended()
+        self._params: dict[int, AgofParams] = {}
+        self._filters: dict[int, Agof] = {}
+        self.limb = limb or UpperLimb()
+        self.facing = facing
+        self.recordings = Path(recordings)
+        self._auto = source_url.startswith("sim") if auto_calibrate is None else auto_calibrate
+        self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._lock = threading.RLock()  # the pipeline thread holds it per batch; snapshots take it
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
+        self._source: ThreadedSource | None = None
+        self._latest: dict[int, MargSample] = {}
+        self._seq = 0
+        self._processed = 0
+        self._arrival_wall = 0.0
+        self._messages: collections.deque[str] = collections.deque(maxlen=8)
+        self._cal: _Calibrating | None = None
+        self._cal_state = ""
+        self._writer: CsvRecordingWriter | None = None
+        self._last_flush = 0.0
+        n = int(HISTORY_SECONDS * HISTORY_RATE)
+        self._hist: dict[str, collections.deque[float]] = collections.defaultdict(
+            lambda: collections.deque(maxlen=n))
+        self._last_hist_t = -math.inf
+        self.cpu_seconds = 0.0
+        self._started_wall = 0.0
+
+    # --- life cycle -------------------------------------------------------------------------------
+    def start(self) -> Pipeline:
+        self._started_wall = time.monotonic()
+        self._connect(self._url)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        if self._source is not None:
+            self._source.close()
+        self._stop_recording()
+
+    # --- requests from the GUI (any thread) ------------------------------------------------------------
+    def set_params(self, params: AgofParams, sensor: int | None = None) -> None:
+        """New parameters for one sensor, or for all (``None``), from the next sample on; state is kept."""
+        if not isinstance(params, AgofParams):
+            raise TypeError("params must be an AgofParams")
+
+        def apply() -> None:
+            targets = list(self._filters) if sensor is None else [sensor]
+            if sensor is None:
+                self._base_params = params
+            for sid in targets:
+                self._params[sid] = params
+                if sid in self._filters:
+                    self._filters[sid].params = params
+
+        self._requests.put(apply)
+
+    def params(self, sensor: int | None = None) -> AgofParams:
+        """Parameters in force for ``sensor`` (or the shared ones)."""
+        with self._lock:
+            return self._params.get(sensor, self._base_params) if sensor is not None else self._base_params
+
+    def reset_filters(self) -> None:
+        self._requests.put(lambda: [f.reset() for f in self._filters.values()])
+
+    def connect(self, url: str, **options: object) -> None:
+        """Replace the source (a port, URL, recording or sim://); errors show in the snapshot."""
+        def apply() -> None:
+            self._source_options = dict(options)
+            self._connect(url)
+
+        self._requests.put(apply)
+
+    def disconnect(self) -> None:
+        def apply() -> None:
+            with self._lock:
+                if self._source is not None:
+                    self._source.close()
+                    self._message(f"disconnected from {self._source.url}")
+                self._source = None
+
+        self._requests.put(apply)
+
+    def calibrate_npose(self, countdown: float = 3.0, duration: float = 2.0,
+                        facing: float | None = None) -> None:
+        """Start an N-pose calibration: ``countdown`` s to get into the pose, then ``duration`` s still."""
+        def apply() -> None:
+            self._cal = _Calibrating(time.monotonic() + countdown, duration,
+                                     self.facing if facing is None else facing)
+
+        self._requests.put(apply)
+
+    def start_recording(self, name: str) -> Path:
+        """Start writing raw samples to ``recordings/<name>.csv`` (ValueError for a bad name)."""
+        path = recording_path(self.recordings, name)
+
+        def apply() -> None:
+            self._stop_recording()
+            try:
+                self.recordings.mkdir(parents=True, exist_ok=True)
+                self._writer = CsvRecordingWriter(path, {"source": self._url})
+                self._message(f"recording to {path.name}")
+            except OSError as exc:
+                self._writer = None
+                self._message(f"cannot record: {exc}")
+
+        self._requests.put(apply)
+        return path
+
+    def stop_recording(self) -> None:
+        self._requests.put(self._stop_recording)
+
+    def note(self, text: str) -> None:
+        """Show a line among the GUI's messages (from any thread)."""
+        self._message(text)
+
+    # --- the thread --------------------------------------------------------------------------------
+    def _message(self, text: str) -> None:
+        with self._lock:
+            self._messages.append(text)
+
+    def _connect(self, url: str) -> None:
+        with self._lock:  # a snapshot never sees the half-swapped state
+            if self._source is not None:
+                self._source.close()
+                self._source = None
+            try:
+                self._source = self._open(url, **self._source_options)
+                self._url = url
+                self._message(f"reading {url}")
+            except (ValueError, OSError) as exc:
+                self._message(f"cannot open {url}: {exc}")
+
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        while not self._stop.is_set():
+            while True:
+                try:
+                    req = self._requests.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    req()
+                except Exception as exc:  # a bad request must not stop tracking
+                    self._message(f"error: {exc}")
+            src = self._source
+            if src is None:
+                self._stop.wait(0.05)
+                continue
+            batch = src.read(timeout=0.02)
+            if batch:
+                self._process(batch)
+            self.cpu_seconds = time.thread_time() - cpu0
+
+    def _process(self, batch: list[MargSample]) -> None:
+        with self._lock:
+            self._process_locked(batch)
+
+    def _process_locked(self, batch: list[MargSample]) -> None:
+        wall = time.time()
+        for s in batch:
+            f = self._filters.get(s.sensor)
+            if f is None:
+                p = self._params.setdefault(s.sensor, self._base_params)
+                f = self._filters[s.sensor] = Agof(p)
+            f.update(s.t, s.gyr, s.acc, s.mag)
+            self._latest[s.sensor] = s
+            if self._writer is not None:
+                self._record(s)
+            if self._cal is not None and s.sensor in (UPPER, FORE):
+                self._calibration_sample(s)
+            if s.t - self._last_hist_t >= 1.0 / HISTORY_RATE and s.sensor == max(self._latest):
+                self._last_hist_t = s.t
+                self._history(s.t)
+        with self._lock:
+            self._processed += len(batch)
+            self._arrival_wall = wall
+            self._seq += 1
+        if self._auto and self.limb.calibration is None and self._cal is None:
+            f0, f1 = self._filters.get(UPPER), self._filters.get(FORE)
+            if f0 is not None and f1 is not None and f0.initialised and f1.initialised:
+                self._cal = _Calibrating(time.monotonic(), 1.0, self.facing)
+                self._auto = False
+
+    def _record(self, s: MargSample) -> None:
+        try:
+            self._writer.write(s)  # type: ignore[union-attr]
+            now = time.monotonic()
+            if now - self._last_flush >= 1.0:
+                self._writer.flush()  # type: ignore[union-attr]
+                self._last_flush = now
+        except OSError as exc:  # a full disk stops the recording; what was written stays readable
+            self._message(f"recording stopped: {exc}")
+            self._stop_recording()
+
+    def _stop_recording(self) -> None:
+        if self._writer is not None:
+            try:
+                self._writer.close()
+                self._message(f"recording saved: {self._writer.path.name} ({self._writer.rows} samples)")
+            except OSError as exc:
+                self._message(f"recording closed with an error: {exc}")
+            self._writer = None
+
+    def _calibration_sample(self, s: MargSample) -> None:
+        cal = self._cal
+        now = time.monotonic()
+        if now < cal.start:  # type: ignore[union-attr]
+            self._cal_state = f"N-pose in {cal.start - now:.0f} s: stand still, arm hanging, palm forward"  # type: ignore[union-attr]
+            return
+        cal.q[s.sensor].append(self._filters[s.sensor].quat)  # type: ignore[union-attr]
+        cal.g[s.sensor].append(np.asarray(s.gyr))  # type: ignore[union-attr]
+        self._cal_state = "N-pose: hold still…"
+        if now - cal.start < cal.duration:  # type: ignore[union-attr]
+            return
+        self._cal = None
+        try:
+            if not cal.q[UPPER] or not cal.q[FORE]:  # type: ignore[union-attr]
+                raise CalibrationError("no samples from both sensors during the N-pose")
+            for g in cal.g.values():  # type: ignore[union-attr]
+                check_still(np.array(g))
+            self.limb.calibrate_static(np.array(cal.q[UPPER]), np.array(cal.q[FORE]), facing=cal.facing)  # type: ignore[union-attr]
+            self._cal_state = "N-pose calibration done"
+        except CalibrationError as exc:
+            self._cal_state = f"N-pose failed: {exc}"
+        self._message(self._cal_state)
+
+    def _limb_now(self) -> tuple[dict[str, float], dict[str, bool], dict[str, FloatArray],
+                                 dict[str, FloatArray]]:
+        f0, f1 = self._filters.get(UPPER), self._filters.get(FORE)
+        if f0 is None or f1 is None:
+            return {}, {}, {}, {}
+        q0, q1 = f0.quat, f1.quat
+        if self.limb.calibration is None:
+            hum, fore = q0, q1
+            elbow = -self.limb.upper_arm_length * qt.rotate(hum, [0.0, 1.0, 0.0])
+            wrist = elbow - self.limb.forearm_length * qt.rotate(fore, [0.0, 1.0, 0.0])
+            pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
+                   "hand": wrist - self.limb.hand_length * qt.rotate(fore, [0.0, 1.0, 0.0])}
+            return {}, {}, pos, {"humerus": hum, "forearm": fore}
+        pose = self.limb.pose(q0, q1)
+        angles = {k: float(v[0]) for k, v in pose.angles.items()}
+        unrel = {k: bool(v[0]) for k, v in pose.unreliable.items()}
+        pos = {k: v[0].copy() for k, v in pose.positions.items()}
+        return angles, unrel, pos, {"humerus": pose.humerus[0], "forearm": pose.forearm[0]}
+
+    def _history(self, t: float) -> None:
+        h = self._hist
+        angles, unrel, _, _ = self._limb_now()
+        with self._lock:
+            h["t"].append(t)
+            for name in SERIES:
+                h[name].append(angles.get(name, math.nan) if not unrel.get(name, False) else math.nan)
+            for sid, f in self._filters.items():
+                yaw, pitch, roll = np.degrees(qt.to_euler_zyx(f.quat))
+                h[f"roll_{sid}"].append(roll)
+                h[f"pitch_{sid}"].append(pitch)
+                h[f"yaw_{sid}"].append(yaw)
+                h[f"bias_{sid}"].append(math.degrees(float(np.linalg.norm(f.bias))))
+                h[f"acc_rej_{sid}"].append(float(f.acc_rejected))
+                h[f"mag_rej_{sid}"].append(float(f.mag_rejected))
+
+    # --- reading (any thread) --------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        """A consistent copy of the current state (cheap enough for 60 calls a second)."""
+        with self._lock:
+            angles, unrel, pos, seg = self._limb_now()
+            sensors = {}
+            for sid, f in sorted(self._filters.items()):
+                s = self._latest.get(sid)
+                truth = None if s is None or s.truth is None else np.asarray(s.truth, float)
+                q = f.quat
+                err = (None if truth is None or not f.initialised
+                       else math.degrees(float(qt.angle_between(q, truth))))
+                name = self._source.stats.sensors[sid].name if (
+                    self._source is not None and sid in self._source.stats.sensors) else f"sensor {sid}"
+                sensors[sid] = SensorView(sid, name, s.t if s else math.nan, q, f.bias, f.acc_rejected,
+                                          f.mag_rejected, f.initialised, truth, err)
+            truth_pos = None
+            t0 = sensors.get(UPPER).truth if UPPER in sensors else None
+            t1 = sensors.get(FORE).truth if FORE in sensors else None
+            if t0 is not None and t1 is not None and self.limb.calibration is not None:
+                tp = self.limb.pose(t0, t1)
+                truth_pos = {k: v[0].copy() for k, v in tp.positions.items()}
+            history = {k: np.array(v) for k, v in self._hist.items()}
+            latest_t = max((s.t for s in self._latest.values()), default=math.nan)
+            return Snapshot(
+                seq=self._seq, t=latest_t, arrival_wall=self._arrival_wall, sensors=sensors,
+                calibrated=self.limb.calibration is not None, angles=angles, unreliable=unrel,
+                positions=pos, segments=seg, truth_positions=truth_pos, history=history,
+                stats=self._source.stats if self._source is not None else None,
+                params={sid: p for sid, p in self._params.items()},
+                recording=self._writer.path.name if self._writer is not None else None,
+                processed=self._processed, messages=tuple(self._messages), calibration_state=self._cal_state,
+            )
+
+
+def linked_params(current: AgofParams, **changes: object) -> AgofParams:
+    """``current`` with some fields changed, validated (ValueError with the reason otherwise)."""
+    return replace(current, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,93 @@
+"""The viewer app: a viser server with the arm scene and the control panel, fed from a :class:`Pipeline`.
+
+A push loop reads the pipeline's latest snapshot at most 60 times a second and applies it to the scene
+inside ``server.atomic()`` (both segments change in the same frame); the panel's texts and plots are
+refreshed about 10 times a second. Nothing here waits on a port: the pipeline and the sources run in
+their own threads.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import threading
+import time
+from pathlib import Path
+
+import viser
+
+from agof_viz.pipeline import Pipeline
+from agof_viz.viewer.panels import ControlPanel
+from agof_viz.viewer.scene import ArmScene
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+FRAME_PERIOD = 1.0 / 60.0
+PANEL_PERIOD = 0.1
+
+
+class PortInUseError(OSError):
+    """The requested HTTP port is taken (viser would silently move to another one)."""
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Fail with a clear message if ``host:port`` cannot be bound."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                raise PortInUseError(f"port {port} on {host} is already in use: close the other program or "
+                                     "choose another with --http-port") from exc
+            raise
+
+
+class ViewerApp:
+    """The running viewer: ``app.url`` to open in a browser, ``app.close()`` to stop."""
+
+    def __init__(self, pipeline: Pipeline, host: str = "127.0.0.1", port: int = 8080,
+                 assets: Path = ASSETS, recordings: Path = Path("recordings"),
+                 calibrations: Path = Path("calibration")) -> None:
+        if port != 0:
+            check_port_free(host, port)
+        self.pipeline = pipeline
+        self.server = viser.ViserServer(host=host, port=port, label="agof-viz", verbose=False)
+        actual = self.server.get_port()
+        if port != 0 and actual != port:  # viser moved on its own: refuse rather than surprise the user
+            self.server.stop()
+            raise PortInUseError(f"port {port} on {host} is already in use (viser chose {actual}); "
+                                 "choose another with --http-port")
+        self.host, self.port = host, actual
+        limb = pipeline.limb
+        self.scene = ArmScene(self.server, assets, {"upper_arm": limb.upper_arm_length,
+                                                    "forearm": limb.forearm_length, "hand": limb.hand_length})
+        self.panel = ControlPanel(self.server, pipeline, recordings=recordings, calibrations=calibrations)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._push, name="viewer push", daemon=True)
+        self.frames = 0
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        host = "localhost" if self.host in ("127.0.0.1", "::1") else self.host
+        return f"http://{host}:{self.port}"
+
+    def _push(self) -> None:
+        last_panel = 0.0
+        while not self._stop.is_set():
+            start = time.monotonic()
+            try:
+                snap = self.pipeline.snapshot()
+                with self.server.atomic():
+                    self.scene.update(snap)
+                self.frames += 1
+                if start - last_panel >= PANEL_PERIOD:
+                    last_panel = start
+                    self.panel.refresh(snap)
+            except Exception as exc:  # the view must keep running; say what went wrong
+                self.pipeline.note(f"viewer error: {type(exc).__name__}: {exc}")
+            self._stop.wait(max(0.0, FRAME_PERIOD - (time.monotonic() - start)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.server.stop()
