@@ -537,6 +537,8 @@ def test_motioncal_raw_after_uni_is_a_duplicate() -> None:
     assert len(samples) == 3  # the first Raw: cannot be known as a duplicate yet
     assert samples[1].gyr == pytest.approx((0.0, 0.0, 0.27925))
     assert [e.kind for e in events] == ["info", "info"] and "duplicate of Uni:" in events[0].text
+    samples, events = MotionCalParser().feed(b"Uni:\r\nUni:1,2\r\n" + raw, 1.0)  # unreadable Uni: lines
+    assert len(samples) == 1 and [e.kind for e in events] == ["parse_error", "parse_error"]
 
 
 def test_motioncal_time_is_host_time_kept_strictly_increasing() -> None:

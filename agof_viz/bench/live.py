@@ -39,7 +39,7 @@ def measure(rate: float, seconds: float) -> dict[str, float]:
     pipeline = Pipeline(f"sim://arm?rate={rate:g}").start()
     app = ViewerApp(pipeline, port=free_port())
     try:
-        with browser.page(app.url) as pg:
+        with browser.page(app.url, width=640, height=400) as pg:  # software rendering: keep it small
             pg.wait_for_function("() => window.__viserMutable && "
                                  "window.__viserMutable.nodeRefFromName['/latency_probe']", timeout=120_000)
             pg.evaluate(browser.LATENCY_JS)

@@ -404,7 +404,11 @@ class MotionCalParser:
     These boards send no time, so samples are stamped with the host arrival time. Lines arriving with the
     same (or an earlier) host time are spaced by :data:`MOTIONCAL_TIME_STEP` so timestamps stay strictly
     increasing: ``t = max(t_host, previous t + 1 µs)``. The result does not depend on how the bytes were
-    chunked as long as the host times are the same."""
+    chunked as long as the host times are the same.
+
+    Adafruit's calibration sketch prints each reading twice, as ``Raw:`` and ``Uni:``; after the first valid
+    ``Uni:`` line, ``Raw:`` lines are reported as duplicates (``info``) instead of yielding a second
+    sample."""
 
     format_name = "motioncal"
 
@@ -459,10 +463,10 @@ class MotionCalParser:
                     gyr = (c[3] * gf, c[4] * gf, c[5] * gf)
                     mag = (c[6] * mf, c[7] * mf, c[8] * mf)
             elif line.startswith(b"Uni:"):
-                self._uni_seen = True
                 values = self._nine(line[4:], line, events)
                 if values is None:
                     continue
+                self._uni_seen = True  # only a readable Uni: line proves the board sends both
                 acc = (values[0], values[1], values[2])
                 gyr = (values[3], values[4], values[5])
                 mag = (values[6], values[7], values[8])
@@ -596,7 +600,7 @@ class XImu3Parser:
         gyr = (g[0] * DEG_TO_RAD, g[1] * DEG_TO_RAD, g[2] * DEG_TO_RAD)
         acc = (g[3] * GRAVITY, g[4] * GRAVITY, g[5] * GRAVITY)
         samples.append(MargSample(self.sensor, t_us / 1e6, gyr, acc, self._mag))
-        self._mag = None
+        pass
 
     def _ascii(self, line: bytes, samples: list[MargSample], events: list[ParseEvent]) -> None:
         fields = line.split(b",")

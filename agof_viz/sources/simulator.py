@@ -322,8 +322,9 @@ class SimConfig:
     """Knot spacing (s) of the bias random walk (linear between knots)."""
     scale_error: float = 0.005
     """Std of the per-axis scale errors (fraction), drawn per sensor, signal and axis."""
-    jitter: float = 0.0005
-    """Half-width (s) of the uniform jitter of the sampling instants; must stay below half a period."""
+    jitter: float | None = None
+    """Half-width (s) of the uniform jitter of the sampling instants; must stay below half a period.
+    None: 0.5 ms, or a tenth of the sample period at rates above 200 Hz."""
     disturbances: bool | tuple[MagDisturbance, ...] = True
     """True = :func:`default_disturbances`, False = none, or explicit events."""
     mounting: tuple[Quat, Quat] | None = None
@@ -403,8 +404,8 @@ class _Errors:
     def of(cls, c: SimConfig) -> _Errors:
         if not c.noise:
             return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        return cls(c.gyr_noise, c.acc_noise, c.mag_noise, c.gyr_bias, c.gyr_bias_drift, c.scale_error,
-                   c.jitter)
+        jitter = min(0.0005, 0.1 / c.rate) if c.jitter is None else c.jitter
+        return cls(c.gyr_noise, c.acc_noise, c.mag_noise, c.gyr_bias, c.gyr_bias_drift, c.scale_error, jitter)
 
 
 class Simulator:
