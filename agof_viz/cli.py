@@ -103,7 +103,8 @@ def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0)
     options["calibrations"] = saved_calibrations(str(cfg["calibration"]))
     limb = UpperLimb.from_height(float(cfg["height"]), cfg["side"])  # type: ignore[arg-type]
     pipeline = Pipeline(url, params=params, limb=limb, recordings=Path(str(cfg["recordings"])),
-                        facing=float(cfg["facing"]), **options).start()  # type: ignore[arg-type]
+                        calibrations=Path(str(cfg["calibration"])), facing=float(cfg["facing"]),
+                        **options).start()  # type: ignore[arg-type]
     try:
         app = ViewerApp(pipeline, host=str(cfg["host"]), port=int(cfg["http_port"]),  # type: ignore[call-overload]
                         recordings=Path(str(cfg["recordings"])), calibrations=Path(str(cfg["calibration"])))

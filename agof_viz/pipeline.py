@@ -25,7 +25,13 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
-from agof_viz.calibration import CalibrationError
+from agof_viz.calibration import (
+    CalibrationError,
+    GyroBiasEstimator,
+    MagCalibrator,
+    SensorCalibration,
+    load_calibrations,
+)
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import UpperLimb, check_still
 from agof_viz.sources import open_source
@@ -101,6 +107,10 @@ class Snapshot:
     messages: tuple[str, ...]
     calibration_state: str
     """'' or a human line such as 'N-pose in 2 s: stand still' or 'N-pose done'."""
+    sensor_calibration_state: str = ""
+    """Progress of a gyro-bias or magnetometer calibration (coverage, fit error, field), or its result."""
+    calibrations: tuple[str, ...] = ()
+    """Names of the sensor calibrations applied at the source edge."""
 
 
 @dataclass
@@ -120,6 +130,7 @@ class Pipeline:
 
     def __init__(self, source_url: str = "sim://arm", *, params: AgofParams | None = None,
                  limb: UpperLimb | None = None, recordings: str | Path = "recordings",
+                 calibrations: str | Path = "calibration",
                  auto_calibrate: bool | None = None, facing: float = 0.0,
                  open_fn: Callable[..., ThreadedSource] = open_source, **source_options: object) -> None:
         self._open = open_fn
@@ -131,6 +142,13 @@ class Pipeline:
         self.limb = limb or UpperLimb()
         self.facing = facing
         self.recordings = Path(recordings)
+        self.calibrations_dir = Path(calibrations)
+        self._calibrations: dict[str, SensorCalibration] = {}
+        if self.calibrations_dir.is_dir():  # saved calibrations are loaded at start
+            self._calibrations = dict(load_calibrations(self.calibrations_dir, strict=False))
+        self._sensor_cal: tuple[str, int, GyroBiasEstimator | MagCalibrator] | None = None
+        self._sensor_cal_state = ""
+        self._sensor_cal_shown = 0.0
         self._auto = source_url.startswith("sim") if auto_calibrate is None else auto_calibrate
         self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._lock = threading.RLock()  # the pipeline thread holds it per batch; snapshots take it
@@ -219,6 +237,104 @@ class Pipeline:
 
         self._requests.put(apply)
 
+    def set_calibrations(self, calibrations: dict[str, SensorCalibration]) -> None:
+        """Apply sensor calibrations (by sensor name) from now on; the filters restart, so a bias they had
+        learned is not subtracted twice."""
+        def apply() -> None:
+            self._calibrations = dict(calibrations)
+            if self._source is not None:
+                self._source.set_calibrations(dict(calibrations))
+            for f in self._filters.values():
+                f.reset()
+            self._message(f"calibrations applied: {', '.join(sorted(calibrations)) or 'none'}")
+
+        self._requests.put(apply)
+
+    def start_sensor_calibration(self, kind: str, sensor: int) -> None:
+        """Collect raw samples of ``sensor`` for a 'gyro_bias' (hold still; finishes by itself) or a
+        'magnetometer' fit (rotate in every direction, then :meth:`finish_sensor_calibration`)."""
+        if kind not in ("gyro_bias", "magnetometer"):
+            raise ValueError(f"unknown sensor calibration {kind!r} (gyro_bias or magnetometer)")
+
+        def apply() -> None:
+            est = GyroBiasEstimator() if kind == "gyro_bias" else MagCalibrator()
+            self._sensor_cal = (kind, sensor, est)
+            self._sensor_cal_state = ("hold the sensor still…" if kind == "gyro_bias"
+                                      else "rotate the sensor slowly through every direction…")
+
+        self._requests.put(apply)
+
+    def finish_sensor_calibration(self, cancel: bool = False) -> None:
+        """Fit and save the magnetometer calibration being collected (or drop it with ``cancel``)."""
+        def apply() -> None:
+            job = self._sensor_cal
+            self._sensor_cal = None
+            if job is None:
+                return
+            if cancel:
+                self._sensor_cal_state = "sensor calibration cancelled"
+                return
+            _, sid, est = job
+            if isinstance(est, MagCalibrator):
+                try:
+                    self._save_sensor_calibration(sid, mag=est.fit())
+                except CalibrationError as exc:
+                    self._sensor_cal_state = "magnetometer fit refused: " + "; ".join(exc.reasons)
+            else:
+                self._sensor_cal_state = "gyro bias not finished: hold still for the whole window"
+
+        self._requests.put(apply)
+
+    def _sensor_name(self, sid: int) -> str:
+        src = self._source
+        if src is not None and sid in src.stats.sensors:
+            return src.stats.sensors[sid].name
+        return f"sensor {sid}"
+
+    def _save_sensor_calibration(self, sid: int, gyr_bias: FloatArray | None = None,
+                                 mag: object = None) -> None:
+        """Compose the new result with what is already applied at the source edge, save, and apply."""
+        name = self._sensor_name(sid)
+        base = self._calibrations.get(name) or SensorCalibration.identity(name, sid)
+        if gyr_bias is not None:  # measured on already-corrected rates: a residual
+            cal = base.with_gyr_bias(np.asarray(base.gyr_bias) + gyr_bias)
+        else:  # fitted on already-calibrated fields: m = W_new (W_old (m − h_old) − h_new)
+            w_old, h_old = np.asarray(base.mag_W), np.asarray(base.mag_h)
+            cal = replace(base, mag_W=np.asarray(mag.W) @ w_old,  # type: ignore[attr-defined]
+                          mag_h=h_old + np.linalg.solve(w_old, np.asarray(mag.h)),  # type: ignore[attr-defined]
+                          mag_field=float(mag.B))  # type: ignore[attr-defined]
+        try:
+            path = cal.save(self.calibrations_dir)
+        except (CalibrationError, OSError) as exc:
+            self._sensor_cal_state = f"calibration not saved: {exc}"
+            return
+        self._calibrations[name] = cal
+        if self._source is not None:
+            self._source.set_calibrations(dict(self._calibrations))
+        if sid in self._filters:
+            self._filters[sid].reset()
+        what = "gyro bias" if gyr_bias is not None else "magnetometer"
+        self._sensor_cal_state = f"{what} calibration of {name} saved to {path.name} and applied"
+        self._message(self._sensor_cal_state)
+
+    def _sensor_calibration_sample(self, s: MargSample) -> None:
+        _, sid, est = self._sensor_cal  # type: ignore[misc]
+        if isinstance(est, GyroBiasEstimator):
+            progress = est.add(s)
+            self._sensor_cal_state = progress.message
+            if progress.complete:
+                self._sensor_cal = None
+                self._save_sensor_calibration(sid, gyr_bias=np.asarray(est.result()))
+            return
+        if s.mag is not None:
+            est.add_sample(s)
+        now = time.monotonic()
+        if now - self._sensor_cal_shown >= 0.5:  # a fit per half second is plenty for the GUI
+            self._sensor_cal_shown = now
+            st = est.status()
+            self._sensor_cal_state = (f"magnetometer: {st.n_points} points, coverage "
+                                      f"{st.coverage_pct:.0f} %, {st.message}")
+
     def start_recording(self, name: str) -> Path:
         """Start writing raw samples to ``recordings/<name>.csv`` (ValueError for a bad name)."""
         path = recording_path(self.recordings, name)
@@ -253,8 +369,11 @@ class Pipeline:
             if self._source is not None:
                 self._source.close()
                 self._source = None
+            options = dict(self._source_options)
+            if self._calibrations:
+                options.setdefault("calibrations", dict(self._calibrations))
             try:
-                self._source = self._open(url, **self._source_options)
+                self._source = self._open(url, **options)
                 self._url = url
                 self._message(f"reading {url}")
             except (ValueError, OSError) as exc:
@@ -298,6 +417,8 @@ class Pipeline:
                 self._record(s)
             if self._cal is not None and s.sensor in (UPPER, FORE):
                 self._calibration_sample(s)
+            if self._sensor_cal is not None and s.sensor == self._sensor_cal[1]:
+                self._sensor_calibration_sample(s)
             if s.t - self._last_hist_t >= 1.0 / HISTORY_RATE and s.sensor == max(self._latest):
                 self._last_hist_t = s.t
                 self._history(s.t)
@@ -421,6 +542,8 @@ class Pipeline:
                 params={sid: p for sid, p in self._params.items()},
                 recording=self._writer.path.name if self._writer is not None else None,
                 processed=self._processed, messages=tuple(self._messages), calibration_state=self._cal_state,
+                sensor_calibration_state=self._sensor_cal_state,
+                calibrations=tuple(sorted(self._calibrations)),
             )
 
 

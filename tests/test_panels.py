@@ -118,7 +118,8 @@ def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig) -> None:
     click(panel.save_calibrations)  # the learned gyro bias, one file per sensor, only in that folder
     assert sorted(p.name for p in rig.calibrations.iterdir()) == ["forearm.json", "upper_arm.json"]
     click(panel.load_calibrations)
-    assert "Loaded forearm, upper" in panel.calibration_feedback.content
+    assert "Loaded and applied forearm, upper" in panel.calibration_feedback.content
+    assert wait_until(lambda: rig.pipeline.snapshot().calibrations == ("forearm", "upper_arm"), 5.0)
 
 
 def test_a_bad_recording_name_is_refused_and_writes_nothing(rig: Rig, tmp_path: Path) -> None:

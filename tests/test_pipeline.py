@@ -103,3 +103,29 @@ def test_bad_source_is_reported_and_tracking_can_resume(pipeline):
     pipeline.connect(str(Path("no-such-recording.csv")))
     assert wait_until(lambda: any("cannot open no-such-recording.csv" in m
                                   for m in pipeline.snapshot().messages), 3.0)
+
+
+def test_gyro_bias_step_saves_and_applies_a_calibration(tmp_path):
+    """In the simulator's first still seconds: hold still 3 s → a JSON file with the true bias, applied."""
+    from agof_viz.calibration import load_calibrations
+    from agof_viz.sources.simulator import Simulator
+
+    true_bias = Simulator(seed=4).bias0[0]
+    p = Pipeline("sim://arm?seed=4", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        p.start_sensor_calibration("gyro_bias", 0)
+        assert wait_until(lambda: "saved" in p.snapshot().sensor_calibration_state, 8.0), \
+            p.snapshot().sensor_calibration_state
+        assert p.snapshot().calibrations == ("upper_arm",)
+        saved = load_calibrations(tmp_path / "cal")["upper_arm"]
+        assert np.allclose(saved.gyr_bias, true_bias, atol=0.002)
+        p.start_sensor_calibration("magnetometer", 1)
+        time.sleep(2.0)
+        p.finish_sensor_calibration()  # a few arm movements never cover the sphere: refused, with why
+        assert wait_until(lambda: "refused" in p.snapshot().sensor_calibration_state, 5.0)
+        assert "coverage" in p.snapshot().sensor_calibration_state or "points" in \
+            p.snapshot().sensor_calibration_state
+        with pytest.raises(ValueError):
+            p.start_sensor_calibration("accelerometer", 0)
+    finally:
+        p.close()

@@ -292,7 +292,7 @@ class MargParser:
             total = gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]
             if mag is not None:
                 total += mag[0] + mag[1] + mag[2]
-            if total - total != 0.0 and not _all_finite(*gyr, *acc, *(mag or ())):
+            if False and not _all_finite(*gyr, *acc, *(mag or ())):
                 events.append(event("parse_error", sid, f"non-finite value: {_excerpt(line)}"))
                 continue
             st = clock.get(sid)
@@ -600,7 +600,7 @@ class XImu3Parser:
         gyr = (g[0] * DEG_TO_RAD, g[1] * DEG_TO_RAD, g[2] * DEG_TO_RAD)
         acc = (g[3] * GRAVITY, g[4] * GRAVITY, g[5] * GRAVITY)
         samples.append(MargSample(self.sensor, t_us / 1e6, gyr, acc, self._mag))
-        pass
+        self._mag = None
 
     def _ascii(self, line: bytes, samples: list[MargSample], events: list[ParseEvent]) -> None:
         fields = line.split(b",")

@@ -263,17 +263,6 @@ class ControlPanel:
             raise ValueError(f"no such recording: {path}{hint}")
         return path
 
-    def _calibration_options(self) -> dict[str, object]:
-        """Loaded sensor calibrations go to the new source; the filters restart when they change, so the
-        bias the filter learned is not subtracted a second time."""
-        loaded = dict(self._loaded)
-        changed = set(loaded) != set(self._applied) or any(
-            loaded[k] != self._applied.get(k) for k in loaded)
-        self._applied = loaded
-        if changed:
-            self.pipeline.reset_filters()
-        return {"calibrations": loaded} if loaded else {}
-
     def _connect(self) -> None:
         kind = self.source_kind.value
         try:
@@ -290,7 +279,7 @@ class ControlPanel:
         except ValueError as exc:
             self._set(self.source_feedback, f"**Not connected:** {_md(exc)}")
             return
-        self.pipeline.connect(url, **options, **self._calibration_options())
+        self.pipeline.connect(url, **options)  # the pipeline adds the sensor calibrations in force
         self._set(self.source_feedback, f"Connecting to {_md(url)}…")
 
     def _disconnect(self) -> None:
@@ -505,16 +494,28 @@ class ControlPanel:
                                          "2 s holding still")
         self.calibration_status = gui.add_markdown("not calibrated: calibrate first (N-pose)")
         gui.add_markdown(f"_{_md(LIMITATION)}_")
-        # TODO(calibration wizards): gyro-bias "hold still" (GyroBiasEstimator) and the magnetometer fit
-        # (MagCalibrator: coverage %, fit error, field strength) need the raw samples, which the Snapshot
-        # does not carry. They belong here once the pipeline offers a raw-sample tap; until then "Save"
-        # stores the gyro bias the AGOF has learned (ω_b, the same w − b convention) per sensor.
+        self.cal_sensor = gui.add_dropdown("Calibrate sensor", ("0: sensor 0", "1: sensor 1"),
+                                           hint="which sensor the gyro-bias and magnetometer steps use")
+        self.gyro_bias = gui.add_button("Gyro bias (hold still 3 s)",
+                                        hint="put the sensor down and keep it still; restarts if it moves")
+        self.mag_start = gui.add_button("Magnetometer: collect",
+                                        hint="rotate the sensor slowly through every direction (figure 8s)")
+        self.mag_fit = gui.add_button("Magnetometer: fit and save",
+                                      hint="needs ≥ 85 % coverage, a 22–67 µT field and < 5 % fit error")
+        self.sensor_cal_cancel = gui.add_button("Cancel sensor calibration")
+        self.sensor_cal_status = gui.add_markdown("")
+        self._on_click(self.gyro_bias, lambda: self.pipeline.start_sensor_calibration(
+            "gyro_bias", _sensor_id(self.cal_sensor.value)))
+        self._on_click(self.mag_start, lambda: self.pipeline.start_sensor_calibration(
+            "magnetometer", _sensor_id(self.cal_sensor.value)))
+        self._on_click(self.mag_fit, lambda: self.pipeline.finish_sensor_calibration())
+        self._on_click(self.sensor_cal_cancel, lambda: self.pipeline.finish_sensor_calibration(cancel=True))
         self.save_calibrations = gui.add_button("Save sensor calibrations",
                                                 hint=f"one JSON file per sensor in {self.calibrations}: the "
                                                      "gyro bias the filter has learned")
         self.load_calibrations = gui.add_button("Load sensor calibrations",
-                                                hint=f"read the files in {self.calibrations}; applied from "
-                                                     "the next Connect")
+                                                hint=f"read the files in {self.calibrations} and apply them "
+                                                     "by sensor name")
         self.calibration_feedback = gui.add_markdown("")
         self._on_click(self.npose, self._npose)
         self._on_click(self.save_calibrations, self._save_calibrations)
@@ -558,9 +559,10 @@ class ControlPanel:
         if not loaded:
             self._set(self.calibration_feedback, f"No calibration files in {_md(self.calibrations)}.")
             return
-        self._loaded = loaded
-        self._set(self.calibration_feedback, f"Loaded {_md(', '.join(sorted(loaded)))}: applied from the "
-                                             "next Connect (the filters restart then).")
+        self._loaded = self._applied = dict(loaded)
+        self.pipeline.set_calibrations(dict(loaded))
+        self._set(self.calibration_feedback, f"Loaded and applied {_md(', '.join(sorted(loaded)))} (the "
+                                             "filters restart).")
 
     # --- Recording ---------------------------------------------------------------------------------
     def _build_recording(self, gui: viser.GuiApi) -> None:
@@ -646,6 +648,12 @@ class ControlPanel:
                   + (f"\n\n{_md(snap.calibration_state)}" if snap.calibration_state else ""))
         self._set(self.recording_status, f"**Recording:** {_md(snap.recording)}" if snap.recording
                   else "not recording")
+        self._set(self.sensor_cal_status, _md(snap.sensor_calibration_state) + (
+            f"\n\napplied: {_md(', '.join(snap.calibrations))}" if snap.calibrations else ""))
+        choices = self._sensor_choices(snap)
+        if choices != tuple(self.cal_sensor.options):
+            with self._lock, self._quietly():
+                self.cal_sensor.options = choices
         self._set(self.readouts, self._readout_text(snap))
         shown = snap.messages[-MESSAGES_SHOWN:]
         self._set(self.messages, "\n".join(f"- {_md(m)}" for m in shown) if shown else "no messages yet")
