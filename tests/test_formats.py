@@ -435,10 +435,13 @@ def test_a_repeated_sequence_number_is_dropped_as_a_duplicate() -> None:
 
 
 def test_empty_magnetometer_fields_mean_no_reading_and_partial_ones_are_errors() -> None:
-    base = "$MARG,0,1,1000,1.000,2.000,3.000,0.0000,0.0000,1.0000,"
-    lines = [base + ",,", base + "1.00,,", base + ",,2.00", base + "1.00,2.00,3.00"]
+    def line(kind: str, seq: int, mag: str) -> str:
+        return f"${kind},0,{seq},{1000 * seq},1,2,3,0,0,1,{mag}"
+
+    lines = [line("MARG", 1, ",,"), line("MARG", 2, "1.00,,"), line("MARG", 3, ",,2.00"),
+             line("MARG", 4, "1.00,2.00,3.00"), line("MARR", 5, ",,"), line("MARR", 6, ",13,")]
     samples, events = MargParser().feed("\n".join(lines).encode() + b"\n", 0.0)
-    assert [s.mag for s in samples] == [None]  # the last one repeats seq 1 of the first
+    assert [s.mag for s in samples] == [None, (1.0, 2.0, 3.0), None]
     assert [e.kind for e in events if e.kind in OUTCOMES] == ["parse_error"] * 3
 
 
@@ -527,6 +530,8 @@ def test_motioncal_raw_counts_float_raw_and_uni() -> None:
     assert (a.t, b.t) == (10.0, pytest.approx(10.0 + 1e-6))
     assert [e.kind for e in events] == ["metadata", "metadata", "info"]
     assert events[0].fields == (("Cal1", "0,0,0,0,0,0,1,1,1,50"),)
+    (c,), _ = parser.feed(b"Raw:98e-1,0,0,0,0,0,1e1,0,0\r", 11.0)  # an exponent also means SI floats
+    assert c.acc == (9.8, 0.0, 0.0) and c.mag == (10.0, 0.0, 0.0)
 
 
 def test_motioncal_raw_after_uni_is_a_duplicate() -> None:

@@ -292,7 +292,7 @@ class MargParser:
             total = gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]
             if mag is not None:
                 total += mag[0] + mag[1] + mag[2]
-            if False and not _all_finite(*gyr, *acc, *(mag or ())):
+            if total - total != 0.0 and not _all_finite(*gyr, *acc, *(mag or ())):
                 events.append(event("parse_error", sid, f"non-finite value: {_excerpt(line)}"))
                 continue
             st = clock.get(sid)
