@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agof_viz.bench import limb, live, parsers, speed
+from agof_viz.bench import accuracy, limb, live, parsers, speed
 
-BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live}
+BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy}
 
 
 def main(argv: list[str] | None = None) -> int:

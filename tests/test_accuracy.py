@@ -1,0 +1,69 @@
+"""The BROAD accuracy benchmark: the metric exactly as BROAD defines it, and the command end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agof_viz import quaternion as qt
+from agof_viz.bench.accuracy import broad_errors
+from agof_viz.filters import peers
+
+BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+
+
+def test_metric_splits_heading_and_inclination():
+    rng = np.random.default_rng(0)
+    ref = qt.normalize(rng.normal(size=(500, 4)))
+    moving = np.ones(500, bool)
+    heading_err = qt.multiply(qt.from_rotvec([0.0, 0.0, math.radians(10.0)]), ref)  # earth-frame yaw
+    e = broad_errors(heading_err, ref, moving)
+    assert e["total"] == pytest.approx(10.0) and e["heading"] == pytest.approx(10.0)
+    assert e["inclination"] == pytest.approx(0.0, abs=1e-5)
+    tilt_err = qt.multiply(qt.from_rotvec([math.radians(5.0), 0.0, 0.0]), ref)
+    e = broad_errors(tilt_err, ref, moving)
+    assert e["inclination"] == pytest.approx(5.0) and e["heading"] == pytest.approx(0.0, abs=1e-5)
+    # only movement samples with a reference count
+    ref2 = ref.copy()
+    ref2[:100] = np.nan
+    mask = moving.copy()
+    mask[400:] = False
+    wild = heading_err.copy()
+    wild[:100] = [0.0, 1.0, 0.0, 0.0]
+    wild[400:] = [0.0, 1.0, 0.0, 0.0]
+    assert broad_errors(wild, ref2, mask)["total"] == pytest.approx(10.0)
+
+
+def test_peers_report_in_enu_on_a_still_sensor():
+    """Every available peer, fed a still level sensor facing east, says so (frames rotated right)."""
+    n = 2000
+    t = np.arange(n) / 100.0
+    gyr = np.zeros((n, 3))
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
+    mag = np.tile([0.0, 20.0, -40.0], (n, 1))
+    for name in peers.RUNNERS:
+        if not peers.available(name):
+            continue
+        q = peers.RUNNERS[name][1](t, gyr, acc, mag)
+        assert math.degrees(float(qt.angle_between(q[-1], [1.0, 0, 0, 0]))) < 2.0, name
+
+
+@pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
+def test_accuracy_command_on_one_trial(tmp_path):
+    out = tmp_path / "acc.json"
+    proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(BROAD),
+                           "--trials", "02_undisturbed", "--filters", "agof,agof-paper,vqf",
+                           "--json", str(out)],
+                          capture_output=True, text=True, check=True, timeout=300)
+    data = json.loads(out.read_text())
+    assert set(data) == {"agof", "agof-paper", "vqf"}
+    trial = data["agof"]["02_undisturbed_slow_rotation_B"]
+    assert set(trial) == {"total", "heading", "inclination"}
+    assert 0.0 < trial["total"] < 10.0  # a slow, undisturbed trial
+    assert "all_trials" in proc.stdout and "µs per sample" in proc.stdout
