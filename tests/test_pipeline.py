@@ -8,20 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from agof_viz.filters.agof import AgofParams
 from agof_viz.pipeline import Pipeline, recording_path
 from agof_viz.sources import read_recording
 from agof_viz.sources.files import CsvRecordingWriter
-
-
-def wait_until(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 @pytest.fixture

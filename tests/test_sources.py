@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from agof_viz.sources import (
     AxisRemap,
@@ -27,15 +28,6 @@ from agof_viz.sources.source import SourceStats
 from agof_viz.sources.virtual_board import BoardEncoder, PtyPort, corrupt_line
 
 BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
-
-
-def wait_until(pred, timeout: float = 10.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def two_sensor_samples(n: int, rate: float, t0: float = 0.0) -> list[MargSample]:

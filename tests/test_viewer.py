@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from agof_viz.bench.live import free_port
 from agof_viz.pipeline import Pipeline
@@ -17,15 +18,6 @@ from agof_viz.viewer.app import PortInUseError, ViewerApp
 pytestmark = pytest.mark.skipif(not browser.available(),
                                 reason="needs Debian's chromium at /usr/bin/chromium and playwright")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
-
-
-def wait_until(pred, timeout=20.0, step=0.1):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
 
 
 @pytest.fixture(scope="module")
