@@ -582,6 +582,11 @@ def gaps_pct(counts: npt.ArrayLike) -> float:
 # Magnetometer: Li & Griffiths ellipsoid fit
 
 
+def apply_mag_model(W: FloatArray, h: FloatArray, m: npt.ArrayLike) -> FloatArray:
+    """m_c = W (m − h) for one field (3,) or many (N, 3)."""
+    return (np.asarray(m, dtype=np.float64) - h) @ W.T
+
+
 @dataclass(frozen=True, slots=True)
 class EllipsoidFit:
     """Result of :func:`ellipsoid_fit`: ``m_c = W (m - h)`` maps the ellipsoid onto a sphere of radius
@@ -593,7 +598,7 @@ class EllipsoidFit:
     radii: FloatArray
 
     def apply(self, m: npt.ArrayLike) -> FloatArray:
-        return (np.asarray(m, dtype=np.float64) - self.h) @ self.W.T
+        return apply_mag_model(self.W, self.h, m)
 
 
 def _li_griffiths(X: FloatArray, k: float = 4.0) -> FloatArray:
@@ -734,7 +739,7 @@ class MagFit:
     n_points: int
 
     def apply(self, m: npt.ArrayLike) -> FloatArray:
-        return (np.asarray(m, dtype=np.float64) - self.h) @ self.W.T
+        return apply_mag_model(self.W, self.h, m)
 
 
 @dataclass(frozen=True, slots=True)

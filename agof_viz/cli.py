@@ -95,12 +95,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0) -> int:
     from agof_viz.limb import UpperLimb
-    from agof_viz.live import saved_calibrations
     from agof_viz.pipeline import Pipeline
     from agof_viz.viewer.app import PortInUseError, ViewerApp
 
-    url, options = source_url(cfg)
-    options["calibrations"] = saved_calibrations(str(cfg["calibration"]))
+    url, options = source_url(cfg)  # the pipeline loads the saved calibrations itself
     limb = UpperLimb.from_height(float(cfg["height"]), cfg["side"])  # type: ignore[arg-type]
     pipeline = Pipeline(url, params=params, limb=limb, recordings=Path(str(cfg["recordings"])),
                         calibrations=Path(str(cfg["calibration"])), facing=float(cfg["facing"]),

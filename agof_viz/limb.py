@@ -153,9 +153,6 @@ class LimbPose:
     clinical projection when the arm is nearly perpendicular to its plane."""
     positions: dict[str, FloatArray]
 
-    @property
-    def shoulder_unreliable(self) -> BoolArray:
-        return self.unreliable["shoulder_plane"]
 
 
 def segment_poses(pose: Pose, palm: Palm) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

@@ -546,7 +546,3 @@ class Pipeline:
                 calibrations=tuple(sorted(self._calibrations)),
             )
 
-
-def linked_params(current: AgofParams, **changes: object) -> AgofParams:
-    """``current`` with some fields changed, validated (ValueError with the reason otherwise)."""
-    return replace(current, **changes)  # type: ignore[arg-type]

@@ -53,7 +53,7 @@ class Rig:
 def rig(tmp_path: Path) -> Iterator[Rig]:
     recordings, calibrations = tmp_path / "recordings", tmp_path / "calibration"
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    pipeline = Pipeline("sim://arm?seed=2", recordings=recordings).start()
+    pipeline = Pipeline("sim://arm?seed=2", recordings=recordings, calibrations=calibrations).start()
     try:
         yield Rig(server, pipeline, ControlPanel(server, pipeline, recordings, calibrations), recordings,
                   calibrations)

@@ -18,17 +18,19 @@ from agof_viz.sources.files import CsvRecordingWriter
 
 @pytest.fixture
 def pipeline(tmp_path):
-    p = Pipeline("sim://arm?seed=1", recordings=tmp_path / "recordings").start()
+    p = Pipeline("sim://arm?seed=1", recordings=tmp_path / "recordings",
+                 calibrations=tmp_path / "cal").start()
     yield p
     p.close()
 
 
 def test_snapshot_tracks_the_simulator_and_calibrates_itself(pipeline):
-    assert wait_until(lambda: pipeline.snapshot().calibrated, 10.0)
+    assert wait_until(lambda: pipeline.snapshot().calibrated, 10.0), pipeline.snapshot().calibration_state
     snap = pipeline.snapshot()
     assert set(snap.sensors) == {0, 1}
     assert [snap.sensors[i].name for i in (0, 1)] == ["upper_arm", "forearm"]
-    assert all(v.error_deg is not None and v.error_deg < 5.0 for v in snap.sensors.values())
+    errors = {i: v.error_deg for i, v in snap.sensors.items()}
+    assert all(e is not None and e < 5.0 for e in errors.values()), (errors, snap.t)
     assert snap.truth_positions is not None
     assert np.linalg.norm(snap.positions["wrist"] - snap.truth_positions["wrist"]) < 0.05
     assert "elbow_flexion" in snap.angles and snap.history["t"].size > 50

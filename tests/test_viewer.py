@@ -23,7 +23,7 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 @pytest.fixture(scope="module")
 def viewer(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viewer")
-    pipeline = Pipeline("sim://arm", recordings=tmp / "recordings").start()
+    pipeline = Pipeline("sim://arm", recordings=tmp / "recordings", calibrations=tmp / "calibration").start()
     app = ViewerApp(pipeline, port=free_port(), recordings=tmp / "recordings",
                     calibrations=tmp / "calibration")
     with browser.page(app.url) as pg:

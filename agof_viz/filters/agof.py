@@ -931,7 +931,7 @@ class Agof:
         mag: npt.ArrayLike | None = None,
     ) -> FloatArray:
         """Apply one sample (t in s, gyr rad/s, acc m/s², mag µT or None) and return the orientation."""
-        g, a = gyr, acc
+        g, a = gyr, acc  # sequences of three floats (lists, tuples or arrays)
         if mag is None:
             mx = my = mz = math.nan
         else:

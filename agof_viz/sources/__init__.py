@@ -7,9 +7,9 @@ thread, and has ``.stats`` (a :class:`SourceStats` snapshot for the GUI), ``.rea
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
+from typing import TYPE_CHECKING
 from urllib.parse import parse_qsl, urlsplit
 
 from agof_viz.sources.base import MargSample, ParseEvent
@@ -19,10 +19,13 @@ from agof_viz.sources.replay import PacedSource, ReplaySource
 from agof_viz.sources.serial_source import SerialSource, list_serial_ports
 from agof_viz.sources.source import SensorStats, SourceStats, ThreadedSource
 
+if TYPE_CHECKING:
+    from agof_viz.sources.simulator import Simulator
+
 __all__ = [
     "AxisRemap", "CsvRecordingWriter", "MargSample", "MultiSource", "ParseEvent", "Recording",
     "ReplaySource", "SensorMapping", "SensorStats", "SerialSource", "SourceStats", "ThreadedSource",
-    "list_serial_ports", "open_source", "read_recording", "simulator_source",
+    "list_serial_ports", "open_source", "read_recording", "simulator_from_url", "simulator_source",
 ]
 
 
@@ -42,22 +45,29 @@ def _query_value(text: str) -> object:
         return text
 
 
+def simulator_from_url(url: str, **defaults: object) -> tuple[Simulator, float]:
+    """The simulator a ``sim://arm?seed=3&rate=100`` URL names (any ``SimConfig`` field as a query option,
+    over ``defaults``), and the query's playback ``speed`` (default 1)."""
+    from agof_viz.sources.simulator import Simulator
+
+    parts = urlsplit(url if "://" in url else "sim://arm")
+    options: dict[str, object] = dict(defaults)
+    options.update({k: _query_value(v) for k, v in parse_qsl(parts.query)})
+    speed = float(options.pop("speed", 1.0))  # type: ignore[arg-type]
+    try:
+        return Simulator(**options), speed
+    except TypeError as exc:
+        raise ValueError(f"{url}: {exc}") from exc
+
+
 def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
                      mappings: dict[int, SensorMapping] | None = None,
                      calibrations: dict[str, SampleCalibration] | None = None) -> PacedSource:
     """The simulated two-sensor arm, e.g. ``sim://arm?seed=3&rate=100`` (any ``SimConfig`` field as a
     query option; ``speed=0`` runs as fast as the consumer takes samples)."""
-    from agof_viz.sources.simulator import Simulator
-
-    parts = urlsplit(url if "://" in url else "sim://arm")
-    options = {k: _query_value(v) for k, v in parse_qsl(parts.query)}
-    query_speed = options.pop("speed", 1.0)
-    play_speed = float(query_speed if speed is None else speed)  # type: ignore[arg-type]
-    try:
-        sim = Simulator(**options)
-    except TypeError as exc:
-        raise ValueError(f"{url}: {exc}") from exc
-    names = dict(enumerate(Simulator.SENSOR_NAMES))
+    sim, query_speed = simulator_from_url(url)
+    play_speed = query_speed if speed is None else float(speed)
+    names = dict(enumerate(sim.SENSOR_NAMES))
     maps = {sid: SensorMapping(name=name) for sid, name in names.items()}
     for sid, m in (mappings or {}).items():
         maps[sid] = m if m.name else replace(m, name=names.get(sid))
@@ -151,14 +161,3 @@ def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 1152
                             calibrations=calibrations).start()
     return SerialSource(text, format, baud, strict=strict, mappings=mappings,
                         calibrations=calibrations).start()
-
-
-def wait_for(source: ThreadedSource, condition: Callable[[SourceStats], bool], timeout: float = 5.0) -> bool:
-    """Poll ``condition(source.stats)`` until true or ``timeout`` (s); for tests and scripts."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition(source.stats):
-            return True
-        time.sleep(0.01)
-    return False
-

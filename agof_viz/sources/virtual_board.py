@@ -176,15 +176,9 @@ class TcpPort:
 
 def _samples(source: str, seed: int, rate: float) -> Iterable[MargSample]:
     if source == "sim" or source.startswith("sim://"):
-        from agof_viz.sources import _query_value
-        from agof_viz.sources.simulator import Simulator
+        from agof_viz.sources import simulator_from_url
 
-        options: dict[str, object] = {"seed": seed, "rate": rate}
-        if "?" in source:
-            for part in source.split("?", 1)[1].split("&"):
-                key, _, value = part.partition("=")
-                options[key] = _query_value(value)
-        return Simulator(**options).stream()
+        return simulator_from_url(source, seed=seed, rate=rate)[0].stream()
     from agof_viz.sources.files import read_recording
 
     return read_recording(source).samples
