@@ -231,7 +231,8 @@ def test_e10_e12_estimate_stays_unit_norm(integrator):
 
 def test_e11_gyro_term_uses_fused_estimate_and_compensated_rate():
     """With both sensors unusable the update is exactly q̂_f,t ⊗ exp((ω − ω_b)Δt)."""
-    f = initialised_filter(AgofParams.recommended(), qt.from_rotvec([0.2, -0.1, 0.7]))
+    # raw accelerometer (no low-pass), so that ‖a‖ = 30 is rejected on this very sample
+    f = initialised_filter(AgofParams.recommended(acc_lowpass=0.0), qt.from_rotvec([0.2, -0.1, 0.7]))
     f._state[k.S_BIAS:k.S_BIAS + 3] = [0.01, -0.02, 0.03]
     q_before = f.quat
     omega = np.array([0.4, 1.0, -0.3])

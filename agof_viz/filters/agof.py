@@ -28,6 +28,7 @@ from agof_viz.quaternion import (
     from_matrix_s,
     mul_s,
     normalize_s,
+    rotate_inv_s,
     rotate_s,
 )
 
@@ -42,6 +43,8 @@ MagCorrection = Literal["full", "heading_only"]
 MagRef = Literal["fixed", "dip_adaptive"]
 Integrator = Literal["euler", "exp"]
 UpdateRule = Literal["eq18", "eq17"]
+Correction = Literal["fixed", "proportional"]
+BiasRule = Literal["eq19", "rest"]
 EarthFrame = Literal["ENU", "NED", "NWU"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
@@ -53,6 +56,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "mag_ref": ("fixed", "dip_adaptive"),
     "integrator": ("euler", "exp"),
     "update_rule": ("eq18", "eq17"),
+    "correction": ("fixed", "proportional"),
+    "bias_rule": ("eq19", "rest"),
     "frame": ("ENU", "NED", "NWU"),
 }
 
@@ -140,6 +145,34 @@ class AgofParams:
     dt_hold_max: float = 1.0
     """Longest Δt (s) over which the gyro rate is held and integrated; longer gaps are cut to this."""
 
+    # Mechanisms for real recordings (docs/recommended-mode.md; broad-diagnosis.md).
+    correction: Correction = "proportional"
+    """'fixed': the paper's correction of fixed size 2β rad/s along q̇_ε/‖q̇_ε‖ (softened by
+    ``delta_floor``); 'proportional': tilt corrected at ``k_tilt``·(tilt error) and heading at
+    ``k_heading``·(heading error), each rate capped at the paper's 2β, so a small or undetected
+    disturbance moves the estimate a little instead of a full step (needs ``jacobian='tangent'``)."""
+    k_tilt: float = 1.0
+    """Tilt gain (1/s) of ``correction='proportional'``: 1/τ of the pull towards the accelerometer."""
+    k_heading: float = 1.0 / 9.0
+    """Heading gain (1/s) of ``correction='proportional'``: slower, the field indoors is less trusted."""
+    acc_lowpass: float = 3.0
+    """Time constant (s) of a low-pass of the accelerometer in a gyro-propagated (almost inertial)
+    frame; the filter uses and tests the low-passed vector, whose movement accelerations average out
+    while gravity stays. 0 uses each raw sample (the paper)."""
+    bias_rule: BiasRule = "rest"
+    """'eq19': the paper's bias integrator (gated by ``bias_freeze``); 'rest': the bias is learned only
+    while the sensor is at rest, from the low-passed gyro itself, where the reading is the bias."""
+    bias_tau: float = 1.0
+    """Time constant (s) with which ``bias_rule='rest'`` moves the bias towards the gyro at rest."""
+    rest_gyr: float = math.radians(2.0)
+    """Rest test (rad/s): ‖ω − ω̄‖ stays below this, ω̄ the gyro low-passed with ``rest_tau`` …"""
+    rest_acc: float = 0.5
+    """… and ‖a − ā‖ below this (m/s²) …"""
+    rest_time: float = 1.5
+    """… for at least this long (s)."""
+    rest_tau: float = 0.5
+    """Time constant (s) of the low-passes ω̄, ā of the rest test."""
+
     init: Init = "triad"
     """Initial orientation from a still window: 'triad' (gravity + field, heading = magnetic north),
     'tilt' (gravity only, heading = the sensor's initial heading), 'identity' (the paper as printed:
@@ -161,7 +194,8 @@ class AgofParams:
                 raise ValueError(f"{name} must be one of {options}, not {getattr(self, name)!r}")
         for name in ("beta", "zeta", "rho_acc", "rho_mag", "eps_acc", "eps_mag", "gravity", "rcond",
                      "lm_mu", "delta_floor", "bias_max", "alpha", "dt_max", "dt_hold_max",
-                     "init_window", "init_timeout", "init_gyr_max", "init_acc_max"):
+                     "init_window", "init_timeout", "init_gyr_max", "init_acc_max", "k_tilt", "k_heading",
+                     "acc_lowpass", "bias_tau", "rest_gyr", "rest_acc", "rest_time", "rest_tau"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ValueError(f"{name} must be a number, not {value!r}")
@@ -173,6 +207,8 @@ class AgofParams:
                 raise ValueError(f"{name} must be None or a number ≥ 0, got {value!r}")
         if self.mag_correction == "heading_only" and self.jacobian != "tangent":
             raise ValueError("mag_correction='heading_only' needs jacobian='tangent'")
+        if self.correction == "proportional" and self.jacobian != "tangent":
+            raise ValueError("correction='proportional' needs jacobian='tangent'")
         if self.dt_max <= 0 or self.dt_hold_max <= 0:
             raise ValueError("dt_max and dt_hold_max must be > 0")
 
@@ -185,14 +221,16 @@ class AgofParams:
         base = dict(
             jacobian="paper", solver="solve", selection="replace", mag_correction="full",
             mag_ref="fixed", eps_dip=None, delta_floor=0.0, bias_freeze=False, bias_max=math.inf,
-            integrator="euler", update_rule="eq18", dt_max=math.inf,
+            integrator="euler", update_rule="eq18", dt_max=math.inf, correction="fixed", acc_lowpass=0.0,
+            bias_rule="eq19",
         )
         base.update(changes)
         return cls(**base)  # type: ignore[arg-type]
 
     @classmethod
     def recommended(cls, **changes: object) -> AgofParams:
-        """The project's best filter: the fixes of agof-spec §3 with the paper's gains."""
+        """The project's best filter: the fixes of agof-spec §3 and the mechanisms for real recordings
+        (proportional correction, accelerometer low-pass, bias learned at rest)."""
         return cls(**changes)  # type: ignore[arg-type]
 
     def replace(self, **changes: object) -> AgofParams:
@@ -219,6 +257,11 @@ class AgofParams:
                             (P_UPDATE_RULE, "update_rule")):
             p[index] = _CHOICES[name].index(getattr(self, name))
         p[P_FRAME:P_FRAME + 4] = _FRAME_QUAT[self.frame]
+        p[P_CORRECTION] = _CHOICES["correction"].index(self.correction)
+        p[P_BIAS_RULE] = _CHOICES["bias_rule"].index(self.bias_rule)
+        p[P_K_TILT], p[P_K_HEADING], p[P_ACC_LOWPASS] = self.k_tilt, self.k_heading, self.acc_lowpass
+        p[P_BIAS_TAU], p[P_REST_GYR], p[P_REST_ACC] = self.bias_tau, self.rest_gyr, self.rest_acc
+        p[P_REST_TIME], p[P_REST_TAU] = self.rest_time, self.rest_tau
         return p
 
 
@@ -228,7 +271,9 @@ class AgofParams:
  P_INIT_TIMEOUT, P_INIT_GYR_MAX, P_INIT_ACC_MAX, P_BIAS_FREEZE, P_JACOBIAN, P_SOLVER, P_INIT,
  P_SELECTION, P_MAG_CORRECTION, P_MAG_REF, P_INTEGRATOR, P_UPDATE_RULE) = range(29)
 P_FRAME = 29  # 4 entries
-_NP = 33
+(P_CORRECTION, P_BIAS_RULE, P_K_TILT, P_K_HEADING, P_ACC_LOWPASS, P_BIAS_TAU, P_REST_GYR, P_REST_ACC,
+ P_REST_TIME, P_REST_TAU) = range(33, 43)
+_NP = 43
 # Codes of the options, as packed.
 JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = 0, 1, 2
 SOLVE, PINV, LM = 0, 1, 2
@@ -238,6 +283,8 @@ MAG_FULL, MAG_HEADING = 0, 1
 REF_FIXED, REF_DIP = 0, 1
 INT_EULER, INT_EXP = 0, 1
 RULE_EQ18, RULE_EQ17 = 0, 1
+CORR_FIXED, CORR_PROPORTIONAL = 0, 1
+BIAS_EQ19, BIAS_REST = 0, 1
 
 # State layout (one float64 array per filter; the kernel is its only writer).
 S_Q = 0  # 4: internal estimate q̂_f (ENU)
@@ -273,7 +320,14 @@ S_C_ACC_REJ = 44
 S_C_MAG_REJ = 45
 S_C_MAG_MISSING = 46
 S_INIT_STARTED = 47
-_NS = 48
+S_ALP = 48  # 3: low-passed accelerometer, sensor frame (gyro-propagated)
+S_HAS_ALP = 51
+S_REST_G = 52  # 3: ω̄ of the rest test
+S_REST_A = 55  # 3: ā of the rest test
+S_REST_T = 58  # since when the rest conditions hold (s)
+S_REST = 59  # 1 while at rest
+S_HAS_REST_LP = 60
+_NS = 61
 COUNTERS = {
     "samples": S_C_SAMPLES,
     "bad_time": S_C_BAD_TIME,
@@ -562,12 +616,111 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
         q = _tilt_quat(a0, a1, a2)
     s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = q
     if t - s[S_T_WIN] >= p[P_INIT_WINDOW] or timed_out:
+        s[S_ALP], s[S_ALP + 1], s[S_ALP + 2] = a0, a1, a2
+        s[S_HAS_ALP] = 1.0
         if have_m:
             mean_norm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
             if mean_norm > 0:
                 _set_mag_reference(s, m0, m1, m2, mean_norm)
                 s[S_M0] = s[S_SUM_MN] / s[S_N_M]
         s[S_INITIALISED] = 1.0
+
+
+@njit(cache=True)
+def _lowpass_gain(dt, tau):
+    return 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
+
+
+@njit(cache=True)
+def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
+    """Rest detection (deviation of ω and a from their low-passes, held for ``rest_time``) and, with
+    ``bias_rule='rest'``, bias learning from the low-passed gyro while at rest."""
+    if s[S_HAS_REST_LP] == 0:
+        if not acc_ok:
+            return
+        s[S_REST_G], s[S_REST_G + 1], s[S_REST_G + 2] = gx, gy, gz
+        s[S_REST_A], s[S_REST_A + 1], s[S_REST_A + 2] = ax, ay, az
+        s[S_HAS_REST_LP] = 1.0
+        return
+    k = _lowpass_gain(dt, p[P_REST_TAU])
+    g = (gx, gy, gz)
+    a = (ax, ay, az)
+    dev_g, dev_a = 0.0, 0.0
+    for i in range(3):
+        s[S_REST_G + i] += k * (g[i] - s[S_REST_G + i])
+        dev_g += (g[i] - s[S_REST_G + i]) ** 2
+        if acc_ok:
+            s[S_REST_A + i] += k * (a[i] - s[S_REST_A + i])
+            dev_a += (a[i] - s[S_REST_A + i]) ** 2
+    still = acc_ok and dev_g <= p[P_REST_GYR] ** 2 and dev_a <= p[P_REST_ACC] ** 2
+    s[S_REST_T] = s[S_REST_T] + dt if still else 0.0
+    s[S_REST] = 1.0 if still and s[S_REST_T] >= p[P_REST_TIME] else 0.0
+    if s[S_REST] > 0 and int(p[P_BIAS_RULE]) == BIAS_REST:
+        kb = _lowpass_gain(dt, p[P_BIAS_TAU])
+        bn = 0.0
+        for i in range(3):
+            s[S_BIAS + i] += kb * (s[S_REST_G + i] - s[S_BIAS + i])
+            bn += s[S_BIAS + i] ** 2
+        bn = math.sqrt(bn)
+        if bn > p[P_BIAS_MAX]:
+            for i in range(3):
+                s[S_BIAS + i] *= p[P_BIAS_MAX] / bn
+
+
+@njit(cache=True)
+def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok):
+    """Carry the low-passed accelerometer along with the gyro rotation of this sample (so it stays fixed
+    in an almost inertial frame), then blend in the new reading."""
+    if s[S_HAS_ALP] > 0:
+        r = exp_s(wx * dt, wy * dt, wz * dt)
+        s[S_ALP], s[S_ALP + 1], s[S_ALP + 2] = rotate_inv_s(r[0], r[1], r[2], r[3], s[S_ALP],
+                                                            s[S_ALP + 1], s[S_ALP + 2])
+    if not acc_ok:
+        return
+    if s[S_HAS_ALP] == 0:
+        s[S_ALP], s[S_ALP + 1], s[S_ALP + 2] = ax, ay, az
+        s[S_HAS_ALP] = 1.0
+        return
+    k = _lowpass_gain(dt, p[P_ACC_LOWPASS])
+    s[S_ALP] += k * (ax - s[S_ALP])
+    s[S_ALP + 1] += k * (ay - s[S_ALP + 1])
+    s[S_ALP + 2] += k * (az - s[S_ALP + 2])
+
+
+@njit(cache=True)
+def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz):
+    """Correction rate c (rad/s, sensor frame; the estimate turns by −c): tilt error × ``k_tilt`` about
+    pa × A and heading error × ``k_heading`` (about up, or about pm × M for the full magnetometer), each
+    capped at 2β. Also returns the total error angle (rad)."""
+    cap = 2.0 * p[P_BETA]
+    cx, cy, cz = 0.0, 0.0, 0.0
+    gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
+    sa = math.sqrt(gax * gax + gay * gay + gaz * gaz)
+    tilt = math.atan2(sa, pax * Ax + pay * Ay + paz * Az)
+    if sa > 1e-12:
+        rate = min(p[P_RHO_ACC] * p[P_K_TILT] * tilt, cap) / sa
+        cx, cy, cz = gax * rate, gay * rate, gaz * rate
+    heading = 0.0
+    if mag_rows:
+        if int(p[P_MAG_CORRECTION]) == MAG_HEADING:
+            cm = pmx * pax + pmy * pay + pmz * paz
+            hmx, hmy, hmz = pmx - cm * pax, pmy - cm * pay, pmz - cm * paz
+            cM = Mx * pax + My * pay + Mz * paz
+            hMx, hMy, hMz = Mx - cM * pax, My - cM * pay, Mz - cM * paz
+            if hmx * hmx + hmy * hmy + hmz * hmz > 1e-6 and hMx * hMx + hMy * hMy + hMz * hMz > 1e-6:
+                gx, gy, gz = _cross(hmx, hmy, hmz, hMx, hMy, hMz)
+                heading = math.atan2(pax * gx + pay * gy + paz * gz, hmx * hMx + hmy * hMy + hmz * hMz)
+                rate = min(p[P_RHO_MAG] * p[P_K_HEADING] * abs(heading), cap)
+                rate = rate if heading > 0 else -rate
+                cx, cy, cz = cx + rate * pax, cy + rate * pay, cz + rate * paz
+        else:
+            gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
+            sm = math.sqrt(gmx * gmx + gmy * gmy + gmz * gmz)
+            heading = math.atan2(sm, pmx * Mx + pmy * My + pmz * Mz)
+            if sm > 1e-12:
+                rate = min(p[P_RHO_MAG] * p[P_K_HEADING] * heading, cap) / sm
+                cx, cy, cz = cx + gmx * rate, cy + gmy * rate, cz + gmz * rate
+    return cx, cy, cz, math.sqrt(tilt * tilt + heading * heading)
 
 
 @njit(cache=True)
@@ -621,6 +774,7 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         s[S_C_ACC_INVALID] += 1.0
     if has_mag and not mag_ok:
         s[S_C_MAG_INVALID] += 1.0
+    _rest_step(s, p, min(dt, p[P_DT_MAX]), gx, gy, gz, ax, ay, az, acc_ok)
 
     if s[S_INITIALISED] == 0:
         _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok)
@@ -638,6 +792,12 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
     selection = int(p[P_SELECTION])
     jac = int(p[P_JACOBIAN])
+    proportional = int(p[P_CORRECTION]) == CORR_PROPORTIONAL
+    if p[P_ACC_LOWPASS] > 0:  # the filter sees (and tests) the low-passed vector
+        _lowpass_acc(s, p, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok)
+        if acc_ok:
+            ax, ay, az = s[S_ALP], s[S_ALP + 1], s[S_ALP + 2]
+            an = math.sqrt(ax * ax + ay * ay + az * az)
 
     # --- vector selection (§2.1); predictions use q̂_f,t (E17) ------------------------------------
     # Every prediction R(q)ᵀd goes through half_form, so a replaced vector gives a residual of exactly 0
@@ -689,12 +849,23 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     # --- Gauss-Newton direction Δq (ascent sense, E6) ----------------------------------------------
     rho_a, rho_m = p[P_RHO_ACC], p[P_RHO_MAG]
     dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
+    ex, ey, ez = 0.0, 0.0, 0.0  # ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec (E13); the update turns by −β ω_e
+    have_dir = False
     if jac == JAC_TANGENT:
         pmx, pmy, pmz = 0.0, 0.0, 0.0
         if mag_rows:
             pmx, pmy, pmz = half_form(q0, qx, qy, qz, rx, ry, rz)
         gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
-        if int(p[P_MAG_CORRECTION]) == MAG_HEADING:
+        if proportional:
+            cx, cy, cz, angle = _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz,
+                                                   Mx, My, Mz)
+            s[S_CORR] = 0.5 * angle
+            # written as the fixed-size correction's ω_e and q̇_ε, so that β ω_e = c
+            if p[P_BETA] > 0 and (cx != 0.0 or cy != 0.0 or cz != 0.0):
+                have_dir = True
+                ex, ey, ez = cx / p[P_BETA], cy / p[P_BETA], cz / p[P_BETA]
+                dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ex, 0.5 * ey, 0.5 * ez)
+        elif int(p[P_MAG_CORRECTION]) == MAG_HEADING:
             ux, uy, uz = 0.0, 0.0, 0.0
             if rho_a > 0:
                 ux, uy, uz = gax, gay, gaz
@@ -722,8 +893,8 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
             b[2] = ra2 * gaz + rm2 * gmz
             _solve_normal(p, ws, 3)
             ux, uy, uz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2]
-        # q ⊗ exp(u/2) − q ≈ ½ q ⊗ [0 u]
-        dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ux, 0.5 * uy, 0.5 * uz)
+        if not proportional:  # q ⊗ exp(u/2) − q ≈ ½ q ⊗ [0 u]
+            dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ux, 0.5 * uy, 0.5 * uz)
     else:
         jm = ws[_W_J:_W_J + 24].reshape((6, 4))
         e = ws[_W_E:_W_E + 6]
@@ -753,22 +924,22 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         dq0, dqx, dqy, dqz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2], ws[_W_X + 3]
 
     # --- normalised direction q̇_ε (eq. 18) with the 0/0 guard (E14) and optional soft floor ---------
-    dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
-    s[S_CORR] = dnorm
-    have_dir = math.isfinite(dnorm) and dnorm > 1e-12
-    ex, ey, ez = 0.0, 0.0, 0.0  # ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec (E13)
-    if have_dir:
-        den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])
-        dq0, dqx, dqy, dqz = dq0 / den, dqx / den, dqy / den, dqz / den
-        we = mul_s(q0, -qx, -qy, -qz, dq0, dqx, dqy, dqz)
-        ex, ey, ez = 2.0 * we[1], 2.0 * we[2], 2.0 * we[3]
-    else:
-        dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
+    if not proportional:
+        dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
+        s[S_CORR] = dnorm
+        have_dir = math.isfinite(dnorm) and dnorm > 1e-12
+        if have_dir:
+            den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])
+            dq0, dqx, dqy, dqz = dq0 / den, dqx / den, dqy / den, dqz / den
+            we = mul_s(q0, -qx, -qy, -qz, dq0, dqx, dqy, dqz)
+            ex, ey, ez = 2.0 * we[1], 2.0 * we[2], 2.0 * we[3]
+        else:
+            dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
 
-    # --- gyro bias (eq. 19) -------------------------------------------------------------------------
+    # --- gyro bias (eq. 19; bias_rule='rest' learns it in _rest_step instead) --------------------------
     bx, by, bz = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
     frozen = p[P_BIAS_FREEZE] > 0 and (not acc_used or (has_mag and not mag_used))
-    if have_dir and not frozen:
+    if have_dir and not frozen and int(p[P_BIAS_RULE]) == BIAS_EQ19:
         zdt = p[P_ZETA] * dt_c
         bx, by, bz = bx + zdt * ex, by + zdt * ey, bz + zdt * ez
         bn = math.sqrt(bx * bx + by * by + bz * bz)
@@ -812,7 +983,7 @@ def update_one(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
 def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt):
     """The batch path: :func:`step` over every row. A mag row that is all NaN means "no reading".
 
-    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied."""
+    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied, 16 at rest."""
     for i in range(t.shape[0]):
         has_mag = not (math.isnan(mag[i, 0]) and math.isnan(mag[i, 1]) and math.isnan(mag[i, 2]))
         step(s, p, ws, t[i], gyr[i, 0], gyr[i, 1], gyr[i, 2], acc[i, 0], acc[i, 1], acc[i, 2],
@@ -822,7 +993,7 @@ def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, 
         for k in range(3):
             out_bias[i, k] = s[S_BIAS + k]
         out_flags[i] = (int(s[S_ACC_REJ]) | (int(s[S_MAG_REJ]) << 1) | (int(s[S_INITIALISED]) << 2)
-                        | (int(s[S_USED]) << 3))
+                        | (int(s[S_USED]) << 3) | (int(s[S_REST]) << 4))
         out_corr[i] = s[S_CORR]
         out_kt[i] = s[S_KT]
 
@@ -851,6 +1022,8 @@ class AgofResult:
     """(N,) the initial still window was complete."""
     applied: BoolArray
     """(N,) the sample was applied (False: skipped for a bad timestamp or gyro reading)."""
+    rest: BoolArray
+    """(N,) the rest detector found the sensor at rest."""
     counts: dict[str, int] = field(default_factory=dict)
     """Totals: samples, bad_time, bad_gyr, acc_invalid, mag_invalid, acc_rejected, mag_rejected,
     mag_missing."""
@@ -891,6 +1064,7 @@ def agof_batch(
     return AgofResult(
         quat=out_q, bias=out_b, acc_rejected=(flags & 1) > 0, mag_rejected=(flags & 2) > 0,
         correction=corr, k_t=kt, initialised=(flags & 4) > 0, applied=(flags & 8) > 0,
+        rest=(flags & 16) > 0,
         counts={name: int(s[i]) for name, i in COUNTERS.items()},
     )
 
@@ -970,6 +1144,11 @@ class Agof:
     def k_t(self) -> float:
         """Implicit gain k_t of eq. 17 on the last sample."""
         return float(self._state[S_KT])
+
+    @property
+    def at_rest(self) -> bool:
+        """The rest detector finds the sensor at rest."""
+        return bool(self._state[S_REST])
 
     @property
     def initialised(self) -> bool:
