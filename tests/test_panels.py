@@ -93,6 +93,25 @@ def test_filter_controls_reach_the_pipeline_and_bad_values_change_nothing(rig: R
     assert pipeline.params(0).zeta == AgofParams.paper().zeta
 
 
+def test_recommended_mechanism_controls_reach_the_pipeline(rig: Rig) -> None:
+    panel, pipeline = rig.panel, rig.pipeline
+    assert panel.proportional.value and panel.bias_at_rest.value and panel.acc_lowpass.value == 3.0
+    panel.k_tilt.value = 2.0
+    panel.k_heading.value = 0.25
+    panel.acc_lowpass.value = 0.0
+    assert wait_until(lambda: (pipeline.params().k_tilt, pipeline.params(1).k_heading,
+                               pipeline.params().acc_lowpass) == (2.0, 0.25, 0.0), 1.0)
+    panel.proportional.value = False
+    panel.bias_at_rest.value = False
+    p = pipeline.params
+    assert wait_until(lambda: (p().correction, p().bias_rule) == ("fixed", "eq19"), 1.0)
+    panel.mode.value = "paper"
+    assert not panel.k_tilt.visible and not panel.proportional.visible
+    panel.mode.value = "recommended"  # the preset brings its mechanisms back
+    assert wait_until(lambda: pipeline.params().correction == "proportional", 1.0)
+    assert panel.proportional.value and panel.acc_lowpass.value == 3.0 and panel.k_tilt.visible
+
+
 def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig) -> None:
     panel = rig.refreshed()
     assert "calibrate first (N-pose)" in panel.readouts.content or rig.pipeline.snapshot().calibrated

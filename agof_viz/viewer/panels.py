@@ -109,6 +109,7 @@ class ControlPanel:
     ``wire_format``, ``replay_file``, ``connect``, ``disconnect``, ``status``; ``linked``,
     ``sensor_select``, ``mode``, ``beta``, ``zeta``, ``rho_acc``, ``rho_mag``, ``eps_acc``, ``eps_mag``,
     ``dip_test``, ``dip_threshold``, ``soft_floor``, ``bias_freeze``, ``heading_only``, ``dip_adaptive``,
+    ``proportional``, ``k_tilt``, ``k_heading``, ``acc_lowpass``, ``bias_at_rest``,
     ``reset_paper``, ``reset_filter``, ``filter_feedback``; ``facing``, ``npose``,
     ``calibration_status``, ``save_calibrations``, ``load_calibrations``, ``calibration_feedback``;
     ``record_name``, ``record_start``, ``record_stop``, ``recording_status``, ``recording_feedback``;
@@ -330,7 +331,8 @@ class ControlPanel:
         self.sensor_select = gui.add_dropdown("Sensor", self._sensor_choices(snap), visible=False)
         self.mode = gui.add_dropdown("Mode", MODES, initial_value=mode_of(p),
                                      hint="paper: the printed algorithm with only the crash/divergence "
-                                          "errata fixed; recommended: the fixes of agof-spec §3 (same gains)")
+                                          "errata fixed; recommended: the fixes of agof-spec §3 and the "
+                                          "mechanisms for real recordings (docs/recommended-mode.md)")
         self.gains: dict[str, viser.GuiSliderHandle[float]] = {}
         for name, label, hi, step, what in _GAINS:
             ref = float(getattr(paper, name))
@@ -359,6 +361,20 @@ class ControlPanel:
         self.dip_adaptive = gui.add_checkbox("Dip-adaptive magnetic reference", p.mag_ref == "dip_adaptive",
                                              hint="reference heading from initialisation, dip from the "
                                                   "current sample (§3.3)")
+        self.proportional = gui.add_checkbox("Proportional correction", p.correction == "proportional",
+                                             hint="correct tilt and heading in proportion to their errors, "
+                                                  "each rate capped at 2β, instead of a fixed 2β step")
+        self.k_tilt = gui.add_slider("Tilt gain (1/s)", 0.0, max(5.0, p.k_tilt), 0.05, p.k_tilt,
+                                     hint="how fast the accelerometer pulls the tilt (proportional mode)")
+        self.k_heading = gui.add_slider("Heading gain (1/s)", 0.0, max(1.0, p.k_heading), 0.01, p.k_heading,
+                                        hint="how fast the magnetometer turns the heading (proportional)")
+        self.acc_lowpass = gui.add_slider("Accelerometer low-pass (s)", 0.0, max(10.0, p.acc_lowpass), 0.1,
+                                          p.acc_lowpass,
+                                          hint="time constant of the accelerometer low-pass in a "
+                                               "gyro-propagated frame; 0 uses each raw sample")
+        self.bias_at_rest = gui.add_checkbox("Bias learned at rest only", p.bias_rule == "rest",
+                                             hint="learn the gyro bias from the gyro itself while the sensor "
+                                                  "is at rest, instead of the paper's integrator (eq. 19)")
         self.reset_paper = gui.add_button("Reset to paper values",
                                           hint="β, ζ, ρ and ε back to the paper's values (the mode stays)")
         self.reset_filter = gui.add_button("Reset filter",
@@ -379,6 +395,13 @@ class ControlPanel:
             {"mag_correction": "heading_only" if self.heading_only.value else "full"}))
         self._on(self.dip_adaptive, lambda: self._change(
             {"mag_ref": "dip_adaptive" if self.dip_adaptive.value else "fixed"}))
+        self._on(self.proportional, lambda: self._change(
+            {"correction": "proportional" if self.proportional.value else "fixed"}))
+        self._on(self.k_tilt, lambda: self._change({"k_tilt": float(self.k_tilt.value)}))
+        self._on(self.k_heading, lambda: self._change({"k_heading": float(self.k_heading.value)}))
+        self._on(self.acc_lowpass, lambda: self._change({"acc_lowpass": float(self.acc_lowpass.value)}))
+        self._on(self.bias_at_rest, lambda: self._change(
+            {"bias_rule": "rest" if self.bias_at_rest.value else "eq19"}))
         self._on(self.linked, self._on_linked)
         self._on(self.sensor_select, self._on_sensor)
         self._on_click(self.reset_paper, self._reset_paper)
@@ -446,12 +469,17 @@ class ControlPanel:
             self.bias_freeze.value = bool(p.bias_freeze)
             self.heading_only.value = p.mag_correction == "heading_only"
             self.dip_adaptive.value = p.mag_ref == "dip_adaptive"
+            self.proportional.value = p.correction == "proportional"
+            self.k_tilt.value, self.k_heading.value = p.k_tilt, p.k_heading
+            self.acc_lowpass.value = p.acc_lowpass
+            self.bias_at_rest.value = p.bias_rule == "rest"
         self._show_options()
 
     def _show_options(self) -> None:
         recommended = self.mode.value == "recommended"
         for h in (self.dip_test, self.dip_threshold, self.soft_floor, self.bias_freeze, self.heading_only,
-                  self.dip_adaptive):
+                  self.dip_adaptive, self.proportional, self.k_tilt, self.k_heading, self.acc_lowpass,
+                  self.bias_at_rest):
             h.visible = recommended
 
     def _on_linked(self) -> None:

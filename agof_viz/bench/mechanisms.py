@@ -1,0 +1,85 @@
+"""What each mechanism of the recommended mode is worth on BROAD: one change at a time, both ways.
+
+Adds each mechanism alone to the paper mode, and removes each one alone from the recommended mode, and
+prints the mean total RMSE over the trials (BROAD metric, as in ``accuracy``), the worst trial and the
+worst ratio to vqf from the same run. The figures of ``docs/recommended-mode.md`` come from here."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial
+from agof_viz.filters import peers
+from agof_viz.filters.agof import AgofParams, agof_batch
+
+# name → (changes that add it to the paper mode, changes that remove it from the recommended mode)
+MECHANISMS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
+    "proportional correction (tilt 1/s, heading 1/9 s, ≤ 2β)":
+        ({"jacobian": "tangent", "correction": "proportional"}, {"correction": "fixed"}),
+    "accelerometer low-pass 3 s in a gyro frame": ({"acc_lowpass": 3.0}, {"acc_lowpass": 0.0}),
+    "bias learned only at rest": ({"bias_rule": "rest"}, {"bias_rule": "eq19", "bias_freeze": False}),
+    "heading-only magnetometer":
+        ({"jacobian": "tangent", "mag_correction": "heading_only"}, {"mag_correction": "full"}),
+    "dip test 5°": ({"eps_dip": AgofParams().eps_dip}, {"eps_dip": None}),
+    "dip-adaptive magnetic reference": ({"mag_ref": "dip_adaptive"}, {"mag_ref": "fixed"}),
+    "vector selection (ε_a, ε_m tests)": ({}, {"selection": "off"}),
+    "exact (exp) integrator, Δt cap": ({"integrator": "exp", "dt_max": 0.1},
+                                       {"integrator": "euler", "dt_max": float("inf")}),
+    "bias freeze while rejected (eq. 19 only)": ({"bias_freeze": True}, {}),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--broad", type=Path, default=None, help="folder of BROAD trials (.mat/.hdf5)")
+    parser.add_argument("--trials", default="", help="only trials whose name contains one of these (comma)")
+    parser.add_argument("--json", metavar="FILE", help="write {config: {trial: total RMSE}} in degrees")
+
+
+def configs() -> dict[str, AgofParams]:
+    """The configurations compared, by label."""
+    out = {"paper": AgofParams.paper(), "recommended": AgofParams()}
+    for name, (add, remove) in MECHANISMS.items():
+        if add:
+            out[f"paper + {name}"] = AgofParams.paper(**add)
+        if remove:
+            out[f"recommended − {name}"] = AgofParams(**remove)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    folder = args.broad or default_broad()
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
+    if args.trials:
+        keys = [k for k in args.trials.split(",") if k]
+        files = [p for p in files if any(k in p.stem for k in keys)]
+    if not files:
+        print(f"no BROAD trials in {folder}", file=sys.stderr)
+        return 2
+    cases = configs()
+    have_vqf = peers.available("vqf")
+    results: dict[str, dict[str, float]] = {name: {} for name in cases}
+    vqf: dict[str, float] = {}
+    for i, path in enumerate(files, 1):
+        print(f"[{i}/{len(files)}] {path.stem}", file=sys.stderr, flush=True)
+        d = load_trial(path)
+        for name, params in cases.items():
+            q = agof_batch(d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"], params).quat
+            results[name][path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
+        if have_vqf:
+            q = peers.RUNNERS["vqf"][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
+            vqf[path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
+    print(f"\nMean total RMSE over {len(files)} BROAD trials (degrees), one change at a time")
+    print(f"  {'configuration':72s} {'mean':>6s} {'worst':>6s} {'÷vqf':>6s}")
+    rows = list(results.items()) + ([("vqf (same run)", vqf)] if vqf else [])
+    for name, per_trial in rows:
+        values = np.array(list(per_trial.values()))
+        ratio = max(per_trial[k] / vqf[k] for k in per_trial) if vqf else float("nan")
+        print(f"  {name:72s} {values.mean():6.2f} {values.max():6.2f} {ratio:6.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({**results, **({"vqf": vqf} if vqf else {})}, indent=1))
+    return 0

@@ -1,0 +1,201 @@
+"""The recommended mode's mechanisms for real recordings, one test each (docs/recommended-mode.md):
+proportional correction with separate tilt and heading gains, the accelerometer low-pass in a
+gyro-propagated frame, and bias learning only at rest."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agof_viz import quaternion as qt
+from agof_viz.filters import agof as k
+from agof_viz.filters.agof import Agof, AgofParams, agof_batch
+from agof_viz.synthetic import earth_field
+
+FIELD = earth_field(50.0, 60.0)
+G = 9.81
+Q_TRUE = qt.from_euler_zyx(0.7, 0.3, -0.2)
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def still_rows(q: np.ndarray, n: int, t0: float = 0.0, rate: float = 100.0, gyr=(0.0, 0.0, 0.0)):
+    acc = qt.rotate_inverse(q, [0.0, 0.0, G])
+    mag = qt.rotate_inverse(q, FIELD)
+    return [(t0 + (i + 1) / rate, np.array(gyr, float), acc, mag) for i in range(n)]
+
+
+def settled(params: AgofParams) -> Agof:
+    f = Agof(params)
+    for row in still_rows(Q_TRUE, 150):
+        f.update(*row)
+    assert f.initialised
+    return f
+
+
+def perturb(f: Agof, q: np.ndarray) -> None:
+    f._state[k.S_Q:k.S_Q + 4] = q
+
+
+def tilt_angle(q: np.ndarray, q_ref: np.ndarray) -> float:
+    """Angle between the up directions that q and q_ref predict in the sensor frame."""
+    a, b = qt.rotate_inverse(q, UP), qt.rotate_inverse(q_ref, UP)
+    return math.acos(min(1.0, float(a @ b)))
+
+
+def heading_angle(q: np.ndarray, q_ref: np.ndarray) -> float:
+    e = qt.multiply(q, qt.conjugate(q_ref))
+    return abs(2.0 * math.atan2(e[3], e[0]))
+
+
+# --------------------------------------------------------------------------- proportional correction
+def test_small_tilt_error_decays_at_k_tilt():
+    params = AgofParams(acc_lowpass=0.0, k_tilt=1.5)
+    f = settled(params)
+    theta = math.radians(1.0)
+    perturb(f, qt.multiply(qt.from_rotvec([theta, 0.0, 0.0]), Q_TRUE))  # about a horizontal axis
+    t, g, a, _ = still_rows(Q_TRUE, 1, t0=1.5)[0]
+    f.update(t, g, a, None)
+    after = tilt_angle(f.quat, Q_TRUE)
+    assert math.isclose(theta - after, 1.5 * theta * 0.01, rel_tol=0.01)
+
+
+def test_large_tilt_error_is_corrected_at_the_2beta_cap():
+    params = AgofParams(acc_lowpass=0.0)
+    f = settled(params)
+    theta = math.radians(30.0)
+    perturb(f, qt.multiply(qt.from_rotvec([0.0, theta, 0.0]), Q_TRUE))
+    t, g, a, _ = still_rows(Q_TRUE, 1, t0=1.5)[0]
+    f.update(t, g, a, None)
+    assert math.isclose(theta - tilt_angle(f.quat, Q_TRUE), 2 * params.beta * 0.01, rel_tol=0.01)
+
+
+def test_heading_error_decays_at_k_heading_and_leaves_tilt_alone():
+    params = AgofParams(acc_lowpass=0.0)
+    f = settled(params)
+    psi = math.radians(10.0)
+    start = qt.multiply(qt.from_rotvec([0.0, 0.0, psi]), Q_TRUE)  # turned about earth-up only
+    perturb(f, start)
+    t, g, a, m = still_rows(Q_TRUE, 1, t0=1.5)[0]
+    f.update(t, g, a, m)
+    assert math.isclose(psi - heading_angle(f.quat, Q_TRUE), psi / 9.0 * 0.01, rel_tol=0.01)
+    assert tilt_angle(f.quat, start) < 1e-9
+
+
+def test_fixed_correction_takes_a_full_step_on_a_tiny_error():
+    """The printed law: whatever the error, the estimate moves 2β·Δt (with no soft floor), which is why
+    undetected disturbances cost a full step each; the proportional law moves k·θ·Δt."""
+    theta = math.radians(0.05)
+    moved = {}
+    for name, params in {"fixed": AgofParams(acc_lowpass=0.0, correction="fixed", delta_floor=0.0),
+                         "proportional": AgofParams(acc_lowpass=0.0)}.items():
+        f = settled(params)
+        start = qt.multiply(qt.from_rotvec([theta, 0.0, 0.0]), Q_TRUE)
+        perturb(f, start)
+        t, g, a, _ = still_rows(Q_TRUE, 1, t0=1.5)[0]
+        f.update(t, g, a, None)
+        moved[name] = qt.angle_between(f.quat, start)
+    assert math.isclose(moved["fixed"], 2 * AgofParams().beta * 0.01, rel_tol=0.01)  # overshoots θ
+    assert math.isclose(moved["proportional"], theta * 0.01, rel_tol=0.02)
+
+
+# ------------------------------------------------------------------------------ accelerometer low-pass
+def rotating(rate: float, seconds: float, omega: np.ndarray, lin_acc=None):
+    """Exact MARG samples of a sensor turning at constant body rate ω from Q_TRUE, with an optional
+    earth-frame linear acceleration lin_acc(t)."""
+    n = round(seconds * rate)
+    t = np.arange(1, n + 1) / rate
+    q = qt.multiply(np.tile(Q_TRUE, (n, 1)), qt.from_rotvec(np.outer(t, omega)))
+    extra = np.zeros((n, 3)) if lin_acc is None else lin_acc(t)
+    acc = qt.rotate_inverse(q, extra + [0.0, 0.0, G])
+    mag = qt.rotate_inverse(q, np.tile(FIELD, (n, 1)))
+    return t, np.tile(omega, (n, 1)), acc, mag, q
+
+
+def test_lowpass_is_carried_with_the_gyro_rotation():
+    """Turning at 1 rad/s, the low-passed vector is still exactly gravity in the current sensor frame:
+    the filter lags only in the acceleration, never in the rotation."""
+    f = settled(AgofParams())
+    t, g, a, m, q = rotating(100.0, 3.0, np.array([1.0, 0.0, 0.3]))
+    for row in zip(t + 1.5, g, a, m, strict=True):
+        f.update(*row)
+    lp = f._state[k.S_ALP:k.S_ALP + 3]
+    assert np.allclose(lp, qt.rotate_inverse(q[-1], [0.0, 0.0, G]), atol=1e-6)
+
+
+def test_lowpass_averages_out_back_and_forth_translation():
+    """4 m/s² of horizontal back-and-forth acceleration at 0.5 Hz tilts the raw accelerometer by up to
+    22°; with the low-passed vector the inclination stays within a degree (first order: 4 m/s² is
+    attenuated to 0.42 m/s² by the 3 s low-pass, 2.4°, then to a third by the 1 s tilt gain)."""
+    def shake(t):
+        out = np.zeros((t.size, 3))
+        out[:, 0] = 4.0 * np.sin(2 * np.pi * 0.5 * t)
+        return out
+
+    t, g, a, m, q = rotating(100.0, 20.0, np.zeros(3), lin_acc=shake)
+    head = still_rows(Q_TRUE, 150)
+    errors = {}
+    for name, params in {"lowpass": AgofParams(),
+                         "raw": AgofParams(acc_lowpass=0.0, eps_acc=math.inf)}.items():
+        tt = np.concatenate([[r[0] for r in head], t + 1.5])
+        gg = np.vstack([[r[1] for r in head], g])
+        aa = np.vstack([[r[2] for r in head], a])
+        mm = np.vstack([[r[3] for r in head], m])
+        out = agof_batch(tt, gg, aa, mm, params).quat[len(head):]
+        late = slice(t.size // 2, None)  # after the low-pass's start-up transient
+        errors[name] = max(tilt_angle(o, qq) for o, qq in zip(out[late], q[late], strict=True))
+    assert math.degrees(errors["lowpass"]) < 1.0
+    assert errors["raw"] > 3 * errors["lowpass"]
+
+
+# ------------------------------------------------------------------------------------- rest and bias
+def test_rest_detector_and_bias_learned_only_at_rest():
+    rng = np.random.default_rng(3)
+    bias = np.array([0.01, -0.02, 0.005])
+    rate, n_still = 100.0, 800
+    rows = still_rows(Q_TRUE, n_still)
+    t = np.array([r[0] for r in rows])
+    gyr = bias + rng.normal(0, 0.003, (n_still, 3))
+    acc = np.array([r[2] for r in rows]) + rng.normal(0, 0.03, (n_still, 3))
+    mag = np.array([r[3] for r in rows]) + rng.normal(0, 0.3, (n_still, 3))
+    # then a movement with a varying rate (so no rest test can mistake it for a bias)
+    tm = t[-1] + np.arange(1, 301) / rate
+    omega = np.outer(np.sin(2 * np.pi * (tm - tm[0])), [0.8, -0.5, 0.4])
+    q = [Q_TRUE]
+    for w in omega:
+        q.append(qt.multiply(q[-1], qt.from_rotvec(w / rate)))
+    q = np.array(q[1:])
+    r = agof_batch(np.concatenate([t, tm]), np.vstack([gyr, omega + bias]),
+                   np.vstack([acc, qt.rotate_inverse(q, [0.0, 0.0, G])]),
+                   np.vstack([mag, qt.rotate_inverse(q, np.tile(FIELD, (300, 1)))]), AgofParams())
+    first_rest = int(np.argmax(r.rest))
+    assert 1.4 <= t[first_rest] <= 1.7  # rest_time 1.5 s after the start
+    assert r.rest[first_rest:n_still].all()
+    assert np.abs(r.bias[n_still - 1] - bias).max() < 1e-3
+    assert not r.rest[n_still + 60:].any()
+    assert np.array_equal(r.bias[n_still + 60:], np.tile(r.bias[n_still + 60], (240, 1)))
+
+
+def test_rest_bias_does_not_run_away_on_magnetometer_only_corrections():
+    """Cause 1 of broad-diagnosis.md: with the accelerometer rejected throughout a movement, the
+    printed integrator (eq. 19) learns a bias from magnetometer-only corrections; the rest rule does
+    not learn anything while moving."""
+    t, g, a, m, _ = rotating(100.0, 20.0, np.array([0.0, 0.0, 0.6]))
+    a = a * 1.2  # ‖a‖ 2 m/s² from g: rejected on every sample
+    bias = {}
+    for rule in ("eq19", "rest"):
+        f = settled(AgofParams.paper(bias_rule=rule))
+        perturb(f, qt.multiply(qt.from_rotvec([0.15, 0.0, 0.0]), Q_TRUE))  # a tilt error of 8.6°
+        for row in zip(t + 1.5, g, a, m, strict=True):
+            f.update(*row)
+            assert f.acc_rejected
+        bias[rule] = np.linalg.norm(f.bias)
+    assert bias["eq19"] > 0.003  # rad/s (0.17 °/s, as large as a real bias), while the true bias is 0
+    assert bias["rest"] < 1e-9
+
+
+def test_paper_preset_keeps_the_printed_mechanisms():
+    p = AgofParams.paper()
+    assert (p.correction, p.acc_lowpass, p.bias_rule) == ("fixed", 0.0, "eq19")
+    d = AgofParams()
+    assert (d.correction, d.acc_lowpass, d.bias_rule) == ("proportional", 3.0, "rest")
