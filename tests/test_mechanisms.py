@@ -199,3 +199,17 @@ def test_paper_preset_keeps_the_printed_mechanisms():
     assert (p.correction, p.acc_lowpass, p.bias_rule) == ("fixed", 0.0, "eq19")
     d = AgofParams()
     assert (d.correction, d.acc_lowpass, d.bias_rule) == ("proportional", 3.0, "rest")
+
+
+def test_magnetometer_hysteresis_waits_for_a_clean_stretch():
+    rows = still_rows(Q_TRUE, 200, t0=1.5)
+    disturbed = [(t, g, a, m * 1.2) for t, g, a, m in rows[:100]]  # ‖m‖ +20 %: rejected
+    flags = {}
+    for wait in (0.0, 0.5):
+        f = settled(AgofParams(mag_clean_time=wait))
+        flags[wait] = []
+        for row in disturbed + rows[100:]:
+            f.update(*row)
+            flags[wait].append(f.mag_rejected)
+    assert all(flags[0.0][:100]) and not any(flags[0.0][100:])
+    assert all(flags[0.5][:149]) and not any(flags[0.5][150:])  # trusted after 50 clean samples (0.5 s)

@@ -1,8 +1,9 @@
 """What each mechanism of the recommended mode is worth on BROAD: one change at a time, both ways.
 
-Adds each mechanism alone to the paper mode, and removes each one alone from the recommended mode, and
-prints the mean total RMSE over the trials (BROAD metric, as in ``accuracy``), the worst trial and the
-worst ratio to vqf from the same run. The figures of ``docs/recommended-mode.md`` come from here."""
+Adds each mechanism alone to the paper mode, removes each one alone from the recommended mode, tries the
+options it leaves off on top of it, and prints the mean total RMSE over the trials (BROAD metric, as in
+``accuracy``), the worst trial and the worst ratio to vqf from the same run. The figures of
+``docs/recommended-mode.md`` come from here."""
 
 from __future__ import annotations
 
@@ -32,6 +33,13 @@ MECHANISMS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
                                        {"integrator": "euler", "dt_max": float("inf")}),
     "bias freeze while rejected (eq. 19 only)": ({"bias_freeze": True}, {}),
 }
+# Options the recommended mode leaves off, tried on top of it.
+EXTRAS: dict[str, dict[str, object]] = {
+    "magnetometer hysteresis 0.5 s": {"mag_clean_time": 0.5},
+    "magnetometer hysteresis 0.5 s, ε_m 4 µT": {"mag_clean_time": 0.5, "eps_mag": 4.0},
+    "looser ε_m (6 µT)": {"eps_mag": 6.0},
+    "no accelerometer test (ε_a = ∞)": {"eps_acc": float("inf")},
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,6 +56,8 @@ def configs() -> dict[str, AgofParams]:
             out[f"paper + {name}"] = AgofParams.paper(**add)
         if remove:
             out[f"recommended − {name}"] = AgofParams(**remove)
+    for name, changes in EXTRAS.items():
+        out[f"recommended + {name}"] = AgofParams(**changes)
     return out
 
 

@@ -172,6 +172,10 @@ class AgofParams:
     """… for at least this long (s)."""
     rest_tau: float = 0.5
     """Time constant (s) of the low-passes ω̄, ā of the rest test."""
+    mag_clean_time: float = 0.0
+    """Hysteresis (s) of the magnetometer tests: after a disturbance the field is trusted again only once
+    it has passed them for this long, so a disturbed field that crosses the thresholds now and then does
+    not pull the heading each time. 0 trusts every sample that passes (the paper)."""
 
     init: Init = "triad"
     """Initial orientation from a still window: 'triad' (gravity + field, heading = magnetic north),
@@ -195,7 +199,8 @@ class AgofParams:
         for name in ("beta", "zeta", "rho_acc", "rho_mag", "eps_acc", "eps_mag", "gravity", "rcond",
                      "lm_mu", "delta_floor", "bias_max", "alpha", "dt_max", "dt_hold_max",
                      "init_window", "init_timeout", "init_gyr_max", "init_acc_max", "k_tilt", "k_heading",
-                     "acc_lowpass", "bias_tau", "rest_gyr", "rest_acc", "rest_time", "rest_tau"):
+                     "acc_lowpass", "bias_tau", "rest_gyr", "rest_acc", "rest_time", "rest_tau",
+                     "mag_clean_time"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ValueError(f"{name} must be a number, not {value!r}")
@@ -222,7 +227,7 @@ class AgofParams:
             jacobian="paper", solver="solve", selection="replace", mag_correction="full",
             mag_ref="fixed", eps_dip=None, delta_floor=0.0, bias_freeze=False, bias_max=math.inf,
             integrator="euler", update_rule="eq18", dt_max=math.inf, correction="fixed", acc_lowpass=0.0,
-            bias_rule="eq19",
+            bias_rule="eq19", mag_clean_time=0.0,
         )
         base.update(changes)
         return cls(**base)  # type: ignore[arg-type]
@@ -262,6 +267,7 @@ class AgofParams:
         p[P_K_TILT], p[P_K_HEADING], p[P_ACC_LOWPASS] = self.k_tilt, self.k_heading, self.acc_lowpass
         p[P_BIAS_TAU], p[P_REST_GYR], p[P_REST_ACC] = self.bias_tau, self.rest_gyr, self.rest_acc
         p[P_REST_TIME], p[P_REST_TAU] = self.rest_time, self.rest_tau
+        p[P_MAG_CLEAN_TIME] = self.mag_clean_time
         return p
 
 
@@ -272,8 +278,8 @@ class AgofParams:
  P_SELECTION, P_MAG_CORRECTION, P_MAG_REF, P_INTEGRATOR, P_UPDATE_RULE) = range(29)
 P_FRAME = 29  # 4 entries
 (P_CORRECTION, P_BIAS_RULE, P_K_TILT, P_K_HEADING, P_ACC_LOWPASS, P_BIAS_TAU, P_REST_GYR, P_REST_ACC,
- P_REST_TIME, P_REST_TAU) = range(33, 43)
-_NP = 43
+ P_REST_TIME, P_REST_TAU, P_MAG_CLEAN_TIME) = range(33, 44)
+_NP = 44
 # Codes of the options, as packed.
 JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = 0, 1, 2
 SOLVE, PINV, LM = 0, 1, 2
@@ -327,7 +333,8 @@ S_REST_A = 55  # 3: ā of the rest test
 S_REST_T = 58  # since when the rest conditions hold (s)
 S_REST = 59  # 1 while at rest
 S_HAS_REST_LP = 60
-_NS = 61
+S_MAG_CLEAN_T = 61  # how long the magnetometer tests have passed without a break (s)
+_NS = 62
 COUNTERS = {
     "samples": S_C_SAMPLES,
     "bad_time": S_C_BAD_TIME,
@@ -623,6 +630,7 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
             if mean_norm > 0:
                 _set_mag_reference(s, m0, m1, m2, mean_norm)
                 s[S_M0] = s[S_SUM_MN] / s[S_N_M]
+        s[S_MAG_CLEAN_T] = p[P_MAG_CLEAN_TIME]  # the window's field is the reference: trusted
         s[S_INITIALISED] = 1.0
 
 
@@ -831,6 +839,9 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
             ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
             if abs(math.asin(up_m) - math.asin(ref_up)) > p[P_EPS_DIP]:
                 disturbed = True
+        s[S_MAG_CLEAN_T] = 0.0 if disturbed else s[S_MAG_CLEAN_T] + dt_c
+        if p[P_MAG_CLEAN_TIME] > 0 and s[S_MAG_CLEAN_T] < p[P_MAG_CLEAN_TIME]:
+            disturbed = True
         mag_used = selection == SEL_OFF or not disturbed
         mag_rows = True
         if not mag_used:
