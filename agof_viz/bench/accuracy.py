@@ -4,7 +4,8 @@ BROAD's own metric (``shared/data/broad/README.md``): per sample the earth-frame
 ``q_err = q_est ⊗ q_ref⁻¹``; total ``2·acos|w|``, heading ``2·atan|z/w|``, inclination
 ``2·acos√(w² + z²)``; RMSE over the samples with ``movement == 1`` (NaN references ignored), no heading
 offset removed; a group's figure is the plain mean of its trials. Every filter runs over the whole trial
-and initialises from the data only. Speed is µs per sample of each filter's batch call, same run."""
+and initialises from the data only. Speed is µs per sample of each filter's batch call, same run.
+``--plot`` draws the per-trial RMSEs and one trial's error over time (needs the ``plot`` extra)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -20,7 +23,12 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.filters import peers
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 DEFAULT_FILTERS = ("agof-paper", "agof", "vqf", "vqf-offline", "imufusion", "madgwick", "mahony")
 
 
@@ -39,10 +47,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", default="", help="only trials whose name contains one of these (comma)")
     parser.add_argument("--json", metavar="FILE", help='write {filter: {trial: {"total", "heading", '
                         '"inclination"}}} in degrees')
+    parser.add_argument("--max-seconds", type=float, default=None, metavar="S",
+                        help="use only the first S seconds of each trial (quick looks, tests)")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png",
+                        help="draw per-trial total RMSE bars and one trial's error over time (plot extra)")
+    parser.add_argument("--plot-trial", metavar="NAME",
+                        help="the trial of the error-over-time panel (name or unique part of it; default: "
+                        "where agof is worst relative to vqf)")
 
 
-def load_trial(path: Path) -> dict[str, FloatArray]:
-    """A BROAD trial's arrays (the fields of its README)."""
+def trial_files(folder: Path) -> list[Path]:
+    """The BROAD trials in ``folder``, in name order (.mat as here, .hdf5 as the dataset publishes)."""
+    return sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
+
+
+def pick_trial(files: list[Path], name: str) -> Path:
+    """The trial called ``name``, or the only one whose name contains it (so ``28`` is enough)."""
+    exact = [p for p in files if p.stem == name]
+    matches = exact or [p for p in files if name in p.stem]
+    if len(matches) != 1:
+        found = ", ".join(p.stem for p in matches) if matches else "none"
+        raise ValueError(f"--trial/--plot-trial {name!r} must name one trial (matches: {found})")
+    return matches[0]
+
+
+def load_trial(path: Path, max_seconds: float | None = None) -> dict[str, FloatArray]:
+    """A BROAD trial's arrays (the fields of its README), optionally only its first ``max_seconds``."""
     if path.suffix.lower() == ".mat":
         from scipy.io import loadmat
 
@@ -56,24 +86,87 @@ def load_trial(path: Path) -> dict[str, FloatArray]:
     out["movement"] = np.asarray(d["movement"]).astype(bool).ravel()
     rate = float(np.ravel(d["sampling_rate"])[0])
     out["t"] = np.arange(out["imu_gyr"].shape[0]) / rate
+    if max_seconds is not None:
+        keep = out["t"] < max_seconds
+        out = {k: v[keep] for k, v in out.items()}
     return out
 
 
-def broad_errors(q_est: FloatArray, q_ref: FloatArray, movement: npt.NDArray[np.bool_]) -> dict[str, float]:
-    """BROAD's RMSE (degrees) of total, heading and inclination error over the movement samples."""
-    ok = movement & np.all(np.isfinite(q_ref), axis=1) & np.all(np.isfinite(q_est), axis=1)
+def broad_sample_errors(q_est: FloatArray, q_ref: FloatArray) -> dict[str, FloatArray]:
+    """BROAD's per-sample total, heading and inclination error (degrees), NaN where either quaternion is
+    missing: the one definition behind both the RMSE and the error-over-time plots."""
+    n = q_ref.shape[0]
+    out = {k: np.full(n, np.nan) for k in ("total", "heading", "inclination")}
+    ok = np.all(np.isfinite(q_ref), axis=1) & np.all(np.isfinite(q_est), axis=1)
     e = qt.multiply(q_est[ok], qt.conjugate(q_ref[ok]))
     w = np.abs(e[:, 0])
-    total = 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
-    heading = 2.0 * np.arctan(np.abs(e[:, 3]) / np.maximum(w, 1e-300))
-    incl = 2.0 * np.arccos(np.clip(np.sqrt(e[:, 0] ** 2 + e[:, 3] ** 2), 0.0, 1.0))
-    rms = lambda x: float(np.degrees(np.sqrt(np.mean(x**2))))  # noqa: E731
-    return {"total": rms(total), "heading": rms(heading), "inclination": rms(incl)}
+    out["total"][ok] = np.degrees(2.0 * np.arccos(np.clip(w, 0.0, 1.0)))
+    out["heading"][ok] = np.degrees(2.0 * np.arctan(np.abs(e[:, 3]) / np.maximum(w, 1e-300)))
+    out["inclination"][ok] = np.degrees(
+        2.0 * np.arccos(np.clip(np.sqrt(e[:, 0] ** 2 + e[:, 3] ** 2), 0.0, 1.0)))
+    return out
+
+
+def broad_errors(q_est: FloatArray, q_ref: FloatArray, movement: BoolArray) -> dict[str, float]:
+    """BROAD's RMSE (degrees) of total, heading and inclination error over the movement samples
+    (NaN when no movement sample has a reference, e.g. a trial cut before it moves)."""
+    err = broad_sample_errors(q_est, q_ref)
+    ok = movement & np.isfinite(err["total"])
+    if not ok.any():
+        return dict.fromkeys(err, float("nan"))
+    return {k: float(np.sqrt(np.mean(v[ok] ** 2))) for k, v in err.items()}
+
+
+PLOT_HINT = "plotting needs matplotlib: pip install 'agof-viz[plot]' (the plot extra)"
+
+
+def plot_unavailable() -> str | None:
+    """Why ``--plot`` cannot work here (matplotlib missing), checked before a long run, else None."""
+    import importlib.util
+
+    return None if importlib.util.find_spec("matplotlib") is not None else PLOT_HINT
+
+
+def new_figure(width: float, height: float) -> Figure:
+    """A figure on the Agg canvas, matplotlib imported only now: no display, no pyplot state."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as exc:
+        raise RuntimeError(PLOT_HINT) from exc
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def shade(ax: Axes, t: FloatArray, mask: BoolArray, label: str | None = "movement", color: str = "0.5",
+          alpha: float = 0.15) -> None:
+    """Shade the spans where ``mask`` holds, full height of ``ax``: one artist however many spans."""
+    ax.fill_between(t, 0.0, 1.0, where=mask, step="post", transform=ax.get_xaxis_transform(), color=color,
+                    alpha=alpha, linewidth=0.0, label=label)
+
+
+@dataclass
+class TrialTrace:
+    """Per-sample total errors of every filter on one trial: all the plot keeps, never every trial's."""
+
+    name: str
+    t: FloatArray
+    movement: BoolArray
+    total: dict[str, FloatArray]
+
+
+def _agof_vs_vqf(results: dict[str, dict[str, dict[str, float]]], trial: str) -> float:
+    """How much worse agof is than vqf on ``trial`` (ratio of total RMSE); −inf when not measurable."""
+    if "agof" not in results or "vqf" not in results:
+        return -np.inf
+    ratio = results["agof"][trial]["total"] / max(results["vqf"][trial]["total"], 1e-9)
+    return float(ratio) if np.isfinite(ratio) else -np.inf
 
 
 def run(args: argparse.Namespace) -> int:
     folder = args.broad or default_broad()
-    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
+    files = trial_files(folder)
     if args.trials:
         keys = [k for k in args.trials.split(",") if k]
         files = [p for p in files if any(k in p.stem for k in keys)]
@@ -90,20 +183,39 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         print(f"unknown filters {unknown}; choose from {', '.join(peers.RUNNERS)}")
         return 2
+    plot_only: Path | None = None
+    if args.plot:
+        if (why := plot_unavailable()) is not None:
+            print(why)
+            return 2
+        if args.plot_trial:
+            try:
+                plot_only = pick_trial(files, args.plot_trial)
+            except ValueError as exc:
+                print(exc)
+                return 2
     skipped = [n for n in names if not peers.available(n)]
     names = [n for n in names if n not in skipped]
     results: dict[str, dict[str, dict[str, float]]] = {n: {} for n in names}
     seconds: dict[str, float] = dict.fromkeys(names, 0.0)
     samples = 0
+    trace: TrialTrace | None = None
     for k, path in enumerate(files, 1):
         print(f"[{k}/{len(files)}] {path.stem}", file=sys.stderr, flush=True)
-        d = load_trial(path)
+        d = load_trial(path, args.max_seconds)
         samples += d["t"].shape[0]
+        keep = args.plot is not None and (plot_only is None or path == plot_only)
+        totals: dict[str, FloatArray] = {}
         for n in names:
             start = time.perf_counter()
             q = peers.RUNNERS[n][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
             seconds[n] += time.perf_counter() - start
             results[n][path.stem] = broad_errors(q, d["opt_quat"], d["movement"])
+            if keep:
+                totals[n] = broad_sample_errors(q, d["opt_quat"])["total"]
+        worse = trace is None or _agof_vs_vqf(results, path.stem) > _agof_vs_vqf(results, trace.name)
+        if keep and (plot_only is not None or worse):
+            trace = TrialTrace(path.stem, d["t"], d["movement"], totals)
     print_tables(results, groups_of, names)
     print("\nSpeed (µs per sample, batch call, same run; includes numba/ahrs start-up on the first trial):")
     for n in names:
@@ -114,7 +226,61 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {n}: skipped (install the 'peers' extra)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
+    if args.plot and trace is not None:
+        plot_accuracy(args.plot, results, names, trace)
+        print(f"\nplot written to {args.plot} (error over time: {trace.name})")
     return 0
+
+
+def filter_colors(names: list[str]) -> dict[str, str]:
+    """One colour per filter, the same in every panel and plot whichever filters are run."""
+    order = list(peers.RUNNERS)
+    return {n: f"C{(order.index(n) if n in order else len(order) + i) % 10}" for i, n in enumerate(names)}
+
+
+def plot_accuracy(path: Path, results: dict[str, dict[str, dict[str, float]]], names: list[str],
+                  trace: TrialTrace) -> None:
+    """(a) total RMSE per trial and filter as grouped bars (log scale: the peers span 0.5° to 40°, and
+    ratios are what matter); (b) every filter's total error over time on ``trace``'s trial, agof and vqf
+    drawn on top and the axis cut where far worse peers would flatten them."""
+    from matplotlib.ticker import FixedLocator, NullFormatter
+
+    trials = list(results[names[0]])
+    colors = filter_colors(names)
+    fig = new_figure(max(12.0, 1.0 + 0.9 * len(trials)), 10.0)
+    bars, over_time = fig.subplots(2, 1, height_ratios=[1.1, 1.0])
+    width = 0.8 / len(names)
+    x = np.arange(len(trials))
+    for i, n in enumerate(names):
+        values = [results[n][tr]["total"] for tr in trials]
+        bars.bar(x + (i - (len(names) - 1) / 2) * width, values, width, label=n, color=colors[n])
+    bars.set_yscale("log")
+    bars.yaxis.set_major_locator(FixedLocator([0.1, 0.2, 0.5, 1, 2, 3, 5, 10, 20, 30, 50, 100, 200]))
+    bars.yaxis.set_major_formatter(lambda v, _: f"{v:g}")
+    bars.yaxis.set_minor_formatter(NullFormatter())
+    bars.set_xticks(x, trials, rotation=25, ha="right", fontsize=8)
+    bars.set_ylabel("total RMSE (°, log scale)")
+    bars.set_title("BROAD total RMSE per trial (movement samples)")
+    bars.grid(axis="y", which="both", alpha=0.3)
+    bars.legend(ncols=min(len(names), 7), fontsize=8, loc="upper left")
+    focus = [n for n in ("agof", "vqf") if n in names]
+    for n in names:
+        rmse = results[n][trace.name]["total"]
+        style = dict(lw=1.1, zorder=3) if n in focus else dict(lw=0.6, alpha=0.7, zorder=2)
+        over_time.plot(trace.t, trace.total[n], color=colors[n], label=f"{n} ({rmse:.2f}°)", **style)
+    shade(over_time, trace.t, trace.movement)
+    over_time.set_xlim(trace.t[0], trace.t[-1])
+    highest = max(float(np.nanmax(e, initial=0.0)) for e in trace.total.values())
+    scored = [trace.total[n][trace.movement] for n in focus]
+    cut = 3.0 * max((float(np.nanpercentile(e, 99)) for e in scored if np.isfinite(e).any()), default=0.0)
+    clipped = 0.0 < cut < highest
+    over_time.set_ylim(0.0, cut if clipped else None)
+    over_time.set_xlabel("time (s)")
+    over_time.set_ylabel(f"total error (°, cut at {cut:.0f}°)" if clipped else "total error (°)")
+    over_time.set_title(f"{trace.name}: total error over time (shaded: movement, the scored samples)")
+    over_time.grid(alpha=0.3)
+    over_time.legend(ncols=4, fontsize=8, loc="upper left")
+    fig.savefig(path)
 
 
 def print_tables(results: dict[str, dict[str, dict[str, float]]], groups_of: dict[str, list[str]],

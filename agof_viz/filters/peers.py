@@ -39,11 +39,17 @@ def run_agof(params: AgofParams) -> Runner:
     return run
 
 
-def run_vqf(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray) -> FloatArray:
+def vqf_batch(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray) -> dict[str, FloatArray]:
+    """Everything ``VQF.updateBatch`` returns (quat9D in ENU, bias in rad/s, magDistDetected, …), so a
+    diagnosis can set vqf's internal states beside AGOF's."""
     from vqf import VQF
 
     g, a, m = _contiguous(gyr, acc, mag)
-    return np.asarray(VQF(_period(t)).updateBatch(g, a, m)["quat9D"])
+    return {k: np.asarray(v) for k, v in VQF(_period(t)).updateBatch(g, a, m).items()}
+
+
+def run_vqf(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray) -> FloatArray:
+    return vqf_batch(t, gyr, acc, mag)["quat9D"]
 
 
 def run_vqf_offline(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray) -> FloatArray:
