@@ -213,3 +213,25 @@ def test_magnetometer_hysteresis_waits_for_a_clean_stretch():
             flags[wait].append(f.mag_rejected)
     assert all(flags[0.0][:100]) and not any(flags[0.0][100:])
     assert all(flags[0.5][:149]) and not any(flags[0.5][150:])  # trusted after 50 clean samples (0.5 s)
+
+
+def test_low_passed_field_tests_ignore_noise_but_not_a_swinging_field():
+    """Raw tests reject clean samples on noise alone and let a swinging (carried-magnet) field through
+    whenever it crosses the band; low-passed tests do neither."""
+    rng = np.random.default_rng(5)
+    rows = still_rows(Q_TRUE, 1000, t0=1.5)
+    t = np.array([r[0] for r in rows])
+    unit = np.array([r[3] for r in rows]) / np.linalg.norm(FIELD)
+    clean = unit * (np.linalg.norm(FIELD) + rng.normal(0.0, 1.2, (t.size, 1)))
+    swinging = unit * (np.linalg.norm(FIELD) + 5.0 + 7.0 * np.sin(2 * np.pi * t))[:, None]
+    rejected = {}
+    for tau in (0.0, 0.5):
+        for name, field in (("clean", clean), ("swinging", swinging)):
+            f = settled(AgofParams(mag_test_tau=tau, acc_lowpass=0.0))
+            flags = []
+            for (ti, g, a, _), m in zip(rows, field, strict=True):
+                f.update(ti, g, a, m)
+                flags.append(f.mag_rejected)
+            rejected[tau, name] = float(np.mean(flags[100:]))
+    assert rejected[0.0, "clean"] > 0.05 and rejected[0.5, "clean"] == 0.0
+    assert rejected[0.0, "swinging"] < 0.9 and rejected[0.5, "swinging"] == 1.0

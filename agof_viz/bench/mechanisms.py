@@ -37,6 +37,8 @@ MECHANISMS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
 EXTRAS: dict[str, dict[str, object]] = {
     "magnetometer hysteresis 0.5 s": {"mag_clean_time": 0.5},
     "magnetometer hysteresis 0.5 s, ε_m 4 µT": {"mag_clean_time": 0.5, "eps_mag": 4.0},
+    "low-passed field tests (0.3 s)": {"mag_test_tau": 0.3},
+    "low-passed field tests (0.3 s), ε_m 3 µT": {"mag_test_tau": 0.3, "eps_mag": 3.0},
     "looser ε_m (6 µT)": {"eps_mag": 6.0},
     "no accelerometer test (ε_a = ∞)": {"eps_acc": float("inf")},
 }

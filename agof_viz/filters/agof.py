@@ -176,6 +176,10 @@ class AgofParams:
     """Hysteresis (s) of the magnetometer tests: after a disturbance the field is trusted again only once
     it has passed them for this long, so a disturbed field that crosses the thresholds now and then does
     not pull the heading each time. 0 trusts every sample that passes (the paper)."""
+    mag_test_tau: float = 0.0
+    """Time constant (s) of a low-pass of ‖m‖ and of the dip before the ε_m and dip tests, so that sensor
+    noise alone does not fail them while a field that swings with orientation (a magnet carried with
+    the sensor) does. 0 tests each raw sample (the paper)."""
 
     init: Init = "triad"
     """Initial orientation from a still window: 'triad' (gravity + field, heading = magnetic north),
@@ -200,7 +204,7 @@ class AgofParams:
                      "lm_mu", "delta_floor", "bias_max", "alpha", "dt_max", "dt_hold_max",
                      "init_window", "init_timeout", "init_gyr_max", "init_acc_max", "k_tilt", "k_heading",
                      "acc_lowpass", "bias_tau", "rest_gyr", "rest_acc", "rest_time", "rest_tau",
-                     "mag_clean_time"):
+                     "mag_clean_time", "mag_test_tau"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ValueError(f"{name} must be a number, not {value!r}")
@@ -267,7 +271,7 @@ class AgofParams:
         p[P_K_TILT], p[P_K_HEADING], p[P_ACC_LOWPASS] = self.k_tilt, self.k_heading, self.acc_lowpass
         p[P_BIAS_TAU], p[P_REST_GYR], p[P_REST_ACC] = self.bias_tau, self.rest_gyr, self.rest_acc
         p[P_REST_TIME], p[P_REST_TAU] = self.rest_time, self.rest_tau
-        p[P_MAG_CLEAN_TIME] = self.mag_clean_time
+        p[P_MAG_CLEAN_TIME], p[P_MAG_TEST_TAU] = self.mag_clean_time, self.mag_test_tau
         return p
 
 
@@ -278,8 +282,8 @@ class AgofParams:
  P_SELECTION, P_MAG_CORRECTION, P_MAG_REF, P_INTEGRATOR, P_UPDATE_RULE) = range(29)
 P_FRAME = 29  # 4 entries
 (P_CORRECTION, P_BIAS_RULE, P_K_TILT, P_K_HEADING, P_ACC_LOWPASS, P_BIAS_TAU, P_REST_GYR, P_REST_ACC,
- P_REST_TIME, P_REST_TAU, P_MAG_CLEAN_TIME) = range(33, 44)
-_NP = 44
+ P_REST_TIME, P_REST_TAU, P_MAG_CLEAN_TIME, P_MAG_TEST_TAU) = range(33, 45)
+_NP = 45
 # Codes of the options, as packed.
 JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = 0, 1, 2
 SOLVE, PINV, LM = 0, 1, 2
@@ -334,7 +338,10 @@ S_REST_T = 58  # since when the rest conditions hold (s)
 S_REST = 59  # 1 while at rest
 S_HAS_REST_LP = 60
 S_MAG_CLEAN_T = 61  # how long the magnetometer tests have passed without a break (s)
-_NS = 62
+S_MN_LP = 62  # low-passed ‖m‖ of the tests
+S_DIP_LP = 63  # low-passed asin(up · M) of the tests
+S_HAS_MLP = 64
+_NS = 65
 COUNTERS = {
     "samples": S_C_SAMPLES,
     "bad_time": S_C_BAD_TIME,
@@ -834,10 +841,18 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         eps_m = p[P_EPS_MAG]
         if math.isfinite(p[P_EPS_MAG_REL]):
             eps_m = p[P_EPS_MAG_REL] * s[S_M0]
-        disturbed = abs(mnorm - s[S_M0]) > eps_m
+        tested_norm, tested_dip = mnorm, math.asin(up_m)
+        if p[P_MAG_TEST_TAU] > 0:
+            if s[S_HAS_MLP] == 0:
+                s[S_MN_LP], s[S_DIP_LP], s[S_HAS_MLP] = tested_norm, tested_dip, 1.0
+            k_lp = _lowpass_gain(dt_c, p[P_MAG_TEST_TAU])
+            s[S_MN_LP] += k_lp * (tested_norm - s[S_MN_LP])
+            s[S_DIP_LP] += k_lp * (tested_dip - s[S_DIP_LP])
+            tested_norm, tested_dip = s[S_MN_LP], s[S_DIP_LP]
+        disturbed = abs(tested_norm - s[S_M0]) > eps_m
         if math.isfinite(p[P_EPS_DIP]):
             ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
-            if abs(math.asin(up_m) - math.asin(ref_up)) > p[P_EPS_DIP]:
+            if abs(tested_dip - math.asin(ref_up)) > p[P_EPS_DIP]:
                 disturbed = True
         s[S_MAG_CLEAN_T] = 0.0 if disturbed else s[S_MAG_CLEAN_T] + dt_c
         if p[P_MAG_CLEAN_TIME] > 0 and s[S_MAG_CLEAN_T] < p[P_MAG_CLEAN_TIME]:
