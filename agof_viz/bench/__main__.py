@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agof_viz.bench import accuracy, limb, live, parsers, speed
+from agof_viz.bench import accuracy, diagnose, limb, live, mechanisms, paper_table, parsers, speed, tune
 
-BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy}
+BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy,
+           "diagnose": diagnose, "paper-table": paper_table, "mechanisms": mechanisms,
+           "tune": tune}
 
 
 def main(argv: list[str] | None = None) -> int:
