@@ -67,3 +67,22 @@ def test_accuracy_command_on_one_trial(tmp_path):
     assert set(trial) == {"total", "heading", "inclination"}
     assert 0.0 < trial["total"] < 10.0  # a slow, undisturbed trial
     assert "all_trials" in proc.stdout and "µs per sample" in proc.stdout
+
+
+@pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
+def test_recommended_mode_beats_vqf_on_the_shipped_trials():
+    """Issue 6's target on the twelve trials we have: mean total RMSE ≤ vqf's in the same run, and no
+    trial worse than 2× vqf's."""
+    from agof_viz.bench.accuracy import load_trial
+    from agof_viz.filters.agof import AgofParams, agof_batch
+
+    ours, theirs = {}, {}
+    for path in sorted(BROAD.glob("*.mat")):
+        d = load_trial(path)
+        q = agof_batch(d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"], AgofParams()).quat
+        ours[path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
+        qv = peers.RUNNERS["vqf"][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
+        theirs[path.stem] = broad_errors(qv, d["opt_quat"], d["movement"])["total"]
+    assert len(ours) == 12
+    assert np.mean(list(ours.values())) <= np.mean(list(theirs.values())), (ours, theirs)
+    assert all(ours[k] <= 2.0 * theirs[k] for k in ours), {k: ours[k] / theirs[k] for k in ours}

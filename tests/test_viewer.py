@@ -55,12 +55,11 @@ def test_page_renders_the_arm_and_it_moves(viewer):
     assert wait_until(lambda: pipeline.snapshot().calibrated, 20.0)
     first = canvas_png(pg, ARTIFACTS / "viewer_1.png")
     m1 = node_state(pg, "/arm/forearm")
-    time.sleep(3.0)  # the scripted arm is in motion from 4 s on
-    second = canvas_png(pg, ARTIFACTS / "viewer_2.png")
-    m2 = node_state(pg, "/arm/forearm")
     # a rendered scene, not a blank canvas: many distinct colours and a real spread of brightness
     assert first.std() > 10 and len(np.unique(first.reshape(-1, 3), axis=0)) > 100
-    assert np.max(np.abs(np.subtract(m1, m2))) > 0.01  # the forearm node moved in the page
+    # the scripted arm is in motion from 4 s on, with short pauses: the forearm node moves in the page
+    assert wait_until(lambda: np.max(np.abs(np.subtract(m1, node_state(pg, "/arm/forearm")))) > 0.05, 15.0)
+    second = canvas_png(pg, ARTIFACTS / "viewer_2.png")
     changed = np.mean(np.any(np.abs(first - second) > 30, axis=2))
     assert changed > 0.001  # and that shows in the pixels
 
