@@ -6,7 +6,8 @@ always give the same numbers. The algorithm, its errata (E1–E20) and the fixes
 ``shared/docs/agof-spec.md``; comments below cite that page's sections.
 
 Two presets (:meth:`AgofParams.paper`, :meth:`AgofParams.recommended`) select the printed algorithm with
-only the crash/divergence errata fixed, or the fixes of agof-spec §3. Every option can also be set alone.
+only the crash/divergence errata fixed, or the fixes of agof-spec §3 plus the mechanisms real recordings
+need (``docs/recommended-mode.md``). Every option can also be set alone.
 
 Conventions: quaternions ``[w, x, y, z]``; ``q`` rotates sensor vectors into the earth frame; the filter
 works in ENU internally and rotates only its output into NED or NWU; rad/s, m/s², µT, seconds.
@@ -334,7 +335,7 @@ S_ALP = 48  # 3: low-passed accelerometer, sensor frame (gyro-propagated)
 S_HAS_ALP = 51
 S_REST_G = 52  # 3: ω̄ of the rest test
 S_REST_A = 55  # 3: ā of the rest test
-S_REST_T = 58  # since when the rest conditions hold (s)
+S_REST_T = 58  # how long the rest conditions have held (s)
 S_REST = 59  # 1 while at rest
 S_HAS_REST_LP = 60
 S_MAG_CLEAN_T = 61  # how long the magnetometer tests have passed without a break (s)
