@@ -5,11 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agof_viz.bench import accuracy, diagnose, limb, live, mechanisms, paper_table, parsers, speed, tune
+from agof_viz.bench import (
+    accuracy,
+    diagnose,
+    limb,
+    live,
+    mechanisms,
+    paper_table,
+    parsers,
+    refilter,
+    speed,
+    tune,
+)
 
 BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy,
            "diagnose": diagnose, "paper-table": paper_table, "mechanisms": mechanisms,
-           "tune": tune}
+           "tune": tune, "refilter": refilter}
 
 
 def main(argv: list[str] | None = None) -> int:

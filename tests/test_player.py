@@ -1,0 +1,101 @@
+"""The timeline player: the whole recording through the batch kernel, the limb at every instant, seeking,
+playing, and re-filtering when the parameters change."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agof_viz import quaternion as qt
+from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.player import SessionPlayer
+from agof_viz.sources.files import CsvRecordingWriter, Recording
+from agof_viz.sources.simulator import SimConfig, Simulator
+
+BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+
+
+@pytest.fixture(scope="module")
+def sim():
+    simulator = Simulator(SimConfig(rate=100.0, seed=4))
+    return simulator, simulator.generate(40.0)
+
+
+@pytest.fixture(scope="module")
+def player(sim):
+    _, rec = sim
+    return SessionPlayer(Recording(list(rec.samples()), "sim"))
+
+
+def test_estimates_are_the_batch_kernel_over_each_sensor(sim, player):
+    _, rec = sim
+    for sid in (0, 1):
+        direct = agof_batch(rec.t, rec.gyr[sid], rec.acc[sid], rec.mag[sid], AgofParams())
+        assert np.array_equal(player.tracks[sid].quat, direct.quat)
+        assert player.rmse[sid] < 2.0  # the simulator's truth
+    assert set(player.paper_rmse) == {0, 1}
+
+
+def test_joint_angles_on_the_timeline_follow_the_simulated_arm(sim, player):
+    simulator, rec = sim
+    assert player.pose is not None and player.pose_t.size == rec.t.size
+    truth, _, _ = simulator.kinematics(rec.t)
+    moving = rec.t > 5.0
+    for name in ("elbow_flexion", "shoulder_elevation"):
+        err = player.pose.angles[name][moving] - truth[name][moving]
+        assert np.sqrt(np.mean(err**2)) < 3.0, name
+
+
+def test_seek_play_and_speed(player):
+    player.seek(12.5)
+    assert player.position == 12.5 and not player.playing
+    i = player.limb_index()
+    assert i is not None and player.pose_t[i] <= player.t < player.pose_t[i] + 0.02
+    player.set_speed(2.0)
+    player.play()
+    player.advance(1.0)
+    assert player.position == pytest.approx(14.5)
+    player.advance(1e3)  # past the end: stops there
+    assert player.position == player.duration and not player.playing
+    player.play()  # playing again from the end starts over
+    assert player.position == 0.0
+    player.play(False)
+    with pytest.raises(ValueError):
+        player.set_speed(0.0)
+    player.seek(-3.0)
+    assert player.position == 0.0
+
+
+def test_refilter_changes_every_estimate_and_the_score(sim):
+    _, rec = sim
+    p = SessionPlayer(Recording(list(rec.samples()), "sim"))
+    before = p.tracks[1].quat.copy()
+    seconds = p.refilter(AgofParams.paper(), sensor=1)
+    assert seconds > 0.0
+    assert not np.array_equal(before, p.tracks[1].quat)
+    assert p.params[1] == AgofParams.paper() and p.params[0] == AgofParams()
+    assert p.rmse[1] == pytest.approx(p.paper_rmse[1])
+
+
+def test_a_recording_file_opens_with_its_sensor_names(tmp_path, sim):
+    _, rec = sim
+    path = tmp_path / "session.csv"
+    with CsvRecordingWriter(path) as w:
+        for s in list(rec.samples())[:2000]:
+            w.write(s)
+    p = SessionPlayer(path)
+    assert set(p.tracks) == {0, 1} and p.duration == pytest.approx(9.99, abs=0.02)
+    q = p.tracks[0].quat
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    assert qt.angle_between(q[-1], p.tracks[0].truth[-1]) < np.radians(3.0)
+
+
+@pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
+def test_a_broad_trial_is_scored_on_its_movement_samples():
+    p = SessionPlayer(BROAD / "02_undisturbed_slow_rotation_B.mat")
+    track = p.tracks[0]
+    assert track.scored is not None and 0 < track.scored.mean() < 1
+    assert p.pose is None  # one sensor: no arm
+    assert 0.3 < p.rmse[0] < 3.0 and p.paper_rmse[0] > p.rmse[0]
