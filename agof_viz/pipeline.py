@@ -34,9 +34,9 @@ from agof_viz.calibration import (
 )
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import UpperLimb, check_still
+from agof_viz.recording import RecordingInfo, SessionWriter, session_paths
 from agof_viz.sources import open_source
 from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import CsvRecordingWriter
 from agof_viz.sources.source import SourceStats, ThreadedSource
 
 FloatArray = npt.NDArray[np.float64]
@@ -49,13 +49,17 @@ _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
 
 
 def recording_path(folder: Path, name: str) -> Path:
-    """Where a recording called ``name`` goes: always inside ``folder`` (or ValueError saying why)."""
+    """Where a recording called ``name`` goes (its raw ``.csv``; the session's other files sit beside it):
+    always inside ``folder`` (or ValueError saying why)."""
     base = name.strip()
     if base.lower().endswith(".csv"):
         base = base[:-4]
     if not base or "/" in base or "\\" in base or ".." in base or not _SAFE_NAME.match(base):
         raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.', "
                          "no folders (recordings always go into the recordings folder)")
+    if base.lower().endswith((".estimates", ".angles")):  # would read as another session's file
+        raise ValueError(f"file name {name!r} not allowed: it ends like a session's own files "
+                         "(.estimates, .angles)")
     path = (folder / f"{base}.csv").resolve()
     if path.parent != folder.resolve():
         raise ValueError(f"file name {name!r} would leave the recordings folder")
@@ -162,8 +166,10 @@ class Pipeline:
         self._messages: collections.deque[str] = collections.deque(maxlen=8)
         self._cal: _Calibrating | None = None
         self._cal_state = ""
-        self._writer: CsvRecordingWriter | None = None
-        self._last_flush = 0.0
+        self._writer: SessionWriter | None = None
+        self._last_writer: SessionWriter | None = None
+        self._rec_start: float | None = None  # sample time of the session's first sample
+        self._rec_seconds: float | None = None  # stop by itself after this much sample time
         n = int(HISTORY_SECONDS * HISTORY_RATE)
         self._hist: dict[str, collections.deque[float]] = collections.defaultdict(
             lambda: collections.deque(maxlen=n))
@@ -199,6 +205,7 @@ class Pipeline:
                 self._params[sid] = params
                 if sid in self._filters:
                     self._filters[sid].params = params
+            self._record_params(params, sensor)
 
         self._requests.put(apply)
 
@@ -336,24 +343,47 @@ class Pipeline:
                                       f"{st.coverage_pct:.0f} %, {st.message}")
 
     def start_recording(self, name: str) -> Path:
-        """Start writing raw samples to ``recordings/<name>.csv`` (ValueError for a bad name)."""
+        """Start the session ``recordings/<name>`` (docs/recording-format.md) and return its raw ``.csv``
+        (ValueError for a bad name: what the GUI names never lands outside the recordings folder)."""
         path = recording_path(self.recordings, name)
+        self._request_recording(path, mkdir=True)
+        return path
 
+    def record_to(self, path: str | Path, *, seconds: float | None = None) -> Path:
+        """Start a session at any ``path`` (``NAME`` or one of its files; the folder must exist) and return
+        its raw ``.csv``: for the command line, whose user names the files. The GUI goes through
+        :meth:`start_recording`'s name check instead. ``seconds``: stop by itself after this much sample
+        time from the session's first sample."""
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"seconds must be > 0, got {seconds}")
+        raw = session_paths(Path(path).expanduser().absolute()).raw
+        self._request_recording(raw, seconds=seconds)
+        return raw
+
+    def _request_recording(self, path: Path, *, mkdir: bool = False, seconds: float | None = None) -> None:
         def apply() -> None:
             self._stop_recording()
             try:
-                self.recordings.mkdir(parents=True, exist_ok=True)
-                self._writer = CsvRecordingWriter(path, {"source": self._url})
+                if mkdir:
+                    self.recordings.mkdir(parents=True, exist_ok=True)
+                self._writer = SessionWriter(path, source=self._url, sensors=self._sensor_names(),
+                                             calibrations=self._calibrations, limb=self.limb)
+                self._rec_start, self._rec_seconds = None, seconds
                 self._message(f"recording to {path.name}")
-            except OSError as exc:
+            except Exception as exc:  # OSError mostly; the recorder never stops tracking
                 self._writer = None
                 self._message(f"cannot record: {exc}")
 
         self._requests.put(apply)
-        return path
 
     def stop_recording(self) -> None:
         self._requests.put(self._stop_recording)
+
+    def recording_info(self) -> RecordingInfo | None:
+        """What the session being recorded, or else the last one, has written (None before any)."""
+        with self._lock:
+            w = self._writer or self._last_writer
+            return None if w is None else w.info()
 
     def note(self, text: str) -> None:
         """Show a line among the GUI's messages (from any thread)."""
@@ -432,25 +462,89 @@ class Pipeline:
                 self._cal = _Calibrating(time.monotonic(), 1.0, self.facing)
                 self._auto = False
 
+    def _sensor_names(self) -> dict[int, str]:
+        src = self._source
+        return {} if src is None else {sid: st.name for sid, st in src.stats.sensors.items()}
+
     def _record(self, s: MargSample) -> None:
+        """The raw sample and the filter's estimate after it (the writer flushes by itself)."""
+        w = self._writer
+        if w is None:
+            return
         try:
-            self._writer.write(s)  # type: ignore[union-attr]
-            now = time.monotonic()
-            if now - self._last_flush >= 1.0:
-                self._writer.flush()  # type: ignore[union-attr]
-                self._last_flush = now
-        except OSError as exc:  # a full disk stops the recording; what was written stays readable
-            self._message(f"recording stopped: {exc}")
-            self._stop_recording()
+            if self._rec_start is None:  # the session's first sample: the parameters in force now
+                self._rec_start = s.t
+                w.write_params(s.t, None, self._base_params)
+                for sid, p in sorted(self._params.items()):
+                    if p != self._base_params:
+                        w.write_params(s.t, sid, p)
+            elif self._rec_seconds is not None and s.t - self._rec_start > self._rec_seconds:
+                self._stop_recording()
+                return
+            if s.sensor not in w.sensor_ids:  # a new sensor: name it in the sidecar
+                w.update_sidecar(sensors={**w.sensors, **self._sensor_names(),
+                                          s.sensor: self._sensor_name(s.sensor)})
+            w.write_sample(s)
+            f = self._filters[s.sensor]
+            w.write_estimate(s.sensor, s.t, f.quat, f.bias, f.acc_rejected, f.mag_rejected)
+        except Exception as exc:
+            self._recording_failed(exc)
+
+    def _record_angles(self, t: float, angles: dict[str, float], unrel: dict[str, bool],
+                       pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
+        if self._writer is None or self._rec_start is None or self.limb.calibration is None:
+            return
+        try:
+            self._writer.write_angles(t, angles, unrel, pos, seg)
+        except Exception as exc:
+            self._recording_failed(exc)
+
+    def _record_params(self, params: AgofParams, sensor: int | None) -> None:
+        """A parameter change, at the latest sample time (it applies from the next sample on)."""
+        if self._writer is None or self._rec_start is None or not self._latest:
+            return  # before the first sample: written with it, as the parameters in force
+        try:
+            self._writer.write_params(max(s.t for s in self._latest.values()), sensor, params)
+        except Exception as exc:
+            self._recording_failed(exc)
+
+    def _record_sidecar(self) -> None:
+        if self._writer is None:
+            return
+        try:
+            self._writer.update_sidecar(sensors={**self._writer.sensors, **self._sensor_names()},
+                                        calibrations=self._calibrations, limb=self.limb)
+        except Exception as exc:
+            self._recording_failed(exc)
+
+    def _recording_failed(self, exc: Exception) -> None:
+        """A full disk (or any recorder error) stops the recording, never the tracking; what reached the
+        disk stays loadable."""
+        w = self._writer
+        if w is not None:
+            self._last_writer = w  # before clearing: recording_info() always finds one
+        self._writer = None
+        text = str(exc) if isinstance(exc, OSError) else f"{type(exc).__name__}: {exc}"
+        self._message(f"recording stopped: {text}")
+        if w is not None:
+            try:
+                w.close(error=text)
+            except Exception:
+                pass  # best effort: the disk is known to fail
+            self._message(f"kept what was written: {w.path.name} ({sum(w.info().samples.values())} samples)")
 
     def _stop_recording(self) -> None:
-        if self._writer is not None:
-            try:
-                self._writer.close()
-                self._message(f"recording saved: {self._writer.path.name} ({self._writer.rows} samples)")
-            except OSError as exc:
-                self._message(f"recording closed with an error: {exc}")
-            self._writer = None
+        w = self._writer
+        if w is None:
+            return
+        self._last_writer = w  # before clearing: recording_info() always finds one
+        self._writer = None
+        try:
+            w.close(sensors={**w.sensors, **self._sensor_names()}, calibrations=self._calibrations,
+                    limb=self.limb)
+            self._message(f"recording saved: {w.path.name} ({sum(w.info().samples.values())} samples)")
+        except Exception as exc:
+            self._message(f"recording closed with an error: {exc}")
 
     def _calibration_sample(self, s: MargSample) -> None:
         cal = self._cal
@@ -471,6 +565,7 @@ class Pipeline:
                 check_still(np.array(g))
             self.limb.calibrate_static(np.array(cal.q[UPPER]), np.array(cal.q[FORE]), facing=cal.facing)  # type: ignore[union-attr]
             self._cal_state = "N-pose calibration done"
+            self._record_sidecar()
         except CalibrationError as exc:
             self._cal_state = f"N-pose failed: {exc}"
         self._message(self._cal_state)
@@ -496,7 +591,8 @@ class Pipeline:
 
     def _history(self, t: float) -> None:
         h = self._hist
-        angles, unrel, _, _ = self._limb_now()
+        angles, unrel, pos, seg = self._limb_now()
+        self._record_angles(t, angles, unrel, pos, seg)
         with self._lock:
             h["t"].append(t)
             for name in SERIES:

@@ -150,7 +150,8 @@ def test_a_bad_recording_name_is_refused_and_writes_nothing(rig: Rig, tmp_path: 
     assert "trial 1.csv" in rig.refreshed().recording_status.content
     click(panel.record_stop)
     assert wait_until(lambda: rig.pipeline.snapshot().recording is None, 2.0)
-    assert [p.name for p in rig.recordings.iterdir()] == ["trial 1.csv"]
+    assert sorted(p.name for p in rig.recordings.iterdir()) == [  # one session: its five files
+        "trial 1.angles.csv", "trial 1.csv", "trial 1.estimates.csv", "trial 1.json", "trial 1.params.jsonl"]
 
 
 def test_serial_errors_show_in_the_status(rig: Rig) -> None:

@@ -19,6 +19,7 @@ import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -52,11 +53,16 @@ def _fmt(v: float) -> str:
 
 
 class CsvRecordingWriter:
-    """Writes samples as they arrive (a plain writer; crash safety and sidecars come with sessions)."""
+    """Writes samples as they arrive (a plain writer: the flushing, the other files and the sidecar of a
+    session are :class:`agof_viz.recording.SessionWriter`'s).
 
-    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+    ``file``: an already open text file to write into instead of opening ``path`` (the session writer
+    opens all its files in one place, so a test can make them fail like a full disk)."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, *,
+                 file: TextIO | None = None) -> None:
         self.path = Path(path)
-        self._fh = open(self.path, "w", encoding="utf-8", newline="")
+        self._fh = file if file is not None else open(self.path, "w", encoding="utf-8", newline="")
         self._fh.write(MAGIC + "\n")
         self._fh.write("# units: t s, gyr rad/s, acc m/s^2, mag uT; q = reference orientation sensor->ENU"
                        " [w x y z]\n")
@@ -86,21 +92,28 @@ class CsvRecordingWriter:
         self.close()
 
 
-def _floats(cells: list[str]) -> tuple[float, ...] | None:
-    """Empty cells → None (all empty) ; partly empty or non-finite → ValueError."""
+def _floats(cells: list[str], finite: bool = True) -> tuple[float, ...] | None:
+    """Empty cells → None (all empty) ; partly empty, or non-finite when ``finite``, → ValueError."""
     if all(c == "" for c in cells):
         return None
     values = tuple(float(c) for c in cells)
-    if not all(math.isfinite(v) for v in values):
+    if finite and not all(math.isfinite(v) for v in values):
         raise ValueError("non-finite value")
     return values
 
 
-def read_agof_csv(path: str | Path) -> Recording:
+def read_agof_csv(path: str | Path, *, exact: bool = False) -> Recording:
     """The project's own recordings (rows that cannot be read, e.g. a last line cut by a crash, are
-    skipped and counted)."""
+    skipped and counted).
+
+    ``exact`` (session loading): keep non-finite values as written, so a recording loads back bit for
+    bit, and drop a last line without its newline even if it parses: a crash can cut a number short
+    (``0.7071`` of ``0.70710678``) and leave a valid-looking row."""
     text = Path(path).read_text(encoding="utf-8", errors="replace")
     lines = text.splitlines()
+    cut = 0
+    if exact and lines and not text.endswith("\n"):
+        lines, cut = lines[:-1], 1
     if not lines or lines[0].strip() != MAGIC:
         raise ValueError(f"{path}: not an agof-viz recording (first line must be {MAGIC!r})")
     metadata: dict[str, str] = {}
@@ -112,7 +125,7 @@ def read_agof_csv(path: str | Path) -> Recording:
         else:
             body.append(line)
     samples: list[MargSample] = []
-    skipped = 0
+    skipped = cut
     reader = csv.reader(io.StringIO("\n".join(body)))
     header = next(reader, None)
     if header is None or tuple(header[:11]) != COLUMNS[:11]:
@@ -122,11 +135,13 @@ def read_agof_csv(path: str | Path) -> Recording:
         try:
             if len(row) != len(header):
                 raise ValueError("wrong number of cells")
-            gyr, acc = _floats(row[2:5]), _floats(row[5:8])
+            finite = not exact
+            gyr, acc = _floats(row[2:5], finite), _floats(row[5:8], finite)
             if gyr is None or acc is None:
                 raise ValueError("missing gyro or accelerometer")
-            truth = _floats(row[11:15]) if has_truth else None
-            samples.append(MargSample(int(row[0]), float(row[1]), gyr, acc, _floats(row[8:11]), truth))  # type: ignore[arg-type]
+            truth = _floats(row[11:15], finite) if has_truth else None
+            samples.append(MargSample(int(row[0]), float(row[1]), gyr, acc, _floats(row[8:11], finite),  # type: ignore[arg-type]
+                                      truth))  # type: ignore[arg-type]
         except ValueError:
             skipped += 1
     return Recording(samples, "agof-csv", skipped, metadata)

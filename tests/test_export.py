@@ -1,0 +1,433 @@
+"""Exports read back: OpenSense .sto (spec reader, and opensim when installed), joint angles as CSV and
+.mot, BVH forward kinematics against the recorded joint positions, crash-cut sessions, raw-only v1
+recordings, and the command line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agof_viz import quaternion as qt
+from agof_viz.export import (
+    ENU_TO_OPENSIM,
+    default_output,
+    export_session,
+    forward_kinematics,
+    ground_from_enu,
+    main,
+    read_angles_csv,
+    read_bvh,
+    read_mot,
+    read_sto,
+    write_sto,
+)
+from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.limb import (
+    LimbPose,
+    SegmentCalibration,
+    UpperLimb,
+    body_frame,
+    forearm_from_angles,
+    humerus_from_angles,
+)
+from agof_viz.sources.base import MargSample
+from agof_viz.sources.files import CsvRecordingWriter
+from agof_viz.sources.simulator import SimConfig, Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
+FACING = 30.0
+LENGTHS = (0.3255, 0.2555, 0.19)
+
+
+@dataclass
+class Session:
+    path: Path
+    """NAME.csv"""
+    t: np.ndarray
+    q_upper: np.ndarray
+    q_fore: np.ndarray
+    pose: LimbPose
+    body: np.ndarray
+
+
+def _cut_last_line(path: Path, chars: int = 4) -> None:
+    """What a crash leaves: the last row written only in part (cut inside its last number)."""
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text[: -(chars + 1)], encoding="utf-8")
+
+
+def make_session(folder: Path, name: str = "s1", n: int = 300, side: str = "right",
+                 cut: bool = False, frame: str = "ENU") -> Session:
+    """The files of docs/recording-format.md for a known motion (exact segment and sensor quats);
+    ``frame``: the earth frame the estimates are written in (``AgofParams.frame``)."""
+    rng = np.random.default_rng(5)
+    body = body_frame(FACING)
+    off_u, off_f = qt.canonical(qt.normalize(rng.normal(size=(2, 4))))
+    t = 12.5 + np.arange(n) / 100.0
+    u = np.linspace(0.0, 1.0, n)
+    hum = humerus_from_angles(body, 20.0 + 40.0 * np.sin(2 * np.pi * u), -95.0 * np.sin(np.pi * u),
+                              30.0 * np.sin(3 * np.pi * u))
+    fore = forearm_from_angles(hum, 10.0 + 110.0 * np.sin(np.pi * u) ** 2, 5.0 * np.sin(2 * np.pi * u),
+                               80.0 * np.sin(2 * np.pi * u))
+    q_u, q_f = qt.multiply(hum, qt.conjugate(off_u)), qt.multiply(fore, qt.conjugate(off_f))
+    limb = UpperLimb(side, *LENGTHS, calibration=SegmentCalibration(body, off_u, off_f))  # type: ignore[arg-type]
+    pose = limb.pose(q_u, q_f)
+    assert np.allclose(np.abs(np.sum(pose.humerus * hum, axis=1)), 1.0, atol=1e-12)
+
+    base = folder / name
+    with CsvRecordingWriter(base.with_suffix(".csv")) as w:
+        for k in range(n):
+            for sid, q in ((0, q_u), (1, q_f)):
+                w.write(MargSample(sid, float(t[k]), (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None,
+                                   tuple(q[k].tolist())))  # type: ignore[arg-type]
+    lines = ["# agof-viz estimates v1", "sensor,t,qw,qx,qy,qz,bx,by,bz,acc_rejected,mag_rejected"]
+    to_frame = {"ENU": np.eye(3), "NED": [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]}[frame]
+    est_u, est_f = (qt.multiply(qt.from_matrix(to_frame), q) for q in (q_u, q_f))
+    for k in range(n):
+        for sid, q in ((0, est_u), (1, est_f)):
+            cells = [str(sid), repr(float(t[k])), *map(repr, q[k].tolist()), "0.0", "0.0", "0.0", "0", "0"]
+            lines.append(",".join(cells))
+    Path(f"{base}.estimates.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    names = list(pose.angles)
+    pos_cols = [f"{j}_{a}" for j in ("shoulder", "elbow", "wrist", "hand") for a in "xyz"]
+    seg_cols = [f"{s}_q{c}" for s in ("humerus", "forearm") for c in "wxyz"]
+    lines = ["# agof-viz joint angles v1", ",".join(["t", *names, *pos_cols, *seg_cols])]
+    for k in range(n):
+        ang = ["" if pose.unreliable.get(a, np.zeros(n, bool))[k] else repr(float(pose.angles[a][k]))
+               for a in names]
+        pos = [repr(v) for j in ("shoulder", "elbow", "wrist", "hand") for v in pose.positions[j][k].tolist()]
+        seg = [repr(v) for v in (*pose.humerus[k].tolist(), *pose.forearm[k].tolist())]
+        lines.append(",".join([repr(float(t[k])), *ang, *pos, *seg]))
+    Path(f"{base}.angles.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    params = {"t": float(t[0]), "sensor": None, "params": dataclasses.asdict(AgofParams(frame=frame))}
+    Path(f"{base}.params.jsonl").write_text(json.dumps(params) + "\n", encoding="utf-8")
+    sidecar = {
+        "format": "agof-viz session v1", "software_version": "0.1.0", "start_time": "2025-01-01T00:00:00Z",
+        "source": "test", "sensors": {"0": "upper_arm", "1": "forearm"}, "calibrations": {},
+        "limb": {"side": side, "upper_arm_length": LENGTHS[0], "forearm_length": LENGTHS[1],
+                 "hand_length": LENGTHS[2],
+                 "calibration": {"body": body.tolist(), "humerus_offset": off_u.tolist(),
+                                 "forearm_offset": off_f.tolist(), "pose": "n_pose", "method": "static"}},
+        "complete": not cut,
+    }
+    Path(f"{base}.json").write_text(json.dumps(sidecar), encoding="utf-8")
+    if cut:
+        for suffix in (".csv", ".estimates.csv", ".angles.csv"):
+            _cut_last_line(Path(f"{base}{suffix}"))
+    return Session(base.with_suffix(".csv"), t, q_u, q_f, pose, body)
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Session:
+    return make_session(tmp_path_factory.mktemp("session"))
+
+
+@pytest.fixture(params=["load_session", "own reader"])
+def loader(request, monkeypatch) -> str:
+    """Read sessions with agof_viz.recording.load_session, and with the exporter's own reader (what it
+    uses where that module cannot be imported)."""
+    if request.param == "load_session":
+        pytest.importorskip("agof_viz.recording", reason="agof_viz.recording is not there yet")
+    else:
+        monkeypatch.setitem(sys.modules, "agof_viz.recording", None)  # import fails: the fallback
+    return str(request.param)
+
+
+def _expected_angles(s: Session, rows: int | None = None) -> dict[str, np.ndarray]:
+    n = s.t.size if rows is None else rows
+    return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)), np.nan, v)[:n]
+            for k, v in s.pose.angles.items()}
+
+
+# --- frames -----------------------------------------------------------------------------------------------
+
+
+def test_ground_frames_are_the_documented_ones():
+    g = ground_from_enu()
+    assert np.allclose(qt.rotate(g, [0.0, 0.0, 1.0]), [0.0, 1.0, 0.0])  # up → Y
+    assert np.allclose(qt.rotate(g, [1.0, 0.0, 0.0]), [1.0, 0.0, 0.0])  # east → X
+    assert np.allclose(qt.rotate(g, [0.0, 1.0, 0.0]), [0.0, 0.0, -1.0])  # north → −Z
+    assert np.allclose(g, qt.from_rotvec([-math.pi / 2, 0.0, 0.0])) and np.array_equal(g, ENU_TO_OPENSIM)
+    # kinematics.md's R_x(−90°) is the body frame of a subject facing east
+    assert qt.angle_between(g, qt.conjugate(body_frame(90.0))) < 1e-12
+    body = body_frame(FACING)
+    gb = ground_from_enu(body)
+    forward = qt.rotate(body, [1.0, 0.0, 0.0])
+    assert np.allclose(qt.rotate(gb, forward), [1.0, 0.0, 0.0])  # the subject faces OpenSim's +X
+    assert np.allclose(qt.rotate(gb, [0.0, 0.0, 1.0]), [0.0, 1.0, 0.0])
+
+
+# --- .sto -------------------------------------------------------------------------------------------------
+
+
+def test_sto_reads_back_to_the_estimates(session, loader):
+    path = export_session(session.path, "sto")
+    assert path == session.path.with_suffix(".sto")
+    text = path.read_text(encoding="utf-8")
+    head = text.split("endheader\n", 1)[0].splitlines()
+    assert head[:5] == ["DataRate=100.000000", "DataType=Quaternion", "version=3", "OpenSimVersion=4.6",
+                        "inDegrees=no"]
+    assert text.split("endheader\n", 1)[1].split("\n", 1)[0] == "time\thumerus_r_imu\tradius_r_imu"
+    first = text.split("endheader\n", 1)[1].split("\n")[1].split("\t")
+    assert len(first) == 3 and all(c.count(",") == 3 for c in first[1:])
+
+    header, t, cols = read_sto(path)
+    assert header["DataType"] == "Quaternion" and header["version"] == "3"
+    assert header["OpenSimVersion"] == "4.6" and header["inDegrees"] == "no"
+    g = np.array([float(v) for v in header["ground_from_enu"].split(",")])
+    assert np.array_equal(g, ground_from_enu(session.body))
+    assert list(cols) == ["humerus_r_imu", "radius_r_imu"]
+    assert np.array_equal(t, session.t)
+    for name, q in (("humerus_r_imu", session.q_upper), ("radius_r_imu", session.q_fore)):
+        back = qt.multiply(qt.conjugate(g), cols[name])  # undo the documented ground rotation
+        assert np.max(np.abs(back - q)) < 1e-9
+
+
+def test_sto_with_opensim(session):
+    opensim = pytest.importorskip("opensim", reason="opensim is not installed (pip install opensim)")
+    path = export_session(session.path, "sto")
+    table = opensim.TimeSeriesTableQuaternion(str(path))
+    assert table.getNumRows() == session.t.size
+    assert list(table.getColumnLabels()) == ["humerus_r_imu", "radius_r_imu"]
+    q = table.getRowAtIndex(0)[0]
+    try:
+        first = [q.get(i) for i in range(4)]
+    except AttributeError:  # printed as ~[w,x,y,z]
+        first = [float(v) for v in str(q).strip("~[] ").split(",")]
+    assert np.allclose(first, qt.multiply(ground_from_enu(session.body), session.q_upper[0]), atol=1e-12)
+
+
+def test_sto_starts_at_the_limb_calibration(tmp_path, loader):
+    s = make_session(tmp_path, "late", n=60)
+    angles = Path(f"{tmp_path / 'late'}.angles.csv")
+    lines = angles.read_text().splitlines(keepends=True)
+    angles.write_text("".join(lines[:2] + lines[2 + 20:]))  # calibrated at the 21st sample
+    notes: list[str] = []
+    _, t, _ = read_sto(export_session(s.path, "sto", log=notes.append))
+    assert np.array_equal(t, s.t[20:]) and any("limb calibration" in n for n in notes)
+
+
+def test_sto_of_estimates_recorded_in_ned_is_still_enu_based(tmp_path, loader):
+    s = make_session(tmp_path, "ned", n=30, frame="NED")
+    header, _, cols = read_sto(export_session(s.path, "sto"))
+    g = np.array([float(v) for v in header["ground_from_enu"].split(",")])
+    back = qt.multiply(qt.conjugate(g), cols["humerus_r_imu"])
+    err = np.minimum(np.max(np.abs(back - s.q_upper), axis=1), np.max(np.abs(back + s.q_upper), axis=1))
+    assert np.max(err) < 1e-9  # per row, q or −q (the same rotation)
+
+
+def test_write_sto_refuses_bad_input_and_read_sto_checks_the_type(tmp_path):
+    t = np.arange(3) / 10.0
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (3, 1))
+    with pytest.raises(ValueError, match="finite"):
+        write_sto(tmp_path / "a.sto", t, {"humerus_r": np.where(q == 0.0, np.nan, q)})
+    with pytest.raises(ValueError, match="quaternions for 3 times"):
+        write_sto(tmp_path / "a.sto", t, {"humerus_r": q[:2]})
+    path = write_sto(tmp_path / "a.sto", t, {"humerus_r": q, "ulna_r_imu": q})
+    assert list(read_sto(path)[2]) == ["humerus_r_imu", "ulna_r_imu"]
+    path.write_text(path.read_text().replace("DataType=Quaternion", "DataType=double"))
+    with pytest.raises(ValueError, match="Quaternion"):
+        read_sto(path)
+
+
+# --- joint angles -----------------------------------------------------------------------------------------
+
+
+def test_mot_header_and_values(session, tmp_path, loader):
+    path = export_session(session.path, "mot", out=tmp_path)
+    assert path == tmp_path / "s1.mot"
+    header, t, cols = read_mot(path)
+    assert header["inDegrees"] == "yes" and header["version"] == "1"
+    assert int(header["nRows"]) == t.size == session.t.size
+    assert int(header["nColumns"]) == len(cols) + 1
+    assert header["header"].startswith("s1 joint angles")
+    assert np.array_equal(t, session.t)
+    expected = _expected_angles(session)
+    assert list(cols) == list(expected)
+    for name, v in expected.items():
+        np.testing.assert_array_equal(cols[name], v)  # NaN where not meaningful
+    assert np.isnan(cols["shoulder_plane"][0])  # arm at the side: ISB plane is flagged
+
+
+def test_angles_csv_values(session):
+    path = export_session(session.path, "csv")
+    assert path == default_output(session.path, "csv") == session.path.with_name("s1_angles.csv")
+    t, cols = read_angles_csv(path)
+    assert np.array_equal(t, session.t)
+    for name, v in _expected_angles(session).items():
+        np.testing.assert_array_equal(cols[name], v)
+    assert path.read_text().splitlines()[1].startswith("time,shoulder_plane,")
+
+
+# --- BVH --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("units, scale", [("m", 1.0), ("cm", 100.0)])
+def test_bvh_forward_kinematics_matches_the_recorded_positions(session, tmp_path, units, scale):
+    path = export_session(session.path, "bvh", out=tmp_path / f"arm_{units}.bvh", units=units)
+    bvh = read_bvh(path)
+    assert [j.name for j in bvh.joints] == ["RightUpperArm", "RightForeArm", "RightForeArm_end"]
+    assert bvh.joints[0].channels == ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation",
+                                      "Yrotation")
+    assert bvh.joints[1].channels == ("Zrotation", "Xrotation", "Yrotation")
+    assert np.allclose(bvh.joints[1].offset, [0.0, -LENGTHS[0] * scale, 0.0])
+    assert np.allclose(bvh.joints[2].offset, [0.0, -LENGTHS[1] * scale, 0.0])
+    assert bvh.frame_time == pytest.approx(0.01) and bvh.motion.shape == (session.t.size, 9)
+    fk = forward_kinematics(bvh)
+    to_enu = qt.conjugate(ground_from_enu(session.body))
+    for joint, bvh_name in (("shoulder", "RightUpperArm"), ("elbow", "RightForeArm"),
+                            ("wrist", "RightForeArm_end")):
+        enu = qt.rotate(to_enu, fk[bvh_name] / scale)
+        assert np.max(np.abs(enu - session.pose.positions[joint])) < 1e-6, joint
+    # unwrapped: no jump of more than 180° between frames on any rotation channel
+    assert np.max(np.abs(np.diff(bvh.motion[:, 3:], axis=0))) < 180.0
+
+
+def test_bvh_channel_order_by_hand(tmp_path):
+    """R = Rz·Rx·Ry as listed (kinematics.md §3.5), checked on hand-computed positions."""
+    text = ("HIERARCHY\nROOT A\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
+            "Xrotation Yrotation\n\tJOINT B\n\t{\n\t\tOFFSET 0 -1 0\n\t\tCHANNELS 3 Zrotation Xrotation "
+            "Yrotation\n\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 -2 0\n\t\t}\n\t}\n}\nMOTION\nFrames: 3\n"
+            "Frame Time: 0.5\n0 0 0 90 0 0 0 0 0\n0 0 0 90 90 0 0 0 0\n1 2 3 0 0 0 90 0 0\n")
+    (tmp_path / "h.bvh").write_text(text)
+    fk = forward_kinematics(read_bvh(tmp_path / "h.bvh"))
+    # Rz(90) takes −Y to +X; Rz(90)·Rx(90) takes −Y to −Z (Rx first on the vector)
+    assert np.allclose(fk["B"][:2], [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    assert np.allclose(fk["B_end"][:2], [[3.0, 0.0, 0.0], [0.0, 0.0, -3.0]])
+    # root translation; the elbow's own rotation moves only the end site
+    assert np.allclose(fk["B"][2], [1.0, 1.0, 3.0]) and np.allclose(fk["B_end"][2], [3.0, 1.0, 3.0])
+
+
+def test_left_arm_names(tmp_path):
+    s = make_session(tmp_path, "left", n=20, side="left")
+    assert list(read_sto(export_session(s.path, "sto"))[2]) == ["humerus_l_imu", "radius_l_imu"]
+    bvh = read_bvh(export_session(s.path, "bvh"))
+    assert [j.name for j in bvh.joints][:2] == ["LeftUpperArm", "LeftForeArm"]
+    fk = forward_kinematics(bvh)
+    enu = qt.rotate(qt.conjugate(ground_from_enu(s.body)), fk["LeftForeArm_end"])
+    assert np.max(np.abs(enu - s.pose.positions["wrist"])) < 1e-6
+
+
+# --- crash-cut and raw-only recordings --------------------------------------------------------------------
+
+
+def test_session_cut_by_a_crash_exports(tmp_path, loader):
+    s = make_session(tmp_path, "crash", n=120, cut=True)
+    notes: list[str] = []
+    _, t, cols = read_sto(export_session(s.path, "sto", log=notes.append))
+    assert any("unreadable" in n for n in notes)
+    assert t.size == s.t.size - 1  # the forearm's last estimate was cut
+    g = ground_from_enu(s.body)
+    assert np.max(np.abs(qt.multiply(qt.conjugate(g), cols["radius_r_imu"]) - s.q_fore[:-1])) < 1e-9
+    _, t, angles = read_mot(export_session(s.path, "mot"))
+    assert t.size == s.t.size - 1
+    for name, v in _expected_angles(s, s.t.size - 1).items():
+        np.testing.assert_array_equal(angles[name], v)  # the cut number is not read as a value
+    assert read_angles_csv(export_session(s.path, "csv"))[0].size == s.t.size - 1
+    fk = forward_kinematics(read_bvh(export_session(s.path, "bvh")))
+    enu = qt.rotate(qt.conjugate(g), fk["RightForeArm_end"])
+    assert np.max(np.abs(enu - s.pose.positions["wrist"][:-1])) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def raw_only(tmp_path_factory):
+    """A plain v1 CSV from the simulated arm (N-pose for the first 4 s), its last line cut by a crash."""
+    sim = Simulator(SimConfig(rate=100.0, seed=2))
+    rec = sim.generate(8.0)
+    path = tmp_path_factory.mktemp("raw") / "raw.csv"
+    with CsvRecordingWriter(path) as w:
+        for smp in rec.samples():
+            w.write(smp)
+    _cut_last_line(path, 3)
+    return sim, rec, path
+
+
+def test_raw_only_recording_exports_sto(raw_only, tmp_path, loader):
+    _, rec, path = raw_only
+    notes: list[str] = []
+    header, t, cols = read_sto(export_session(path, "sto", out=tmp_path / "r.sto", log=notes.append))
+    assert any("AGOF" in n for n in notes) and any("R_x(-90°)" in n for n in notes)
+    assert np.array_equal(ground_from_enu(), [float(v) for v in header["ground_from_enu"].split(",")])
+    direct = [agof_batch(rec.t, rec.gyr[s], rec.acc[s], rec.mag[s], AgofParams.recommended()) for s in (0, 1)]
+    first = np.flatnonzero(direct[0].initialised & direct[1].initialised)[0]
+    assert first > 0 and any("starts at" in n and "initialised" in n for n in notes)
+    assert np.array_equal(t, rec.t[first:-1])  # from both filters initialised; the last sample was cut
+    for sid, name in ((0, "humerus_r_imu"), (1, "radius_r_imu")):
+        back = qt.multiply(qt.conjugate(ENU_TO_OPENSIM), cols[name])
+        assert np.max(np.abs(back - direct[sid].quat[first:-1])) < 1e-9
+        err = qt.angle_between(back, rec.sensor_quat[sid][first:-1])
+        assert np.degrees(np.max(err)) < 5.0
+
+
+def test_raw_only_recording_exports_bvh_from_an_n_pose(raw_only, tmp_path):
+    sim, rec, path = raw_only
+    notes: list[str] = []
+    out = export_session(path, "bvh", out=tmp_path / "r.bvh", log=notes.append)
+    assert any("N-pose" in n and "first still second" in n for n in notes)
+    bvh = read_bvh(out)
+    fk = forward_kinematics(bvh)
+    # the export's timeline: from the first sample both filters are initialised, evened out (jittered clock)
+    ready = [agof_batch(rec.t, rec.gyr[s], rec.acc[s], rec.mag[s]).initialised for s in (0, 1)]
+    t0 = rec.t[np.flatnonzero(ready[0] & ready[1])[0]]
+    times = t0 + bvh.frame_time * np.arange(bvh.motion.shape[0])
+    assert times[-1] <= rec.t[-2] < times[-1] + 2 * bvh.frame_time
+    truth = sim.kinematics(times)[2]
+    to_enu = qt.conjugate(ground_from_enu(body_frame(0.0)))  # the assumed heading: north
+    for joint, name in (("elbow", "RightForeArm"), ("wrist", "RightForeArm_end")):
+        err = np.linalg.norm(qt.rotate(to_enu, fk[name]) - truth[joint], axis=1)
+        assert np.max(err) < 0.02, joint  # the filters' error only (≈ 1 cm at most here)
+    assert read_angles_csv(export_session(path, "csv", out=tmp_path / "r.csv"))[0].size > 500
+
+
+def test_one_sensor_exports_only_sto(tmp_path):
+    rec = Simulator(SimConfig(rate=100.0, seed=3)).generate(3.0)
+    path = tmp_path / "one.csv"
+    with CsvRecordingWriter(path) as w:
+        for smp in rec.samples():
+            if smp.sensor == 0:
+                w.write(smp)
+    _, _, cols = read_sto(export_session(path, "sto", log=lambda _: None))
+    assert list(cols) == ["humerus_r_imu"]
+    for fmt in ("csv", "mot", "bvh"):
+        with pytest.raises(ValueError, match="export --to sto"):
+            export_session(path, fmt, log=lambda _: None)
+
+
+# --- command line -----------------------------------------------------------------------------------------
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "agof_viz.export", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_cli_default_location_and_out(tmp_path):
+    s = make_session(tmp_path, "cli", n=50)
+    r = _cli(str(s.path), "--to", "mot")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "cli.mot").is_file() and "cli.mot" in r.stdout
+    target = tmp_path / "elsewhere" / "arm.bvh"
+    target.parent.mkdir()
+    r = _cli(str(tmp_path / "cli"), "--to", "bvh", "-o", str(target), "--units", "cm")
+    assert r.returncode == 0, r.stderr
+    assert read_bvh(target).joints[1].offset[1] == pytest.approx(-100.0 * LENGTHS[0])
+    assert main([str(s.path.with_name("cli.estimates.csv")), "--to", "sto", "-o", str(tmp_path / "x.sto"),
+                 "--bodies", "1=ulna_r"]) == 0
+    assert list(read_sto(tmp_path / "x.sto")[2]) == ["humerus_r_imu", "ulna_r_imu"]
+
+
+def test_cli_missing_file_fails_with_a_message(tmp_path, capsys):
+    r = _cli(str(tmp_path / "nothing.csv"), "--to", "sto")
+    assert r.returncode != 0 and "no such recording" in r.stderr
+    assert main([str(tmp_path / "nothing"), "--to", "bvh"]) == 1
+    assert "no such recording" in capsys.readouterr().err

@@ -1,0 +1,358 @@
+"""Session recordings: exact round trip, crash and full-disk safety, the pipeline's recorder, the CLI."""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import wait_until
+
+import agof_viz.recording as recording
+from agof_viz.calibration import SensorCalibration
+from agof_viz.filters.agof import AgofParams
+from agof_viz.limb import SegmentCalibration, UpperLimb
+from agof_viz.pipeline import Pipeline, recording_path
+from agof_viz.record import main as record_main
+from agof_viz.recording import SessionWriter, load_session, params_from_dict, params_to_dict
+from agof_viz.sources.base import MargSample
+from agof_viz.sources.files import CsvRecordingWriter, read_recording
+
+REPO = Path(__file__).resolve().parents[1]
+NASTY = (math.inf, -math.inf, math.nan, -0.0, 5e-324, 1e300, 0.1 + 0.2, -1.0 / 3.0)
+
+
+def bits(values: object) -> bytes:
+    """Float64 bits (NaN compares equal to itself here, as it must for 'exactly')."""
+    return np.asarray(values, dtype=np.float64).tobytes()
+
+
+def same_sample(a: MargSample, b: MargSample) -> bool:
+    return (a.sensor == b.sensor and bits(a.t) == bits(b.t) and bits(a.gyr) == bits(b.gyr)
+            and bits(a.acc) == bits(b.acc)
+            and (a.mag is None) == (b.mag is None) and (a.mag is None or bits(a.mag) == bits(b.mag))
+            and (a.truth is None) == (b.truth is None)
+            and (a.truth is None or bits(a.truth) == bits(b.truth)))
+
+
+def synthetic(rng: np.random.Generator, n: int = 60) -> list[MargSample]:
+    out = []
+    for i in range(n):
+        v = rng.normal(size=14) * 10.0 ** rng.integers(-8, 8, size=14)
+        if i % 7 == 3:
+            v[:3] = NASTY[i % len(NASTY)]
+        mag = None if i % 3 == 0 else ((math.nan,) * 3 if i % 5 == 1 else tuple(v[6:9]))  # none / NaN row
+        truth = None if i % 4 == 0 else tuple(v[9:13])
+        out.append(MargSample(i % 2, i * 0.01 + 1e-7 * v[13], tuple(v[:3]), tuple(v[3:6]), mag, truth))  # type: ignore[arg-type]
+    return out
+
+
+def write_session(path: Path) -> dict[str, object]:
+    """A session of awkward values written by hand; returns what went in."""
+    rng = np.random.default_rng(7)
+    samples = synthetic(rng)
+    estimates = [(s.sensor, s.t, rng.normal(size=4), rng.normal(size=3) * 1e-3, bool(i % 2), bool(i % 3 == 0))
+                 for i, s in enumerate(samples)]
+    estimates[5][2][1] = math.nan
+    estimates[6][3][0] = math.inf
+    names = recording.default_angle_names()
+    angle_rows = []
+    for i in range(25):
+        a = {k: float(x) for k, x in zip(names, rng.normal(size=len(names)) * 90.0, strict=True)}
+        a["elbow_flexion"] = NASTY[i % len(NASTY)]
+        u = {k: bool(rng.random() < 0.3) for k in names}
+        pos = {k: rng.normal(size=3) for k in recording.POSITIONS}
+        seg = {k: rng.normal(size=4) for k in recording.SEGMENTS}
+        angle_rows.append((i * 0.01, a, u, pos, seg))
+    params = [(0.0, None, AgofParams.paper()),  # bias_max and dt_max inf, eps_dip None
+              (0.2, None, AgofParams.recommended(beta=1, eps_mag_rel=0.1 + 0.2, eps_acc=math.inf)),
+              (0.3, 1, AgofParams.recommended(zeta=5e-324, frame="NED"))]
+    cal = SensorCalibration("upper_arm", 0, gyr_bias=[1e-3, -0.0, 1.0 / 3.0], mag_h=[10.0, -5.5, 0.1 + 0.2],
+                            mag_field=49.5, quality={"mag_coverage_pct": 87.5, "note": "x"})
+    ident = np.array([1.0, 0.0, 0.0, 0.0])
+    limb = UpperLimb("left", 0.31, 0.26, 0.19, SegmentCalibration(
+        np.array([0.5, 0.5, 0.5, 0.5]), rng.normal(size=4), ident, pose="t_pose", method="static",
+        notes=("facing 0.0°",)))
+    w = SessionWriter(path, source="sim://arm?seed=7", sensors={0: "upper_arm"},
+                      calibrations={"upper_arm": cal}, limb=limb)
+    for s in samples:
+        w.write_sample(s)
+    for e in estimates:
+        w.write_estimate(*e)
+    for row in angle_rows:
+        w.write_angles(*row)
+    for t, sensor, p in params:
+        w.write_params(t, sensor, p)
+    w.update_sidecar(sensors={0: "upper_arm", 1: "forearm"})
+    w.close()
+    return {"samples": samples, "estimates": estimates, "angles": angle_rows, "params": params, "cal": cal,
+            "limb": limb}
+
+
+def test_a_session_loads_back_bit_for_bit(tmp_path):
+    put = write_session(tmp_path / "s1.csv")
+    names = recording.default_angle_names()
+    for given in ("s1", "s1.csv", "s1.json", "s1.estimates.csv", "s1.params.jsonl"):
+        s = load_session(tmp_path / given)
+        assert s.paths.base == tmp_path / "s1" and s.complete and not s.notes
+        assert set(s.skipped.values()) == {0}
+        assert len(s.samples) == len(put["samples"])  # type: ignore[arg-type]
+        assert all(same_sample(a, b) for a, b in zip(s.samples, put["samples"], strict=True))  # type: ignore[call-overload]
+        for sid in (0, 1):
+            rows = [e for e in put["estimates"] if e[0] == sid]  # type: ignore[attr-defined]
+            got = s.estimates[sid]
+            assert bits(got.t) == bits([e[1] for e in rows])
+            assert bits(got.quat) == bits([e[2] for e in rows])
+            assert bits(got.bias) == bits([e[3] for e in rows])
+            assert got.acc_rejected.tolist() == [e[4] for e in rows]
+            assert got.mag_rejected.tolist() == [e[5] for e in rows]
+        rows = put["angles"]
+        assert bits(s.angles.t) == bits([r[0] for r in rows])  # type: ignore[union-attr]
+        assert list(s.angles.angles) == list(names)
+        for k in names:  # an unreliable angle is an empty cell, read as NaN
+            want = [math.nan if r[2][k] else r[1][k] for r in rows]  # type: ignore[union-attr]
+            assert bits(s.angles.angles[k]) == bits(want), k
+        for k in recording.POSITIONS:
+            assert bits(s.angles.positions[k]) == bits([r[3][k] for r in rows])  # type: ignore[union-attr]
+        for k in recording.SEGMENTS:
+            assert bits(s.angles.segments[k]) == bits([r[4][k] for r in rows])  # type: ignore[union-attr]
+        assert [(c.t, c.sensor, c.params) for c in s.params] == put["params"]
+        assert type(s.params[1].params.beta) is int  # an int stays an int
+        assert s.params_at(0.25, 1).beta == 1 and s.params_at(0.35, 1).frame == "NED"  # type: ignore[union-attr]
+        assert s.params_at(0.35, 0).eps_acc == math.inf and s.params_at(-5.0, 0) == AgofParams.paper()
+        assert s.sensors == {0: "upper_arm", 1: "forearm"}
+        assert s.calibrations == {"upper_arm": put["cal"]}
+        limb: UpperLimb = put["limb"]  # type: ignore[assignment]
+        assert s.limb is not None and s.limb.calibration is not None and limb.calibration is not None
+        assert (s.limb.side, s.limb.upper_arm_length, s.limb.forearm_length, s.limb.hand_length) == (
+            "left", 0.31, 0.26, 0.19)
+        for k in ("body", "humerus_offset", "forearm_offset"):
+            assert bits(getattr(s.limb.calibration, k)) == bits(getattr(limb.calibration, k))
+        assert (s.limb.calibration.pose, s.limb.calibration.notes) == ("t_pose", ("facing 0.0°",))
+        assert s.info["source"] == "sim://arm?seed=7" and s.info["samples"] == {"0": 30, "1": 30}
+        assert s.info["software_version"] and s.info["start_time"].endswith("Z")
+
+
+def test_json_has_no_infinity_so_inf_is_a_string():
+    d = params_to_dict(AgofParams.paper())
+    assert d["bias_max"] == "inf" and d["dt_max"] == "inf" and d["eps_dip"] is None
+    assert params_from_dict(d) == AgofParams.paper()
+    unknown: list[str] = []
+    assert params_from_dict({"beta": 0.05, "from_the_future": 1}, unknown) == AgofParams(beta=0.05)
+    assert unknown == ["from_the_future"]
+
+
+def test_cut_short_last_lines_are_dropped_and_missing_files_leave_parts_empty(tmp_path):
+    write_session(tmp_path / "s")
+    full = load_session(tmp_path / "s")
+    for suffix in (".csv", ".estimates.csv", ".angles.csv", ".params.jsonl"):
+        f = tmp_path / f"s{suffix}"
+        f.write_text(f.read_text()[:-2])  # the newline and a digit: the row would still parse
+    cut = load_session(tmp_path / "s")
+    assert len(cut.samples) == len(full.samples) - 1
+    assert all(same_sample(a, b) for a, b in zip(cut.samples, full.samples, strict=False))
+    assert len(cut.estimates[1].t) == len(full.estimates[1].t) - 1
+    assert len(cut.angles) == len(full.angles) - 1 and len(cut.params) == len(full.params) - 1
+    assert set(cut.skipped.values()) == {1}
+
+    for suffix in (".estimates.csv", ".angles.csv", ".params.jsonl", ".json"):
+        (tmp_path / f"s{suffix}").unlink()
+    bare = load_session(tmp_path / "s.csv")  # a plain v1 recording
+    assert len(bare.samples) == len(cut.samples) and not bare.estimates and len(bare.angles) == 0
+    assert bare.params == [] and bare.info == {} and bare.limb is None and not bare.complete
+    with CsvRecordingWriter(tmp_path / "plain.csv") as w:
+        w.write(cut.samples[0])
+    assert len(load_session(tmp_path / "plain").samples) == 1
+    with pytest.raises(FileNotFoundError):
+        load_session(tmp_path / "nothing")
+
+
+def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "agof_viz.record", "--source", "simulator",
+                             "--seconds", "60", str(out)],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        angles = tmp_path / "killed.angles.csv"
+        assert wait_until(lambda: angles.is_file() and angles.read_text().count("\n") > 3 + 30, 20.0), \
+            proc.stderr.read1().decode() if proc.poll() is not None else "no angles yet"  # type: ignore[union-attr]
+        angles_on_disk = angles.read_text().count("\n") - 3  # magic, units, header
+        on_disk = (tmp_path / "killed.csv").read_text().count("\n") - 5  # magic, units, 2 metadata, header
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(5.0)
+    assert proc.returncode == -signal.SIGKILL
+    s = load_session(out)
+    assert not s.complete and s.info["format"] == "agof-viz session v1"
+    assert s.sensors == {0: "upper_arm", 1: "forearm"}
+    assert s.limb is not None and s.limb.calibration is not None  # rewritten when the limb was calibrated
+    assert len(s.samples) >= on_disk > 150  # every complete line that had reached the disk loads
+    assert all(n <= 1 for n in s.skipped.values())  # at most the one line the kill cut short
+    for sid in (0, 1):  # the files agree with each other up to the last flush of each
+        t_raw = np.array([x.t for x in s.samples_of(sid)])
+        t_est = s.estimates[sid].t
+        n = min(len(t_raw), len(t_est))
+        assert n > 50 and abs(len(t_raw) - len(t_est)) < 200 and bits(t_raw[:n]) == bits(t_est[:n])
+    assert len(s.angles) >= angles_on_disk > 30 and np.all(np.diff(s.angles.t) > 0)
+    assert s.angles.t[0] >= s.samples[0].t and s.params and s.params[0].params == AgofParams.recommended()
+
+
+class FullDisk:
+    """A text file on a disk with ``budget`` bytes left (shared by all files): the write that does not
+    fit stores what fits, then fails with ENOSPC, as the kernel does."""
+
+    def __init__(self, fh, budget: list[int]) -> None:
+        self._fh, self._budget = fh, budget
+
+    def write(self, text: str) -> int:
+        room = self._budget[0]
+        if len(text) > room:
+            self._fh.write(text[:room])
+            self._budget[0] = 0
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self._budget[0] -= len(text)
+        return self._fh.write(text)
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> FullDisk:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loads(tmp_path, monkeypatch):
+    budget = [150_000]  # about a second and a half of the simulator's session
+    real_open = recording._open_text
+    monkeypatch.setattr(recording, "_open_text", lambda path: FullDisk(real_open(path), budget))
+    p = Pipeline("sim://arm?seed=3", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        path = p.start_recording("full")
+        assert wait_until(lambda: any("recording stopped" in m for m in p.snapshot().messages), 10.0)
+        snap = p.snapshot()
+        assert snap.recording is None and any("No space left on device" in m for m in snap.messages)
+        assert any("kept what was written" in m for m in snap.messages)
+        n = snap.processed
+        assert wait_until(lambda: p.snapshot().processed > n + 50, 3.0)  # tracking goes on
+        info = p.recording_info()
+        assert info is not None and not info.active and "No space left" in (info.error or "")
+    finally:
+        p.close()
+    s = load_session(path)
+    assert not s.complete  # the final sidecar did not fit either: the first one stays
+    assert len(s.samples) > 50 and {x.sensor for x in s.samples} == {0, 1}
+    assert all(n <= 1 for n in s.skipped.values()) and not s.notes
+    assert len(read_recording(path).samples) == len(s.samples)  # the raw file replays as it is
+
+
+def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_path):
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "x.estimates.csv").symlink_to("/dev/full")  # the kernel's ENOSPC on the first flush
+    p = Pipeline("sim://arm?seed=3", recordings=rec, calibrations=tmp_path / "cal").start()
+    try:
+        p.start_recording("x")
+        assert wait_until(lambda: any("cannot record" in m for m in p.snapshot().messages), 5.0)
+        assert any("No space left" in m for m in p.snapshot().messages) and p.snapshot().recording is None
+        n = p.snapshot().processed
+        assert wait_until(lambda: p.snapshot().processed > n, 3.0)
+    finally:
+        p.close()
+
+
+def test_the_pipeline_records_parameter_changes_at_their_sample_time(tmp_path):
+    p = Pipeline("sim://arm?seed=5", recordings=tmp_path / "rec", calibrations=tmp_path / "cal")
+    path = p.start_recording("params")  # before start: the session begins with the first sample
+    p.start()
+    try:
+        assert wait_until(lambda: p.snapshot().calibrated, 10.0)
+        p.set_params(AgofParams.recommended(beta=0.05))
+        assert wait_until(lambda: p.params().beta == 0.05, 2.0)
+        time.sleep(0.1)
+        p.set_params(AgofParams.recommended(beta=0.05, zeta=0.01), sensor=1)
+        assert wait_until(lambda: p.params(1).zeta == 0.01, 2.0)
+        time.sleep(0.3)
+        p.stop_recording()
+        assert wait_until(lambda: any("recording saved" in m for m in p.snapshot().messages), 3.0)
+    finally:
+        p.close()
+    s = load_session(path)
+    assert s.complete and s.sensors == {0: "upper_arm", 1: "forearm"}
+    assert [(c.sensor, c.params.beta, c.params.zeta) for c in s.params] == [
+        (None, 0.0756, 0.003), (None, 0.05, 0.003), (1, 0.05, 0.01)]
+    times = {x.t for x in s.samples}
+    assert s.params[0].t == s.samples[0].t
+    assert s.params[1].t in times and s.params[1].t < s.params[2].t in times  # the latest sample's time
+    assert s.params_at(s.params[2].t, 0).zeta == 0.003 and s.params_at(s.params[2].t, 1).zeta == 0.01  # type: ignore[union-attr]
+    assert {k: len(v.t) for k, v in s.estimates.items()} == {0: len(s.samples_of(0)), 1: len(s.samples_of(1))}
+    assert len(s.angles) > 20 and np.all(np.diff(s.angles.t) >= 0.01 - 1e-9)  # ≤ 100 Hz, once calibrated
+    assert s.limb is not None and s.limb.calibration is not None
+    finite = [k for k, v in s.angles.angles.items() if np.isfinite(v).all()]
+    assert "elbow_flexion" in finite and "shoulder_elevation" in finite
+
+
+def test_gui_names_still_stay_in_the_recordings_folder(tmp_path):
+    for bad in ("../x", "a/b", "x.estimates", "y.ANGLES.csv"):
+        with pytest.raises(ValueError, match="not allowed"):
+            recording_path(tmp_path, bad)
+    assert recording_path(tmp_path, "trial.1").name == "trial.1.csv"
+
+
+def test_record_cli_writes_all_five_files(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert record_main(["--source", "simulator", "--seconds", "3.5", "--calibration", str(tmp_path / "cal"),
+                        str(out)]) == 0
+    printed = capsys.readouterr().out
+    for suffix in (".csv", ".estimates.csv", ".angles.csv", ".params.jsonl", ".json"):
+        assert (tmp_path / f"cli{suffix}").is_file() and f"cli{suffix}" in printed
+    assert "upper_arm" in printed and "forearm" in printed and "complete" in printed
+    s = load_session(out)
+    assert s.complete and s.sensors == {0: "upper_arm", 1: "forearm"} and not s.notes
+    span = s.samples[-1].t - s.samples[0].t
+    assert 3.4 < span <= 3.5  # seconds of sample time, cut exactly
+    assert {k: len(v.t) for k, v in s.estimates.items()} == {0: len(s.samples_of(0)), 1: len(s.samples_of(1))}
+    assert len(s.angles) > 50 and s.limb is not None and s.limb.calibration is not None  # auto N-pose
+    assert all(x.truth is not None for x in s.samples) and len(s.params) == 1
+
+    copy = tmp_path / "copy.csv"  # a FILE source: flat out, ends with the file
+    assert record_main(["--source", str(tmp_path / "cli.csv"), "--seconds", "100", "--calibration",
+                        str(tmp_path / "cal"), str(copy)]) == 0
+    c = load_session(copy)
+    assert c.complete and all(same_sample(a, b) for a, b in zip(c.samples, s.samples, strict=True))
+
+
+def test_record_cli_refuses_a_bad_output_or_source_with_the_reason(tmp_path, capsys):
+    cal = ["--calibration", str(tmp_path / "cal")]
+    assert record_main(["--seconds", "1", *cal, str(tmp_path / "no-such-folder" / "x")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert record_main(["--seconds", "1", *cal, str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert record_main(["--source", "/dev/does-not-exist-agof", "--seconds", "1", *cal,
+                        str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot open /dev/does-not-exist-agof" in err
+    assert not list(tmp_path.glob("p*"))  # nothing recorded, nothing left behind
+    assert record_main(["--source", str(tmp_path / "missing.csv"), "--seconds", "1", *cal,
+                        str(tmp_path / "m")]) == 2
+    assert "no such recording" in capsys.readouterr().err
+    assert record_main(["--seconds", "0", *cal, str(tmp_path / "z")]) == 2
+    assert "--seconds" in capsys.readouterr().err
+    (tmp_path / "taken.json").write_text("{}")
+    assert record_main(["--seconds", "1", *cal, str(tmp_path / "taken")]) == 2
+    assert "exists" in capsys.readouterr().err
