@@ -34,9 +34,11 @@ from agof_viz.calibration import (
 )
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import UpperLimb, check_still
+from agof_viz.player import SessionPlayer, TimelineView
 from agof_viz.recording import RecordingInfo, SessionWriter, session_paths
 from agof_viz.sources import open_source
 from agof_viz.sources.base import MargSample
+from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import SourceStats, ThreadedSource
 
 FloatArray = npt.NDArray[np.float64]
@@ -115,6 +117,8 @@ class Snapshot:
     """Progress of a gyro-bias or magnetometer calibration (coverage, fit error, field), or its result."""
     calibrations: tuple[str, ...] = ()
     """Names of the sensor calibrations applied at the source edge."""
+    timeline: TimelineView | None = None
+    """The replayed recording's timeline (None for a live source)."""
 
 
 @dataclass
@@ -135,7 +139,7 @@ class Pipeline:
     def __init__(self, source_url: str = "sim://arm", *, params: AgofParams | None = None,
                  limb: UpperLimb | None = None, recordings: str | Path = "recordings",
                  calibrations: str | Path = "calibration",
-                 auto_calibrate: bool | None = None, facing: float = 0.0,
+                 auto_calibrate: bool | None = None, facing: float = 0.0, timeline: bool = True,
                  open_fn: Callable[..., ThreadedSource] = open_source, **source_options: object) -> None:
         self._open = open_fn
         self._source_options = dict(source_options)
@@ -159,6 +163,8 @@ class Pipeline:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
         self._source: ThreadedSource | None = None
+        self.timeline = timeline  # recordings open on a timeline (else they stream like a board)
+        self._player: SessionPlayer | None = None
         self._latest: dict[int, MargSample] = {}
         self._seq = 0
         self._processed = 0
@@ -206,6 +212,11 @@ class Pipeline:
                 if sid in self._filters:
                     self._filters[sid].params = params
             self._record_params(params, sensor)
+            if self._player is not None:
+                with self._lock:
+                    seconds = self._player.refilter(params, sensor)
+                    self._seq += 1
+                self._message(f"re-filtered the whole recording in {seconds:.2f} s")
 
         self._requests.put(apply)
 
@@ -231,9 +242,29 @@ class Pipeline:
                 if self._source is not None:
                     self._source.close()
                     self._message(f"disconnected from {self._source.url}")
-                self._source = None
+                if self._player is not None:
+                    self._message(f"closed {self._player.path.name}")
+                self._source = self._player = None
 
         self._requests.put(apply)
+
+    # --- the timeline of a replayed recording ------------------------------------------------------
+    def seek(self, position: float) -> None:
+        """Move the replay's playhead to ``position`` s from the recording's start."""
+        self._requests.put(lambda: self._on_player(lambda pl: pl.seek(position)))
+
+    def play(self, playing: bool = True) -> None:
+        self._requests.put(lambda: self._on_player(lambda pl: pl.play(playing)))
+
+    def set_speed(self, speed: float) -> None:
+        self._requests.put(lambda: self._on_player(lambda pl: pl.set_speed(speed)))
+
+    def _on_player(self, action: Callable[[SessionPlayer], None]) -> None:
+        with self._lock:
+            if self._player is None:
+                return
+            action(self._player)
+            self._seq += 1
 
     def calibrate_npose(self, countdown: float = 3.0, duration: float = 2.0,
                         facing: float | None = None) -> None:
@@ -363,6 +394,9 @@ class Pipeline:
     def _request_recording(self, path: Path, *, mkdir: bool = False, seconds: float | None = None) -> None:
         def apply() -> None:
             self._stop_recording()
+            if self._player is not None:  # a replayed recording is already on disk
+                self._message("not recording: a replayed recording is already saved; export it instead")
+                return
             try:
                 if mkdir:
                     self.recordings.mkdir(parents=True, exist_ok=True)
@@ -399,6 +433,10 @@ class Pipeline:
             if self._source is not None:
                 self._source.close()
                 self._source = None
+            self._player = None
+            if self.timeline and is_recording_path(url):
+                self._open_player(url)
+                return
             options = dict(self._source_options)
             if self._calibrations:
                 options.setdefault("calibrations", dict(self._calibrations))
@@ -409,8 +447,27 @@ class Pipeline:
             except (ValueError, OSError) as exc:
                 self._message(f"cannot open {url}: {exc}")
 
+    def _open_player(self, url: str) -> None:
+        """A recording on the timeline: filtered whole with the parameters in force, paused at 0."""
+        try:
+            limb = UpperLimb(self.limb.side, self.limb.upper_arm_length, self.limb.forearm_length,
+                             self.limb.hand_length)
+            self._player = SessionPlayer(url, self._base_params, limb, self.facing)
+        except (ValueError, OSError) as exc:
+            self._message(f"cannot open {url}: {exc}")
+            return
+        self._url = url
+        pl = self._player
+        self._params = dict(pl.params)
+        self._seq += 1
+        self._message(f"opened {pl.path.name} on the timeline: {pl.duration:.1f} s, "
+                      f"{len(pl.tracks)} sensor(s), filtered in {pl.refilter_seconds:.2f} s")
+        for note in pl.notes:
+            self._message(note)
+
     def _run(self) -> None:
         cpu0 = time.thread_time()
+        last = time.monotonic()
         while not self._stop.is_set():
             while True:
                 try:
@@ -421,6 +478,15 @@ class Pipeline:
                     req()
                 except Exception as exc:  # a bad request must not stop tracking
                     self._message(f"error: {exc}")
+            now = time.monotonic()
+            wall, last = now - last, now
+            if self._player is not None:
+                with self._lock:
+                    if self._player.playing:
+                        self._player.advance(wall)
+                        self._seq += 1
+                self._stop.wait(1.0 / 120.0)
+                continue
             src = self._source
             if src is None:
                 self._stop.wait(0.05)
@@ -577,12 +643,7 @@ class Pipeline:
             return {}, {}, {}, {}
         q0, q1 = f0.quat, f1.quat
         if self.limb.calibration is None:
-            hum, fore = q0, q1
-            elbow = -self.limb.upper_arm_length * qt.rotate(hum, [0.0, 1.0, 0.0])
-            wrist = elbow - self.limb.forearm_length * qt.rotate(fore, [0.0, 1.0, 0.0])
-            pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
-                   "hand": wrist - self.limb.hand_length * qt.rotate(fore, [0.0, 1.0, 0.0])}
-            return {}, {}, pos, {"humerus": hum, "forearm": fore}
+            return {}, {}, *_uncalibrated_arm(self.limb, q0, q1)
         pose = self.limb.pose(q0, q1)
         angles = {k: float(v[0]) for k, v in pose.angles.items()}
         unrel = {k: bool(v[0]) for k, v in pose.unreliable.items()}
@@ -610,6 +671,8 @@ class Pipeline:
     def snapshot(self) -> Snapshot:
         """A consistent copy of the current state (cheap enough for 60 calls a second)."""
         with self._lock:
+            if self._player is not None:
+                return self._player_snapshot(self._player)
             angles, unrel, pos, seg = self._limb_now()
             sensors = {}
             for sid, f in sorted(self._filters.items()):
@@ -642,3 +705,79 @@ class Pipeline:
                 calibrations=tuple(sorted(self._calibrations)),
             )
 
+    def _player_snapshot(self, pl: SessionPlayer) -> Snapshot:
+        """The replayed recording at its playhead, in the same form as a live snapshot."""
+        sensors = {}
+        for sid, tr in pl.tracks.items():
+            i = tr.index(pl.t)
+            truth = tr.truth[i].copy() if tr.truth is not None and np.all(np.isfinite(tr.truth[i])) else None
+            q = tr.quat[i].copy()
+            err = (None if truth is None or not tr.initialised[i]
+                   else math.degrees(float(qt.angle_between(q, truth))))
+            sensors[sid] = SensorView(sid, tr.name, float(tr.t[i]), q, tr.bias[i].copy(),
+                                      bool(tr.acc_rejected[i]), bool(tr.mag_rejected[i]),
+                                      bool(tr.initialised[i]), truth, err)
+        angles: dict[str, float] = {}
+        unrel: dict[str, bool] = {}
+        pos: dict[str, FloatArray] = {}
+        seg: dict[str, FloatArray] = {}
+        truth_pos = None
+        j = pl.limb_index()
+        if j is not None and pl.pose is not None:
+            angles = {k: float(v[j]) for k, v in pl.pose.angles.items()}
+            unrel = {k: bool(v[j]) for k, v in pl.pose.unreliable.items()}
+            pos = {k: v[j].copy() for k, v in pl.pose.positions.items()}
+            seg = {"humerus": pl.pose.humerus[j].copy(), "forearm": pl.pose.forearm[j].copy()}
+            t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
+            if t_up is not None and t_fore is not None:
+                truth_pos = {k: v[0].copy() for k, v in pl.limb.pose(t_up, t_fore).positions.items()}
+        elif UPPER in sensors and FORE in sensors:
+            pos, seg = _uncalibrated_arm(pl.limb, sensors[UPPER].quat, sensors[FORE].quat)
+        return Snapshot(
+            seq=self._seq, t=pl.t, arrival_wall=time.time(), sensors=sensors,
+            calibrated=pl.pose is not None, angles=angles, unreliable=unrel, positions=pos, segments=seg,
+            truth_positions=truth_pos, history=_player_history(pl), stats=None,
+            params=dict(pl.params), recording=None, processed=sum(tr.t.size for tr in pl.tracks.values()),
+            messages=tuple(self._messages), calibration_state="", timeline=pl.timeline(),
+        )
+
+
+def _uncalibrated_arm(limb: UpperLimb, q0: FloatArray, q1: FloatArray) -> tuple[dict[str, FloatArray],
+                                                                                dict[str, FloatArray]]:
+    """Before calibration the arm hangs from the sensors' own orientations (−Y down each segment)."""
+    y = np.array([0.0, 1.0, 0.0])
+    elbow = -limb.upper_arm_length * qt.rotate(q0, y)
+    wrist = elbow - limb.forearm_length * qt.rotate(q1, y)
+    pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
+           "hand": wrist - limb.hand_length * qt.rotate(q1, y)}
+    return pos, {"humerus": q0, "forearm": q1}
+
+
+def _player_history(pl: SessionPlayer) -> dict[str, FloatArray]:
+    """The plots' last 10 s before the playhead, at ≤ 100 Hz, with the keys of a live history."""
+    out: dict[str, FloatArray] = {}
+    ref = pl.tracks.get(FORE) or next(iter(pl.tracks.values()))
+    end = ref.index(pl.t) + 1
+    start = int(np.searchsorted(ref.t, pl.t - HISTORY_SECONDS, side="left"))
+    period = float(np.median(np.diff(ref.t))) if ref.t.size > 1 else 1.0
+    idx = np.arange(start, end, max(1, round(1.0 / (HISTORY_RATE * max(period, 1e-9)))))
+    if not idx.size:
+        return out
+    t = ref.t[idx]
+    out["t"] = t
+    j = pl.limb_index()
+    for name in SERIES:
+        values = np.full(idx.size, math.nan)
+        if j is not None and pl.pose is not None:
+            rows = np.clip(np.searchsorted(pl.pose_t, t, side="right") - 1, 0, pl.pose_t.size - 1)
+            values = np.where(pl.pose.unreliable.get(name, np.zeros(pl.pose_t.size, bool))[rows], math.nan,
+                              pl.pose.angles[name][rows])
+        out[name] = values
+    for sid, tr in pl.tracks.items():
+        rows = np.clip(np.searchsorted(tr.t, t, side="right") - 1, 0, tr.t.size - 1)
+        ypr = np.degrees(qt.to_euler_zyx(tr.quat[rows]))
+        out[f"yaw_{sid}"], out[f"pitch_{sid}"], out[f"roll_{sid}"] = ypr[:, 0], ypr[:, 1], ypr[:, 2]
+        out[f"bias_{sid}"] = np.degrees(np.linalg.norm(tr.bias[rows], axis=1))
+        out[f"acc_rej_{sid}"] = tr.acc_rejected[rows].astype(float)
+        out[f"mag_rej_{sid}"] = tr.mag_rejected[rows].astype(float)
+    return out

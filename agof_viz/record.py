@@ -199,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     auto = not args.no_calibrate and (kind != "file" or args.speed > 0)
     pipeline = Pipeline(url, params=params, limb=limb, recordings=paths.base.parent,
                         calibrations=args.calibration, auto_calibrate=auto, facing=args.facing,
-                        **options)  # type: ignore[arg-type]
+                        timeline=False, **options)  # type: ignore[arg-type]
     pipeline.record_to(paths.base, seconds=args.seconds)  # queued before start: from the first sample on
     print(f"recording {args.seconds:g} s from {url} to {paths.base}.*"
           + ("; N-pose calibration in the first still second" if auto else ""), file=sys.stderr, flush=True)

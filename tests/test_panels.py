@@ -196,3 +196,49 @@ def test_serial_errors_show_in_the_status(rig: Rig) -> None:
 
     click(panel.disconnect)
     assert wait_until(lambda: "Source:** none" in rig.refreshed().status.content, 2.0)
+
+
+def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> None:
+    from agof_viz.export import read_sto
+    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.sources.simulator import SimConfig, Simulator
+
+    rig.recordings.mkdir(parents=True, exist_ok=True)
+    with CsvRecordingWriter(rig.recordings / "trial.csv") as w:
+        for s in Simulator(SimConfig(rate=50.0, seed=3)).generate(20.0).samples():
+            w.write(s)
+    panel, pipeline = rig.panel, rig.pipeline
+    assert panel.timeline.disabled  # live simulator: no timeline
+    panel.source_kind.value = "replay"
+    panel.replay_file.value = "trial"
+    click(panel.connect)
+    assert wait_until(lambda: pipeline.snapshot().timeline is not None, 10.0)
+    panel = rig.refreshed()
+    assert not panel.timeline.disabled and panel.timeline.max == pytest.approx(20.0, abs=0.05)
+    assert "RMSE against the recording's truth" in panel.timeline_score.content
+
+    panel.timeline.value = 12.0  # scrub
+    assert wait_until(lambda: pipeline.snapshot().timeline.t == 12.0, 2.0)
+    snap = pipeline.snapshot()
+    assert snap.calibrated and snap.angles and abs(snap.t - 12.0) < 0.05
+    assert len(snap.history["t"]) > 100 and snap.history["t"][-1] <= snap.t
+
+    panel.speed.value = "2×"
+    click(panel.play)
+    assert wait_until(lambda: pipeline.snapshot().timeline.t > 12.5, 3.0)
+    assert pipeline.snapshot().timeline.speed == 2.0
+    click(panel.play)  # pause
+    assert wait_until(lambda: not pipeline.snapshot().timeline.playing, 2.0)
+
+    before = pipeline.snapshot().timeline.rmse
+    panel.mode.value = "paper"  # a filter change re-filters the whole recording
+    assert wait_until(lambda: pipeline.snapshot().timeline.rmse != before, 5.0)
+    tl = pipeline.snapshot().timeline
+    assert tl.rmse == pytest.approx(tl.paper_rmse)
+    assert any("re-filtered the whole recording" in m for m in pipeline.snapshot().messages)
+
+    panel.export_format.value = "sto"
+    click(panel.export)
+    assert "Exported trial.sto" in panel.export_feedback.content, panel.export_feedback.content
+    header, t, columns = read_sto(rig.recordings / "trial.sto")
+    assert header["DataType"] == "Quaternion" and len(columns) == 2 and t.size > 100

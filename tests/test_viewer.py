@@ -149,3 +149,30 @@ def test_taken_http_port_fails_clearly(viewer):
     app, pipeline, _, _ = viewer
     with pytest.raises(PortInUseError, match="already in use"):
         ViewerApp(pipeline, port=app.port)
+
+
+def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
+    """Last in this file: it leaves the shared viewer on a replayed recording."""
+    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.sources.simulator import SimConfig, Simulator
+
+    _, pipeline, pg, tmp = viewer
+    path = tmp / "recordings" / "replayed.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with CsvRecordingWriter(path) as w:
+        for s in Simulator(SimConfig(rate=50.0, seed=5)).generate(30.0).samples():
+            w.write(s)
+    pipeline.connect(str(path))
+    assert wait_until(lambda: pipeline.snapshot().timeline is not None, 20.0)
+    assert wait_until(lambda: "replayed.csv" in pg.inner_text("body"), 20.0)
+    m0 = node_state(pg, "/arm/forearm")
+    thumb = slider(pg, "Time (s)")
+    thumb.focus()
+    thumb.press("End")  # scrub to the end of the recording
+    assert wait_until(lambda: pipeline.snapshot().timeline.t > 29.0, 10.0)
+    assert wait_until(lambda: np.max(np.abs(np.subtract(m0, node_state(pg, "/arm/forearm")))) > 0.05, 10.0)
+    thumb.press("Home")
+    assert wait_until(lambda: pipeline.snapshot().timeline.t < 1.0, 10.0)
+    pg.get_by_role("button", name="Play").click()
+    assert wait_until(lambda: pipeline.snapshot().timeline.t > 2.0, 10.0)
+    assert "RMSE against the recording" in pg.inner_text("body")

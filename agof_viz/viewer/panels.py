@@ -26,9 +26,12 @@ import viser
 import viser.uplot
 
 from agof_viz.calibration import CalibrationError, SensorCalibration, load_calibrations
+from agof_viz.export import FORMATS as EXPORT_FORMATS
+from agof_viz.export import export_session
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import LIMITATION
 from agof_viz.pipeline import FORE, UPPER, Pipeline, Snapshot
+from agof_viz.player import PAPER_TABLE_I, SPEEDS
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.serial_source import list_serial_ports
 from agof_viz.sources.source import SensorStats
@@ -112,7 +115,9 @@ class ControlPanel:
     ``proportional``, ``k_tilt``, ``k_heading``, ``acc_lowpass``, ``bias_at_rest``,
     ``reset_paper``, ``reset_filter``, ``filter_feedback``; ``facing``, ``npose``,
     ``calibration_status``, ``save_calibrations``, ``load_calibrations``, ``calibration_feedback``;
-    ``record_name``, ``record_start``, ``record_stop``, ``recording_status``, ``recording_feedback``;
+    ``timeline_info``, ``timeline``, ``play``, ``speed``, ``timeline_score``;
+    ``record_name``, ``record_start``, ``record_stop``, ``recording_status``, ``recording_feedback``,
+    ``export_format``, ``export_units``, ``export``, ``export_feedback``;
     ``readouts``; ``plot_angles``, ``plot_euler`` (per sensor), ``plot_bias``, ``plot_rejected``;
     ``messages``.
 
@@ -139,6 +144,8 @@ class ControlPanel:
         gui = server.gui
         with gui.add_folder("Source"):
             self._build_source(gui, snap)
+        with gui.add_folder("Timeline"):
+            self._build_timeline(gui)
         with gui.add_folder("Filter"):
             self._build_filter(gui, snap)
         with gui.add_folder("Calibration"):
@@ -200,9 +207,9 @@ class ControlPanel:
         self.wire_format = gui.add_dropdown("Format", WIRE_FORMATS, initial_value="auto",
                                             hint="wire format; auto detects $MARG, MotionCal Raw: and x-IMU3")
         self.replay_file = gui.add_text("Replay file", url if kind == "replay" else "",
-                                        hint=f"a recording name in {self.recordings} (e.g. trial-1.csv) or "
-                                             "an absolute path; only read, never written")
-        self.replay_loop = gui.add_checkbox("Loop replay", False)
+                                        hint=f"a recording name in {self.recordings} (e.g. trial-1.csv), a "
+                                             "BROAD trial or an absolute path; it opens on the Timeline; "
+                                             "only read, never written")
         self.connect = gui.add_button("Connect", color="green")
         self.disconnect = gui.add_button("Disconnect")
         self.source_feedback = gui.add_markdown("")
@@ -224,7 +231,7 @@ class ControlPanel:
         kind = self.source_kind.value
         for h in (self.port, self.port_text, self.refresh_ports, self.baud, self.wire_format):
             h.visible = kind == "serial"
-        self.replay_file.visible = self.replay_loop.visible = kind == "replay"
+        self.replay_file.visible = kind == "replay"
 
     def _refresh_ports(self) -> None:
         choices = self._port_choices()
@@ -276,7 +283,7 @@ class ControlPanel:
                 options = {"format": self.wire_format.value, "baud": self._baud_value()}
             else:
                 url = str(self._replay_path(self.replay_file.value))
-                options = {"loop": bool(self.replay_loop.value)}
+                options = {}
         except ValueError as exc:
             self._set(self.source_feedback, f"**Not connected:** {_md(exc)}")
             return
@@ -321,6 +328,58 @@ class ControlPanel:
                 + (f" · last error: {_md(s.last_error)}" if s.last_error else "")
                 for sid, s in st.sensors.items()]
         return "\n\n".join(parts) + "\n\n" + ("\n".join(rows) if rows else "no samples yet")
+
+    # --- Timeline ----------------------------------------------------------------------------------
+    def _build_timeline(self, gui: viser.GuiApi) -> None:
+        self.timeline_info = gui.add_markdown("no recording open: choose Source kind **replay**")
+        self.timeline = gui.add_slider("Time (s)", 0.0, 1.0, 0.01, 0.0, disabled=True,
+                                       hint="scrub to any time of the recording")
+        self.play = gui.add_button("Play", disabled=True, hint="play or pause the recording")
+        self.speed = gui.add_dropdown("Speed", tuple(f"{v:g}×" for v in SPEEDS), initial_value="1×",
+                                      hint="playback speed (1× = real time)")
+        self.timeline_score = gui.add_markdown("")
+        self._duration = -1.0
+        self._on(self.timeline, lambda: self.pipeline.seek(float(self.timeline.value)))
+        self._on_click(self.play, self._play_pause)
+        self._on(self.speed, lambda: self.pipeline.set_speed(float(self.speed.value.rstrip("×"))))
+
+    def _play_pause(self) -> None:
+        tl = self.pipeline.snapshot().timeline
+        if tl is not None:
+            self.pipeline.play(not tl.playing)
+
+    def _refresh_timeline(self, snap: Snapshot) -> None:
+        tl = snap.timeline
+        with self._quietly():
+            for h in (self.timeline, self.play):
+                h.disabled = tl is None
+            if tl is None:
+                self._set(self.timeline_info, "no recording open: choose Source kind **replay**")
+                self._set(self.timeline_score, "")
+                self._duration = -1.0
+                return
+            if tl.duration != self._duration:
+                self._duration = tl.duration
+                self.timeline.max = max(tl.duration, 0.01)
+            if abs(float(self.timeline.value) - tl.t) > 0.005:
+                self.timeline.value = round(tl.t, 2)
+            label = "Pause" if tl.playing else "Play"
+            if self.play.label != label:
+                self.play.label = label
+        state = "playing" if tl.playing else "paused"
+        self._set(self.timeline_info, f"**{_md(Path(tl.path).name)}** · {tl.t:.2f} / {tl.duration:.2f} s · "
+                                      f"{state} at {tl.speed:g}× · whole recording re-filtered in "
+                                      f"{tl.refilter_seconds:.2f} s")
+        if tl.rmse:
+            lo, hi = PAPER_TABLE_I
+            rows = [f"- {_md(snap.sensors[sid].name if sid in snap.sensors else f'sensor {sid}')}: "
+                    f"**{v:.2f}°** with these settings · "
+                    f"{tl.paper_rmse.get(sid, math.nan):.2f}° in paper mode"
+                    for sid, v in sorted(tl.rmse.items())]
+            self._set(self.timeline_score, "**RMSE against the recording's truth** (whole recording):\n"
+                      + "\n".join(rows) + f"\n\nThe paper's Table I: {lo}–{hi}° for AGOF.")
+        else:
+            self._set(self.timeline_score, "no ground truth in this recording")
 
     # --- Filter ------------------------------------------------------------------------------------
     def _build_filter(self, gui: viser.GuiApi, snap: Snapshot) -> None:
@@ -603,6 +662,14 @@ class ControlPanel:
         self.recording_feedback = gui.add_markdown("")
         self._on_click(self.record_start, self._start_recording)
         self._on_click(self.record_stop, self._stop_recording)
+        self.export_format = gui.add_dropdown("Export as", EXPORT_FORMATS, initial_value="sto",
+                                              hint="sto: OpenSense orientations; csv / mot: joint angles; "
+                                                   "bvh: the two-segment chain")
+        self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m")
+        self.export = gui.add_button("Export", hint="the recording on the timeline, else the last one "
+                                                    f"recorded; written into {self.pipeline.recordings}")
+        self.export_feedback = gui.add_markdown("")
+        self._on_click(self.export, self._export)
 
     def _start_recording(self) -> None:
         try:
@@ -615,6 +682,30 @@ class ControlPanel:
     def _stop_recording(self) -> None:
         self.pipeline.stop_recording()
         self._set(self.recording_feedback, "Recording stopped.")
+
+    def _export(self) -> None:
+        """Export the replayed or last recording; the file goes next to it when that is inside the
+        recordings folder, else into the recordings folder (the GUI writes nowhere else)."""
+        snap = self.pipeline.snapshot()
+        info = self.pipeline.recording_info()
+        source = Path(snap.timeline.path) if snap.timeline is not None else (
+            info.paths.raw if info is not None else None)
+        if source is None:
+            self._set(self.export_feedback, "**Nothing to export:** record a session or open one on the "
+                                            "timeline first.")
+            return
+        folder = self.pipeline.recordings.resolve()
+        out = None if source.resolve().parent == folder else folder
+        notes: list[str] = []
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = export_session(source, self.export_format.value, out, units=self.export_units.value,
+                                  log=notes.append)
+        except (ValueError, OSError) as exc:
+            self._set(self.export_feedback, f"**Not exported:** {_md(exc)}")
+            return
+        self._set(self.export_feedback, f"Exported {_md(path.name)} into {_md(path.parent)}."
+                  + "".join(f"\n\n{_md(n)}" for n in notes[-3:]))
 
     # --- Plots -------------------------------------------------------------------------------------
     def _build_plots(self, gui: viser.GuiApi) -> None:
@@ -670,6 +761,7 @@ class ControlPanel:
         """Show ``snap``: status, readouts, calibration and recording state, messages; plots at 4 Hz."""
         now = time.monotonic()
         self._set(self.status, self._status_text(snap, now))
+        self._refresh_timeline(snap)
         self._refresh_sensor_choices(snap)
         state = "calibrated" if snap.calibrated else "not calibrated: calibrate first (N-pose)"
         self._set(self.calibration_status, f"**{state}**"
