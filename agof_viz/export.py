@@ -25,17 +25,13 @@ Frames and units:
 
 Times are the recording's own timestamps (s).
 
-The session files (``docs/recording-format.md``) are read in one place, :func:`read_session_files`:
-with ``agof_viz.recording.load_session`` when that module is importable, else with a small reader of
-the same files here.
+The session files (``docs/recording-format.md``) are read by :func:`agof_viz.recording.load_session`;
+:func:`read_session_files` turns that into what the exporters need.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import json
 import math
 import sys
 import warnings
@@ -49,10 +45,10 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from agof_viz import quaternion as qt
-from agof_viz.calibration import CalibrationError
 from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.limb import SegmentCalibration, UpperLimb, check_still
-from agof_viz.sources.files import Recording, read_recording
+from agof_viz.limb import UpperLimb, first_still_window
+from agof_viz.recording import load_session, session_paths
+from agof_viz.sources.files import Recording
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -69,10 +65,8 @@ STO_VERSION = 3
 OPENSIM_VERSION = "4.6"
 BVH_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 JOINTS = ("shoulder", "elbow", "wrist", "hand")
-CALIBRATION_WINDOW = 1.0  # s of stillness taken as the N-pose when a recording has no limb calibration
 ENU_TO_OPENSIM: FloatArray = qt.from_rotvec([-math.pi / 2.0, 0.0, 0.0])
 """R_x(−90°): ENU → Y-up ground with X east, Y up, Z south (kinematics.md §3.3)."""
-_SESSION_SUFFIXES = (".estimates.csv", ".angles.csv", ".params.jsonl", ".json", ".csv")
 
 
 def ground_from_enu(body: npt.ArrayLike | None = None) -> FloatArray:
@@ -495,8 +489,7 @@ def forward_kinematics(bvh: Bvh) -> dict[str, FloatArray]:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Session files (docs/recording-format.md). Read here until agof_viz.recording.load_session lands;
-# read_session_files() is the only function that knows the files.
+# What the exporters take from a session (read by agof_viz.recording.load_session).
 
 
 @dataclass
@@ -524,6 +517,8 @@ class SessionData:
     """Per sensor: t (N,) and q (N, 4) sensor → ENU, as filtered live."""
     angles: AngleTable | None = None
     sidecar: dict[str, Any] = field(default_factory=dict)
+    limb: UpperLimb | None = None
+    """The recorded limb (side, lengths, calibration), when the sidecar has one."""
     frames: FrameChanges = field(default_factory=list)
     """Earth frame of the estimates from the params file: (t, sensor or None for all, frame) changes."""
     skipped: int = 0
@@ -531,133 +526,16 @@ class SessionData:
     notes: list[str] = field(default_factory=list)
 
 
-def _split_name(path: Path) -> tuple[Path, Path | None]:
-    """(``NAME``, the raw file if ``path`` names one) for any of a session's paths."""
-    low = path.name.lower()
-    for suffix in _SESSION_SUFFIXES:
-        if low.endswith(suffix) and len(low) > len(suffix):
-            return path.with_name(path.name[: -len(suffix)]), path if suffix == ".csv" else None
-    if path.suffix.lower() in (".mat", ".hdf5", ".h5"):
-        return path.with_suffix(""), path
-    return path, None
-
-
-def _complete_lines(path: Path) -> tuple[list[str], int]:
-    """The file's lines without a last line cut short (no newline yet), and whether one was dropped."""
-    text = path.read_text(encoding="utf-8", errors="replace")
-    cut = 0
-    if text and not text.endswith("\n"):
-        text, cut = text[: text.rfind("\n") + 1], 1
-    return text.splitlines(), cut
-
-
-def _read_table(path: Path) -> tuple[list[str], FloatArray, int]:
-    """A ``#``-commented CSV of numbers: header, (rows, columns) with empty cells NaN, rows skipped."""
-    lines, skipped = _complete_lines(path)
-    body = [ln for ln in lines if ln and not ln.startswith("#")]
-    if not body:
-        return [], np.empty((0, 0)), skipped
-    header = next(csv.reader([body[0]]))
-    rows = []
-    for cells in csv.reader(io.StringIO("\n".join(body[1:]))):
-        try:
-            if len(cells) != len(header):
-                raise ValueError("wrong number of cells")
-            rows.append([float(c) if c.strip() else math.nan for c in cells])
-        except ValueError:
-            skipped += 1
-    return header, np.array(rows, dtype=np.float64).reshape(len(rows), len(header)), skipped
-
-
-def _read_estimates(path: Path) -> tuple[dict[int, tuple[FloatArray, FloatArray]], int]:
-    header, data, skipped = _read_table(path)
-    if not header:
-        return {}, skipped
-    try:
-        idx = [header.index(c) for c in ("sensor", "t", "qw", "qx", "qy", "qz")]
-    except ValueError as exc:
-        raise ValueError(f"{path}: not an estimates file ({exc})") from None
-    out = {}
-    for sid in np.unique(data[:, idx[0]][np.isfinite(data[:, idx[0]])]).astype(int).tolist():
-        rows = data[data[:, idx[0]] == sid]
-        rows = rows[np.all(np.isfinite(rows[:, idx[1:]]), axis=1)]
-        if rows.size:
-            out[sid] = (rows[:, idx[1]], rows[:, idx[2:]])
-    return out, skipped
-
-
-def _read_angles(path: Path) -> tuple[AngleTable | None, int]:
-    header, data, skipped = _read_table(path)
-    if not header:
-        return None, skipped
-    seg = [f"{s}_q{c}" for s in ("humerus", "forearm") for c in "wxyz"]
-    pos = [f"{j}_{a}" for j in JOINTS for a in "xyz"]
-    if "t" not in header or any(c not in header for c in seg):
-        raise ValueError(f"{path}: not a joint-angles file (needs t and humerus_qw..forearm_qz)")
-    col = {name: data[:, i] for i, name in enumerate(header)}
-    ok = np.isfinite(col["t"]) & np.all(np.isfinite(np.column_stack([col[c] for c in seg])), axis=1)
-    skipped += int(np.count_nonzero(~ok))
-    names = [c for c in header if c != "t" and c not in seg and c not in pos]
-    table = AngleTable(
-        t=col["t"][ok],
-        angles={n: col[n][ok] for n in names},
-        positions={j: np.column_stack([col[f"{j}_{a}"][ok] for a in "xyz"]) for j in JOINTS
-                   if all(f"{j}_{a}" in col for a in "xyz")},
-        humerus=np.column_stack([col[c][ok] for c in seg[:4]]),
-        forearm=np.column_stack([col[c][ok] for c in seg[4:]]),
-    )
-    return (table if table.t.size else None), skipped
-
-
-def _read_raw(path: Path) -> Recording:
-    """``read_recording``, also dropping a last row cut inside a number (it parses, but wrongly)."""
-    rec = read_recording(path)
-    if rec.kind != "agof-csv" or not rec.samples:
-        return rec
-    text = path.read_bytes()
-    if text.endswith(b"\n"):
-        return rec
-    cells = text[text.rfind(b"\n") + 1:].decode("utf-8", "replace").split(",")
-    last = rec.samples[-1]
-    try:
-        same = int(cells[0]) == last.sensor and float(cells[1]) == last.t
-    except (ValueError, IndexError):
-        same = False
-    if same:
-        rec.samples.pop()
-        rec.skipped_rows += 1
-    return rec
-
-
-def _read_params(path: Path) -> tuple[FrameChanges, int]:
-    lines, skipped = _complete_lines(path)
-    out = []
-    for line in filter(str.strip, lines):
-        try:
-            d = json.loads(line)
-            sensor = d["sensor"]
-            out.append((float(d["t"]), None if sensor is None else int(sensor),
-                        str(d["params"].get("frame", "ENU"))))
-        except (ValueError, TypeError, KeyError, AttributeError):
-            skipped += 1
-    return out, skipped
-
-
 def read_session_files(path: str | Path) -> SessionData:
-    """Read a session (any of its paths, or ``NAME``), a plain v1 CSV, a BROAD trial or a Fusion CSV,
-    with ``agof_viz.recording.load_session`` when that module is there, else with the small reader
-    below (the same files, docs/recording-format.md). Everything else uses only SessionData."""
-    try:
-        from agof_viz.recording import load_session
-    except ImportError:
-        return _read_files(Path(path))
+    """What the exporters need from a session (any of its paths, or ``NAME``), a plain v1 CSV, a BROAD
+    trial or a Fusion CSV, read by :func:`agof_viz.recording.load_session`."""
     try:
         session = load_session(path)
     except FileNotFoundError as exc:
         if str(exc).startswith("no such recording"):
             raise
         raise FileNotFoundError(f"no such recording: {path} ({exc})") from None
-    data = SessionData(base=session.paths.base, sidecar=dict(session.info),
+    data = SessionData(base=session.paths.base, sidecar=dict(session.info), limb=session.limb,
                        skipped=sum(session.skipped.values()), notes=list(session.notes))
     if session.samples:
         data.raw = Recording(list(session.samples), "session")
@@ -672,39 +550,6 @@ def read_session_files(path: str | Path) -> SessionData:
                                      {k: v[ok] for k, v in a.positions.items()},
                                      a.segments["humerus"][ok], a.segments["forearm"][ok])
     data.frames = [(c.t, c.sensor, c.params.frame) for c in session.params]
-    return data
-
-
-def _read_files(p: Path) -> SessionData:
-    """The session files read directly (until ``agof_viz.recording`` is there)."""
-    base, raw_path = _split_name(p)
-    raw_path = raw_path or (base.with_name(base.name + ".csv") if base.name else None)
-    est = base.with_name(base.name + ".estimates.csv")
-    ang = base.with_name(base.name + ".angles.csv")
-    side = base.with_name(base.name + ".json")
-    if not any(f is not None and f.is_file() for f in (raw_path, est, ang, side)):
-        raise FileNotFoundError(f"no such recording: {p} (looked for {base.name}.csv, .estimates.csv, "
-                                ".angles.csv, .json)")
-    data = SessionData(base=base)
-    if raw_path is not None and raw_path.is_file():
-        data.raw = _read_raw(raw_path)
-        data.skipped += data.raw.skipped_rows
-    if est.is_file():
-        data.estimates, n = _read_estimates(est)
-        data.skipped += n
-    if ang.is_file():
-        data.angles, n = _read_angles(ang)
-        data.skipped += n
-    params = base.with_name(base.name + ".params.jsonl")
-    if params.is_file():
-        data.frames, n = _read_params(params)
-        data.skipped += n
-    if side.is_file():
-        try:
-            loaded = json.loads(side.read_text(encoding="utf-8"))
-            data.sidecar = loaded if isinstance(loaded, dict) else {}
-        except ValueError:
-            data.notes.append(f"{side.name}: not read (not JSON)")
     return data
 
 
@@ -813,45 +658,9 @@ def _estimates(data: SessionData, log: Log) -> tuple[dict[int, tuple[FloatArray,
     return {sid: (f.t, f.quat) for sid, f in tracks.items()}, start, "every filter initialised"
 
 
-def _limb(data: SessionData, log: Log) -> UpperLimb:
-    """The recorded limb (side, lengths, calibration) from the sidecar; defaults where it says nothing."""
-    meta = data.sidecar.get("limb")
-    if not isinstance(meta, dict):
-        return UpperLimb()
-    limb = UpperLimb()
-    try:
-        limb = UpperLimb(meta.get("side", "right"),
-                         *(float(meta.get(k, getattr(limb, k)))
-                           for k in ("upper_arm_length", "forearm_length", "hand_length")))
-    except (TypeError, ValueError) as exc:
-        log(f"{data.base.name}: limb in the sidecar not usable ({exc}); right arm, Winter lengths for 1.75 m")
-    cal = meta.get("calibration")
-    if isinstance(cal, dict):
-        try:
-            limb.calibration = SegmentCalibration(
-                *(np.asarray(cal[k], dtype=np.float64).reshape(4)
-                  for k in ("body", "humerus_offset", "forearm_offset")),
-                pose=str(cal.get("pose", "n_pose")), method=str(cal.get("method", "static")))
-        except (KeyError, TypeError, ValueError) as exc:
-            log(f"{data.base.name}: limb calibration in the sidecar not usable ({exc})")
-    return limb
-
-
-def _still_window(t: FloatArray, ready: BoolArray, g_up: FloatArray,
-                  g_fore: FloatArray) -> npt.NDArray[np.intp] | None:
-    """The first second in which both filters are initialised and both gyros say the arm is still."""
-    n = max(2, round(CALIBRATION_WINDOW * _rate(t))) if t.size > 1 else 2
-    for i in np.flatnonzero(ready)[:: max(1, n // 4)]:
-        sel = np.arange(i, min(i + n, t.size))
-        if sel.size < n or not ready[sel].all():
-            continue
-        try:
-            check_still(g_up[sel])
-            check_still(g_fore[sel])
-        except CalibrationError:
-            continue
-        return sel
-    return None
+def _limb(data: SessionData) -> UpperLimb:
+    """The recorded limb, or a right arm with Winter's lengths for 1.75 m when the session has none."""
+    return data.limb if data.limb is not None else UpperLimb()
 
 
 def _need_two(data: SessionData, sensors: Sequence[int]) -> None:
@@ -875,7 +684,7 @@ def _angle_table(data: SessionData, limb: UpperLimb, log: Log) -> AngleTable:
     t, (q_u, q_f), (i_u, i_f) = _timeline([(up.t, up.quat), (fore.t, fore.quat)])
     ready = up.ready[i_u] & fore.ready[i_f]
     if limb.calibration is None:
-        window = _still_window(t, ready, up.gyr[i_u], fore.gyr[i_f])
+        window = first_still_window(t, ready, up.gyr[i_u], fore.gyr[i_f])
         if window is None:
             raise ValueError(f"{data.base.name}: no limb calibration and no still second with both sensors "
                              "ready to take as the N-pose")
@@ -912,7 +721,8 @@ def _lengths(data: SessionData, limb: UpperLimb, table: AngleTable, log: Log) ->
 def default_output(recording: str | Path, to: str) -> Path:
     """Where an export goes by default: next to the recording, ``NAME.sto``, ``NAME_angles.csv``,
     ``NAME.mot``, ``NAME.bvh``."""
-    base, _ = _split_name(Path(recording))
+    p = Path(recording)
+    base = p.with_suffix("") if p.suffix.lower() in (".mat", ".hdf5", ".h5") else session_paths(p).base
     return base.with_name(base.name + OUTPUT_SUFFIX[to])
 
 
@@ -945,7 +755,7 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
         dest.mkdir(parents=True, exist_ok=True)
     if dest.is_dir():
         dest = dest / (data.base.name + OUTPUT_SUFFIX[fmt])
-    limb = _limb(data, say)
+    limb = _limb(data)
     body = limb.calibration.body if limb.calibration is not None else None
     if fmt == "sto":
         est, start, why = _estimates(data, say)

@@ -181,6 +181,32 @@ def check_still(gyr: npt.ArrayLike, max_rate: float = math.radians(10.0),
                                "pose still and try again")
 
 
+STILL_WINDOW = 1.0  # s of stillness taken as the N-pose when a recording does not say when it was held
+
+
+def first_still_window(t: npt.ArrayLike, ready: npt.ArrayLike, gyr_upper: npt.ArrayLike,
+                       gyr_forearm: npt.ArrayLike,
+                       seconds: float = STILL_WINDOW) -> npt.NDArray[np.intp] | None:
+    """Indices of the first ``seconds`` in which both filters are ready and both gyros pass
+    :func:`check_still`: where a recording without a calibration is calibrated as an N-pose."""
+    t = np.asarray(t, dtype=np.float64)
+    ready = np.asarray(ready, dtype=bool)
+    g_u, g_f = np.asarray(gyr_upper, dtype=np.float64), np.asarray(gyr_forearm, dtype=np.float64)
+    period = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    n = max(2, round(seconds / max(period, 1e-9)))
+    for i in np.flatnonzero(ready)[:: max(1, n // 4)]:
+        sel = np.arange(i, min(i + n, t.size))
+        if sel.size < n or not ready[sel].all():
+            continue
+        try:
+            check_still(g_u[sel])
+            check_still(g_f[sel])
+        except CalibrationError:
+            continue
+        return sel
+    return None
+
+
 def mean_quat(q: npt.ArrayLike) -> FloatArray:
     """Average orientation of a still window (principal eigenvector of Σ q qᵀ, sign-insensitive)."""
     arr = np.atleast_2d(np.asarray(q, dtype=np.float64))

@@ -22,7 +22,7 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
 from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb, check_still
+from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
 from agof_viz.sources.base import MargSample
 from agof_viz.sources.files import Recording, read_recording
 
@@ -31,7 +31,6 @@ BoolArray = npt.NDArray[np.bool_]
 
 UPPER, FORE = 0, 1
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 10.0)
-CALIBRATION_WINDOW = 1.0  # s of stillness taken as the N-pose when the recording does not say when
 # The paper's own RMS errors (Table I, AGOF): 0.23–0.95° over its static and dynamic tests.
 PAPER_TABLE_I = (0.23, 0.95)
 
@@ -247,27 +246,15 @@ class SessionPlayer:
     def _calibration_window(self, t: FloatArray, ready: BoolArray, g_up: FloatArray,
                             g_fore: FloatArray) -> npt.NDArray[np.intp] | None:
         if self._calibrated_at is not None:
-            sel = np.flatnonzero(ready & (t > self._calibrated_at - CALIBRATION_WINDOW)
+            sel = np.flatnonzero(ready & (t > self._calibrated_at - STILL_WINDOW)
                                  & (t <= self._calibrated_at))
             if sel.size:
                 return sel
-        period = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-        n = max(1, round(CALIBRATION_WINDOW / max(period, 1e-6)))
-        starts = np.flatnonzero(ready)
-        for i in starts[:: max(1, n // 4)]:
-            sel = np.arange(i, min(i + n, t.size))
-            if sel.size < n or not ready[sel].all():
-                continue
-            try:
-                check_still(g_up[sel])
-                check_still(g_fore[sel])
-            except CalibrationError:
-                continue
-            if self._calibrated_at is None:
-                self._note(f"replay: the arm is calibrated as an N-pose at {t[sel[0]] - self.t0:.1f} s "
-                           "(the first still second)")
-            return sel
-        return None
+        sel = first_still_window(t, ready, g_up, g_fore)
+        if sel is not None and self._calibrated_at is None:
+            self._note(f"replay: the arm is calibrated as an N-pose at {t[sel[0]] - self.t0:.1f} s "
+                       "(the first still second)")
+        return sel
 
     def _note(self, text: str) -> None:
         if text not in self.notes:

@@ -132,17 +132,6 @@ def session(tmp_path_factory) -> Session:
     return make_session(tmp_path_factory.mktemp("session"))
 
 
-@pytest.fixture(params=["load_session", "own reader"])
-def loader(request, monkeypatch) -> str:
-    """Read sessions with agof_viz.recording.load_session, and with the exporter's own reader (what it
-    uses where that module cannot be imported)."""
-    if request.param == "load_session":
-        pytest.importorskip("agof_viz.recording", reason="agof_viz.recording is not there yet")
-    else:
-        monkeypatch.setitem(sys.modules, "agof_viz.recording", None)  # import fails: the fallback
-    return str(request.param)
-
-
 def _expected_angles(s: Session, rows: int | None = None) -> dict[str, np.ndarray]:
     n = s.t.size if rows is None else rows
     return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)), np.nan, v)[:n]
@@ -170,7 +159,7 @@ def test_ground_frames_are_the_documented_ones():
 # --- .sto -------------------------------------------------------------------------------------------------
 
 
-def test_sto_reads_back_to_the_estimates(session, loader):
+def test_sto_reads_back_to_the_estimates(session):
     path = export_session(session.path, "sto")
     assert path == session.path.with_suffix(".sto")
     text = path.read_text(encoding="utf-8")
@@ -207,7 +196,7 @@ def test_sto_with_opensim(session):
     assert np.allclose(first, qt.multiply(ground_from_enu(session.body), session.q_upper[0]), atol=1e-12)
 
 
-def test_sto_starts_at_the_limb_calibration(tmp_path, loader):
+def test_sto_starts_at_the_limb_calibration(tmp_path):
     s = make_session(tmp_path, "late", n=60)
     angles = Path(f"{tmp_path / 'late'}.angles.csv")
     lines = angles.read_text().splitlines(keepends=True)
@@ -217,7 +206,7 @@ def test_sto_starts_at_the_limb_calibration(tmp_path, loader):
     assert np.array_equal(t, s.t[20:]) and any("limb calibration" in n for n in notes)
 
 
-def test_sto_of_estimates_recorded_in_ned_is_still_enu_based(tmp_path, loader):
+def test_sto_of_estimates_recorded_in_ned_is_still_enu_based(tmp_path):
     s = make_session(tmp_path, "ned", n=30, frame="NED")
     header, _, cols = read_sto(export_session(s.path, "sto"))
     g = np.array([float(v) for v in header["ground_from_enu"].split(",")])
@@ -243,7 +232,7 @@ def test_write_sto_refuses_bad_input_and_read_sto_checks_the_type(tmp_path):
 # --- joint angles -----------------------------------------------------------------------------------------
 
 
-def test_mot_header_and_values(session, tmp_path, loader):
+def test_mot_header_and_values(session, tmp_path):
     path = export_session(session.path, "mot", out=tmp_path)
     assert path == tmp_path / "s1.mot"
     header, t, cols = read_mot(path)
@@ -321,7 +310,7 @@ def test_left_arm_names(tmp_path):
 # --- crash-cut and raw-only recordings --------------------------------------------------------------------
 
 
-def test_session_cut_by_a_crash_exports(tmp_path, loader):
+def test_session_cut_by_a_crash_exports(tmp_path):
     s = make_session(tmp_path, "crash", n=120, cut=True)
     notes: list[str] = []
     _, t, cols = read_sto(export_session(s.path, "sto", log=notes.append))
@@ -352,7 +341,7 @@ def raw_only(tmp_path_factory):
     return sim, rec, path
 
 
-def test_raw_only_recording_exports_sto(raw_only, tmp_path, loader):
+def test_raw_only_recording_exports_sto(raw_only, tmp_path):
     _, rec, path = raw_only
     notes: list[str] = []
     header, t, cols = read_sto(export_session(path, "sto", out=tmp_path / "r.sto", log=notes.append))
