@@ -36,7 +36,7 @@ def test_demo_runs():
 
 def test_launch_tracks_the_simulator():
     """The README's first command: the simulated arm through the live path, errors against its truth."""
-    proc = subprocess.run([sys.executable, "launch.py", "--terminal", "--seconds", "3"], capture_output=True,
+    proc = subprocess.run([sys.executable, "launch.py", "--terminal", "--seconds", "6"], capture_output=True,
                           text=True, check=True, timeout=300)
     lines = [line for line in proc.stdout.splitlines() if "upper_arm" in line and "forearm" in line]
     assert len(lines) >= 2

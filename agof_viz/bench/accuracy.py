@@ -56,9 +56,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "where agof is worst relative to vqf)")
 
 
-def trial_files(folder: Path) -> list[Path]:
-    """The BROAD trials in ``folder``, in name order (.mat as here, .hdf5 as the dataset publishes)."""
-    return sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
+def trial_files(folder: Path, only: str = "") -> list[Path]:
+    """The BROAD trials in ``folder``, in name order (.mat as here, .hdf5 as the dataset publishes);
+    ``only``: comma-separated parts of names, keep the trials whose name contains one of them."""
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
+    keys = [k for k in only.split(",") if k]
+    return [p for p in files if any(k in p.stem for k in keys)] if keys else files
 
 
 def pick_trial(files: list[Path], name: str) -> Path:
@@ -166,10 +169,7 @@ def _agof_vs_vqf(results: dict[str, dict[str, dict[str, float]]], trial: str) ->
 
 def run(args: argparse.Namespace) -> int:
     folder = args.broad or default_broad()
-    files = trial_files(folder)
-    if args.trials:
-        keys = [k for k in args.trials.split(",") if k]
-        files = [p for p in files if any(k in p.stem for k in keys)]
+    files = trial_files(folder, args.trials)
     if not files:
         print(f"no BROAD trials found in {folder} (give --broad DIR)")
         return 1

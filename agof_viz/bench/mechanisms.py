@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial
+from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial, trial_files
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 
@@ -65,10 +65,7 @@ def configs() -> dict[str, AgofParams]:
 
 def run(args: argparse.Namespace) -> int:
     folder = args.broad or default_broad()
-    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".mat", ".hdf5", ".h5"))
-    if args.trials:
-        keys = [k for k in args.trials.split(",") if k]
-        files = [p for p in files if any(k in p.stem for k in keys)]
+    files = trial_files(folder, args.trials)
     if not files:
         print(f"no BROAD trials in {folder}", file=sys.stderr)
         return 2

@@ -275,10 +275,7 @@ def _passes(n: int) -> str:
 
 def run(args: argparse.Namespace) -> int:
     folder = args.broad or default_broad()
-    files = trial_files(folder)
-    if args.trials:
-        keys = [k for k in args.trials.split(",") if k]
-        files = [p for p in files if any(k in p.stem for k in keys)]
+    files = trial_files(folder, args.trials)
     if not files:
         print(f"no BROAD trials found in {folder} (give --broad DIR)")
         return 1
