@@ -188,12 +188,13 @@ def test_sto_with_opensim(session):
     table = opensim.TimeSeriesTableQuaternion(str(path))
     assert table.getNumRows() == session.t.size
     assert list(table.getColumnLabels()) == ["humerus_r_imu", "radius_r_imu"]
-    q = table.getRowAtIndex(0)[0]
-    try:
-        first = [q.get(i) for i in range(4)]
-    except AttributeError:  # printed as ~[w,x,y,z]
-        first = [float(v) for v in str(q).strip("~[] ").split(",")]
-    assert np.allclose(first, qt.multiply(ground_from_enu(session.body), session.q_upper[0]), atol=1e-12)
+    g = ground_from_enu(session.body)
+    for row in (0, session.t.size - 1):
+        cells = table.getRowAtIndex(row)
+        for col, q_sensor in enumerate((session.q_upper[row], session.q_fore[row])):
+            q = cells.getElt(0, col)
+            assert np.allclose([q.get(i) for i in range(4)], qt.multiply(g, q_sensor), atol=1e-12)
+    assert np.allclose(np.asarray(table.getIndependentColumn()), session.t)
 
 
 def test_sto_starts_at_the_limb_calibration(tmp_path):
