@@ -123,9 +123,12 @@ class Snapshot:
 
 @dataclass
 class _Calibrating:
-    start: float  # host monotonic time when the window starts (after the countdown)
+    start: float  # when the window starts (after the countdown), on the clock below
     duration: float
     facing: float
+    sample_clock: bool = False
+    """Time the window by sample timestamps (the automatic calibration: a file replayed flat out has
+    seconds of data in milliseconds) instead of the host clock (a person counting down)."""
     q: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
     g: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
 
@@ -511,6 +514,8 @@ class Pipeline:
             self._latest[s.sensor] = s
             if self._writer is not None:
                 self._record(s)
+            if self._auto and self._cal is None:
+                self._auto_calibration(s.t)
             if self._cal is not None and s.sensor in (UPPER, FORE):
                 self._calibration_sample(s)
             if self._sensor_cal is not None and s.sensor == self._sensor_cal[1]:
@@ -522,11 +527,15 @@ class Pipeline:
             self._processed += len(batch)
             self._arrival_wall = wall
             self._seq += 1
-        if self._auto and self.limb.calibration is None and self._cal is None:
-            f0, f1 = self._filters.get(UPPER), self._filters.get(FORE)
-            if f0 is not None and f1 is not None and f0.initialised and f1.initialised:
-                self._cal = _Calibrating(time.monotonic(), 1.0, self.facing)
-                self._auto = False
+
+    def _auto_calibration(self, t: float) -> None:
+        """Start the automatic N-pose (simulator, recorder) as soon as both filters are initialised: per
+        sample, because a file replayed flat out arrives in one batch."""
+        f0, f1 = self._filters.get(UPPER), self._filters.get(FORE)
+        if self.limb.calibration is None and f0 is not None and f1 is not None and f0.initialised \
+                and f1.initialised:
+            self._cal = _Calibrating(t, 1.0, self.facing, sample_clock=True)
+            self._auto = False
 
     def _sensor_names(self) -> dict[int, str]:
         src = self._source
@@ -614,7 +623,7 @@ class Pipeline:
 
     def _calibration_sample(self, s: MargSample) -> None:
         cal = self._cal
-        now = time.monotonic()
+        now = s.t if cal.sample_clock else time.monotonic()  # type: ignore[union-attr]
         if now < cal.start:  # type: ignore[union-attr]
             self._cal_state = f"N-pose in {cal.start - now:.0f} s: stand still, arm hanging, palm forward"  # type: ignore[union-attr]
             return

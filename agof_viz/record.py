@@ -9,8 +9,8 @@ session (``docs/recording-format.md``) to ``OUT`` (``NAME`` or ``NAME.csv``; its
 * ``--seconds N``: N seconds of *sample* time from the first recorded sample; a file that ends earlier
   stops the recording with it.
 * The N-pose calibration happens by itself in the first still second (stand still, arm hanging, palm
-  forward), as in the viewer with the simulator; its window is measured on the host clock, so a FILE
-  replayed flat out is not calibrated (no joint angles) unless paced. ``--no-calibrate`` turns it off.
+  forward), as in the viewer with the simulator; its window is measured in sample time, so a FILE
+  replayed flat out is calibrated too. ``--no-calibrate`` turns it off.
 
 Exit codes: 0 recorded (also when stopped with Ctrl-C: the session is complete); 1 the recording stopped
 early (full disk, no more samples); 2 a bad source, output or option, with the reason.
@@ -196,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"agof_viz.record: {exc}", file=sys.stderr)
         return 2
     params = AgofParams.paper() if args.mode == "paper" else AgofParams.recommended()
-    auto = not args.no_calibrate and (kind != "file" or args.speed > 0)
+    auto = not args.no_calibrate
     pipeline = Pipeline(url, params=params, limb=limb, recordings=paths.base.parent,
                         calibrations=args.calibration, auto_calibrate=auto, facing=args.facing,
                         timeline=False, **options)  # type: ignore[arg-type]
@@ -227,9 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(summary(info, url))
     if info.angles == 0 and not args.no_calibrate:
         state = pipeline.snapshot().calibration_state
-        print("no joint angles: the limb was never calibrated ("
-              + (state or ("a file replayed flat out is not: --speed 1 replays it paced, with the N-pose "
-                           "calibration") if not auto else state or "no N-pose calibration") + ")")
+        print(f"no joint angles: the limb was never calibrated ({state or 'no still second in the N-pose'})")
     if code != 0 or why != "done":
         print(f"agof_viz.record: {why}", file=sys.stderr)
     return 1 if code == 2 else code

@@ -335,6 +335,8 @@ def test_record_cli_writes_all_five_files(tmp_path, capsys):
                         str(tmp_path / "cal"), str(copy)]) == 0
     c = load_session(copy)
     assert c.complete and all(same_sample(a, b) for a, b in zip(c.samples, s.samples, strict=True))
+    # the automatic N-pose is timed in sample time, so a file replayed flat out is calibrated too
+    assert len(c.angles) > 50 and c.limb is not None and c.limb.calibration is not None
 
 
 def test_record_cli_refuses_a_bad_output_or_source_with_the_reason(tmp_path, capsys):
