@@ -10,7 +10,6 @@ and answers "what did the arm look like at time t" by index. Where the recording
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -23,8 +22,9 @@ from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
+from agof_viz.recording import load_session
 from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import Recording, read_recording
+from agof_viz.sources.files import Recording
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -109,60 +109,36 @@ def _tracks(samples: list[MargSample], names: dict[int, str]) -> dict[int, Track
     return out
 
 
-def _sidecar(path: Path) -> dict[str, object]:
-    side = path.with_suffix(".json")
-    if path.suffix.lower() != ".csv" or not side.is_file():
-        return {}
-    try:
-        data = json.loads(side.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
-def _first_angles_time(path: Path) -> float | None:
-    """When the recorded session's limb was first calibrated: the time of its first joint-angle row."""
-    angles = path.with_name(path.stem + ".angles.csv")
-    if path.suffix.lower() != ".csv" or not angles.is_file():
-        return None
-    try:
-        with open(angles, encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("#") or line.startswith("t,"):
-                    continue
-                return float(line.split(",", 1)[0])
-    except (OSError, ValueError):
-        return None
-    return None
-
-
 class SessionPlayer:
     """A recording on a timeline: ``refilter`` with new parameters, ``seek``/``play``/``pause``,
     ``view_at`` the current time. Not thread-safe by itself: the pipeline thread owns it."""
 
     def __init__(self, path: str | Path | Recording, params: AgofParams | None = None,
                  limb: UpperLimb | None = None, facing: float = 0.0) -> None:
-        if isinstance(path, Recording):  # samples already in memory (tests, benchmarks)
-            rec, self.path = path, Path(path.metadata.get("path", "recording"))
-        else:
-            self.path = Path(path)
-            rec = read_recording(self.path)
-        if not rec.samples:
-            raise ValueError(f"{self.path}: no samples")
-        side = _sidecar(self.path)
-        names = {int(k): str(v) for k, v in dict(side.get("sensors") or {}).items()}  # type: ignore[call-overload]
-        self.tracks = _tracks(rec.samples, names)
-        if rec.kind == "broad":
-            self._broad_movement()
         self.limb = limb or UpperLimb()
         self.facing = facing
-        self._calibrated_at = _first_angles_time(self.path)
-        limb_meta = side.get("limb")
-        if isinstance(limb_meta, dict) and isinstance(limb_meta.get("calibration"), dict):
-            body = np.asarray(limb_meta["calibration"].get("body", ()), float)
-            if body.shape == (4,):  # facing (compass bearing) from the recorded body's forward axis
-                forward = qt.rotate(body, [1.0, 0.0, 0.0])
-                self.facing = math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
+        self._calibrated_at: float | None = None  # when the recorded session's limb was calibrated
+        if isinstance(path, Recording):  # samples already in memory (tests, benchmarks)
+            self.path = Path(path.metadata.get("path", "recording"))
+            samples, names = path.samples, {}
+        else:
+            self.path = Path(path)
+            session = load_session(self.path)
+            samples, names = session.samples, session.sensors
+            if len(session.angles):
+                self._calibrated_at = float(session.angles.t[0])
+            if session.limb is not None:  # the recorded subject's arm, and where they faced
+                recorded = session.limb
+                self.limb = UpperLimb(recorded.side, recorded.upper_arm_length, recorded.forearm_length,
+                                      recorded.hand_length)
+                if recorded.calibration is not None:
+                    forward = qt.rotate(recorded.calibration.body, [1.0, 0.0, 0.0])
+                    self.facing = math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
+        if not samples:
+            raise ValueError(f"{self.path}: no samples")
+        self.tracks = _tracks(samples, names)
+        if self.path.suffix.lower() in (".mat", ".hdf5", ".h5"):
+            self._broad_movement()
         self.t0 = min(float(tr.t[0]) for tr in self.tracks.values())
         self.duration = max(float(tr.t[-1]) for tr in self.tracks.values()) - self.t0
         self.position = 0.0

@@ -99,3 +99,25 @@ def test_a_broad_trial_is_scored_on_its_movement_samples():
     assert track.scored is not None and 0 < track.scored.mean() < 1
     assert p.pose is None  # one sensor: no arm
     assert 0.3 < p.rmse[0] < 3.0 and p.paper_rmse[0] > p.rmse[0]
+
+
+def test_a_recorded_session_replays_with_its_calibration_moment_and_arm(tmp_path, sim):
+    from agof_viz.record import main as record_main
+    from agof_viz.recording import load_session
+
+    simulator, rec = sim
+    raw = tmp_path / "raw.csv"
+    with CsvRecordingWriter(raw) as w:
+        for s in rec.samples():
+            w.write(s)
+    assert record_main(["--source", str(raw), "--seconds", "30", "--height", "1.6", "--calibration",
+                        str(tmp_path / "cal"), str(tmp_path / "session")]) == 0
+    session = load_session(tmp_path / "session")
+    p = SessionPlayer(tmp_path / "session.csv")
+    assert p._calibrated_at == session.angles.t[0]
+    assert p.limb.upper_arm_length == pytest.approx(session.limb.upper_arm_length)
+    assert p.limb.upper_arm_length != pytest.approx(SessionPlayer(raw).limb.upper_arm_length)
+    truth, _, _ = simulator.kinematics(p.pose_t)
+    moving = (p.pose_t > 5.0) & (p.pose_t < 30.0)
+    err = p.pose.angles["elbow_flexion"][moving] - truth["elbow_flexion"][moving]
+    assert np.sqrt(np.mean(err**2)) < 3.0
