@@ -273,6 +273,10 @@ class Pipeline:
                         facing: float | None = None) -> None:
         """Start an N-pose calibration: ``countdown`` s to get into the pose, then ``duration`` s still."""
         def apply() -> None:
+            if self._player is not None:
+                self._message("N-pose is for a live source: a replayed recording is calibrated on its "
+                              "recorded N-pose (or its first still second)")
+                return
             self._cal = _Calibrating(time.monotonic() + countdown, duration,
                                      self.facing if facing is None else facing)
 
