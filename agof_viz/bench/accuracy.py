@@ -56,6 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "where agof is worst relative to vqf)")
 
 
+def progress(done: int, total: int, what: str, started: float) -> None:
+    """One progress bar line on stderr: ``[#####·····]  5/12  34 s  <what is running now>``."""
+    width = 20
+    filled = round(width * done / max(total, 1))
+    elapsed = time.perf_counter() - started
+    print(f"[{'#' * filled}{'·' * (width - filled)}] {done:>3}/{total}  {elapsed:5.0f} s  {what}",
+          file=sys.stderr, flush=True)
+
+
 def trial_files(folder: Path, only: str = "") -> list[Path]:
     """The BROAD trials in ``folder``, in name order (.mat as here, .hdf5 as the dataset publishes);
     ``only``: comma-separated parts of names, keep the trials whose name contains one of them."""
@@ -200,8 +209,9 @@ def run(args: argparse.Namespace) -> int:
     seconds: dict[str, float] = dict.fromkeys(names, 0.0)
     samples = 0
     trace: TrialTrace | None = None
+    started = time.perf_counter()
     for k, path in enumerate(files, 1):
-        print(f"[{k}/{len(files)}] {path.stem}", file=sys.stderr, flush=True)
+        progress(k - 1, len(files), path.stem, started)
         d = load_trial(path, args.max_seconds)
         samples += d["t"].shape[0]
         keep = args.plot is not None and (plot_only is None or path == plot_only)
@@ -216,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
         worse = trace is None or _agof_vs_vqf(results, path.stem) > _agof_vs_vqf(results, trace.name)
         if keep and (plot_only is not None or worse):
             trace = TrialTrace(path.stem, d["t"], d["movement"], totals)
+    progress(len(files), len(files), "done", started)
     print_tables(results, groups_of, names)
     print("\nSpeed (µs per sample, batch call, same run; includes numba/ahrs start-up on the first trial):")
     for n in names:

@@ -10,11 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial, trial_files
+from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial, progress, trial_files
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 
@@ -73,8 +74,9 @@ def run(args: argparse.Namespace) -> int:
     have_vqf = peers.available("vqf")
     results: dict[str, dict[str, float]] = {name: {} for name in cases}
     vqf: dict[str, float] = {}
+    started = time.perf_counter()
     for i, path in enumerate(files, 1):
-        print(f"[{i}/{len(files)}] {path.stem}", file=sys.stderr, flush=True)
+        progress(i - 1, len(files), path.stem, started)
         d = load_trial(path)
         for name, params in cases.items():
             q = agof_batch(d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"], params).quat
