@@ -216,6 +216,7 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
     panel = rig.refreshed()
     assert not panel.timeline.disabled and panel.timeline.max == pytest.approx(20.0, abs=0.05)
     assert "RMSE against the recording's truth" in panel.timeline_score.content
+    assert "trial.csv" in panel.status.content and "replaying on the Timeline" in panel.status.content
 
     panel.timeline.value = 12.0  # scrub
     assert wait_until(lambda: pipeline.snapshot().timeline.t == 12.0, 2.0)

@@ -193,7 +193,8 @@ class ControlPanel:
 
     # --- Source ------------------------------------------------------------------------------------
     def _build_source(self, gui: viser.GuiApi, snap: Snapshot) -> None:
-        url = snap.stats.url if snap.stats is not None else SIMULATOR_URL
+        url = (snap.stats.url if snap.stats is not None else snap.timeline.path if snap.timeline is not None
+               else SIMULATOR_URL)
         kind = "simulator" if url.startswith("sim") else "replay" if is_recording_path(url) else "serial"
         self.source_kind = gui.add_dropdown("Source kind", KINDS, initial_value=kind,
                                             hint="simulator: the simulated arm; serial: a board on a port "
@@ -310,6 +311,9 @@ class ControlPanel:
 
     def _status_text(self, snap: Snapshot, now: float) -> str:
         st = snap.stats
+        if st is None and snap.timeline is not None:
+            return (f"**Source:** {_md(snap.timeline.path)} · state **replaying on the Timeline** · "
+                    f"{len(snap.sensors)} sensor(s), {snap.processed} samples")
         if st is None:
             text = "**Source:** none · state **disconnected**"
             last = next((m for m in reversed(snap.messages)
@@ -360,7 +364,7 @@ class ControlPanel:
                 return
             if tl.duration != self._duration:
                 self._duration = tl.duration
-                self.timeline.max = max(tl.duration, 0.01)
+                self.timeline.max = max(math.ceil(tl.duration * 100.0) / 100.0, 0.01)
             if abs(float(self.timeline.value) - tl.t) > 0.005:
                 self.timeline.value = round(tl.t, 2)
             label = "Pause" if tl.playing else "Play"
