@@ -48,7 +48,7 @@ from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.limb import UpperLimb, first_still_window
 from agof_viz.recording import load_session, session_paths
-from agof_viz.sources.files import Recording
+from agof_viz.sources.files import Recording, sensor_arrays
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -597,16 +597,10 @@ def _filter_raw(data: SessionData, log: Log) -> dict[int, _Filtered]:
     """AGOF (recommended mode) over each sensor of the raw samples, for recordings without estimates."""
     if data.raw is None or not data.raw.samples:
         raise ValueError(f"{data.base.name}: no raw samples to compute orientations from")
-    by_sensor: dict[int, list[Any]] = {}
-    for s in data.raw.samples:
-        by_sensor.setdefault(s.sensor, []).append(s)
     out = {}
-    for sid, rows in sorted(by_sensor.items()):
-        t = np.array([r.t for r in rows])
-        gyr = np.array([r.gyr for r in rows])
-        mag = np.array([r.mag if r.mag is not None else (math.nan,) * 3 for r in rows])
-        res = agof_batch(t, gyr, np.array([r.acc for r in rows]), mag, AgofParams.recommended())
-        out[sid] = _Filtered(t, res.quat, res.initialised, gyr)
+    for sid, a in sensor_arrays(data.raw.samples).items():
+        res = agof_batch(a.t, a.gyr, a.acc, a.mag, AgofParams.recommended())
+        out[sid] = _Filtered(a.t, res.quat, res.initialised, a.gyr)
     log(f"{data.base.name}: orientations computed from the raw samples with AGOF (recommended mode)")
     return out
 

@@ -24,7 +24,7 @@ from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
 from agof_viz.recording import load_session
 from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import Recording
+from agof_viz.sources.files import Recording, sensor_arrays
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -92,21 +92,8 @@ class TimelineView:
 
 
 def _tracks(samples: list[MargSample], names: dict[int, str]) -> dict[int, Track]:
-    by_sensor: dict[int, list[MargSample]] = {}
-    for s in samples:
-        by_sensor.setdefault(s.sensor, []).append(s)
-    nan3 = (math.nan, math.nan, math.nan)
-    out = {}
-    for sid, rows in sorted(by_sensor.items()):
-        has_truth = any(r.truth is not None for r in rows)
-        truth = (np.array([r.truth if r.truth is not None else (math.nan,) * 4 for r in rows], float)
-                 if has_truth else None)
-        out[sid] = Track(
-            sensor=sid, name=names.get(sid, f"sensor {sid}"),
-            t=np.array([r.t for r in rows], float), gyr=np.array([r.gyr for r in rows], float),
-            acc=np.array([r.acc for r in rows], float),
-            mag=np.array([r.mag if r.mag is not None else nan3 for r in rows], float), truth=truth)
-    return out
+    return {sid: Track(sid, names.get(sid, f"sensor {sid}"), a.t, a.gyr, a.acc, a.mag, a.truth)
+            for sid, a in sensor_arrays(samples).items()}
 
 
 class SessionPlayer:

@@ -48,6 +48,37 @@ class Recording:
         return self.samples[-1].t - self.samples[0].t if self.samples else 0.0
 
 
+@dataclass(frozen=True)
+class SensorArrays:
+    """One sensor's samples as arrays, what the batch kernel and the timeline work on."""
+
+    t: np.ndarray
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    """(N, 3); a NaN row means no magnetometer reading on that sample."""
+    truth: np.ndarray | None
+    """(N, 4) reference orientation (NaN rows where none), or None when no sample has one."""
+
+
+def sensor_arrays(samples: list[MargSample]) -> dict[int, SensorArrays]:
+    """Time-ordered samples split by sensor into arrays, in sensor-id order."""
+    rows: dict[int, list[MargSample]] = {}
+    for s in samples:
+        rows.setdefault(s.sensor, []).append(s)
+    nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
+    out = {}
+    for sid, rs in sorted(rows.items()):
+        has_truth = any(r.truth is not None for r in rs)
+        out[sid] = SensorArrays(
+            t=np.array([r.t for r in rs], float), gyr=np.array([r.gyr for r in rs], float),
+            acc=np.array([r.acc for r in rs], float),
+            mag=np.array([r.mag if r.mag is not None else nan3 for r in rs], float),
+            truth=np.array([r.truth if r.truth is not None else nan4 for r in rs], float) if has_truth
+            else None)
+    return out
+
+
 def _fmt(v: float) -> str:
     return repr(float(v))
 
