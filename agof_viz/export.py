@@ -45,7 +45,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from agof_viz import quaternion as qt
-from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.filters.agof import AgofParams, agof_batch, enu_from
 from agof_viz.limb import UpperLimb, first_still_window
 from agof_viz.recording import load_session, session_paths
 from agof_viz.sources.files import Recording, sensor_arrays
@@ -605,12 +605,6 @@ def _filter_raw(data: SessionData, log: Log) -> dict[int, _Filtered]:
     return out
 
 
-_ENU_FROM: dict[str, FloatArray] = {
-    "ENU": np.array([1.0, 0.0, 0.0, 0.0]),
-    "NED": qt.from_matrix([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
-    "NWU": qt.from_matrix([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
-}
-"""Rotation from each earth frame a filter can output into ENU (v_enu = c ⊗ v ⊗ c*)."""
 
 
 def _to_enu(sid: int, t: FloatArray, q: FloatArray, changes: FrameChanges) -> FloatArray:
@@ -627,11 +621,13 @@ def _to_enu(sid: int, t: FloatArray, q: FloatArray, changes: FrameChanges) -> Fl
     which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(steps) - 1)
     out = q.copy()
     for k, (_, frame) in enumerate(steps):
-        if frame not in _ENU_FROM:
-            raise ValueError(f"sensor {sid}: unknown earth frame {frame!r} in the params file")
+        try:
+            c = enu_from(frame)
+        except ValueError as exc:
+            raise ValueError(f"sensor {sid}: {exc} (in the params file)") from None
         rows = which == k
         if frame != "ENU" and rows.any():
-            out[rows] = qt.canonical(qt.multiply(_ENU_FROM[frame], q[rows]))  # w ≥ 0, as the filter's
+            out[rows] = qt.canonical(qt.multiply(c, q[rows]))  # w ≥ 0, as the filter's
     return out
 
 

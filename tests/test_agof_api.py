@@ -157,3 +157,16 @@ def test_initialisation_waits_for_a_still_window():
     first = int(np.argmax(res.initialised))
     assert 1.4 <= t[first] <= 1.6  # 0.5 s of motion, then a full 1 s window
     assert qt.angle_between(res.quat[first], sc.quat[first]) < math.radians(1.0)
+
+
+def test_enu_from_undoes_each_output_frame():
+    from agof_viz.filters.agof import enu_from
+    from agof_viz.synthetic import agof_scenario
+
+    sc = agof_scenario(2, duration=5.0)
+    enu = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, AgofParams()).quat
+    for frame in ("NED", "NWU"):
+        q = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, AgofParams(frame=frame)).quat
+        assert np.degrees(qt.angle_between(qt.multiply(enu_from(frame), q), enu).max()) < 1e-9
+    with pytest.raises(ValueError, match="unknown earth frame"):
+        enu_from("XYZ")

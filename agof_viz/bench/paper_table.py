@@ -28,7 +28,7 @@ import numpy.typing as npt
 
 from agof_viz import quaternion as qt
 from agof_viz.filters import peers
-from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.filters.agof import AgofParams, agof_batch, enu_from
 from agof_viz.synthetic import earth_field, marg_from_motion
 
 FloatArray = npt.NDArray[np.float64]
@@ -50,8 +50,6 @@ MAGNET_NEAR = 0.18
 """Closest distance (m) of the magnet during a sway."""
 GDA_BETA = 0.0756
 """Madgwick's β; the paper sets its own β = 0.0756 by Madgwick's rule, so both get the same gain."""
-NED_TO_ENU = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
-"""180° about (1, 1, 0)/√2: its own inverse, so it also takes NED into ENU."""
 
 # Table I as printed (OCR of the paper; degrees): row → column → (roll, pitch, yaw).
 PAPER: dict[str, dict[str, tuple[float, float, float]]] = {
@@ -276,7 +274,7 @@ def run_fqa(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray) ->
 
     dip = still_dip(t, acc, mag)
     q = ahrs.filters.FQA(acc=acc, mag=mag, mag_ref=[math.cos(dip), 0.0, math.sin(dip)]).Q
-    return qt.multiply(NED_TO_ENU, np.asarray(q))
+    return qt.multiply(enu_from("NED"), np.asarray(q))
 
 
 def _agof(params: Callable[[], AgofParams]) -> Runner:

@@ -69,6 +69,15 @@ _FRAME_QUAT: dict[str, tuple[float, float, float, float]] = {
     "NWU": (math.sqrt(0.5), 0.0, 0.0, -math.sqrt(0.5)),  # −90° about up
 }
 
+
+def enu_from(frame: str) -> FloatArray:
+    """The rotation c from earth frame ``frame`` (ENU, NED, NWU) into ENU: ``q_enu = c ⊗ q_frame``, for
+    outputs of this filter in another frame and for peers that work in one."""
+    if frame not in _FRAME_QUAT:
+        raise ValueError(f"unknown earth frame {frame!r}: use one of {', '.join(_FRAME_QUAT)}")
+    w, x, y, z = _FRAME_QUAT[frame]
+    return np.array([w, -x, -y, -z])
+
 # Readings beyond these are not physical for any MARG board: treated as invalid, never as data.
 GYR_LIMIT = 1e3  # rad/s
 ACC_LIMIT = 1e4  # m/s²

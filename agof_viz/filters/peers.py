@@ -7,20 +7,19 @@ They come from the ``peers`` extra; :func:`available` says which are installed.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
-from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.filters.agof import AgofParams, agof_batch, enu_from
 
 FloatArray = npt.NDArray[np.float64]
 Runner = Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
 
 # NWU (x north, y west, z up: Madgwick's and Fusion's default) → ENU: +90° about up.
-NWU_TO_ENU = np.array([math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)])
+NWU_TO_ENU = enu_from("NWU")
 STANDARD_GRAVITY = 9.80665
 
 
