@@ -73,6 +73,15 @@ def trial_files(folder: Path, only: str = "") -> list[Path]:
     return [p for p in files if any(k in p.stem for k in keys)] if keys else files
 
 
+def broad_trials(args: argparse.Namespace) -> list[Path]:
+    """The trials a bench's ``--broad`` and ``--trials`` name (all in one folder); says so when none."""
+    folder = args.broad or default_broad()
+    files = trial_files(folder, getattr(args, "trials", ""))
+    if not files:
+        print(f"no BROAD trials found in {folder} (give --broad DIR)", file=sys.stderr)
+    return files
+
+
 def pick_trial(files: list[Path], name: str) -> Path:
     """The trial called ``name``, or the only one whose name contains it (so ``28`` is enough)."""
     exact = [p for p in files if p.stem == name]
@@ -177,11 +186,10 @@ def _agof_vs_vqf(results: dict[str, dict[str, dict[str, float]]], trial: str) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    folder = args.broad or default_broad()
-    files = trial_files(folder, args.trials)
+    files = broad_trials(args)
     if not files:
-        print(f"no BROAD trials found in {folder} (give --broad DIR)")
         return 1
+    folder = files[0].parent
     groups_of: dict[str, list[str]] = {}
     meta = folder / "trials.json"
     if meta.is_file():

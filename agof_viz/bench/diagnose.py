@@ -22,14 +22,13 @@ from agof_viz import quaternion as qt
 from agof_viz.bench.accuracy import (
     broad_errors,
     broad_sample_errors,
-    default_broad,
+    broad_trials,
     filter_colors,
     load_trial,
     new_figure,
     pick_trial,
     plot_unavailable,
     shade,
-    trial_files,
 )
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, AgofResult, agof_batch
@@ -282,10 +281,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and (why := plot_unavailable()) is not None:
         print(why)
         return 2
-    folder = args.broad or default_broad()
-    files = trial_files(folder)
+    files = broad_trials(args)
     if not files:
-        print(f"no BROAD trials found in {folder} (give --broad DIR)")
         return 1
     try:
         path = pick_trial(files, args.trial)

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial, progress, trial_files
+from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial, progress
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 
@@ -65,11 +64,9 @@ def configs() -> dict[str, AgofParams]:
 
 
 def run(args: argparse.Namespace) -> int:
-    folder = args.broad or default_broad()
-    files = trial_files(folder, args.trials)
+    files = broad_trials(args)
     if not files:
-        print(f"no BROAD trials in {folder}", file=sys.stderr)
-        return 2
+        return 1
     cases = configs()
     have_vqf = peers.available("vqf")
     results: dict[str, dict[str, float]] = {name: {} for name in cases}

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from agof_viz.bench.accuracy import broad_errors, default_broad, load_trial, trial_files
+from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial
 from agof_viz.filters.agof import AgofParams, agof_batch
 
 FloatArray = npt.NDArray[np.float64]
@@ -274,11 +274,10 @@ def _passes(n: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    folder = args.broad or default_broad()
-    files = trial_files(folder, args.trials)
+    files = broad_trials(args)
     if not files:
-        print(f"no BROAD trials found in {folder} (give --broad DIR)")
         return 1
+    folder = files[0].parent
     tuned = [n for n in args.params.split(",") if n]
     unknown = [n for n in tuned if n not in SPACE]
     if unknown or not tuned:
