@@ -6,9 +6,18 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
+from agof_viz.sources.files import is_recording_path
+
+if TYPE_CHECKING:
+    from agof_viz.pipeline import Pipeline, Snapshot
 
 DEFAULTS = {"host": "127.0.0.1", "http_port": 8080, "baud": 115200, "format": "auto", "mode": "recommended",
             "sim": "sim://arm", "recordings": "recordings", "calibration": "calibration", "facing": 0.0,
@@ -17,7 +26,9 @@ DEFAULTS = {"host": "127.0.0.1", "http_port": 8080, "baud": 115200, "format": "a
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python launch.py", description=(__doc__ or "").splitlines()[0])
-    p.add_argument("--port", help="serial port or pyserial URL (default: the built-in simulator)")
+    p.add_argument("--port", action="append", metavar="PORT",
+                   help="serial port or pyserial URL (default: the built-in simulator); twice for two boards "
+                        "of one sensor each, upper arm first (x-IMU3, MotionCal)")
     p.add_argument("--baud", type=int, help="baud rate (default 115200)")
     p.add_argument("--format", choices=("auto", "marg", "motioncal", "ximu3"),
                    help="wire format (default auto)")
@@ -70,12 +81,41 @@ def make_params(cfg: dict[str, object]) -> AgofParams:
         raise SystemExit(f"config 'params': {exc}") from exc
 
 
-def source_url(cfg: dict[str, object]) -> tuple[str, dict[str, object]]:
-    if cfg.get("port"):
-        return str(cfg["port"]), {"format": cfg["format"], "baud": cfg["baud"]}
+def source_url(cfg: dict[str, object]) -> tuple[str | list[str], dict[str, object]]:
+    """The source the options name: one or two ports, a recording, or the simulator (SystemExit with a
+    one-line reason for a recording that does not exist or is not one, or more than two ports)."""
+    ports = cfg.get("port")
+    if ports:
+        names = [str(p) for p in (ports if isinstance(ports, list) else [ports])]
+        if len(names) > 2:
+            raise SystemExit(f"at most two ports (upper arm, forearm), got {len(names)}")
+        return (names[0] if len(names) == 1 else names), {"format": cfg["format"], "baud": cfg["baud"]}
     if cfg.get("replay"):
-        return str(cfg["replay"]), {}
+        path = Path(str(cfg["replay"]))
+        if not is_recording_path(str(path)):
+            raise SystemExit(f"cannot replay {path}: not a recording (.csv, .mat, .hdf5, .h5)")
+        if not path.is_file():
+            raise SystemExit(f"cannot replay {path}: no such file")
+        return str(path), {}
     return str(cfg["sim"]), {}
+
+
+def _start_pipeline(cfg: dict[str, object], params: AgofParams, *, timeline: bool) -> Pipeline:
+    """The pipeline on the configured source (it loads the saved calibrations itself); SystemExit when the
+    source cannot be opened at all."""
+    from agof_viz.limb import UpperLimb
+    from agof_viz.pipeline import Pipeline
+
+    url, options = source_url(cfg)
+    limb = UpperLimb.from_height(float(cfg["height"]), cfg["side"])  # type: ignore[arg-type]
+    pipeline = Pipeline(url, params=params, limb=limb, recordings=Path(str(cfg["recordings"])),
+                        calibrations=Path(str(cfg["calibration"])), facing=float(cfg["facing"]),
+                        timeline=timeline, **options).start()  # type: ignore[arg-type]
+    answer = pipeline.snapshot(history=False).feedback.get("source", "")
+    if answer.startswith("cannot open"):
+        pipeline.close()
+        raise SystemExit(answer)
+    return pipeline
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,40 +124,96 @@ def main(argv: list[str] | None = None) -> int:
         from agof_viz.demo import main as demo
 
         return demo([])
-    cfg = settings(args)
-    params = make_params(cfg)
-    if args.terminal:
-        from agof_viz.live import run_terminal
+    try:
+        cfg = settings(args)
+        params = make_params(cfg)
+        if args.terminal:
+            return run_terminal(cfg, params, args.seconds)
+        return run_viewer(cfg, params, args.seconds)
+    except SystemExit as exc:
+        if isinstance(exc.code, str):  # a reason: one line on stderr, exit 2
+            print(f"agof-viz: {exc.code}", file=sys.stderr)
+            return 2
+        raise
 
-        return run_terminal(cfg, params, args.seconds)
-    return run_viewer(cfg, params, args.seconds)
+
+def _wait(seconds: float, tick: Callable[[], bool] | None = None, period: float = 0.2) -> None:
+    """Until Ctrl-C, ``seconds`` (0 = forever), or ``tick`` (called every ``period`` s) says it is done."""
+    end = time.monotonic() + seconds if seconds else None
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(period)
+            if tick is not None and tick():
+                return
+    except KeyboardInterrupt:
+        pass
 
 
 def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0) -> int:
-    from agof_viz.limb import UpperLimb
-    from agof_viz.pipeline import Pipeline
     from agof_viz.viewer.app import PortInUseError, ViewerApp
 
-    url, options = source_url(cfg)  # the pipeline loads the saved calibrations itself
-    limb = UpperLimb.from_height(float(cfg["height"]), cfg["side"])  # type: ignore[arg-type]
-    pipeline = Pipeline(url, params=params, limb=limb, recordings=Path(str(cfg["recordings"])),
-                        calibrations=Path(str(cfg["calibration"])), facing=float(cfg["facing"]),
-                        **options).start()  # type: ignore[arg-type]
+    pipeline = _start_pipeline(cfg, params, timeline=True)
     try:
-        app = ViewerApp(pipeline, host=str(cfg["host"]), port=int(cfg["http_port"]),  # type: ignore[call-overload]
-                        recordings=Path(str(cfg["recordings"])), calibrations=Path(str(cfg["calibration"])))
+        app = ViewerApp(pipeline, host=str(cfg["host"]), port=int(cfg["http_port"]))  # type: ignore[call-overload]
     except PortInUseError as exc:
         pipeline.close()
-        print(f"agof-viz: {exc}", file=sys.stderr)
-        return 2
-    print(f"agof-viz viewer on {app.url}  (source {url}; Ctrl-C to stop)", flush=True)
+        raise SystemExit(str(exc)) from exc
+    print(f"agof-viz viewer on {app.url}  (source {pipeline.snapshot(history=False).source_url}; "
+          "Ctrl-C to stop)", flush=True)
     try:
-        end = time.monotonic() + seconds if seconds else None
-        while end is None or time.monotonic() < end:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        _wait(seconds)
     finally:
         app.close()
+        pipeline.close()
+    return 0
+
+
+def status_line(snap: Snapshot, elapsed: float) -> str:
+    """One line of the terminal mode: the source's state, and per sensor its rate, orientation (Euler
+    z-y′-x″ of sensor → ENU), rejections and error against truth, then the elbow."""
+    st = snap.stats
+    parts = [f"{elapsed:6.1f} s  {st.state if st is not None else 'no source':12s}"]
+    for sid, view in sorted(snap.sensors.items()):
+        sensor = st.sensors.get(sid) if st is not None else None
+        text = f"{view.name}: {sensor.rate_hz:5.0f} Hz" if sensor is not None else view.name
+        yaw, pitch, roll = np.degrees(qt.to_euler_zyx(view.quat))
+        text += f" z-y'-x'' yaw {yaw:7.1f} pitch {pitch:6.1f} roll {roll:7.1f}"
+        rejected = [k for k, r in (("acc", view.acc_rejected), ("mag", view.mag_rejected)) if r]
+        if rejected:
+            text += " rejected " + "+".join(rejected)
+        if view.error_deg is not None:
+            text += f" err {view.error_deg:5.2f}°"
+        if sensor is not None and (sensor.dropped or sensor.parse_errors or sensor.checksum_errors):
+            text += f" (dropped {sensor.dropped}, bad {sensor.parse_errors + sensor.checksum_errors})"
+        parts.append(text)
+    if "elbow_flexion" in snap.angles:
+        parts.append(f"elbow flexion (ISB Z-X'-Y'') {snap.angles['elbow_flexion']:6.1f}°")
+    if st is not None and st.last_error and st.state != "connected":
+        parts.append(f"last error: {st.last_error}")
+    return " | ".join(parts)
+
+
+def run_terminal(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0,
+                 report: Callable[[str], None] = print) -> int:
+    """``launch.py --terminal``: the live pipeline without a browser, a status line per second; a
+    recording streams through the filters as from a board."""
+    pipeline = _start_pipeline(cfg, params, timeline=False)
+    report(f"agof-viz: tracking {pipeline.snapshot(history=False).source_url} with AGOF {cfg['mode']} mode "
+           "(Ctrl-C to stop)")
+    start = time.monotonic()
+    due = [start + 1.0]
+
+    def tick() -> bool:
+        now = time.monotonic()
+        if now < due[0]:
+            return False
+        due[0] += 1.0
+        snap = pipeline.snapshot(history=False)
+        report(status_line(snap, now - start))
+        return snap.stats is not None and snap.stats.state in ("finished", "closed")  # a recording ended
+
+    try:
+        _wait(seconds, tick, period=0.05)
+    finally:
         pipeline.close()
     return 0

@@ -23,10 +23,14 @@ Frames and units:
   wrist); rest pose = N-pose (arm hanging along −Y); rotations ``Zrotation Xrotation Yrotation``
   (R = Rz·Rx·Ry, local, degrees; on a right arm the elbow's are the ISB elbow angles); m or cm.
 
-Times are the recording's own timestamps (s).
+Times are the recording's own timestamps (s); every format uses the one timeline of the offline path
+(:mod:`agof_viz.offline`: the forearm sensor's timestamps, the upper arm's last sample at or before).
 
-The session files (``docs/recording-format.md``) are read by :func:`agof_viz.recording.load_session`;
-:func:`read_session_files` turns that into what the exporters need.
+What is exported: a session's estimates **as recorded** (the timeline player shows the same ones), the
+joint angles computed from them with the recorded limb calibration; a recording without estimates is
+filtered here. ``refilter`` (``--refilter``) re-filters instead. Either way the log and, where the
+format has a header (``.sto``, ``.mot``, ``_angles.csv``), the file say where the estimates came from
+and with which parameters (``estimates`` key).
 """
 
 from __future__ import annotations
@@ -34,33 +38,30 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation
 
+from agof_viz import offline
 from agof_viz import quaternion as qt
-from agof_viz.filters.agof import AgofParams, agof_batch, enu_from
-from agof_viz.limb import UpperLimb, first_still_window
-from agof_viz.recording import load_session, session_paths
-from agof_viz.sources.files import Recording, sensor_arrays
+from agof_viz.core import FORE, UPPER
+from agof_viz.filters.agof import AgofParams
+from agof_viz.recording import session_paths
+from agof_viz.sources.files import BROAD_SUFFIXES
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Units = Literal["m", "cm"]
 Log = Callable[[str], None]
-FrameChanges = list[tuple[float, int | None, str]]
 
 FORMATS: tuple[str, ...] = ("sto", "csv", "mot", "bvh")
 OUTPUT_SUFFIX = {"sto": ".sto", "csv": "_angles.csv", "mot": ".mot", "bvh": ".bvh"}
 """Default output ``NAME`` + suffix, next to the recording (``_angles.csv`` so it never overwrites the
 session's own ``NAME.angles.csv``)."""
-UPPER, FORE = 0, 1  # sensor ids of the upper-arm and forearm sensors (as in the live pipeline)
 STO_VERSION = 3
 OPENSIM_VERSION = "4.6"
 BVH_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -219,14 +220,17 @@ def _angle_columns(t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike]) -> tup
     return tt, cols
 
 
-def write_angles_csv(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike]) -> Path:
-    """Joint angles for spreadsheets: one ``#`` line saying units and sequences, then ``time`` and one
-    column per angle (degrees); NaN (not meaningful on that row) is an empty cell."""
+def write_angles_csv(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike], *,
+                     metadata: Mapping[str, str] | None = None) -> Path:
+    """Joint angles for spreadsheets: one ``#`` line saying units and sequences (and one ``# key: value``
+    line per ``metadata`` item), then ``time`` and one column per angle (degrees); NaN (not meaningful on
+    that row) is an empty cell."""
     tt, cols = _angle_columns(t, angles)
     out = Path(path)
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
         fh.write("# agof-viz joint angles: time s, angles degrees; shoulder_plane/elevation/axial ISB "
                  "Y-X'-Y'', shoulder_xzy_* X-Z'-Y'', elbow_* ISB Z-X'-Y''; empty = not meaningful\n")
+        fh.writelines(f"# {_header_value(k)}: {_header_value(v)}\n" for k, v in (metadata or {}).items())
         fh.write(",".join(["time", *cols]) + "\n")
         values = [v.tolist() for v in cols.values()]
         for i, ti in enumerate(tt.tolist()):
@@ -252,15 +256,18 @@ def read_angles_csv(path: str | Path) -> tuple[FloatArray, dict[str, FloatArray]
 
 
 def write_mot(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike], *,
-              name: str = "agof-viz joint angles") -> Path:
+              name: str = "agof-viz joint angles", metadata: Mapping[str, str] | None = None) -> Path:
     """An OpenSim motion file (the layout IMU IK writes): name line, ``version=1``, ``nRows``,
-    ``nColumns`` (time included), ``inDegrees=yes``, ``endheader``, TAB-separated ``time`` and angle
-    columns in degrees; ``nan`` where an angle is not meaningful."""
+    ``nColumns`` (time included), ``inDegrees=yes``, any ``metadata`` as more ``key=value`` lines,
+    ``endheader``, TAB-separated ``time`` and angle columns in degrees; ``nan`` where an angle is not
+    meaningful."""
     tt, cols = _angle_columns(t, angles)
     out = Path(path)
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(f"{_header_value(name)}\nversion=1\nnRows={tt.size}\nnColumns={len(cols) + 1}\n"
-                 "inDegrees=yes\nendheader\n")
+                 "inDegrees=yes\n")
+        fh.writelines(f"{_header_value(k)}={_header_value(v)}\n" for k, v in (metadata or {}).items())
+        fh.write("endheader\n")
         fh.write("\t".join(["time", *cols]) + "\n")
         values = [v.tolist() for v in cols.values()]
         for i, ti in enumerate(tt.tolist()):
@@ -333,7 +340,7 @@ def _uniform(t: FloatArray, *quats: FloatArray) -> tuple[float, FloatArray, list
         return dt, t, list(quats)
     dt = float(f"{dt:.6f}") or dt  # the grid uses the frame time the file states
     grid = t[0] + dt * np.arange(math.floor((t[-1] - t[0]) / dt + 1e-9) + 1)
-    return dt, grid, [_slerp_to(t, q, grid) for q in quats]
+    return dt, grid, [qt.slerp_series(t, q, grid) for q in quats]
 
 
 def write_bvh(path: str | Path, t: npt.ArrayLike, humerus: npt.ArrayLike, forearm: npt.ArrayLike,
@@ -365,9 +372,7 @@ def write_bvh(path: str | Path, t: npt.ArrayLike, humerus: npt.ArrayLike, forear
         raise ValueError(f"side must be 'right' or 'left', not {side!r}")
 
     def euler(q: FloatArray) -> FloatArray:
-        with warnings.catch_warnings():  # "Gimbal lock detected": the rotation is still exact
-            warnings.simplefilter("ignore", UserWarning)
-            e = Rotation.from_quat(q, scalar_first=True).as_euler("ZXY", degrees=True)
+        e = qt.to_euler(q, "ZXY", degrees=True)  # quiet at the gimbal lock: the rotation is still exact
         return np.unwrap(np.atleast_2d(e), period=360.0, axis=0)
 
     root = euler(hum)
@@ -489,222 +494,32 @@ def forward_kinematics(bvh: Bvh) -> dict[str, FloatArray]:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# What the exporters take from a session (read by agof_viz.recording.load_session).
+# From a recording to what each format needs: the offline path (agof_viz.offline)
 
 
-@dataclass
-class AngleTable:
-    """Joint angles and segments on one timeline (the session's ``NAME.angles.csv``, or computed)."""
-
-    t: FloatArray
-    angles: dict[str, FloatArray]
-    """Degrees; NaN where not meaningful."""
-    positions: dict[str, FloatArray]
-    """(N, 3) m, ENU, shoulder at the origin."""
-    humerus: FloatArray
-    """(N, 4) segment → ENU."""
-    forearm: FloatArray
-
-
-@dataclass
-class SessionData:
-    """What the exporters need from a session (any part may be missing: a plain v1 CSV, a BROAD trial)."""
-
-    base: Path
-    """``NAME`` without suffix: outputs go next to it."""
-    raw: Recording | None = None
-    estimates: dict[int, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
-    """Per sensor: t (N,) and q (N, 4) sensor → ENU, as filtered live."""
-    angles: AngleTable | None = None
-    sidecar: dict[str, Any] = field(default_factory=dict)
-    limb: UpperLimb | None = None
-    """The recorded limb (side, lengths, calibration), when the sidecar has one."""
-    frames: FrameChanges = field(default_factory=list)
-    """Earth frame of the estimates from the params file: (t, sensor or None for all, frame) changes."""
-    skipped: int = 0
-    """Rows that could not be read (a line cut by a crash)."""
-    notes: list[str] = field(default_factory=list)
-
-
-def read_session_files(path: str | Path) -> SessionData:
-    """What the exporters need from a session (any of its paths, or ``NAME``), a plain v1 CSV, a BROAD
-    trial or a Fusion CSV, read by :func:`agof_viz.recording.load_session`."""
-    try:
-        session = load_session(path)
-    except FileNotFoundError as exc:
-        if str(exc).startswith("no such recording"):
-            raise
-        raise FileNotFoundError(f"no such recording: {path} ({exc})") from None
-    data = SessionData(base=session.paths.base, sidecar=dict(session.info), limb=session.limb,
-                       skipped=sum(session.skipped.values()), notes=list(session.notes))
-    if session.samples:
-        data.raw = Recording(list(session.samples), "session")
-    data.estimates = {sid: (e.t, e.quat) for sid, e in session.estimates.items() if e.t.size}
-    a = session.angles
-    if len(a) and {"humerus", "forearm"} <= set(a.segments):
-        ok = np.isfinite(a.t) & np.all(np.isfinite(np.hstack([a.segments["humerus"],
-                                                               a.segments["forearm"]])), axis=1)
-        data.skipped += int(np.count_nonzero(~ok))
-        if ok.any():
-            data.angles = AngleTable(a.t[ok], {k: v[ok] for k, v in a.angles.items()},
-                                     {k: v[ok] for k, v in a.positions.items()},
-                                     a.segments["humerus"][ok], a.segments["forearm"][ok])
-    data.frames = [(c.t, c.sensor, c.params.frame) for c in session.params]
-    return data
-
-
-# ---------------------------------------------------------------------------------------------------------
-# From a session to what each format needs
-
-
-def _slerp_to(ts: FloatArray, q: FloatArray, t: FloatArray) -> FloatArray:
-    """Orientations at times ``t`` by slerp between the samples around each (exact on a sample)."""
-    if ts.size == 1:
-        return np.repeat(q, t.size, axis=0)
-    i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
-    span = ts[i + 1] - ts[i]
-    u = np.clip(np.divide(t - ts[i], span, out=np.zeros_like(t), where=span > 0), 0.0, 1.0)
-    step = qt.to_rotvec(qt.multiply(qt.conjugate(q[i]), q[i + 1]))
-    return qt.multiply(q[i], qt.from_rotvec(u[:, None] * step))
-
-
-def _timeline(tracks: Sequence[tuple[FloatArray, FloatArray]]) -> tuple[FloatArray, list[FloatArray],
-                                                                         list[npt.NDArray[np.intp]]]:
-    """One time base for several sensors: the first sensor's times where all have data; the others
-    slerped onto it (identical times stay exact). Also each sensor's last sample at or before."""
-    start = max(float(t[0]) for t, _ in tracks)
-    end = min(float(t[-1]) for t, _ in tracks)
-    t0 = tracks[0][0]
-    base = t0[(t0 >= start) & (t0 <= end)]
-    if base.size == 0:
-        raise ValueError("the sensors' recordings do not overlap in time")
-    quats, index = [], []
-    for ts, q in tracks:
-        index.append(np.clip(np.searchsorted(ts, base, side="right") - 1, 0, ts.size - 1))
-        quats.append(q[index[-1]] if ts is t0 else _slerp_to(ts, q, base))
-    return base, quats, index
-
-
-@dataclass
-class _Filtered:
-    t: FloatArray
-    quat: FloatArray
-    ready: BoolArray
-    gyr: FloatArray
-
-
-def _filter_raw(data: SessionData, log: Log) -> dict[int, _Filtered]:
-    """AGOF (recommended mode) over each sensor of the raw samples, for recordings without estimates."""
-    if data.raw is None or not data.raw.samples:
-        raise ValueError(f"{data.base.name}: no raw samples to compute orientations from")
-    out = {}
-    for sid, a in sensor_arrays(data.raw.samples).items():
-        res = agof_batch(a.t, a.gyr, a.acc, a.mag, AgofParams.recommended())
-        out[sid] = _Filtered(a.t, res.quat, res.initialised, a.gyr)
-    log(f"{data.base.name}: orientations computed from the raw samples with AGOF (recommended mode)")
-    return out
-
-
-
-
-def _to_enu(sid: int, t: FloatArray, q: FloatArray, changes: FrameChanges) -> FloatArray:
-    """Estimates recorded in NED or NWU (``AgofParams.frame``) turned into ENU, change by change."""
-    steps: list[tuple[float, str]] = []
-    current = "ENU"
-    for tc, sensor, frame in changes:  # a change for all sensors replaces each sensor's own
-        if sensor is None or sensor == sid:
-            current = frame
-            steps.append((tc, current))
-    if all(f == "ENU" for _, f in steps):
-        return q
-    starts = np.array([tc for tc, _ in steps])
-    which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(steps) - 1)
-    out = q.copy()
-    for k, (_, frame) in enumerate(steps):
-        try:
-            c = enu_from(frame)
-        except ValueError as exc:
-            raise ValueError(f"sensor {sid}: {exc} (in the params file)") from None
-        rows = which == k
-        if frame != "ENU" and rows.any():
-            out[rows] = qt.canonical(qt.multiply(c, q[rows]))  # w ≥ 0, as the filter's
-    return out
-
-
-def _estimates(data: SessionData, log: Log) -> tuple[dict[int, tuple[FloatArray, FloatArray]], float | None,
-                                                      str]:
-    """Each sensor's recorded estimates (sensor → ENU), or the raw samples filtered here; and from when
-    they are worth exporting (IMUPlacer registers the first row to the model's default pose, so it
-    should be the N-pose with every filter initialised): the recorded limb calibration (first joint-angle
-    row), or the first sample at which every filter here is initialised."""
-    if data.estimates:
-        est = {sid: (t, _to_enu(sid, t, q, data.frames)) for sid, (t, q) in data.estimates.items()}
-        if data.angles is not None:
-            return est, float(data.angles.t[0]), "the limb calibration (N-pose)"
-        return est, None, ""
-    tracks = _filter_raw(data, log)
-    firsts = [f.t[np.argmax(f.ready)] for f in tracks.values() if f.ready.any()]
-    start = max(firsts) if len(firsts) == len(tracks) else None
-    return {sid: (f.t, f.quat) for sid, f in tracks.items()}, start, "every filter initialised"
-
-
-def _limb(data: SessionData) -> UpperLimb:
-    """The recorded limb, or a right arm with Winter's lengths for 1.75 m when the session has none."""
-    return data.limb if data.limb is not None else UpperLimb()
-
-
-def _need_two(data: SessionData, sensors: Sequence[int]) -> None:
+def _need_two(trial: offline.Trial) -> None:
+    sensors = trial.sensors
     if UPPER not in sensors or FORE not in sensors:
-        raise ValueError(f"{data.base.name} has sensor(s) {sorted(sensors)}: joint angles and BVH need the "
-                         f"upper-arm ({UPPER}) and forearm ({FORE}) sensors; export --to sto instead")
+        raise ValueError(f"{trial.name} has sensor(s) {sensors}: joint angles and BVH need the upper-arm "
+                         f"({UPPER}) and forearm ({FORE}) sensors; export --to sto instead")
 
 
-def _angle_table(data: SessionData, limb: UpperLimb, log: Log) -> AngleTable:
-    """The recorded joint angles, or angles computed from the raw samples (filtered here) and the
-    sidecar's calibration, else an N-pose on the first still second (the live app's automatic step)."""
-    if data.angles is not None:
-        return data.angles
-    if data.raw is None:
-        _need_two(data, list(data.estimates))
-        raise ValueError(f"{data.base.name}: no joint angles and no raw samples to compute them from")
-    sensors = sorted({s.sensor for s in data.raw.samples})
-    _need_two(data, sensors)
-    tracks = _filter_raw(data, log)
-    up, fore = tracks[UPPER], tracks[FORE]
-    t, (q_u, q_f), (i_u, i_f) = _timeline([(up.t, up.quat), (fore.t, fore.quat)])
-    ready = up.ready[i_u] & fore.ready[i_f]
-    if limb.calibration is None:
-        window = first_still_window(t, ready, up.gyr[i_u], fore.gyr[i_f])
-        if window is None:
-            raise ValueError(f"{data.base.name}: no limb calibration and no still second with both sensors "
-                             "ready to take as the N-pose")
-        limb.calibrate_static(q_u[window], q_f[window], facing=0.0)
-        log(f"{data.base.name}: no limb calibration recorded; calibrated as an N-pose (arm hanging, elbow "
-            f"extended, palm forward) on the first still second, t = {t[window[0]]:.2f}–"
-            f"{t[window[-1]]:.2f} s, assuming the subject faced north (compass 0°)")
-    pose = limb.pose(q_u[ready], q_f[ready])
-    angles = {k: np.where(pose.unreliable[k], math.nan, v) if k in pose.unreliable else v
-              for k, v in pose.angles.items()}
-    return AngleTable(t[ready], angles, dict(pose.positions), pose.humerus, pose.forearm)
+def _where_from(res: offline.Offline) -> str:
+    """What the estimates are, for the log and the file's header (one line, no '=')."""
+    said = res.described
+    if any(e.recorded for e in res.estimates.values()):
+        return said
+    if res.trial.recorded:
+        return said.replace("filtered here", "re-filtered here, not the recorded estimates")
+    return f"{said}: the recording has no estimates"
 
 
-def _lengths(data: SessionData, limb: UpperLimb, table: AngleTable, log: Log) -> tuple[float, float]:
-    """Upper arm and forearm (m): the sidecar's, else measured on the recorded joint positions (so the
-    BVH still reproduces them), else the defaults."""
-    meta = data.sidecar.get("limb")
-    recorded = isinstance(meta, dict) and "upper_arm_length" in meta and "forearm_length" in meta
-    if recorded or table is not data.angles:  # computed here: with the limb's own lengths
-        return limb.upper_arm_length, limb.forearm_length
-    p = table.positions
-    if all(j in p for j in ("shoulder", "elbow", "wrist")):
-        upper = np.linalg.norm(p["elbow"] - p["shoulder"], axis=1)
-        lower = np.linalg.norm(p["wrist"] - p["elbow"], axis=1)
-        ok = np.isfinite(upper) & np.isfinite(lower)
-        if ok.any():
-            log(f"{data.base.name}: segment lengths measured on the recorded joint positions")
-            return float(np.median(upper[ok])), float(np.median(lower[ok]))
-    log(f"{data.base.name}: no segment lengths recorded: Winter's for 1.75 m "
-        f"({limb.upper_arm_length:.3f} m, {limb.forearm_length:.3f} m)")
+def _lengths(res: offline.Offline, log: Log) -> tuple[float, float]:
+    """Upper arm and forearm (m): the recorded arm's, else Winter's for 1.75 m (said so)."""
+    limb = res.limb
+    if res.trial.limb is None:
+        log(f"{res.trial.name}: no segment lengths recorded: Winter's for 1.75 m "
+            f"({limb.upper_arm_length:.3f} m, {limb.forearm_length:.3f} m)")
     return limb.upper_arm_length, limb.forearm_length
 
 
@@ -712,7 +527,7 @@ def default_output(recording: str | Path, to: str) -> Path:
     """Where an export goes by default: next to the recording, ``NAME.sto``, ``NAME_angles.csv``,
     ``NAME.mot``, ``NAME.bvh``."""
     p = Path(recording)
-    base = p.with_suffix("") if p.suffix.lower() in (".mat", ".hdf5", ".h5") else session_paths(p).base
+    base = p.with_suffix("") if p.suffix.lower() in BROAD_SUFFIXES else session_paths(p).base
     return base.with_name(base.name + OUTPUT_SUFFIX[to])
 
 
@@ -721,63 +536,90 @@ def _stderr(text: str) -> None:
 
 
 def export_session(recording: str | Path, to: str, out: str | Path | None = None, units: Units = "m", *,
-                   bodies: Mapping[int, str] | None = None, log: Log | None = None) -> Path:
+                   bodies: Mapping[int, str] | None = None, log: Log | None = None, refilter: bool = False,
+                   params: AgofParams | None = None) -> Path:
     """Export a recording as ``to`` (sto, csv, mot or bvh); returns the path written.
 
-    Uses the session's estimates (``.sto``) or joint angles (the others); a recording without them is
-    filtered here and, without a recorded limb calibration, calibrated as an N-pose on its first still
-    second (``log`` says so; default: stderr). ``out``: a file or a folder (default: next to the
-    recording). ``bodies``: OpenSim body per sensor id (default humerus_r / radius_r, ``_l`` on a left
-    arm)."""
+    A session's estimates are exported **as recorded** (their parameters named in the log and the file's
+    header); a recording without estimates (a plain v1 CSV, a BROAD trial) is filtered here (recommended
+    mode). ``refilter`` (or ``params``) re-filters every sensor instead — with ``params``, else the recorded
+    parameters and their changes, else the recommended mode — and says so. The joint angles come from the
+    offline path (:mod:`agof_viz.offline`): one timeline, the recorded limb calibration, else an N-pose on
+    the first still second (``log`` says so; default: stderr). ``out``: a file or a folder (default: next
+    to the recording). ``bodies``: OpenSim body per sensor id (default humerus_r / radius_r, ``_l`` on a
+    left arm)."""
     fmt = to.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {to!r}: use one of {', '.join(FORMATS)}")
     if units not in ("m", "cm"):
         raise ValueError(f"units must be 'm' or 'cm', not {units!r}")
     say = log or _stderr
-    data = read_session_files(recording)
-    for note in data.notes:
+    trial = offline.load(recording)
+    for note in trial.notes:
         say(note)
-    if data.skipped:
-        say(f"{data.base.name}: {data.skipped} unreadable row(s) ignored (e.g. a line cut by a crash)")
-    dest = Path(out) if out is not None else default_output(data.base, fmt)
+    if trial.skipped:
+        say(f"{trial.name}: {trial.skipped} unreadable row(s) ignored (e.g. a line cut by a crash)")
+    if fmt != "sto":
+        _need_two(trial)
+    dest = Path(out) if out is not None else default_output(trial.base, fmt)
     if out is not None and str(out).endswith(("/", "\\")):  # "out/": a folder, made if need be
         dest.mkdir(parents=True, exist_ok=True)
     if dest.is_dir():
-        dest = dest / (data.base.name + OUTPUT_SUFFIX[fmt])
-    limb = _limb(data)
-    body = limb.calibration.body if limb.calibration is not None else None
+        dest = dest / (trial.name + OUTPUT_SUFFIX[fmt])
+    refilter = refilter or params is not None
+    res = offline.process(trial, params, refilter=refilter, facing=0.0, pose=fmt != "sto")
+    where = _where_from(res)
+    say(f"{trial.name}: orientations {where}")
+    for note in res.notes:
+        say(note)
+    meta = {"estimates": where}
     if fmt == "sto":
-        est, start, why = _estimates(data, say)
-        sensors = sorted(est)
-        t, quats, _ = _timeline([est[s] for s in sensors])
-        if start is not None and t[0] < start and np.any(t >= start):
-            keep = t >= start
-            t, quats = t[keep], [q[keep] for q in quats]
-            say(f"{data.base.name}: .sto starts at t = {t[0]:.3f} s, {why}: IMUPlacer takes the first row "
-                "as the model's default pose")
-        suffix = "_l" if limb.side == "left" else "_r"
-        names = {UPPER: f"humerus{suffix}", FORE: f"radius{suffix}", **(bodies or {})}
-        columns = {names.get(s, f"sensor{s}"): q for s, q in zip(sensors, quats, strict=True)}
-        if len(columns) != len(sensors):
-            raise ValueError(f"two sensors map to the same body: {names}")
-        if body is None:
-            say(f"{data.base.name}: no limb calibration, so the subject's heading is unknown: ground is "
-                "X east, Y up, Z south (ENU turned by R_x(-90°))")
-        ground = ("X forward as the subject faced at calibration, Y up, Z right; sensor_to_opensim_rotations "
-                  "0 0 0" if body is not None else "X east, Y up, Z south (ENU turned by R_x(-90 deg))")
-        return write_sto(dest, t, columns, ground_from_enu=ground_from_enu(body), metadata={"ground": ground})
-    table = _angle_table(data, limb, say)
-    body = limb.calibration.body if limb.calibration is not None else None
-    if fmt == "csv":
-        return write_angles_csv(dest, table.t, table.angles)
-    if fmt == "mot":
-        return write_mot(dest, table.t, table.angles, name=f"{data.base.name} joint angles (agof-viz)")
+        return _export_sto(res, dest, bodies, meta, say)
+    if res.pose is None:
+        raise ValueError(f"{trial.name}: the arm could not be calibrated, so there are no joint angles "
+                         "(see the notes above); export --to sto still works")
+    rows = res.rows()
+    if not rows.any():
+        raise ValueError(f"{trial.name}: no row with both filters initialised to export")
+    t = res.aligned.t[rows]
+    pose = res.pose
+    if fmt in ("csv", "mot"):
+        angles = {k: np.where(pose.unreliable[k][rows], math.nan, v[rows]) if k in pose.unreliable
+                  else v[rows] for k, v in pose.angles.items()}
+        if fmt == "csv":
+            return write_angles_csv(dest, t, angles, metadata=meta)
+        return write_mot(dest, t, angles, name=f"{trial.name} joint angles (agof-viz)", metadata=meta)
+    body = res.limb.calibration.body  # type: ignore[union-attr]
+    return write_bvh(dest, t, pose.humerus[rows], pose.forearm[rows], _lengths(res, say), units,
+                     side=res.limb.side, ground_from_enu=ground_from_enu(body))
+
+
+def _export_sto(res: offline.Offline, dest: Path, bodies: Mapping[int, str] | None, meta: dict[str, str],
+                say: Log) -> Path:
+    """Every sensor's estimates on the one timeline, from the N-pose (or every filter initialised) on, in
+    the Y-up ground of the recorded calibration (else ENU turned by R_x(−90°))."""
+    trial, a = res.trial, res.aligned
+    keep = np.ones(a.t.size, bool)
+    if res.start is not None and a.t[0] < res.start and np.any(a.t >= res.start):
+        keep = a.t >= res.start
+        say(f"{trial.name}: .sto starts at t = {a.t[keep][0]:.3f} s, {res.start_why}: IMUPlacer takes the "
+            "first row as the model's default pose")
+    side = (trial.limb or res.limb).side
+    suffix = "_l" if side == "left" else "_r"
+    names = {UPPER: f"humerus{suffix}", FORE: f"radius{suffix}", **(bodies or {})}
+    sensors = sorted(res.estimates)
+    columns = {names.get(s, f"sensor{s}"): a.quat[s][keep] for s in sensors}
+    if len(columns) != len(sensors):
+        raise ValueError(f"two sensors map to the same body: {names}")
+    recorded = trial.limb.calibration if trial.limb is not None else None
+    body = recorded.body if recorded is not None else None
     if body is None:
-        say(f"{data.base.name}: no limb calibration recorded with the joint angles: BVH ground is X east, "
-            "Y up, Z south")
-    return write_bvh(dest, table.t, table.humerus, table.forearm, _lengths(data, limb, table, say), units,
-                     side=limb.side, ground_from_enu=ground_from_enu(body))
+        say(f"{trial.name}: no limb calibration, so the subject's heading is unknown: ground is X east, "
+            "Y up, Z south (ENU turned by R_x(-90°))")
+    ground = ("X forward as the subject faced at calibration, Y up, Z right; sensor_to_opensim_rotations "
+              "0 0 0" if body is not None else "X east, Y up, Z south (ENU turned by R_x(-90 deg))")
+    return write_sto(dest, a.t[keep], columns, ground_from_enu=ground_from_enu(body),
+                     metadata={"ground": ground, **meta})
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -795,22 +637,34 @@ def _parse_bodies(text: str) -> dict[int, str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m agof_viz.export RECORDING --to sto|csv|mot|bvh [-o PATH] [--units m|cm]``."""
+    """``python -m agof_viz.export RECORDING --to sto|csv|mot|bvh [-o PATH] [--units m|cm] [--refilter]``.
+
+    Exit codes (as ``python -m agof_viz.record``): 0 written; 2 a bad option, a missing or unreadable
+    recording, or nothing to export, with a one-line reason on stderr (``agof_viz.export: …``)."""
     parser = argparse.ArgumentParser(
         prog="python -m agof_viz.export",
-        description="Export a recording: OpenSense orientations (.sto), joint angles (.csv, .mot) or BVH.")
+        description="Export a recording: OpenSense orientations (.sto), joint angles (.csv, .mot) or BVH. "
+                    "A session's estimates are exported as recorded; --refilter computes them again.")
     parser.add_argument("recording", help="NAME.csv (or any file of the session, or NAME), BROAD .mat/.hdf5")
     parser.add_argument("--to", required=True, choices=FORMATS, help="output format")
     parser.add_argument("-o", "--out", help="output file or folder (default: next to the recording)")
     parser.add_argument("--units", choices=("m", "cm"), default="m", help="BVH lengths (default m)")
     parser.add_argument("--bodies", type=_parse_bodies, default=None,
                         help="OpenSim body per sensor for .sto, e.g. 0=humerus_r,1=ulna_r")
+    parser.add_argument("--refilter", action="store_true",
+                        help="re-filter the raw samples instead of exporting the recorded estimates (with "
+                             "the recorded parameters, or --mode); the output says so")
+    parser.add_argument("--mode", choices=("recommended", "paper"), default=None,
+                        help="re-filter with this AGOF mode (implies --refilter)")
     args = parser.parse_args(argv)
+    params = None if args.mode is None else (AgofParams.paper() if args.mode == "paper"
+                                             else AgofParams.recommended())
     try:
-        path = export_session(args.recording, args.to, args.out, args.units, bodies=args.bodies)
+        path = export_session(args.recording, args.to, args.out, args.units, bodies=args.bodies,
+                              refilter=args.refilter, params=params)
     except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+        print(f"agof_viz.export: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {path}")
     return 0
 

@@ -33,7 +33,6 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation
 
 from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
@@ -95,18 +94,9 @@ def _wrap(deg: FloatArray) -> FloatArray:
     return (deg + 180.0) % 360.0 - 180.0
 
 
-def _euler(rel: FloatArray, seq: str) -> FloatArray:
-    """Intrinsic Euler angles (degrees) of relative rotations; quiet at gimbal lock (flagged elsewhere)."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # scipy's "Gimbal lock detected"
-        return Rotation.from_quat(rel, scalar_first=True).as_euler(seq, degrees=True)
-
-
 def shoulder_yxy(rel: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """ISB (plane, elevation, axial) of humerus-relative-to-body rotations, β ≤ 0 branch."""
-    e = np.atleast_2d(_euler(rel, "YXY"))  # scipy: middle angle in [0, 180]
+    e = np.atleast_2d(qt.to_euler(rel, "YXY", degrees=True))  # middle angle in [0, 180]
     plane, elev, axial = e[:, 0], e[:, 1], e[:, 2]
     flip = elev > 0  # the equivalent (α + 180, −β, γ + 180)
     plane = np.where(flip, plane + 180.0, plane)
@@ -207,13 +197,6 @@ def first_still_window(t: npt.ArrayLike, ready: npt.ArrayLike, gyr_upper: npt.Ar
     return None
 
 
-def mean_quat(q: npt.ArrayLike) -> FloatArray:
-    """Average orientation of a still window (principal eigenvector of Σ q qᵀ, sign-insensitive)."""
-    arr = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    w, v = np.linalg.eigh(arr.T @ arr)
-    return qt.canonical(v[:, np.argmax(w)])
-
-
 def principal_axis(rates: npt.ArrayLike) -> tuple[FloatArray, float]:
     """Dominant rotation axis of angular rates (N, 3) and the share of their energy along it."""
     g = np.asarray(rates, dtype=np.float64)
@@ -262,7 +245,7 @@ class UpperLimb:
         if gyr is not None:
             for g in gyr:
                 check_still(g)
-        q_u, q_f = mean_quat(upper_sensor), mean_quat(forearm_sensor)
+        q_u, q_f = qt.mean(upper_sensor), qt.mean(forearm_sensor)
         body = body_frame(facing)
         (pl, el, ax), (fl, ca, pr) = segment_poses(pose, palm)
         ident = np.array([1.0, 0.0, 0.0, 0.0])
@@ -343,8 +326,8 @@ class UpperLimb:
         if self.side == "left":
             rel_s, rel_e = _mirror(rel_s), _mirror(rel_e)
         plane, elev, axial = shoulder_yxy(rel_s)
-        xzy = np.atleast_2d(_euler(rel_s, "XZY"))
-        elbow = np.atleast_2d(_euler(rel_e, "ZXY"))
+        xzy = np.atleast_2d(qt.to_euler(rel_s, "XZY", degrees=True))  # quiet at the lock (flagged below)
+        elbow = np.atleast_2d(qt.to_euler(rel_e, "ZXY", degrees=True))
         down = qt.rotate(rel_s, np.array([0.0, -1.0, 0.0]))  # humerus long axis, body frame
         angles = {
             "shoulder_plane": plane,

@@ -1,35 +1,37 @@
-"""Replay with a timeline: a whole recording in memory, filtered with the batch kernel, viewed at any time.
+"""Replay with a timeline: a whole recording in memory, viewed at any time.
 
 A live replay streams samples through the filters once; a timeline needs the estimate at *every* instant,
-and a slider that moves must change all of them. So the player keeps each sensor's raw samples as arrays,
-runs :func:`agof_batch` over the whole recording whenever the parameters change (the same kernel the live
-path uses, so the numbers are the live ones), derives the limb's angles and positions for every sample,
-and answers "what did the arm look like at time t" by index. Where the recording carries ground truth
-(the simulator, BROAD), it also scores the current settings against it, beside the paper mode's score.
+and a slider that moves must change all of them. So the player takes the recording through the offline
+path (:mod:`agof_viz.offline`): a session shows the estimates it recorded, a recording without them is
+filtered with the batch kernel (the same kernel the live path uses, so the numbers are the live ones),
+and the limb's angles and positions are derived for every row of one timeline. When a slider moves, the
+whole recording is re-filtered (an explicit request) and everything is rebuilt. Where the recording
+carries ground truth (the simulator, BROAD), it also scores the current estimates against it, beside the
+paper mode's score.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
+from agof_viz import offline
 from agof_viz import quaternion as qt
-from agof_viz.calibration import CalibrationError
-from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
-from agof_viz.recording import load_session
-from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import Recording, sensor_arrays
+from agof_viz.filters.agof import AgofParams
+from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb
+from agof_viz.sources.files import Recording
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-UPPER, FORE = 0, 1
+__all__ = ["PAPER_TABLE_I", "SPEEDS", "SessionPlayer", "TimelineView", "Track"]
+
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 10.0)
 # The paper's own RMS errors (Table I, AGOF): 0.23–0.95° over its static and dynamic tests.
 PAPER_TABLE_I = (0.23, 0.95)
@@ -37,7 +39,7 @@ PAPER_TABLE_I = (0.23, 0.95)
 
 @dataclass
 class Track:
-    """One sensor's raw samples as arrays, and the current estimates for them."""
+    """One sensor's raw samples as arrays, and the current estimates for them (row for row)."""
 
     sensor: int
     name: str
@@ -48,13 +50,30 @@ class Track:
     """(N, 3); a NaN row means no magnetometer reading on that sample."""
     truth: FloatArray | None
     """(N, 4) reference orientation (NaN rows where none), or None without ground truth."""
-    scored: BoolArray | None = None
+    scored: BoolArray | None
     """Samples the error is scored on (BROAD: its ``movement`` flag); None: every initialised one."""
-    quat: FloatArray = field(default_factory=lambda: np.empty((0, 4)))
-    bias: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
-    acc_rejected: BoolArray = field(default_factory=lambda: np.empty(0, bool))
-    mag_rejected: BoolArray = field(default_factory=lambda: np.empty(0, bool))
-    initialised: BoolArray = field(default_factory=lambda: np.empty(0, bool))
+    estimates: offline.SensorEstimates
+
+    @property
+    def quat(self) -> FloatArray:
+        """(N, 4) sensor → ENU."""
+        return self.estimates.quat
+
+    @property
+    def bias(self) -> FloatArray:
+        return self.estimates.bias
+
+    @property
+    def acc_rejected(self) -> BoolArray:
+        return self.estimates.acc_rejected
+
+    @property
+    def mag_rejected(self) -> BoolArray:
+        return self.estimates.mag_rejected
+
+    @property
+    def initialised(self) -> BoolArray:
+        return self.estimates.initialised
 
     def index(self, t: float) -> int:
         """The last sample at or before ``t`` (the first one before the start)."""
@@ -84,79 +103,59 @@ class TimelineView:
     playing: bool
     speed: float
     rmse: dict[int, float]
-    """Per sensor, RMSE (degrees) of the current settings against the recording's truth."""
+    """Per sensor, RMSE (degrees) of the current estimates against the recording's truth."""
     paper_rmse: dict[int, float]
     """The same for the paper mode (the printed algorithm) on this recording."""
     refilter_seconds: float
     """How long the last re-filter of the whole recording took."""
 
 
-def _tracks(samples: list[MargSample], names: dict[int, str]) -> dict[int, Track]:
-    return {sid: Track(sid, names.get(sid, f"sensor {sid}"), a.t, a.gyr, a.acc, a.mag, a.truth)
-            for sid, a in sensor_arrays(samples).items()}
+def _track(trial: offline.Trial, est: offline.SensorEstimates) -> Track:
+    sid = est.sensor
+    a = trial.raw.get(sid)
+    if a is None:  # estimates without raw samples: nothing to re-filter or score
+        nan = np.full((est.t.size, 3), math.nan)
+        return Track(sid, trial.names.get(sid, f"sensor {sid}"), est.t, nan, nan, nan, None, None, est)
+    return Track(sid, trial.names.get(sid, f"sensor {sid}"), a.t, a.gyr, a.acc, a.mag, a.truth,
+                 trial.scored.get(sid), est)
 
 
 class SessionPlayer:
     """A recording on a timeline: ``refilter`` with new parameters, ``seek``/``play``/``pause``,
-    ``view_at`` the current time. Not thread-safe by itself: the pipeline thread owns it."""
+    ``view_at`` the current time. Not thread-safe by itself: the pipeline thread owns it.
+
+    ``params``: what a recording without recorded estimates is filtered with (default: the recommended
+    mode); ``limb`` and ``facing``: the arm and heading for a recording that does not record its own."""
 
     def __init__(self, path: str | Path | Recording, params: AgofParams | None = None,
                  limb: UpperLimb | None = None, facing: float = 0.0) -> None:
-        self.limb = limb or UpperLimb()
+        start = time.perf_counter()
+        self.trial = offline.load(path)
+        self.path = self.trial.path
+        self._limb_in = limb
         self.facing = facing
-        self._calibrated_at: float | None = None  # when the recorded session's limb was calibrated
-        if isinstance(path, Recording):  # samples already in memory (tests, benchmarks)
-            self.path = Path(path.metadata.get("path", "recording"))
-            samples, names = path.samples, {}
-        else:
-            self.path = Path(path)
-            session = load_session(self.path)
-            samples, names = session.samples, session.sensors
-            if len(session.angles):
-                self._calibrated_at = float(session.angles.t[0])
-            if session.limb is not None:  # the recorded subject's arm, and where they faced
-                recorded = session.limb
-                self.limb = UpperLimb(recorded.side, recorded.upper_arm_length, recorded.forearm_length,
-                                      recorded.hand_length)
-                if recorded.calibration is not None:
-                    forward = qt.rotate(recorded.calibration.body, [1.0, 0.0, 0.0])
-                    self.facing = math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
-        if not samples:
-            raise ValueError(f"{self.path}: no samples")
-        self.tracks = _tracks(samples, names)
-        if self.path.suffix.lower() in (".mat", ".hdf5", ".h5"):
-            self._broad_movement()
+        estimates = offline.estimate(self.trial, params)
+        self.params: dict[int, AgofParams] = {sid: e.params or params or AgofParams()
+                                              for sid, e in estimates.items()}
+        self.tracks = {sid: _track(self.trial, e) for sid, e in estimates.items()}
         self.t0 = min(float(tr.t[0]) for tr in self.tracks.values())
         self.duration = max(float(tr.t[-1]) for tr in self.tracks.values()) - self.t0
         self.position = 0.0
         self.playing = False
         self.speed = 1.0
-        self.params: dict[int, AgofParams] = {sid: params or AgofParams() for sid in self.tracks}
-        self.pose: LimbPose | None = None
-        self.pose_t = np.empty(0)
         self.notes: list[str] = []
-        self.refilter_seconds = 0.0
         self.rmse: dict[int, float] = {}
         self.paper_rmse = self._score(AgofParams.paper())
-        self.refilter()
-
-    def _broad_movement(self) -> None:
-        from agof_viz.bench.accuracy import load_trial
-
-        try:
-            movement = load_trial(self.path)["movement"]
-        except (KeyError, OSError, ValueError):
-            return
-        track = self.tracks[0]
-        if movement.shape[0] == track.t.shape[0]:
-            track.scored = movement
+        self._rebuild()
+        self._note(f"replay: estimates {offline.describe(estimates)}")
+        self.refilter_seconds = time.perf_counter() - start
 
     def _score(self, params: AgofParams) -> dict[int, float]:
         out = {}
         for sid, tr in self.tracks.items():
-            if tr.truth is None:
+            if tr.truth is None or sid not in self.trial.raw:
                 continue
-            r = agof_batch(tr.t, tr.gyr, tr.acc, tr.mag, params)
+            r = offline.filter_sensor(sid, self.trial.raw[sid], params)
             score = tr.rmse(r.quat, r.initialised)
             if score is not None:
                 out[sid] = score
@@ -164,60 +163,46 @@ class SessionPlayer:
 
     # --- filtering ------------------------------------------------------------------------------------
     def refilter(self, params: AgofParams | None = None, sensor: int | None = None) -> float:
-        """Run the filter over the whole recording with new parameters (for one sensor or all) and rebuild
-        the limb; returns the seconds it took."""
+        """Re-filter the whole recording with new parameters (for one sensor or all; without ``params``,
+        with the current ones) and rebuild the limb; returns the seconds it took."""
         start = time.perf_counter()
+        targets = [s for s in ([sensor] if sensor is not None else list(self.tracks)) if s in self.tracks]
         if params is not None:
-            for sid in ([sensor] if sensor is not None else list(self.tracks)):
-                if sid in self.tracks:
-                    self.params[sid] = params
-        for sid, tr in self.tracks.items():
-            if params is not None and sensor is not None and sid != sensor and tr.quat.shape[0]:
-                continue
-            r = agof_batch(tr.t, tr.gyr, tr.acc, tr.mag, self.params[sid])
-            tr.quat, tr.bias, tr.initialised = r.quat, r.bias, r.initialised
-            tr.acc_rejected, tr.mag_rejected = r.acc_rejected, r.mag_rejected
-            score = tr.rmse(tr.quat, tr.initialised)
-            if score is not None:
-                self.rmse[sid] = score
-        self._rebuild_limb()
+            for sid in targets:
+                self.params[sid] = params
+        fresh = offline.estimate(self.trial, {sid: self.params[sid] for sid in targets}, refilter=True,
+                                 sensors=targets)
+        for sid, e in fresh.items():
+            self.tracks[sid].estimates = e
+        self._rebuild()
         self.refilter_seconds = time.perf_counter() - start
         return self.refilter_seconds
 
-    def _rebuild_limb(self) -> None:
-        """Calibrate the limb on the re-filtered estimates (the recorded N-pose window, else the first
-        still second) and compute angles and positions on the forearm sensor's timeline."""
-        self.pose, self.pose_t = None, np.empty(0)
-        up, fore = self.tracks.get(UPPER), self.tracks.get(FORE)
-        if up is None or fore is None:
-            return
-        idx_up = np.clip(np.searchsorted(up.t, fore.t, side="right") - 1, 0, up.t.size - 1)
-        q_up, q_fore = up.quat[idx_up], fore.quat
-        ready = up.initialised[idx_up] & fore.initialised
-        window = self._calibration_window(fore.t, ready, up.gyr[idx_up], fore.gyr)
-        if window is None:
-            self._note("replay: no still second with both sensors ready, so the arm is not calibrated")
-            return
-        try:
-            self.limb.calibrate_static(q_up[window], q_fore[window], facing=self.facing)
-        except CalibrationError as exc:
-            self._note(f"replay: calibration failed: {exc}")
-            return
-        self.pose = self.limb.pose(q_up, q_fore)
-        self.pose_t = fore.t
+    def _rebuild(self) -> None:
+        """The offline path from the current estimates on: one timeline, the N-pose (the recorded one,
+        else its window, else the first still second), angles and positions on every row."""
+        for sid, tr in self.tracks.items():
+            score = tr.rmse(tr.quat, tr.initialised)
+            if score is not None:
+                self.rmse[sid] = score
+        self.offline = offline.assemble(self.trial, {sid: tr.estimates for sid, tr in self.tracks.items()},
+                                        limb=self._limb_in, facing=self.facing)
+        self.limb = self.offline.limb
+        for note in self.offline.notes:
+            self._note(f"replay: {note}")
 
-    def _calibration_window(self, t: FloatArray, ready: BoolArray, g_up: FloatArray,
-                            g_fore: FloatArray) -> npt.NDArray[np.intp] | None:
-        if self._calibrated_at is not None:
-            sel = np.flatnonzero(ready & (t > self._calibrated_at - STILL_WINDOW)
-                                 & (t <= self._calibrated_at))
-            if sel.size:
-                return sel
-        sel = first_still_window(t, ready, g_up, g_fore)
-        if sel is not None and self._calibrated_at is None:
-            self._note(f"replay: the arm is calibrated as an N-pose at {t[sel[0]] - self.t0:.1f} s "
-                       "(the first still second)")
-        return sel
+    @property
+    def pose(self) -> LimbPose | None:
+        """The arm on every row of :attr:`pose_t` (None without two sensors or a calibration)."""
+        return self.offline.pose
+
+    @property
+    def pose_t(self) -> FloatArray:
+        return self.offline.aligned.t if self.offline.pose is not None else np.empty(0)
+
+    @property
+    def estimates(self) -> Mapping[int, offline.SensorEstimates]:
+        return {sid: tr.estimates for sid, tr in self.tracks.items()}
 
     def _note(self, text: str) -> None:
         if text not in self.notes:

@@ -6,15 +6,20 @@ Convention (design.md): a sensor orientation ``q`` rotates sensor-frame vectors 
 Each formula is written once, as a scalar numba kernel (``*_s`` functions, used by the compiled filter);
 the NumPy-facing functions below loop those kernels over arrays, so the filter and the rest of the code
 cannot disagree about a sign.
+
+This is the one module that talks to scipy's ``Rotation`` (for Euler sequences), always with
+``scalar_first=True``; everything else uses the functions here.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+from scipy.spatial.transform import Rotation
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -256,3 +261,66 @@ def to_euler_zyx(q: npt.ArrayLike) -> FloatArray:
     pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
     roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     return np.stack([yaw, pitch, roll], axis=-1)
+
+
+def to_euler(q: npt.ArrayLike, seq: str, degrees: bool = False) -> FloatArray:
+    """Euler angles (..., 3) of quaternions (4,) or (N, 4) in the sequence ``seq``, scipy's spelling:
+    upper case intrinsic (``"YXY"`` = Y-X′-Y″, ``"ZXY"``, ``"XZY"``), lower case extrinsic.
+
+    Angles as scipy returns them (first and third in (−180°, 180°], the middle in [−90°, 90°] for
+    three distinct axes and [0°, 180°] for a repeated one). At the gimbal lock the third angle is set
+    to zero without a warning: the rotation is still exact, and callers flag the lock themselves."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy's "Gimbal lock detected"
+        return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_euler(
+            seq, degrees=degrees)
+
+
+def from_euler(seq: str, angles: npt.ArrayLike, degrees: bool = False) -> FloatArray:
+    """Quaternions (w ≥ 0) of Euler angles (3,) or (N, 3) in the sequence ``seq`` (as :func:`to_euler`):
+    for ``"ZXY"``, q = R_Z(a₀) ⊗ R_X(a₁) ⊗ R_Y(a₂)."""
+    q = Rotation.from_euler(seq, np.asarray(angles, dtype=np.float64), degrees=degrees)
+    return canonical(q.as_quat(scalar_first=True))
+
+
+def slerp_series(ts: npt.ArrayLike, q: npt.ArrayLike, t: npt.ArrayLike) -> FloatArray:
+    """Orientations (M, 4) at times ``t`` (M,) of a series ``q`` (N, 4) sampled at increasing times
+    ``ts`` (N,): slerp between the two samples around each time, along the shorter arc whatever the
+    samples' signs; the sample itself at a sample time (the last one to rounding, and with the sign of
+    its predecessor's hemisphere), held at the first or last sample outside ``ts``."""
+    ts = np.asarray(ts, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    if ts.size == 1:
+        return np.repeat(q, t.size, axis=0)
+    i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
+    span = ts[i + 1] - ts[i]
+    u = np.clip(np.divide(t - ts[i], span, out=np.zeros_like(t), where=span > 0), 0.0, 1.0)
+    step = to_rotvec(multiply(conjugate(q[i]), q[i + 1]))
+    return multiply(q[i], from_rotvec(u[:, None] * step))
+
+
+def mean(q: npt.ArrayLike) -> FloatArray:
+    """Average orientation (4,), w ≥ 0, of quaternions (N, 4), e.g. a still window: the principal
+    eigenvector of Σ q qᵀ, so insensitive to the sign of each q."""
+    arr = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    w, v = np.linalg.eigh(arr.T @ arr)
+    return canonical(v[:, np.argmax(w)])
+
+
+def between_vectors(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
+    """The shortest rotation taking the direction of ``a`` onto that of ``b`` (vectors (3,) or (N, 3),
+    any non-zero length): ``rotate(q, a/‖a‖) = b/‖b‖``; half a turn about an axis orthogonal to ``a``
+    when they are opposite."""
+    ra, rb, n, single = _pair(a, 3, b, 3)
+    ua = np.broadcast_to(ra / np.linalg.norm(ra, axis=1, keepdims=True), (n, 3))
+    ub = np.broadcast_to(rb / np.linalg.norm(rb, axis=1, keepdims=True), (n, 3))
+    c = np.sum(ua * ub, axis=1)
+    out = np.column_stack([1.0 + c, np.cross(ua, ub)])  # [1 + a·b, a × b]
+    opposite = c < -1.0 + 1e-9
+    if np.any(opposite):
+        uo = ua[opposite]
+        other = np.where(np.abs(uo[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        out[opposite] = np.column_stack([np.zeros(uo.shape[0]), np.cross(uo, other)])
+    out = normalize(out)
+    return out[0] if single else out

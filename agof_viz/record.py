@@ -1,7 +1,8 @@
 """Record a session without the viewer: ``python -m agof_viz.record --source simulator --seconds 10 OUT``.
 
 The same live pipeline as the viewer (source → one AGOF per sensor → limb) writes the five files of a
-session (``docs/recording-format.md``) to ``OUT`` (``NAME`` or ``NAME.csv``; its folder must exist).
+session (``docs/recording-format.md``) to ``OUT`` (``NAME`` or ``NAME.csv``; a missing folder is created,
+as ``python -m agof_viz.export -o`` does).
 
 * ``--source``: ``simulator`` (= ``sim://arm``) or any ``sim://…`` URL, played in real time; a serial
   port or pyserial URL; or a recording FILE, replayed as fast as the data allows (``--speed 0``, the
@@ -11,9 +12,13 @@ session (``docs/recording-format.md``) to ``OUT`` (``NAME`` or ``NAME.csv``; its
 * The N-pose calibration happens by itself in the first still second (stand still, arm hanging, palm
   forward), as in the viewer with the simulator; its window is measured in sample time, so a FILE
   replayed flat out is calibrated too. ``--no-calibrate`` turns it off.
+* A FILE that is a session keeps its sensor names (from its sidecar) in the new session.
 
-Exit codes: 0 recorded (also when stopped with Ctrl-C: the session is complete); 1 the recording stopped
-early (full disk, no more samples); 2 a bad source, output or option, with the reason.
+Exit codes, the same convention as ``python -m agof_viz.export``: 0 recorded (also when stopped with
+Ctrl-C, or when a FILE ends before ``--seconds``: the session is complete, and the last line says so); 2 a
+bad source, output or option, or nothing recorded, with a one-line reason on stderr
+(``agof_viz.record: …``); 1 only here: the recording stopped early (a full disk, a source that went
+silent) and what was written is kept.
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ from types import FrameType
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
 from agof_viz.pipeline import Pipeline
-from agof_viz.recording import RecordingInfo, SessionPaths, session_paths
+from agof_viz.recording import RecordingInfo, SessionPaths, load_session, session_paths
 from agof_viz.sources.files import is_recording_path
+from agof_viz.sources.remap import SensorMapping
 
 POLL = 0.05  # s between looks at the pipeline
 
@@ -87,24 +93,44 @@ def _source(args: argparse.Namespace) -> tuple[str, dict[str, object], str]:
             raise UsageError(f"no such recording: {text}")
         if not args.speed >= 0:
             raise UsageError(f"--speed must be ≥ 0, got {args.speed}")
-        return text, {"speed": args.speed}, "file"
+        options: dict[str, object] = {"speed": args.speed}
+        names = _recorded_names(text)
+        if names:
+            options["mappings"] = {sid: SensorMapping(name=name) for sid, name in names.items()}
+        return text, options, "file"
     return text, {"format": args.format, "baud": args.baud}, "port"
 
 
-def _output(out: str, overwrite: bool) -> SessionPaths:
+def _recorded_names(path: str) -> dict[int, str]:
+    """The sensor names a session's sidecar gives its sensors ({} for a plain recording or a BROAD trial)."""
+    try:
+        return load_session(path, parts=("sidecar",)).sensors
+    except (OSError, ValueError):
+        return {}
+
+
+def _output(out: str, overwrite: bool) -> tuple[SessionPaths, Path | None]:
+    """The session's files, and the folder made for them (None when it existed)."""
     p = Path(out).expanduser()
     if p.is_dir():
         raise UsageError(f"OUT {out} is a folder: give a session name in it, e.g. {p / 'session'}")
     paths = session_paths(p.absolute())
     folder = paths.base.parent
+    made = None
+    if not folder.exists():
+        made = next(f for f in (folder, *folder.parents) if f.parent.exists())  # the top folder made
+        try:
+            folder.mkdir(parents=True)
+        except OSError as exc:
+            raise UsageError(f"cannot create folder {folder}: {exc.strerror or exc}") from None
     if not folder.is_dir():
-        raise UsageError(f"folder {folder} does not exist or is not a folder (create it first)")
+        raise UsageError(f"{folder} is not a folder")
     if not os.access(folder, os.W_OK):
         raise UsageError(f"folder {folder} is not writable")
     existing = [f for f in paths.all() if f.exists()]
     if existing and not overwrite:
         raise UsageError(f"{existing[0]} exists: choose another name or pass --overwrite")
-    return paths
+    return paths, made
 
 
 def _new(prev: tuple[str, ...], cur: tuple[str, ...]) -> tuple[str, ...]:
@@ -138,9 +164,9 @@ def _record(pipeline: Pipeline, url: str, kind: str, timeout: float) -> tuple[in
         if st.state == "disconnected" and n == 0 and st.last_error:
             return 2, st.last_error  # a port that never opened
         if kind == "file" and st.state == "finished" and snap.processed >= st.received:
-            pipeline.stop_recording()  # the file ended before N seconds
+            pipeline.stop_recording()  # the file ended, maybe before N seconds
             wait_until_stopped(pipeline)
-            return 0, "the recording file ended"
+            return 0, "the file ended"
         now = time.monotonic()
         if snap.processed > last_processed:
             last_processed, last_data = snap.processed, now
@@ -190,8 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.timeout > 0:
             raise UsageError(f"--timeout must be > 0, got {args.timeout}")
         url, options, kind = _source(args)
-        paths = _output(args.out, args.overwrite)
         limb = UpperLimb.from_height(args.height, args.side)
+        paths, made = _output(args.out, args.overwrite)
     except (UsageError, ValueError) as exc:
         print(f"agof_viz.record: {exc}", file=sys.stderr)
         return 2
@@ -215,22 +241,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     info = pipeline.recording_info()
-    if code == 2 and (info is None or not sum(info.samples.values())):
+    if info is None or (code == 2 and not sum(info.samples.values())):
         if info is not None:  # a session without a single sample (a port that never opened): no litter
             for f in info.paths.all():
                 f.unlink(missing_ok=True)
-        print(f"agof_viz.record: {why}", file=sys.stderr)
+        _remove_empty(made)
+        print(f"agof_viz.record: {why if info is not None else f'nothing recorded ({why})'}", file=sys.stderr)
         return 2
-    if info is None:
-        print(f"agof_viz.record: nothing recorded ({why})", file=sys.stderr)
-        return 1
     print(summary(info, url))
     if info.angles == 0 and not args.no_calibrate:
         state = pipeline.snapshot().calibration_state
-        print(f"no joint angles: the limb was never calibrated ({state or 'no still second in the N-pose'})")
-    if code != 0 or why != "done":
+        print(f"no joint angles recorded (N-pose: {state or 'no still second in the N-pose'})")
+    if why == "the file ended":  # say it only when it cut the recording short
+        short = args.seconds - info.seconds
+        if short > _period(info):
+            print(f"agof_viz.record: the file ended after {info.seconds:.2f} s of the {args.seconds:g} s "
+                  "asked for", file=sys.stderr)
+    elif code != 0 or why != "done":
         print(f"agof_viz.record: {why}", file=sys.stderr)
     return 1 if code == 2 else code
+
+
+def _period(info: RecordingInfo) -> float:
+    """One sample period of the recording (s), from its counts: how far short of ``--seconds`` a file's
+    end may fall and still count as the full length."""
+    n = max(info.samples.values(), default=0)
+    return info.seconds / (n - 1) if n > 1 else 0.0
+
+
+def _remove_empty(folder: Path | None) -> None:
+    """Remove the folders made for a session that recorded nothing (only if still empty)."""
+    if folder is None:
+        return
+    for f in sorted((p for p in folder.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):
+        try:
+            f.rmdir()
+        except OSError:
+            return
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
 
 
 if __name__ == "__main__":

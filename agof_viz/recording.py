@@ -11,7 +11,6 @@ for bit (``nan`` and ``inf`` included); JSON has no infinity, so a non-finite pa
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import math
@@ -30,16 +29,17 @@ import numpy.typing as npt
 from agof_viz import __version__
 from agof_viz.calibration import CalibrationError, SensorCalibration
 from agof_viz.filters.agof import AgofParams
+from agof_viz.filters.fields import params_from_dict, params_to_dict
 from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb
 from agof_viz.sources.base import MargSample
+from agof_viz.sources.files import BROAD_SUFFIXES, CsvRecordingWriter, read_agof_csv, read_recording
 from agof_viz.sources.files import MAGIC as RAW_MAGIC
-from agof_viz.sources.files import CsvRecordingWriter, read_agof_csv, read_recording
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["FLUSH_INTERVAL", "AngleSeries", "EstimateSeries", "ParamsChange", "RecordingInfo", "Session",
-           "SessionPaths", "SessionWriter", "load_session", "params_from_dict", "params_to_dict",
+__all__ = ["FLUSH_INTERVAL", "PARTS", "AngleSeries", "EstimateSeries", "ParamsChange", "RecordingInfo",
+           "Session", "SessionPaths", "SessionWriter", "load_session", "params_from_dict", "params_to_dict",
            "session_paths"]
 
 FORMAT = "agof-viz session v1"
@@ -106,34 +106,7 @@ def session_paths(path: str | os.PathLike[str]) -> SessionPaths:
     return SessionPaths(p.with_name(name))
 
 
-# --- parameters ----------------------------------------------------------------------------------------
-def params_to_dict(params: AgofParams) -> dict[str, Any]:
-    """Every field, JSON-ready: JSON has no infinity, so non-finite floats become ``"inf"``/``"nan"``."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(params):
-        v = getattr(params, f.name)
-        out[f.name] = repr(float(v)) if isinstance(v, float) and not math.isfinite(v) else v
-    return out
-
-
-def params_from_dict(d: Mapping[str, Any], unknown: list[str] | None = None) -> AgofParams:
-    """:func:`params_to_dict` reversed (validated by AgofParams). Missing fields take their defaults, so an
-    older file still loads; fields this version does not know are left out and listed in ``unknown``."""
-    fields = {f.name: f for f in dataclasses.fields(AgofParams)}
-    kw: dict[str, Any] = {}
-    for k, v in d.items():
-        f = fields.get(k)
-        if f is None:
-            if unknown is not None:
-                unknown.append(k)
-            continue
-        if isinstance(v, str) and "float" in str(f.type):  # "inf", "-inf", "nan" of a numeric field
-            v = float(v)
-        kw[k] = v
-    return AgofParams(**kw)
-
-
-# --- sidecar parts -------------------------------------------------------------------------------------
+# --- sidecar parts (parameters: agof_viz.filters.fields, the one table of the filter's fields) ---------
 def _limb_to_dict(limb: UpperLimb) -> dict[str, Any]:
     cal = limb.calibration
     return {
@@ -661,14 +634,23 @@ def _apply_sidecar(session: Session, info: Mapping[str, Any]) -> None:
             session.notes.append(f"{name}: limb unreadable ({exc})")
 
 
-def load_session(path: str | os.PathLike[str]) -> Session:
+PARTS = ("raw", "estimates", "angles", "params", "sidecar")
+
+
+def load_session(path: str | os.PathLike[str], parts: Sequence[str] = PARTS) -> Session:
     """A session from any of its files or ``NAME``: all five parts if present (a plain v1 CSV, a Fusion
-    CSV or a BROAD trial gives its samples alone). A crash leaves at most a cut-short last line per file,
-    which is dropped; unreadable rows are counted in ``skipped``. FileNotFoundError when nothing is there."""
+    CSV or a BROAD trial gives its samples alone), or only those named in ``parts`` (of :data:`PARTS`).
+    A crash leaves at most a cut-short last line per file, which is dropped; unreadable rows are counted
+    in ``skipped``. FileNotFoundError when nothing is there."""
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        raise ValueError(f"unknown session parts {sorted(unknown)}: choose from {', '.join(PARTS)}")
     p = Path(path)
-    if p.suffix.lower() in (".mat", ".hdf5", ".h5"):  # a BROAD trial: samples only
-        rec = read_recording(p)
-        return Session(SessionPaths(p.with_suffix("")), samples=rec.samples)
+    if p.suffix.lower() in BROAD_SUFFIXES:  # a BROAD trial: samples only
+        if not p.is_file():
+            raise FileNotFoundError(f"no such recording: {p}")
+        return Session(SessionPaths(p.with_suffix("")), samples=read_recording(p).samples if "raw" in parts
+                       else [])
     paths = session_paths(p)
     if not any(f.is_file() for f in paths.all()):
         raise FileNotFoundError(f"no session {paths.base} (none of {', '.join(f.name for f in paths.all())})")
@@ -705,7 +687,9 @@ def load_session(path: str | os.PathLike[str]) -> Session:
         s.info = info
         _apply_sidecar(s, info)
 
-    for file, load in ((paths.raw, raw), (paths.estimates, estimates), (paths.angles, angles),
-                       (paths.params, params), (paths.sidecar, sidecar)):
-        part(file, load)
+    for name, file, load in (("raw", paths.raw, raw), ("estimates", paths.estimates, estimates),
+                             ("angles", paths.angles, angles), ("params", paths.params, params),
+                             ("sidecar", paths.sidecar, sidecar)):
+        if name in parts:
+            part(file, load)
     return s

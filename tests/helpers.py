@@ -1,9 +1,14 @@
-"""Small helpers shared by the tests."""
+"""Small helpers shared by the tests: waiting on a condition, and where the BROAD data lives."""
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
+
+BROAD_ENV = "AGOF_BROAD"
+"""Environment variable naming the BROAD folder (default: ``../shared/data/broad`` beside the clone)."""
 
 
 def wait_until(pred: Callable[[], object], timeout: float = 10.0, step: float = 0.02) -> bool:
@@ -14,3 +19,18 @@ def wait_until(pred: Callable[[], object], timeout: float = 10.0, step: float = 
             return True
         time.sleep(step)
     return bool(pred())
+
+
+def broad_dir() -> Path:
+    """The BROAD trials folder the ``broad`` tests read: ``$AGOF_BROAD``, else ``../shared/data/broad``
+    next to this clone (absent in a fresh clone: those tests then skip)."""
+    env = os.environ.get(BROAD_ENV)
+    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+
+
+def broad_missing(folder: Path | None = None) -> str | None:
+    """Why the ``broad`` tests cannot run (the skip reason), or None when the folder is there."""
+    folder = broad_dir() if folder is None else folder
+    if folder.is_dir():
+        return None
+    return f"BROAD data not present at {folder} (set {BROAD_ENV} to the folder of BROAD trials)"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from agof_viz import quaternion as qt
-from agof_viz.bench.accuracy import broad_errors
+from agof_viz.bench.accuracy import broad_errors, load_trial
 from agof_viz.filters import peers
 
 BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
@@ -73,16 +73,43 @@ def test_accuracy_command_on_one_trial(tmp_path):
 def test_recommended_mode_beats_vqf_on_the_shipped_trials():
     """Issue 6's target on the twelve trials we have: mean total RMSE ≤ vqf's in the same run, and no
     trial worse than 2× vqf's."""
-    from agof_viz.bench.accuracy import load_trial
     from agof_viz.filters.agof import AgofParams, agof_batch
 
     ours, theirs = {}, {}
     for path in sorted(BROAD.glob("*.mat")):
-        d = load_trial(path)
-        q = agof_batch(d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"], AgofParams()).quat
-        ours[path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
-        qv = peers.RUNNERS["vqf"][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
-        theirs[path.stem] = broad_errors(qv, d["opt_quat"], d["movement"])["total"]
+        a, movement = load_trial(path)
+        q = agof_batch(a.t, a.gyr, a.acc, a.mag, AgofParams()).quat
+        ours[path.stem] = broad_errors(q, a.truth, movement)["total"]
+        qv = peers.RUNNERS["vqf"][1](a.t, a.gyr, a.acc, a.mag)
+        theirs[path.stem] = broad_errors(qv, a.truth, movement)["total"]
     assert len(ours) == 12
     assert np.mean(list(ours.values())) <= np.mean(list(theirs.values())), (ours, theirs)
     assert all(ours[k] <= 2.0 * theirs[k] for k in ours), {k: ours[k] / theirs[k] for k in ours}
+
+
+def _trial(path: Path, seconds: float, still: float) -> None:
+    """A BROAD-format trial of a sensor at rest, level, facing east, "moving" only after ``still`` s."""
+    from scipy.io import savemat
+
+    n = int(seconds * 50.0)
+    t = np.arange(n) / 50.0
+    savemat(path, {"imu_gyr": np.zeros((n, 3)), "imu_acc": np.tile([0.0, 0.0, 9.81], (n, 1)),
+                   "imu_mag": np.tile([0.0, 20.0, -40.0], (n, 1)),
+                   "opt_quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+                   "movement": (t >= still).astype(np.uint8)[:, None], "sampling_rate": np.array([[50.0]])})
+
+
+def test_a_cut_before_the_movement_says_why_it_scores_nan(tmp_path):
+    """``--max-seconds`` shorter than a trial's still start leaves no scored sample: the bench says so per
+    trial instead of printing a bare nan."""
+    _trial(tmp_path / "late.mat", 40.0, still=33.0)
+    _trial(tmp_path / "early.mat", 40.0, still=5.0)
+    out = tmp_path / "r.json"
+    proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(tmp_path),
+                           "--filters", "agof", "--max-seconds", "30", "--json", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())["agof"]
+    assert math.isnan(data["late"]["total"]) and data["early"]["total"] < 2.0
+    assert "nan for every filter on late: no movement samples in the first 30 s" in proc.stdout
+    assert "on early" not in proc.stdout

@@ -511,3 +511,18 @@ def test_with_results_and_identity(rng):
         cal.SensorCalibration("x", gyr_bias=[np.nan, 0, 0])
     with pytest.raises(cal.CalibrationError):
         cal.SensorCalibration("x", mag_field=-3.0)
+
+
+def test_package_reexports_and_floor_constants():
+    """Every module of the package is one concern; the package keeps the old flat names."""
+    from agof_viz import core
+    from agof_viz.calibration import accel, files, gyro, mag
+
+    assert cal.STANDARD_GRAVITY == core.STANDARD_GRAVITY == 9.80665
+    assert cal.GyroBiasEstimator is gyro.GyroBiasEstimator
+    assert cal.AccelSixPosition is accel.AccelSixPosition and cal.fit_accel_linear is accel.fit_accel_linear
+    assert cal.MagCalibrator is mag.MagCalibrator and cal.fit_mag is mag.fit_mag
+    assert cal.SensorCalibration is files.SensorCalibration
+    assert cal.load_calibrations is files.load_calibrations
+    assert all(hasattr(cal, name) for name in cal.__all__)
+    assert MargSample is core.MargSample

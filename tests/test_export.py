@@ -256,7 +256,9 @@ def test_angles_csv_values(session):
     assert np.array_equal(t, session.t)
     for name, v in _expected_angles(session).items():
         np.testing.assert_array_equal(cols[name], v)
-    assert path.read_text().splitlines()[1].startswith("time,shoulder_plane,")
+    lines = path.read_text().splitlines()
+    assert lines[1] == "# estimates: as recorded (AGOF recommended mode)"
+    assert lines[2].startswith("time,shoulder_plane,")
 
 
 # --- BVH --------------------------------------------------------------------------------------------------
@@ -417,7 +419,144 @@ def test_cli_default_location_and_out(tmp_path):
 
 
 def test_cli_missing_file_fails_with_a_message(tmp_path, capsys):
+    """One exit-code convention with ``python -m agof_viz.record``: 2 and a one-line reason on stderr."""
     r = _cli(str(tmp_path / "nothing.csv"), "--to", "sto")
-    assert r.returncode != 0 and "no such recording" in r.stderr
-    assert main([str(tmp_path / "nothing"), "--to", "bvh"]) == 1
-    assert "no such recording" in capsys.readouterr().err
+    assert r.returncode == 2 and r.stderr.startswith("agof_viz.export: no such recording")
+    assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
+    assert main([str(tmp_path / "nothing"), "--to", "bvh"]) == 2
+    err = capsys.readouterr().err
+    assert "no such recording" in err and len(err.strip().splitlines()) == 1
+    one = tmp_path / "one.csv"  # an export that cannot be made: the same code
+    with CsvRecordingWriter(one) as w:
+        w.write(MargSample(0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None))
+    assert main([str(one), "--to", "bvh"]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith("agof_viz.export: one has sensor(s) [0]")
+
+
+# --- the recorded estimates, as recorded ------------------------------------------------------------------
+
+
+def _live_session(folder: Path, name: str = "paper", calibrate: bool = False) -> Path:
+    """A session recorded as the live pipeline records one, in paper mode with β = 0: the live filter
+    sample by sample, one parameter change of the forearm's half-way (what a user who never touched the
+    defaults could not re-create by filtering again with them); with ``calibrate``, the automatic N-pose
+    on the first second with both filters initialised and a joint-angle row per forearm sample after it."""
+    from agof_viz.filters.agof import Agof
+    from agof_viz.recording import SessionWriter
+
+    rec = Simulator(SimConfig(rate=100.0, seed=6)).generate(12.0)
+    params = AgofParams.paper(beta=0.0)
+    filters = {0: Agof(params), 1: Agof(params)}
+    limb = UpperLimb("right", *LENGTHS)
+    window: dict[int, list[np.ndarray]] = {0: [], 1: []}
+    t_cal = None
+    prev, changed = 0.0, False
+    with SessionWriter(folder / name, source="test", sensors={0: "upper_arm", 1: "forearm"},
+                       limb=limb) as w:
+        for smp in rec.samples():
+            if prev == 0.0:
+                w.write_params(smp.t, None, params)
+            if not changed and smp.t > 6.0:  # applied after the latest sample, as the pipeline does
+                w.write_params(prev, 1, params.replace(zeta=0.05))
+                filters[1].params = params.replace(zeta=0.05)
+                changed = True
+            w.write_sample(smp)
+            f = filters[smp.sensor]
+            f.update(smp.t, smp.gyr, smp.acc, smp.mag)
+            w.write_estimate(smp.sensor, smp.t, f.quat, f.bias, f.acc_rejected, f.mag_rejected)
+            prev = smp.t
+            if not calibrate or smp.sensor != 1:
+                continue
+            if limb.calibration is not None:
+                w.write_angles(smp.t, limb.pose(filters[0].quat, filters[1].quat))
+            elif filters[0].initialised and filters[1].initialised:
+                t_cal = smp.t if t_cal is None else t_cal
+                for sid in (0, 1):
+                    window[sid].append(filters[sid].quat)
+                if smp.t - t_cal >= 1.0:
+                    limb.calibrate_static(np.array(window[0]), np.array(window[1]), facing=FACING)
+                    w.update_sidecar(limb=limb)
+    return folder / f"{name}.csv"
+
+
+def test_a_paper_mode_session_exports_its_recorded_estimates_and_refilter_says_so(tmp_path):
+    from agof_viz.recording import load_session
+
+    path = _live_session(tmp_path)
+    session = load_session(path)
+    notes: list[str] = []
+    header, t, cols = read_sto(export_session(path, "sto", log=notes.append))
+    said = "as recorded (AGOF paper mode with beta 0.0"
+    assert any(said in n for n in notes) and said in header["estimates"]
+    assert "1 parameter change" in header["estimates"]  # the forearm's, named with its sensor
+    g = ground_from_enu()
+    assert np.array_equal([float(v) for v in header["ground_from_enu"].split(",")], g)
+    for sid, name in ((0, "humerus_r_imu"), (1, "radius_r_imu")):
+        est = session.estimates[sid]
+        rows = np.searchsorted(est.t, t)
+        assert np.array_equal(est.t[rows], t)  # same timestamps: no resampling
+        back = qt.multiply(qt.conjugate(g), cols[name])
+        assert np.max(np.abs(back - est.quat[rows])) < 1e-12, name
+    # what a silent re-filter with the defaults would have written instead: a different filter
+    raw = [s for s in session.samples if s.sensor == 1]
+    redo = agof_batch(np.array([s.t for s in raw]), np.array([s.gyr for s in raw]),
+                      np.array([s.acc for s in raw]),
+                      np.array([s.mag if s.mag is not None else (np.nan,) * 3 for s in raw]))
+    assert np.degrees(np.max(qt.angle_between(redo.quat[-100:], session.estimates[1].quat[-100:]))) > 0.1
+
+    # re-filtering is asked for, and said: with the recorded parameters (the change replayed) it
+    # reproduces the live filter exactly; with others it does not, and the header names them
+    notes.clear()
+    header, t2, cols2 = read_sto(export_session(path, "sto", out=tmp_path / "again.sto", refilter=True,
+                                                log=notes.append))
+    assert any("re-filtered here, not the recorded estimates" in n for n in notes)
+    assert header["estimates"].count("re-filtered here, not the recorded estimates") == 2  # each sensor
+    assert np.array_equal(t2, t) and all(np.max(np.abs(cols2[k] - cols[k])) < 1e-12 for k in cols)
+    header, _, cols3 = read_sto(export_session(path, "sto", out=tmp_path / "rec.sto",
+                                               params=AgofParams.recommended(), log=lambda _: None))
+    assert header["estimates"] == "re-filtered here, not the recorded estimates (AGOF recommended mode)"
+    assert np.max(np.abs(cols3["radius_r_imu"][-100:] - cols["radius_r_imu"][-100:])) > 1e-3
+    r = _cli(str(path), "--to", "sto", "-o", str(tmp_path / "cli.sto"), "--refilter")
+    assert r.returncode == 0 and "re-filtered here" in r.stderr
+    assert "re-filtered here" in read_sto(tmp_path / "cli.sto")[0]["estimates"]
+
+
+def test_a_plain_recording_is_filtered_and_says_so(raw_only, tmp_path):
+    _, _, path = raw_only
+    notes: list[str] = []
+    out = export_session(path, "mot", out=tmp_path / "r.mot", log=notes.append)
+    said = "filtered here (AGOF recommended mode): the recording has no estimates"
+    assert any(said in n for n in notes) and said in read_mot(out)[0]["estimates"]
+
+
+def test_replay_and_export_show_the_same_angles(tmp_path):
+    """The timeline player and the exporter go through the one offline path: on a recorded session both
+    show the recorded estimates and, with the recorded calibration, the same joint angles on the same
+    rows — those the live app recorded."""
+    from agof_viz.player import SessionPlayer
+    from agof_viz.recording import load_session
+
+    path = _live_session(tmp_path, "cal", calibrate=True)
+    session = load_session(path)
+    assert len(session.angles) > 500 and session.limb.calibration is not None
+    player = SessionPlayer(path)
+    for sid in (0, 1):
+        assert np.array_equal(player.tracks[sid].quat, session.estimates[sid].quat)
+    assert player.params[0] == AgofParams.paper(beta=0.0) and player.params[1] == AgofParams.paper(beta=0.0)
+    assert player.offline.npose is not None and player.offline.npose.how == "recorded"
+    assert any("as recorded (AGOF paper mode with beta 0.0" in n for n in player.notes)
+    header, t, angles = read_mot(export_session(path, "mot", log=lambda _: None))
+    assert "sensor 0: as recorded (AGOF paper mode with beta 0.0)" in header["estimates"]
+    np.testing.assert_array_equal(t, session.angles.t)  # the recorded rows, from the calibration on
+    rows = np.searchsorted(player.pose_t, t)
+    assert np.array_equal(player.pose_t[rows], t)
+    for name, live in session.angles.angles.items():
+        mine = np.where(player.pose.unreliable[name][rows], np.nan, player.pose.angles[name][rows]) \
+            if name in player.pose.unreliable else player.pose.angles[name][rows]
+        np.testing.assert_array_equal(angles[name], mine)
+        np.testing.assert_allclose(angles[name], live, atol=1e-9, err_msg=name)
+    # re-filtered (a slider moved): calibrated again on the recorded N-pose's window, facing as it did
+    player.refilter(AgofParams.recommended())
+    assert player.offline.npose.how == "recorded window"
+    assert player.offline.npose.t <= session.angles.t[0]
+    assert abs(qt.angle_between(player.limb.calibration.body, session.limb.calibration.body)) < 1e-9

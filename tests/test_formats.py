@@ -679,3 +679,16 @@ def test_parsers_bench_runs_and_writes_what_it_prints(tmp_path, capsys) -> None:
     printed = capsys.readouterr().out
     assert all(name in printed for name in data) and "WARNING" not in printed
     assert parsers.__doc__ and len(parsers.__doc__.splitlines()[0]) < 110
+
+
+def test_one_module_per_format_and_the_flat_names_kept():
+    from agof_viz.sources import formats
+    from agof_viz.sources.formats import marg, motioncal, ximu3, ximu3_ascii, ximu3_binary
+
+    assert formats.MargParser is marg.MargParser and formats.encode_marg is marg.encode_marg
+    assert formats.MotionCalParser is motioncal.MotionCalParser
+    assert formats.XImu3Parser is ximu3.XImu3Parser
+    assert formats.encode_ximu3_ascii is ximu3_ascii.encode_ximu3_ascii
+    assert formats.encode_ximu3_binary is ximu3_binary.encode_ximu3_binary
+    assert all(hasattr(formats, name) for name in formats.__all__)
+    assert GRAVITY == 9.80665

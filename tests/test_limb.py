@@ -208,3 +208,13 @@ def test_limb_bench_meets_targets(tmp_path):
     assert res["shoulder_elevation"] <= 2.0
     assert res["wrist_position_cm"] <= 2.0
     assert set(res["paper"]) >= {"elbow_flexion", "wrist_position_cm"}
+
+
+def test_limb_and_calibration_stand_on_the_floor_not_on_the_sources():
+    """The layering core → quaternion → calibration/limb → sources: importing the limb (or calibration) in
+    a fresh interpreter loads no source module, so the sources may import them without a loop."""
+    code = ("import sys, agof_viz.limb, agof_viz.calibration; "
+            "print(sorted(m for m in sys.modules if m.startswith('agof_viz.sources')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"

@@ -1,28 +1,45 @@
-"""The control panels without a browser: a real viser server and simulator pipeline, driven from Python.
+"""The control panel without a browser: a real viser server and simulator pipeline, driven from Python,
+checked through what the pipeline then has (its snapshots, its files) and what the panel shows.
 
-How the handles are driven: in viser 1.1.1 assigning ``handle.value`` from Python runs the handle's
+How the controls are driven: in viser 1.1.1 assigning ``handle.value`` from Python runs the handle's
 ``on_update`` callbacks synchronously in the assigning thread (``_GuiInputHandle.value`` setter in
 ``viser/_gui_handles.py``), and for a button assigning ``True`` runs its ``on_click`` callbacks. A
-websocket message from a browser sets the same state and runs the same callbacks, on the thread pool
-instead, so this exercises the panel's whole callback path.
+websocket message from a browser sets the same state and runs the same callbacks on the thread pool, so
+this exercises the panel's whole callback path. No sleeps: every wait polls a condition with a timeout.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import math
 import os
 import socket
-import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 import viser
 from helpers import wait_until
 
+from agof_viz.calibration import SensorCalibration
 from agof_viz.filters.agof import AgofParams
-from agof_viz.pipeline import Pipeline
-from agof_viz.viewer.panels import ControlPanel
+from agof_viz.filters.fields import (
+    FIELDS,
+    PRESET_FIELDS,
+    by_name,
+    describe,
+    mode_of,
+    params_from_dict,
+    params_to_dict,
+    preset_fields,
+)
+from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.viewer.panels import ControlPanel, FieldControl
+from agof_viz.viewer.panels import base as panel_base
+from agof_viz.viewer.panels import plots as plots_panel
 
 
 def free_port() -> int:
@@ -44,158 +61,337 @@ class Rig:
     recordings: Path
     calibrations: Path
 
+    def snap(self) -> Snapshot:
+        return self.pipeline.snapshot(history=False)
+
     def refreshed(self) -> ControlPanel:
-        self.panel.refresh(self.pipeline.snapshot())
+        """The panel after one refresh, as the app does 10 times a second."""
+        self.panel.refresh(self.snap())
         return self.panel
 
+    def shows(self, pred: Callable[[ControlPanel], object], timeout: float = 5.0) -> bool:
+        """Refresh until ``pred(panel)`` holds (or the timeout passes)."""
+        return wait_until(lambda: pred(self.refreshed()), timeout)
 
-@pytest.fixture
-def rig(tmp_path: Path) -> Iterator[Rig]:
+    def control(self, name: str) -> FieldControl:
+        return self.panel.filter.controls[name]
+
+    def settled(self) -> None:
+        """Every request posted so far has been applied: a marker request's answer has come back."""
+        rid = self.pipeline.change_params({})
+        assert wait_until(lambda: self.snap().applied_request >= rid, 5.0)
+
+
+@contextlib.contextmanager
+def make_rig(tmp_path: Path, url: str = "sim://arm?seed=2") -> Iterator[Rig]:
     recordings, calibrations = tmp_path / "recordings", tmp_path / "calibration"
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    pipeline = Pipeline("sim://arm?seed=2", recordings=recordings, calibrations=calibrations).start()
-    try:
-        yield Rig(server, pipeline, ControlPanel(server, pipeline, recordings, calibrations), recordings,
-                  calibrations)
+    pipeline = Pipeline(url, recordings=recordings, calibrations=calibrations).start()
+    try:  # the first samples compile the filter's kernel when its cache is stale: not in a test's timeouts
+        assert wait_until(lambda: pipeline.snapshot(history=False).processed > 0, 120.0)
+        yield Rig(server, pipeline, ControlPanel(server, pipeline), recordings, calibrations)
     finally:
         pipeline.close()
         server.stop()
 
 
-def test_filter_controls_reach_the_pipeline_and_bad_values_change_nothing(rig: Rig) -> None:
-    panel, pipeline = rig.panel, rig.pipeline
-    assert panel.beta.label == "β (rad/s)" and "paper: 0.0756" in (panel.beta.hint or "")
-    panel.beta.value = 0.05
-    assert wait_until(lambda: pipeline.params().beta == 0.05, 1.0)
-    assert wait_until(lambda: pipeline.params(1).beta == 0.05, 1.0)  # linked: both sensors
-
-    panel.beta.value = -1.0  # bypasses the slider's bounds, as a crafted message could
-    assert "beta must be ≥ 0" in panel.filter_feedback.content
-    assert panel.beta.value == 0.05  # the control is put back
-    time.sleep(0.1)
-    assert pipeline.params().beta == 0.05
-
-    click(panel.reset_paper)
-    assert panel.beta.value == pytest.approx(0.0756)
-    assert wait_until(lambda: pipeline.params().beta == AgofParams.paper().beta, 1.0)
-
-    panel.mode.value = "paper"
-    assert wait_until(lambda: pipeline.params().jacobian == "paper", 1.0)
-    assert pipeline.params().mag_correction == "full" and not panel.dip_test.visible
-    panel.mode.value = "recommended"
-    assert wait_until(lambda: pipeline.params().jacobian == "tangent", 1.0)
-    assert panel.dip_test.visible
-
-    panel.linked.value = False  # per sensor: tune the forearm only
-    panel.sensor_select.value = next(c for c in panel.sensor_select.options if c.startswith("1:"))
-    panel.zeta.value = 0.01
-    assert wait_until(lambda: pipeline.params(1).zeta == 0.01, 1.0)
-    assert pipeline.params(0).zeta == AgofParams.paper().zeta
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[Rig]:
+    with make_rig(tmp_path) as r:
+        yield r
 
 
-def test_recommended_mechanism_controls_reach_the_pipeline(rig: Rig) -> None:
-    panel, pipeline = rig.panel, rig.pipeline
-    assert panel.proportional.value and panel.bias_at_rest.value and panel.acc_lowpass.value == 3.0
-    panel.k_tilt.value = 2.0
-    panel.k_heading.value = 0.25
-    panel.acc_lowpass.value = 0.0
-    assert wait_until(lambda: (pipeline.params().k_tilt, pipeline.params(1).k_heading,
-                               pipeline.params().acc_lowpass) == (2.0, 0.25, 0.0), 1.0)
-    panel.proportional.value = False
-    panel.bias_at_rest.value = False
-    p = pipeline.params
-    assert wait_until(lambda: (p().correction, p().bias_rule) == ("fixed", "eq19"), 1.0)
-    panel.mode.value = "paper"
-    assert not panel.k_tilt.visible and not panel.proportional.visible
-    panel.mode.value = "recommended"  # the preset brings its mechanisms back
-    assert wait_until(lambda: pipeline.params().correction == "proportional", 1.0)
-    assert panel.proportional.value and panel.acc_lowpass.value == 3.0 and panel.k_tilt.visible
+# --- the table -----------------------------------------------------------------------------------------
+def test_the_fields_table_agrees_with_the_filter() -> None:
+    paper, names = AgofParams.paper(), [f.name for f in FIELDS]
+    assert len(set(names)) == len(names) and len({f.label for f in FIELDS}) == len(FIELDS)
+    for f in FIELDS:
+        assert f.paper == getattr(paper, f.name)  # the paper's value is read from the filter itself
+        value = getattr(AgofParams.recommended(), f.name)
+        assert f.stored(f.shown(value)) == (value if f.kind == "toggle" else pytest.approx(value))
+        if f.kind == "slider":
+            assert f.low <= f.shown(f.fallback) <= f.high
+    assert by_name("eps_dip").shown(math.radians(5.0)) == pytest.approx(5.0)  # radians shown in degrees
+    assert describe({"beta": 0.1, "eps_dip": None, "correction": "fixed"}) == \
+        "β = 0.1 rad/s, Dip test off, Proportional correction off"
+    assert describe({"delta_floor": math.radians(2.0)}) == "Soft floor = 2°"
+    assert describe(preset_fields("paper")) == "the paper mode"
+    assert mode_of(AgofParams.paper(beta=0.2)) == "paper" and mode_of(AgofParams()) == "recommended"
+    assert set(preset_fields("paper")) == set(PRESET_FIELDS)
+    # a field acts where it should: ζ is the paper's integrator, the tilt gain the proportional correction
+    rec = AgofParams.recommended()
+    assert "Bias learned at rest only off" in by_name("zeta").inactive(rec)
+    assert by_name("zeta").inactive(rec.replace(bias_rule="eq19")) == ""
+    assert by_name("k_tilt").inactive(AgofParams.paper()) == "only in the recommended mode"
+    assert by_name("eps_dip").inactive(rec.replace(eps_dip=None)) == "acts only with Dip test on"
 
 
-def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig) -> None:
+def test_params_round_trip_through_the_session_form() -> None:
+    p = AgofParams.paper()  # bias_max and dt_max are infinite: JSON has no infinity
+    d = params_to_dict(p)
+    assert d["bias_max"] == "inf" and d["dt_max"] == "inf" and d["eps_dip"] is None
+    assert json.loads(json.dumps(d)) == d and params_from_dict(d) == p
+    assert set(d) == set(AgofParams.__dataclass_fields__)  # every field, not only the table's
+    unknown: list[str] = []
+    assert params_from_dict({"beta": 0.05, "from_the_future": 1}, unknown) == AgofParams(beta=0.05)
+    assert unknown == ["from_the_future"]
+    with pytest.raises(ValueError):
+        params_from_dict({"beta": -1.0})
+
+
+# --- the filter folder --------------------------------------------------------------------------------
+def test_the_filter_controls_are_the_table(rig: Rig) -> None:
     panel = rig.refreshed()
-    assert "calibrate first (N-pose)" in panel.readouts.content or rig.pipeline.snapshot().calibrated
-    assert wait_until(lambda: rig.pipeline.snapshot().calibrated, 10.0)  # the simulator calibrates itself
-    time.sleep(0.3)
+    for f in FIELDS:
+        c = rig.control(f.name)
+        assert c.handle.label == f.label and f"Paper: {f.paper_text}." in (c.handle.hint or "")
+    assert "Paper: 0.0756 rad/s" in (rig.control("beta").handle.hint or "")
+    assert "Paper: none." in (rig.control("k_tilt").handle.hint or "")
+    # recommended mode: ζ does nothing while the bias is learned at rest, and says so
+    zeta = rig.control("zeta").handle
+    assert zeta.visible and zeta.disabled and "Bias learned at rest only off" in (zeta.hint or "")
+    assert "ζ: acts only with Bias learned at rest only off" in panel.filter.inactive.content
+    assert not rig.control("k_tilt").handle.disabled
+    labels = [h.label for section in panel.sections for h in vars(section).values()
+              if isinstance(h, viser.GuiInputHandle | viser.GuiButtonHandle)]
+    labels += [h.label for c in panel.filter.controls.values() for h in c.handles]
+    assert len(labels) == len(set(labels)), sorted(labels)
+
+
+def test_a_control_change_reaches_the_pipeline_and_a_bad_value_changes_nothing(rig: Rig) -> None:
+    beta = rig.control("beta").handle
+    beta.value = 0.05
+    assert wait_until(lambda: rig.snap().base_params.beta == 0.05, 2.0)
+    assert wait_until(lambda: all(p.beta == 0.05 for p in rig.snap().params.values()), 2.0)  # linked
+    assert rig.shows(lambda p: "Applied to both sensors" in p.filter.feedback.content)
+
+    before = rig.pipeline.change_params({})  # the id of the last request so far
+    beta.value = -1.0  # bypasses the slider's bounds, as a crafted message could
+    feedback = rig.panel.filter.feedback.content
+    assert "Not applied" in feedback and "β = −1 rad/s" in feedback and "beta must be ≥ 0" in feedback
+    assert beta.value == 0.05  # the control is put back at once
+    assert rig.pipeline.change_params({}) == before + 1  # and nothing was posted in between
+    rig.settled()
+    assert rig.snap().base_params.beta == 0.05
+
+    click(rig.panel.filter.reset_paper)
+    assert wait_until(lambda: rig.snap().base_params.beta == AgofParams.paper().beta, 2.0)
+    assert rig.shows(lambda p: rig.control("beta").handle.value == pytest.approx(0.0756))
+
+
+def test_the_controls_show_the_pipeline_and_keep_no_copy(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(panel_base, "TOUCHED", 0.0)  # only the pending request protects a control here
+    rig.pipeline.set_params(AgofParams(beta=0.2, k_tilt=2.0))  # from elsewhere (a script, another tab)
+    assert rig.shows(lambda p: rig.control("beta").handle.value == 0.2 and rig.control("k_tilt").handle.value
+                     == 2.0)
+    # a change made while the panel has not even refreshed yet: the pipeline merges it into what it has
+    rig.pipeline.set_params(AgofParams(beta=0.3))
+    rig.settled()
+    rig.control("rho_mag").handle.value = 2.5
+    assert wait_until(lambda: rig.snap().base_params.rho_mag == 2.5, 2.0)
+    assert rig.snap().base_params.beta == 0.3  # not put back to the 0.2 the controls still showed
+
+    # a snapshot from before the panel's own request does not put the control back
+    old = rig.snap()
+    rig.control("eps_acc").handle.value = 1.5
+    rig.panel.refresh(old)
+    assert rig.control("eps_acc").handle.value == 1.5
+    assert rig.shows(lambda p: rig.snap().base_params.eps_acc == 1.5 and rig.control("eps_acc").handle.value
+                     == 1.5)
+
+
+def test_the_mode_switch_and_the_recommended_mechanisms(rig: Rig) -> None:
+    c = rig.control
+    assert c("correction").handle.value and c("bias_rule").handle.value
+    assert c("acc_lowpass").handle.value == 3.0
+    c("k_tilt").handle.value = 2.0
+    c("k_heading").handle.value = 0.25
+    c("acc_lowpass").handle.value = 0.0
+    assert wait_until(lambda: (rig.snap().base_params.k_tilt, rig.snap().base_params.k_heading,
+                               rig.snap().base_params.acc_lowpass) == (2.0, 0.25, 0.0), 2.0)
+    c("correction").handle.value = False
+    c("bias_rule").handle.value = False
+    assert wait_until(lambda: (rig.snap().base_params.correction, rig.snap().base_params.bias_rule)
+                      == ("fixed", "eq19"), 2.0)
+    assert rig.shows(lambda p: c("k_tilt").handle.disabled and not c("zeta").handle.disabled
+                     and not c("delta_floor").handle.disabled)
+
+    c("eps_dip").toggle.value = False  # type: ignore[union-attr]
+    assert wait_until(lambda: rig.snap().base_params.eps_dip is None, 2.0)
+    assert rig.shows(lambda p: c("eps_dip").handle.disabled)
+    c("eps_dip").toggle.value = True  # type: ignore[union-attr]
+    c("eps_dip").handle.value = 10.0
+    assert wait_until(lambda: rig.snap().base_params.eps_dip == pytest.approx(math.radians(10.0)), 2.0)
+
+    rig.panel.filter.mode.value = "paper"
+    assert wait_until(lambda: rig.snap().base_params.jacobian == "paper", 2.0)
+    assert rig.snap().base_params.mag_correction == "full" and rig.snap().base_params.beta == 0.0756
+    assert rig.shows(lambda p: not c("eps_dip").handle.visible and not c("k_tilt").handle.visible
+                     and not c("eps_dip").toggle.visible and c("beta").handle.visible)  # type: ignore[union-attr]
+    assert "recommended mode's options are hidden" in rig.panel.filter.inactive.content
+    rig.panel.filter.mode.value = "recommended"  # the preset brings its mechanisms back
+    assert wait_until(lambda: rig.snap().base_params.correction == "proportional", 2.0)
+    assert rig.shows(lambda p: c("correction").handle.value and c("acc_lowpass").handle.value == 3.0
+                     and c("k_tilt").handle.visible and p.filter.mode.value == "recommended")
+    assert rig.snap().base_params.k_tilt == 2.0  # the mode replaces the preset's fields only
+
+
+def test_one_sensor_tuned_alone_then_linked_again(rig: Rig) -> None:
+    assert wait_until(lambda: len(rig.snap().params) == 2, 5.0)
+    f = rig.refreshed().filter
+    f.linked.value = False
+    assert f.sensor_select.visible and "editing" in f.feedback.content
+    f.sensor_select.value = next(o for o in f.sensor_select.options if o.startswith("1:"))
+    rig.control("zeta").handle.value = 0.01
+    assert wait_until(lambda: rig.snap().params[1].zeta == 0.01, 2.0)
+    assert rig.snap().params[0].zeta == AgofParams().zeta and rig.snap().base_params.zeta == AgofParams().zeta
+    f.sensor_select.value = next(o for o in f.sensor_select.options if o.startswith("0:"))
+    assert rig.control("zeta").handle.value == AgofParams().zeta  # shows the upper arm's own
+    f.sensor_select.value = next(o for o in f.sensor_select.options if o.startswith("1:"))
+    f.linked.value = True  # the forearm's parameters now apply to both
+    assert wait_until(lambda: all(p.zeta == 0.01 for p in rig.snap().params.values())
+                      and rig.snap().base_params.zeta == 0.01, 2.0)
+    assert rig.shows(lambda p: not p.filter.sensor_select.visible
+                     and rig.control("zeta").handle.value == 0.01)
+
+
+# --- readouts, plots, calibration ------------------------------------------------------------------------
+def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     panel = rig.refreshed()
-    assert "Elbow flexion (ISB Z-X′-Y″)" in panel.readouts.content
-    assert "Shoulder elevation (ISB Y-X′-Y″)" in panel.readouts.content
-    assert "Error against truth" in panel.readouts.content
-    assert "state **connected**" in panel.status.content and "upper" in panel.status.content
-    x = panel.plot_angles.data[0]
-    assert len(x) > 10 and x[-1] == 0.0 and x[0] >= -10.0
-    assert len(panel.plot_rejected.data) == 5
+    assert "calibrate first (N-pose)" in panel.readouts.text.content or rig.snap().calibrated
+    assert wait_until(lambda: rig.snap().calibrated and rig.snap().angles, 10.0)  # the simulator calibrates
+    assert rig.shows(lambda p: "Elbow flexion (ISB Z-X′-Y″)" in p.readouts.text.content
+                     and "Error against truth" in p.readouts.text.content)
+    assert "Shoulder elevation (ISB Y-X′-Y″)" in panel.readouts.text.content
+    assert "state **connected**" in panel.source.status.content and "upper" in panel.source.status.content
 
-    click(panel.save_calibrations)  # the learned gyro bias, one file per sensor, only in that folder
-    assert sorted(p.name for p in rig.calibrations.iterdir()) == ["forearm.json", "upper_arm.json"]
-    click(panel.load_calibrations)
-    assert "Loaded and applied forearm, upper" in panel.calibration_feedback.content
-    assert wait_until(lambda: rig.pipeline.snapshot().calibrations == ("forearm", "upper_arm"), 5.0)
+    calls: list[int] = []
+    history = rig.pipeline.history
+
+    def counted() -> dict[str, np.ndarray]:
+        calls.append(1)
+        return history()
+
+    monkeypatch.setattr(rig.pipeline, "history", counted)
+    monkeypatch.setattr(plots_panel, "PERIOD", 0.0)
+    snap = rig.snap()
+    for _ in range(5):  # one snapshot again and again: the history is copied once at most
+        panel.refresh(snap)
+    assert len(calls) <= 1
+    first = len(calls)
+    assert wait_until(lambda: rig.snap().seq != snap.seq, 2.0)
+    newer = rig.snap()
+    panel.refresh(newer)
+    panel.refresh(newer)
+    assert len(calls) == first + 1
+    monkeypatch.setattr(plots_panel, "PERIOD", 3600.0)
+    assert wait_until(lambda: rig.snap().seq != newer.seq, 2.0)
+    panel.refresh(rig.snap())  # a new snapshot within the period: not copied again either
+    assert len(calls) == first + 1
+    plots = panel.plots
+    x = plots.angles.handle.data[0]
+    assert 10 < len(x) <= plots_panel.POINTS and x[-1] == 0.0 and x[0] >= -10.0
+    rejected = plots.rejected.handle.data
+    assert len(rejected) == 5 and all(len(col) == len(x) for col in rejected)
+    assert plots.euler[0].handle.title == "upper arm sensor: yaw, pitch, roll (z-y′-x″, °)"
+    assert [s["label"] for s in plots.euler[1].handle.series] == ["t (s)", "yaw", "pitch", "roll"]
 
 
+def test_saving_the_learned_bias_keeps_a_loaded_magnetometer_model(tmp_path: Path) -> None:
+    folder = tmp_path / "calibration"
+    W = np.diag([1.01, 0.99, 1.0])
+    SensorCalibration("forearm", 1, mag_W=W, mag_h=np.array([0.5, -0.5, 0.2]), mag_field=50.0).save(folder)
+    with make_rig(tmp_path) as rig:  # the pipeline loads the folder at start
+        assert wait_until(lambda: rig.snap().calibrations == ("forearm",), 5.0)
+        assert wait_until(lambda: len(rig.snap().sensors) == 2 and all(v.initialised for v in
+                                                                        rig.snap().sensors.values()), 10.0)
+        cal = rig.panel.calibration
+        click(cal.save)
+        assert rig.shows(lambda p: "Saved" in p.calibration.feedback.content, 5.0), cal.feedback.content
+        assert sorted(p.name for p in folder.iterdir()) == ["forearm.json", "upper_arm.json"]
+        saved = json.loads((folder / "forearm.json").read_text())
+        assert np.allclose(saved["mag"]["W"], W) and saved["mag"]["h"] == [0.5, -0.5, 0.2]
+        assert saved["mag"]["B"] == 50.0 and saved["quality"]["gyr_bias_from"] == "AGOF estimate"
+        assert json.loads((folder / "upper_arm.json").read_text())["mag"]["W"] == np.eye(3).tolist()
+        click(cal.load)
+        assert rig.shows(lambda p: "loaded and applied: forearm, upper" in p.calibration.feedback.content,
+                         5.0)
+        assert wait_until(lambda: rig.snap().calibrations == ("forearm", "upper_arm"), 5.0)
+        assert rig.shows(lambda p: "applied: forearm, upper" in p.calibration.sensor_status.content)
+
+
+# --- recording, source, timeline ------------------------------------------------------------------------
 def test_a_bad_recording_name_is_refused_and_writes_nothing(rig: Rig, tmp_path: Path) -> None:
     before = sorted(tmp_path.parent.iterdir())
-    panel = rig.panel
-    panel.record_name.value = "../evil"
-    click(panel.record_start)
-    assert "Not recording" in panel.recording_feedback.content
-    assert "not allowed" in panel.recording_feedback.content
-    time.sleep(0.2)
+    rec = rig.panel.recording
+    rec.name.value = "../evil"
+    click(rec.start)
+    assert "Not recording" in rec.feedback.content and "not allowed" in rec.feedback.content
+    rig.settled()
     assert not rig.recordings.exists() or not any(rig.recordings.iterdir())
     assert not list(tmp_path.rglob("*evil*")) and sorted(tmp_path.parent.iterdir()) == before
 
-    panel.record_name.value = "trial 1"
-    click(panel.record_start)
-    assert wait_until(lambda: rig.pipeline.snapshot().recording == "trial 1.csv", 2.0)
-    assert "trial 1.csv" in rig.refreshed().recording_status.content
-    click(panel.record_stop)
-    assert wait_until(lambda: rig.pipeline.snapshot().recording is None, 2.0)
+    rec.name.value = "trial 1"
+    click(rec.start)
+    assert wait_until(lambda: rig.snap().recording == "trial 1.csv", 2.0)
+    assert rig.shows(lambda p: "trial 1.csv" in p.recording.status.content
+                     and "Not recording" not in p.recording.feedback.content)
+    click(rec.stop)
+    assert wait_until(lambda: rig.snap().recording is None, 2.0)
+    assert rig.shows(lambda p: "Saved trial 1.csv" in p.recording.feedback.content)
     assert sorted(p.name for p in rig.recordings.iterdir()) == [  # one session: its five files
         "trial 1.angles.csv", "trial 1.csv", "trial 1.estimates.csv", "trial 1.json", "trial 1.params.jsonl"]
 
 
 def test_serial_errors_show_in_the_status(rig: Rig) -> None:
-    panel = rig.panel
-    panel.source_kind.value = "serial"
-    assert panel.port_text.visible and not panel.replay_file.visible
-    panel.baud.value = 0  # below the field's minimum, as a crafted message could send
-    panel.port_text.value = "/dev/does-not-exist"
-    click(panel.connect)
-    assert "baud must be a positive whole number" in panel.source_feedback.content
-    panel.baud.value = 115200
+    src = rig.panel.source
+    src.source_kind.value = "serial"
+    assert src.port_text.visible and not src.replay_file.visible
+    src.baud.value = 0  # below the field's minimum, as a crafted message could send
+    src.port_text.value = "/dev/does-not-exist"
+    click(src.connect)
+    assert "baud must be a positive whole number" in src.feedback.content
+    src.baud.value = 115200
+    src.port_text.value = "a, b, c"
+    click(src.connect)
+    assert "at most two boards" in src.feedback.content
+    src.port_text.value = "/dev/nope-a, /dev/nope-b"  # two boards, one sensor each
+    click(src.connect)
+    assert wait_until(lambda: rig.snap().source_url == "/dev/nope-a + /dev/nope-b", 2.0)
+    src.port_text.value, src.second_port.value = "/dev/nope-a", "/dev/nope-b"  # or one field each
+    click(src.swap_ports)  # one click: the forearm's board becomes the upper arm's
+    assert (src.port_text.value, src.second_port.value) == ("/dev/nope-b", "/dev/nope-a")
+    click(src.connect)
+    assert wait_until(lambda: rig.snap().source_url == "/dev/nope-b + /dev/nope-a", 2.0)
+    src.second_port.value = ""
 
     if hasattr(os, "openpty"):  # a board that goes away: "disconnected" and the error within a second
         master, slave = os.openpty()
         port = os.ttyname(slave)
-        panel.port_text.value = port
-        click(panel.connect)
+        src.port_text.value = port
+        click(src.connect)
         connected = f"{port} · format auto · state **connected**"
-        assert wait_until(lambda: connected in rig.refreshed().status.content, 2.0), panel.status.content
+        assert rig.shows(lambda p: connected in p.source.status.content, 2.0), src.status.content
         os.close(master)
         os.close(slave)
-        unplugged = time.monotonic()
-        assert wait_until(lambda: "state **disconnected**" in rig.refreshed().status.content, 1.0)
-        assert "Last error:" in panel.status.content and time.monotonic() - unplugged < 1.0
+        assert rig.shows(lambda p: "state **disconnected**" in p.source.status.content, 1.0)
+        assert "Last error:" in src.status.content
 
-    panel.port_text.value = "/dev/does-not-exist"
-    click(panel.connect)
+    src.port_text.value = "/dev/does-not-exist"
+    click(src.connect)
+    assert rig.shows(lambda p: all(w in p.source.status.content for w in ("cannot open", "disconnected",
+                                                                          "does-not-exist")), 2.0)
+    src.source_kind.value = "replay"
+    src.replay_file.value = "../outside.csv"
+    click(src.connect)
+    assert "leaves the recordings folder" in src.feedback.content
+    src.replay_file.value = "missing"
+    click(src.connect)
+    assert "no such recording" in src.feedback.content
 
-    def shown() -> bool:
-        text = rig.refreshed().status.content
-        return "cannot open" in text and "disconnected" in text and "does-not-exist" in text
-
-    assert wait_until(shown, 2.0), panel.status.content
-
-    panel.source_kind.value = "replay"
-    panel.replay_file.value = "../outside.csv"
-    click(panel.connect)
-    assert "leaves the recordings folder" in panel.source_feedback.content
-    panel.replay_file.value = "missing"
-    click(panel.connect)
-    assert "no such recording" in panel.source_feedback.content
-
-    click(panel.disconnect)
-    assert wait_until(lambda: "Source:** none" in rig.refreshed().status.content, 2.0)
+    click(src.disconnect)
+    assert rig.shows(lambda p: "Source:** none" in p.source.status.content, 2.0)
+    assert rig.shows(lambda p: "disconnected from" in p.source.feedback.content)
 
 
 def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> None:
@@ -207,39 +403,42 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
     with CsvRecordingWriter(rig.recordings / "trial.csv") as w:
         for s in Simulator(SimConfig(rate=50.0, seed=3)).generate(20.0).samples():
             w.write(s)
-    panel, pipeline = rig.panel, rig.pipeline
-    assert panel.timeline.disabled  # live simulator: no timeline
-    panel.source_kind.value = "replay"
-    panel.replay_file.value = "trial"
-    click(panel.connect)
-    assert wait_until(lambda: pipeline.snapshot().timeline is not None, 10.0)
-    panel = rig.refreshed()
-    assert not panel.timeline.disabled and panel.timeline.max == pytest.approx(20.0, abs=0.05)
-    assert "RMSE against the recording's truth" in panel.timeline_score.content
-    assert "trial.csv" in panel.status.content and "replaying on the Timeline" in panel.status.content
+    panel, pipeline = rig.refreshed(), rig.pipeline
+    tl = panel.timeline
+    assert tl.slider.disabled  # live simulator: no timeline
+    panel.source.source_kind.value = "replay"
+    panel.source.replay_file.value = "trial"
+    click(panel.source.connect)
+    assert wait_until(lambda: rig.snap().timeline is not None, 10.0)
+    assert rig.shows(lambda p: not tl.slider.disabled and tl.slider.max == pytest.approx(20.0, abs=0.05))
+    assert "RMSE against the recording's truth" in tl.score.content
+    status = panel.source.status.content
+    assert "trial.csv" in status and "replaying on the Timeline" in status
 
-    panel.timeline.value = 12.0  # scrub
-    assert wait_until(lambda: pipeline.snapshot().timeline.t == 12.0, 2.0)
+    tl.slider.value = 12.0  # scrub
+    assert wait_until(lambda: rig.snap().timeline.t == 12.0, 2.0)
     snap = pipeline.snapshot()
     assert snap.calibrated and snap.angles and abs(snap.t - 12.0) < 0.05
     assert len(snap.history["t"]) > 100 and snap.history["t"][-1] <= snap.t
 
-    panel.speed.value = "2×"
-    click(panel.play)
-    assert wait_until(lambda: pipeline.snapshot().timeline.t > 12.5, 3.0)
-    assert pipeline.snapshot().timeline.speed == 2.0
-    click(panel.play)  # pause
-    assert wait_until(lambda: not pipeline.snapshot().timeline.playing, 2.0)
+    tl.speed.value = "2×"
+    click(tl.play)
+    assert wait_until(lambda: rig.snap().timeline.t > 12.5, 3.0)
+    assert rig.snap().timeline.speed == 2.0
+    click(tl.play)  # pause
+    assert wait_until(lambda: not rig.snap().timeline.playing, 2.0)
 
-    before = pipeline.snapshot().timeline.rmse
-    panel.mode.value = "paper"  # a filter change re-filters the whole recording
-    assert wait_until(lambda: pipeline.snapshot().timeline.rmse != before, 5.0)
-    tl = pipeline.snapshot().timeline
-    assert tl.rmse == pytest.approx(tl.paper_rmse)
-    assert any("re-filtered the whole recording" in m for m in pipeline.snapshot().messages)
+    before = rig.snap().timeline.rmse
+    panel.filter.mode.value = "paper"  # a filter change re-filters the whole recording
+    assert wait_until(lambda: rig.snap().timeline.rmse != before, 5.0)
+    now = rig.snap().timeline
+    assert now.rmse == pytest.approx(now.paper_rmse)
+    assert any("re-filtered the whole recording" in m for m in rig.snap().messages)
 
-    panel.export_format.value = "sto"
-    click(panel.export)
-    assert "Exported trial.sto" in panel.export_feedback.content, panel.export_feedback.content
+    rec = panel.recording
+    rec.export_format.value = "sto"
+    click(rec.export)
+    assert rig.shows(lambda p: "Exported trial.sto" in p.recording.export_feedback.content, 10.0), \
+        rec.export_feedback.content
     header, t, columns = read_sto(rig.recordings / "trial.sto")
     assert header["DataType"] == "Quaternion" and len(columns) == 2 and t.size > 100

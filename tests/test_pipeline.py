@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import errno
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +58,8 @@ def test_recording_names_never_leave_the_folder(tmp_path, name):
 def test_recording_writes_a_replayable_file(pipeline, tmp_path):
     path = pipeline.start_recording("session 1")
     assert path == (tmp_path / "recordings" / "session 1.csv").resolve()
-    time.sleep(1.5)
+    assert wait_until(lambda: (i := pipeline.recording_info()) is not None and min(i.samples.values(),
+                                                                                    default=0) > 100, 10.0)
     pipeline.stop_recording()
     assert wait_until(lambda: any("recording saved" in m for m in pipeline.snapshot().messages), 3.0)
     rec = read_recording(path)
@@ -114,12 +114,126 @@ def test_gyro_bias_step_saves_and_applies_a_calibration(tmp_path):
         saved = load_calibrations(tmp_path / "cal")["upper_arm"]
         assert np.allclose(saved.gyr_bias, true_bias, atol=0.002)
         p.start_sensor_calibration("magnetometer", 1)
-        time.sleep(2.0)
+        assert wait_until(lambda: "points" in p.snapshot().sensor_calibration_state, 5.0)
         p.finish_sensor_calibration()  # a few arm movements never cover the sphere: refused, with why
         assert wait_until(lambda: "refused" in p.snapshot().sensor_calibration_state, 5.0)
         assert "coverage" in p.snapshot().sensor_calibration_state or "points" in \
             p.snapshot().sensor_calibration_state
         with pytest.raises(ValueError):
             p.start_sensor_calibration("accelerometer", 0)
+    finally:
+        p.close()
+
+
+# --- runs: a new source starts everything anew (on sample time: flat-out simulators) -----------------------
+def _flat(seed: int, seconds: float) -> str:
+    return f"sim://arm?seed={seed}&speed=0&seconds={seconds:g}"
+
+
+def _done(p: Pipeline, samples: int, timeout: float = 60.0) -> bool:
+    return wait_until(lambda: p.snapshot(history=False).processed >= samples
+                      and p.snapshot(history=False).calibrated, timeout)
+
+
+def test_a_new_source_starts_a_new_run_and_the_history_follows_it(tmp_path):
+    """Reconnecting once froze the plots (the history clock was never reset) and kept the old filters
+    (80° of error for 15 s while the panel said calibrated)."""
+    p = Pipeline(_flat(1, 30), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        assert _done(p, 2 * 100 * 30)
+        first = p.snapshot()
+        assert first.history["t"][-1] > 29.0
+        p.connect(_flat(2, 6))
+        assert wait_until(lambda: p.snapshot(history=False).run == first.run + 1, 10.0)
+        assert _done(p, 2 * 100 * 6)
+        snap = p.snapshot()
+        assert snap.processed == 2 * 100 * 6  # counted in this run only
+        t = snap.history["t"]
+        assert t.size > 300 and t[0] >= 0.0 and t[-1] <= 6.0  # the new source's time, nothing of the old
+        assert np.isfinite(snap.history["elbow_flexion"][-50:]).all()
+        assert all(v.error_deg is not None and v.error_deg < 5.0 for v in snap.sensors.values()), snap.sensors
+        assert p.frame().run == snap.run
+        assert any("new run" in m or "reading sim" in m for m in snap.messages)
+    finally:
+        p.close()
+
+
+def test_a_recording_after_a_reconnect_has_an_angle_row_for_every_forearm_sample(tmp_path):
+    from agof_viz.recording import load_session
+
+    p = Pipeline(_flat(1, 10), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        assert _done(p, 2 * 100 * 10)
+        run = p.snapshot(history=False).run
+        p.connect("sim://arm?seed=3&speed=4&seconds=8")  # 4× real time: the recording starts with the run
+        path = p.start_recording("after reconnect")
+        assert wait_until(lambda: (s := p.snapshot(history=False)).run > run and s.stats.state == "finished",
+                          60.0)
+        p.stop_recording()
+        assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
+    finally:
+        p.close()
+    s = load_session(path)
+    fore = np.array([x.t for x in s.samples_of(1)])
+    assert fore.size >= 780 and s.limb is not None and s.limb.calibration is not None
+    assert len(s.angles) >= 570  # initialised in 1 s, calibrated on the next still second, then every row
+    assert np.array_equal(s.angles.t, fore[fore >= s.angles.t[0]])
+    assert np.isfinite(s.angles.angles["elbow_flexion"]).all()
+
+
+def test_saving_the_learned_bias_keeps_the_loaded_magnetometer_model(tmp_path):
+    """"Save sensor calibrations" once overwrote a magnetometer calibration loaded at start with identity."""
+    from agof_viz.calibration import SensorCalibration, load_calibrations
+
+    cal_dir = tmp_path / "cal"
+    W = np.array([[1.02, 0.01, 0.0], [0.01, 0.98, 0.02], [0.0, 0.02, 1.01]])
+    h = np.array([3.0, -2.0, 5.0])
+    SensorCalibration(name="forearm", sensor=1, mag_W=W, mag_h=h, mag_field=48.5).save(cal_dir)
+    p = Pipeline(_flat(2, 20), recordings=tmp_path / "rec", calibrations=cal_dir).start()
+    try:
+        assert _done(p, 2 * 100 * 20)
+        assert p.snapshot(history=False).calibrations == ("forearm",)
+        p.save_learned_bias()
+        answer = lambda: p.snapshot(history=False).feedback.get("calibration", "")  # noqa: E731
+        assert wait_until(lambda: answer().startswith("Saved"), 10.0), answer()
+    finally:
+        p.close()
+    saved = load_calibrations(cal_dir)
+    assert set(saved) == {"upper_arm", "forearm"}
+    fore = saved["forearm"]
+    assert np.allclose(fore.mag_W, W) and np.allclose(fore.mag_h, h) and fore.mag_field == 48.5
+    assert np.linalg.norm(fore.gyr_bias) > 0 and fore.quality["gyr_bias_from"] == "AGOF estimate"
+    assert np.allclose(saved["upper_arm"].mag_W, np.eye(3))
+
+
+def test_the_npose_countdown_runs_on_the_injected_clock(tmp_path):
+    now = [1000.0]
+    p = Pipeline("sim://arm?seed=1", recordings=tmp_path / "rec", calibrations=tmp_path / "cal",
+                 auto_calibrate=False, clock=lambda: now[0]).start()
+    try:
+        assert wait_until(lambda: len(p.snapshot(history=False).sensors) == 2, 10.0)
+        p.calibrate_npose(countdown=3.0, duration=0.5)
+        assert wait_until(lambda: p.snapshot(history=False).calibration_state.startswith("N-pose in 3"), 5.0)
+        assert not p.snapshot(history=False).calibrated  # the clock stands still: so does the countdown
+        now[0] += 3.0
+        assert wait_until(lambda: "hold still" in p.snapshot(history=False).calibration_state, 5.0)
+        now[0] += 0.6
+        assert wait_until(lambda: p.snapshot(history=False).calibrated, 5.0), \
+            p.snapshot(history=False).calibration_state
+    finally:
+        p.close()
+
+
+def test_parameter_requests_are_applied_in_order_and_answered(tmp_path):
+    p = Pipeline(_flat(1, 5), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        a = p.change_params({"beta": 0.2})
+        b = p.change_params({"k_tilt": 2.0}, sensor=1)
+        c = p.change_params({"beta": -1.0})
+        assert a < b < c
+        assert wait_until(lambda: p.snapshot(history=False).applied_request >= c, 10.0)
+        snap = p.snapshot(history=False)
+        assert snap.base_params.beta == 0.2 and snap.feedback["filter"].startswith("Not applied")
+        assert p.params(1).k_tilt == 2.0 and p.params(1).beta == 0.2 and p.params(0).k_tilt == 1.0
     finally:
         p.close()

@@ -94,11 +94,20 @@ def test_a_recording_file_opens_with_its_sensor_names(tmp_path, sim):
 
 @pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
 def test_a_broad_trial_is_scored_on_its_movement_samples():
+    import subprocess
+    import sys
+
     p = SessionPlayer(BROAD / "02_undisturbed_slow_rotation_B.mat")
     track = p.tracks[0]
     assert track.scored is not None and 0 < track.scored.mean() < 1
     assert p.pose is None  # one sensor: no arm
     assert 0.3 < p.rmse[0] < 3.0 and p.paper_rmse[0] > p.rmse[0]
+    # the movement flags come from the one BROAD reader: nothing at run time imports the benchmarks
+    code = ("import sys; from agof_viz.player import SessionPlayer; "
+            f"SessionPlayer({str(BROAD / '02_undisturbed_slow_rotation_B.mat')!r}); "
+            "print(sorted(m for m in sys.modules if m.startswith('agof_viz.bench')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_a_recorded_session_replays_with_its_calibration_moment_and_arm(tmp_path, sim):
@@ -114,7 +123,10 @@ def test_a_recorded_session_replays_with_its_calibration_moment_and_arm(tmp_path
                         str(tmp_path / "cal"), str(tmp_path / "session")]) == 0
     session = load_session(tmp_path / "session")
     p = SessionPlayer(tmp_path / "session.csv")
-    assert p._calibrated_at == session.angles.t[0]
+    assert p.offline.trial.calibrated_at == session.angles.t[0]
+    assert p.offline.npose.how == "recorded"  # the recorded estimates with the recorded calibration
+    for sid in (0, 1):
+        assert np.array_equal(p.tracks[sid].quat, session.estimates[sid].quat)
     assert p.limb.upper_arm_length == pytest.approx(session.limb.upper_arm_length)
     assert p.limb.upper_arm_length != pytest.approx(SessionPlayer(raw).limb.upper_arm_length)
     truth, _, _ = simulator.kinematics(p.pose_t)

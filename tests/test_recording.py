@@ -301,7 +301,8 @@ def test_the_pipeline_records_parameter_changes_at_their_sample_time(tmp_path):
     assert s.params[1].t in times and s.params[1].t < s.params[2].t in times  # the latest sample's time
     assert s.params_at(s.params[2].t, 0).zeta == 0.003 and s.params_at(s.params[2].t, 1).zeta == 0.01  # type: ignore[union-attr]
     assert {k: len(v.t) for k, v in s.estimates.items()} == {0: len(s.samples_of(0)), 1: len(s.samples_of(1))}
-    assert len(s.angles) > 20 and np.all(np.diff(s.angles.t) >= 0.01 - 1e-9)  # ≤ 100 Hz, once calibrated
+    fore_t = np.array([x.t for x in s.samples_of(1)])  # one angle row per forearm sample, once calibrated
+    assert len(s.angles) > 20 and np.array_equal(s.angles.t, fore_t[fore_t >= s.angles.t[0]])
     assert s.limb is not None and s.limb.calibration is not None
     finite = [k for k, v in s.angles.angles.items() if np.isfinite(v).all()]
     assert "elbow_flexion" in finite and "shoulder_elevation" in finite
@@ -335,21 +336,27 @@ def test_record_cli_writes_all_five_files(tmp_path, capsys):
                         str(tmp_path / "cal"), str(copy)]) == 0
     c = load_session(copy)
     assert c.complete and all(same_sample(a, b) for a, b in zip(c.samples, s.samples, strict=True))
+    assert c.sensors == s.sensors  # the recorded names, not the replay's "sensor 0"
     # the automatic N-pose is timed in sample time, so a file replayed flat out is calibrated too
     assert len(c.angles) > 50 and c.limb is not None and c.limb.calibration is not None
 
 
 def test_record_cli_refuses_a_bad_output_or_source_with_the_reason(tmp_path, capsys):
     cal = ["--calibration", str(tmp_path / "cal")]
-    assert record_main(["--seconds", "1", *cal, str(tmp_path / "no-such-folder" / "x")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    assert record_main(["--seconds", "1", *cal, str(tmp_path / "file" / "x")]) == 2
+    assert "file" in capsys.readouterr().err
     assert record_main(["--seconds", "1", *cal, str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
     assert record_main(["--source", "/dev/does-not-exist-agof", "--seconds", "1", *cal,
                         str(tmp_path / "p")]) == 2
     err = capsys.readouterr().err
     assert "cannot open /dev/does-not-exist-agof" in err
+    assert err.strip().splitlines()[-1].startswith("agof_viz.record: ")  # the one-line reason, last
     assert not list(tmp_path.glob("p*"))  # nothing recorded, nothing left behind
+    assert record_main(["--source", "/dev/does-not-exist-agof", "--seconds", "1", *cal,
+                        str(tmp_path / "made" / "for" / "p")]) == 2
+    assert not (tmp_path / "made").exists()  # not even the folders it made for it
     assert record_main(["--source", str(tmp_path / "missing.csv"), "--seconds", "1", *cal,
                         str(tmp_path / "m")]) == 2
     assert "no such recording" in capsys.readouterr().err
@@ -358,3 +365,36 @@ def test_record_cli_refuses_a_bad_output_or_source_with_the_reason(tmp_path, cap
     (tmp_path / "taken.json").write_text("{}")
     assert record_main(["--seconds", "1", *cal, str(tmp_path / "taken")]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+def _session_file(folder: Path, names: dict[int, str], seconds: float = 4.0) -> Path:
+    """A short session of the simulated arm whose sidecar names its sensors ``names``."""
+    from agof_viz.sources.simulator import SimConfig, Simulator
+
+    rec = Simulator(SimConfig(rate=100.0, seed=1)).generate(seconds)
+    with SessionWriter(folder / "src", source="test", sensors=names) as w:
+        for s in rec.samples():
+            w.write_sample(s)
+    return folder / "src.csv"
+
+
+def test_record_from_a_file_into_a_new_folder_keeps_the_sensor_names(tmp_path, capsys):
+    src = _session_file(tmp_path, {0: "left biceps", 1: "left wrist"})
+    out = tmp_path / "recordings" / "trial-1"  # the folder does not exist yet: made, as export -o does
+    assert record_main(["--source", str(src), "--seconds", "2", "--no-calibrate", "--calibration",
+                        str(tmp_path / "cal"), str(out)]) == 0
+    captured = capsys.readouterr()
+    s = load_session(out)
+    assert s.complete and s.sensors == {0: "left biceps", 1: "left wrist"}
+    assert "left biceps" in captured.out and "ended" not in captured.err  # a full run: nothing to say
+    assert 1.98 < s.samples[-1].t - s.samples[0].t <= 2.0
+
+
+def test_record_says_the_file_ended_only_when_it_cut_the_recording_short(tmp_path, capsys):
+    src = _session_file(tmp_path, {0: "a", 1: "b"}, seconds=3.0)
+    cal = ["--no-calibrate", "--calibration", str(tmp_path / "cal")]
+    assert record_main(["--source", str(src), "--seconds", "100", *cal, str(tmp_path / "long")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("agof_viz.record: the file ended after 2.99 s of the 100 s asked for")
+    assert record_main(["--source", str(src), "--seconds", "2.99", *cal, str(tmp_path / "exact")]) == 0
+    assert "ended" not in capsys.readouterr().err  # the whole file was asked for: a full run

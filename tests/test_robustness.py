@@ -1,10 +1,17 @@
-"""Bad input never propagates: NaN, inf, zeros, huge values, repeated and backwards timestamps."""
+"""Bad input never propagates: NaN, inf, zeros, huge values, repeated and backwards timestamps; and the
+suite itself runs on a fresh clone (the BROAD tests skip, with the reason, when the data is absent)."""
 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
+from helpers import BROAD_ENV, broad_missing
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -41,6 +48,7 @@ def invalid(x: np.ndarray, limit: float) -> np.ndarray:
     return ~((n > 1e-9) & (n <= limit))
 
 
+@pytest.mark.slow  # a million samples twice, and a Python loop over them: 3–4 s
 def test_a_million_bad_samples():
     rng = np.random.default_rng(42)
     n = 1_000_000
@@ -129,3 +137,74 @@ def test_any_single_sample_keeps_output_unit(values, with_mag):
     assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-12
     q = f.update(1e6, [0, 0, 0], [0, 0, 9.81], [0, 20, -40])
     assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-12
+
+
+# --- the suite itself: a fresh clone without ../shared ----------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+INNER_TESTS = '''
+import pytest
+
+@pytest.mark.broad
+def test_reads_broad(broad_data):
+    assert broad_data.is_dir()
+
+@pytest.mark.skipif(False, reason="BROAD data not present at ../shared/data/broad")
+def test_guarded_the_older_way():
+    pass
+
+@pytest.mark.browser
+def test_in_chromium():
+    pass
+
+def test_plain():
+    pass
+'''
+
+
+def _inner_session(pytester: pytest.Pytester) -> None:
+    """This suite's conftest, helpers and pytest options around four small tests."""
+    pytester.makepyprojecttoml((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    pytester.makeconftest((ROOT / "tests" / "conftest.py").read_text(encoding="utf-8"))
+    pytester.makepyfile(helpers=(ROOT / "tests" / "helpers.py").read_text(encoding="utf-8"),
+                        test_inner=INNER_TESTS)
+
+
+def test_broad_tests_skip_with_the_reason_when_the_folder_is_missing(pytester, monkeypatch, tmp_path):
+    _inner_session(pytester)
+    missing = tmp_path / "no-shared" / "data" / "broad"
+    monkeypatch.setenv(BROAD_ENV, str(missing))
+    assert broad_missing() is not None and str(missing) in broad_missing()
+    run = pytester.runpytest_inprocess("-rs", "-p", "no:cacheprovider", "test_inner.py")
+    run.assert_outcomes(passed=2, skipped=2)  # the older guard counts as a broad mark too
+    run.stdout.fnmatch_lines([f"*BROAD data not present at {missing}*{BROAD_ENV}*"])
+    monkeypatch.setenv(BROAD_ENV, str(tmp_path))  # a folder that exists: the test runs
+    pytester.runpytest_inprocess("-p", "no:cacheprovider", "test_inner.py").assert_outcomes(passed=4)
+    # both BROAD tests are marked broad (and so slow), the browser test slow; markers are strict
+    quick = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-m", "not slow", "test_inner.py")
+    quick.assert_outcomes(passed=1, deselected=3)
+    broad = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-m", "broad", "test_inner.py")
+    broad.assert_outcomes(passed=2, deselected=2)
+    pytester.makepyfile(test_typo="import pytest\n\n@pytest.mark.browsr\ndef test_x():\n    pass\n")
+    typo = pytester.runpytest_inprocess("-p", "no:cacheprovider", "test_typo.py")
+    assert typo.ret != 0 and "browsr" in typo.stdout.str()
+    # a test named in conftest's SLOW_TESTS that has gone is reported, not silently unmarked
+    pytester.mkpydir("tests")
+    (pytester.path / "tests" / "test_bench.py").write_text("def test_renamed():\n    pass\n")
+    stale = pytester.runpytest_inprocess("-p", "no:cacheprovider", "tests/test_bench.py")
+    assert stale.ret == 0 and stale.parseoutcomes().get("warnings", 0) >= 1
+    stale.stdout.fnmatch_lines(["*SLOW_TESTS names tests/test_bench.py::test_launch_tracks_the_simulator*"])
+
+
+@pytest.mark.slow
+def test_the_suites_broad_tests_all_skip_without_the_data(tmp_path):
+    """The real BROAD tests, run with the folder pointed at nowhere: every one skips, none fails."""
+    env = {**os.environ, BROAD_ENV: str(tmp_path / "missing")}
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-m", "broad", "-p", "no:cacheprovider",
+           str(ROOT / "tests")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    summary = proc.stdout.strip().splitlines()[-1]
+    assert "skipped" in summary and "passed" not in summary and "failed" not in summary, summary
+    assert int(summary.split()[0]) >= 5, summary  # accuracy, plots, player, sources, tune read BROAD
+    assert f"BROAD data not present at {tmp_path / 'missing'}" in proc.stdout

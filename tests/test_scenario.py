@@ -16,14 +16,14 @@ def test_recommended_beats_gyro_and_madgwick(scenario_a):
     rec = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, AgofParams.recommended())
     rmse = sc.rmse_deg(rec.quat)
     gyro = sc.rmse_deg(gyro_integration(sc.t, sc.gyr, sc.quat[0]))
-    mad = sc.rmse_deg(madgwick(sc.t, sc.gyr, sc.acc, sc.mag, beta=0.0756, q0=sc.quat[0]))
+    mad_q = madgwick(sc.t, sc.gyr, sc.acc, sc.mag, beta=0.0756, q0=sc.quat[0])  # a Python loop: run once
+    mad = sc.rmse_deg(mad_q)
     print(f"recommended {rmse:.2f}°, gyro integration {gyro:.2f}°, Madgwick β=0.0756 {mad:.2f}°")
     assert rmse <= 2.5
     assert gyro / rmse >= 20.0
     assert rmse < mad
     # vector selection is what helps in the disturbance window (agof-spec §4, "how to read this")
-    assert sc.rmse_deg(rec.quat, "mag_disturbance") < sc.rmse_deg(
-        madgwick(sc.t, sc.gyr, sc.acc, sc.mag, beta=0.0756, q0=sc.quat[0]), "mag_disturbance")
+    assert sc.rmse_deg(rec.quat, "mag_disturbance") < sc.rmse_deg(mad_q, "mag_disturbance")
 
 
 def test_recommended_recovers_z_bias(scenario_a):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 import viser
+from helpers import wait_until
 
 from agof_viz import quaternion as qt
 from agof_viz.pipeline import Pipeline, Snapshot
@@ -26,21 +26,28 @@ def server() -> Iterator[viser.ViserServer]:
     srv.stop()
 
 
-@pytest.fixture(scope="module")
-def snaps() -> tuple[Snapshot, Snapshot]:
-    """Two snapshots of the simulated arm 2 s apart: at ~3 s (calibrated, hanging) and ~5 s (flexing)."""
-    pipe = Pipeline("sim://arm").start()
+def _snapshot_at(seconds: int) -> Snapshot:
+    """The pipeline's state after the first ``seconds`` of the simulated arm, fed flat out (sample time,
+    so the same instant however loaded the machine is)."""
+    pipe = Pipeline(f"sim://arm?speed=0&seconds={seconds}").start()
     try:
-        time.sleep(3.0)
-        deadline = time.monotonic() + 3.0  # a busy machine may take longer to calibrate
-        while not pipe.snapshot().calibrated and time.monotonic() < deadline:
-            time.sleep(0.1)
-        first = pipe.snapshot()
-        time.sleep(2.0)
-        second = pipe.snapshot()
+        def done() -> bool:
+            snap = pipe.snapshot()
+            st = snap.stats
+            return st is not None and st.state == "finished" and snap.processed == 200 * seconds
+
+        assert wait_until(done, 60.0), pipe.snapshot()
+        return pipe.snapshot()
     finally:
         pipe.close()
-    assert first.calibrated and second.calibrated, first.messages
+
+
+@pytest.fixture(scope="module")
+def snaps() -> tuple[Snapshot, Snapshot]:
+    """Two snapshots of the simulated arm: at 3 s (calibrated, hanging) and 5 s (flexing)."""
+    first, second = _snapshot_at(3), _snapshot_at(5)
+    assert first.calibrated and second.calibrated, (first.messages, second.messages)
+    assert first.t == pytest.approx(3.0, abs=0.02) and second.t == pytest.approx(5.0, abs=0.02)
     return first, second
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 from scipy.spatial.transform import Rotation
 
 from agof_viz import quaternion as qt
@@ -301,3 +303,89 @@ def test_ideal_switch_turns_every_error_off():
     assert np.allclose(rec.t, np.arange(300) / 100.0, rtol=0, atol=1e-15)
     with pytest.raises(ValueError):
         Simulator(jitter=0.006)
+
+
+# --- as a source: pace and length ------------------------------------------------------------------------
+
+
+def _per_sensor_times(samples: list) -> np.ndarray:
+    """(n, 2) sample times, after checking the stream alternates sensor 0, 1 at each instant."""
+    assert [s.sensor for s in samples] == [0, 1] * (len(samples) // 2)
+    t = np.array([s.t for s in samples]).reshape(-1, 2)
+    assert np.array_equal(t[:, 0], t[:, 1])
+    return t[:, 0]
+
+
+@pytest.mark.parametrize(("seconds", "chunk", "start"), [(2.5, 1.0, 0.0), (3.0, 0.37, 58.2)])
+def test_a_stream_of_n_seconds_is_generate_of_n_seconds_then_ends(seconds, chunk, start):
+    sim = Simulator(seed=2, seconds=seconds)
+    streamed = list(sim.stream(chunk=chunk, start=start))  # ends by itself
+    batch = Simulator(seed=2).generate(seconds, start=start)
+    assert np.array_equal(_per_sensor_times(streamed), batch.t)
+    gyr = np.array([s.gyr for s in streamed]).reshape(-1, 2, 3).transpose(1, 0, 2)
+    assert np.array_equal(gyr, batch.gyr)
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="seconds"):
+            Simulator(seconds=bad)
+
+
+def test_flat_out_delivers_sample_time_fast_in_order_and_stops():
+    """``speed=0``: 60 s of sample time at 100 Hz in a small fraction of 60 s of wall time, every sample in
+    order with the nominal rate's timestamps (the same data as in real time), then "finished"."""
+    from agof_viz.sources import open_source
+
+    wall = time.monotonic()
+    src = open_source("sim://arm?seed=7&speed=0&seconds=60")
+    try:
+        got = list(src)  # iteration ends when the stream does
+        took = time.monotonic() - wall
+        stats = src.stats
+    finally:
+        src.close()
+    t = _per_sensor_times(got)
+    assert len(t) == 6000
+    assert np.array_equal(t, Simulator(seed=7).generate(60.0).t)  # nothing dropped, repeated or reordered
+    assert np.all(np.diff(t) > 0) and np.abs(np.diff(t) - 0.01).max() < 0.0011  # no gaps: 10 ms ± jitter
+    assert took < 10.0, f"{took:.1f} s of wall time for 60 s of samples"  # ~0.3 s on an idle machine
+    assert stats.state == "finished" and stats.received == 12000
+    assert stats.overflow == 0 and stats.dropped == 0
+
+
+def test_flat_out_waits_for_a_slow_consumer_on_a_bounded_queue():
+    """The producer runs ahead of a consumer that reads nothing only up to the queue's bound (20 000
+    samples and one batch), then waits; read at the consumer's own pace, every sample arrives in order."""
+    from agof_viz.sources import open_source
+
+    src = open_source("sim://arm?seed=1&speed=0&seconds=150")  # 30 000 samples
+    try:
+        seen: list[int] = []
+
+        def full_and_waiting() -> bool:  # at the bound, and the count has not moved for 0.5 s
+            seen.append(src.stats.received)
+            return seen[-1] >= 20_000 and len(seen) > 25 and seen[-26] == seen[-1]
+
+        assert wait_until(full_and_waiting, 60.0), seen[-1]
+        assert seen[-1] <= 21_000 and src.stats.state == "connected"  # bounded, and not done
+        got = []
+        for s in src:  # ends when the stream does
+            got.append(s)
+            if len(got) % 1000 == 0:
+                time.sleep(0.01)  # a consumer slower than the producer
+        stats = src.stats
+    finally:
+        src.close()
+    t = _per_sensor_times(got)
+    assert len(t) == 15_000 and np.all(np.diff(t) > 0) and np.abs(np.diff(t) - 0.01).max() < 0.0011
+    assert stats.state == "finished" and stats.received == 30_000 and stats.overflow == 0
+
+
+def test_scaled_speed_paces_sample_time():
+    """``speed=4``: 2 s of samples take about half a second, never less (pacing can only be late)."""
+    from agof_viz.sources import open_source
+
+    wall = time.monotonic()
+    with open_source("sim://arm?speed=4&seconds=2") as src:
+        got = list(src)
+    took = time.monotonic() - wall
+    assert len(got) == 400 and src.stats.state in ("finished", "closed")
+    assert 0.45 < took < 20.0, took

@@ -429,3 +429,11 @@ def test_saved_calibration_applied_by_sensor_name(tmp_path):
             assert np.allclose(np.subtract(r.gyr, g.gyr), [0.01, -0.02, 0.03], atol=1e-12)
         else:
             assert g.gyr == r.gyr
+
+
+def test_margsample_lives_in_core_and_is_reexported():
+    from agof_viz import core
+    from agof_viz.sources import base
+
+    assert MargSample is base.MargSample is core.MargSample
+    assert (core.UPPER, core.FORE) == (0, 1)

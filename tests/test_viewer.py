@@ -1,8 +1,18 @@
-"""The viewer in a real headless Chromium (Debian's, driven by Playwright): what a user sees and does."""
+"""The viewer in a real headless Chromium (Debian's, driven by Playwright): what a user sees and does.
+
+Written for a loaded machine: nothing waits a fixed time. Every step waits for a condition, either in the
+page (Playwright's ``expect`` and ``wait_for_function``, which poll inside the browser) or on the Python
+side (``wait_until`` on the pipeline's public state), with generous explicit timeouts: a condition that
+holds returns at once, so a long timeout costs nothing when the machine is idle. The assertions are on
+what a user sees: labelled controls, texts, and the canvas's pixels.
+"""
 
 from __future__ import annotations
 
+import re
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -15,18 +25,24 @@ from agof_viz.sources.virtual_board import BoardEncoder, PtyPort
 from agof_viz.viewer import browser
 from agof_viz.viewer.app import PortInUseError, ViewerApp
 
-pytestmark = pytest.mark.skipif(not browser.available(),
-                                reason="needs Debian's chromium at /usr/bin/chromium and playwright")
+pytestmark = [
+    pytest.mark.skipif(not browser.available(),
+                       reason="needs Debian's chromium at /usr/bin/chromium and playwright"),
+    pytest.mark.browser,
+    pytest.mark.slow,
+]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+PAGE = 60_000  # ms: the page's own waits (a software-rendered page on two busy cores is slow)
+PY = 60.0  # s: waits on the Python side
 
 
 @pytest.fixture(scope="module")
 def viewer(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viewer")
     pipeline = Pipeline("sim://arm", recordings=tmp / "recordings", calibrations=tmp / "calibration").start()
-    app = ViewerApp(pipeline, port=free_port(), recordings=tmp / "recordings",
-                    calibrations=tmp / "calibration")
-    with browser.page(app.url) as pg:
+    app = ViewerApp(pipeline, port=free_port())
+    # a small page: software WebGL on two busy cores renders it at a few frames a second as it is
+    with browser.page(app.url, width=800, height=500) as pg:
         pg.wait_for_function("() => window.__viserMutable && "
                              "window.__viserMutable.nodeRefFromName['/arm/forearm']", timeout=120_000)
         yield app, pipeline, pg, tmp
@@ -34,40 +50,59 @@ def viewer(tmp_path_factory):
     pipeline.close()
 
 
-def node_state(pg, name: str) -> list[float]:
-    return pg.evaluate("""(name) => {
-        const n = window.__viserMutable.nodeRefFromName[name];
-        n.updateMatrixWorld(true);
-        return [...n.matrixWorld.elements];
-    }""", name)
+def shows(pg, text: str | re.Pattern[str], timeout: int = PAGE) -> None:
+    """Wait until the page's text contains ``text`` (polled in the browser)."""
+    from playwright.sync_api import expect
+
+    expect(pg.locator("body")).to_contain_text(text, timeout=timeout)
+
+
+SCENE_JS = """() => {
+    // the control panel: the widest ancestor of a control label that is still narrower than the page
+    let panel = document.querySelector('label');
+    for (let e = panel; e; e = e.parentElement)
+        if (e.getBoundingClientRect().width < 0.6 * innerWidth) panel = e;
+    const left = panel ? Math.floor(panel.getBoundingClientRect().left) : 0;
+    return {x: 0, y: 0, width: left > 100 ? left : innerWidth, height: innerHeight};
+}"""
 
 
 def canvas_png(pg, path: Path) -> np.ndarray:
+    """A picture of the 3D scene where the panel does not cover it (the panel's text changes all the time)."""
     from PIL import Image
 
+    notice = pg.get_by_role("alert").filter(has_text="Software WebGL rendering detected")
+    if notice.count():  # viser's notice over the scene (no GPU here): closed, as a user would
+        notice.get_by_role("button").first.click(timeout=PAGE)
+        notice.wait_for(state="detached", timeout=PAGE)
     path.parent.mkdir(parents=True, exist_ok=True)
-    pg.locator("canvas").first.screenshot(path=str(path), timeout=60_000)
+    pg.screenshot(path=str(path), clip=pg.evaluate(SCENE_JS), timeout=PAGE)
     return np.asarray(Image.open(path).convert("RGB"), dtype=np.int16)
 
 
-def test_page_renders_the_arm_and_it_moves(viewer):
-    _, pipeline, pg, _ = viewer
-    assert wait_until(lambda: pipeline.snapshot().calibrated, 20.0)
-    first = canvas_png(pg, ARTIFACTS / "viewer_1.png")
-    m1 = node_state(pg, "/arm/forearm")
-    # a rendered scene, not a blank canvas: many distinct colours and a real spread of brightness
-    assert first.std() > 10 and len(np.unique(first.reshape(-1, 3), axis=0)) > 100
-    # the scripted arm is in motion from 4 s on, with short pauses: the forearm node moves in the page
-    assert wait_until(lambda: np.max(np.abs(np.subtract(m1, node_state(pg, "/arm/forearm")))) > 0.05, 15.0)
-    second = canvas_png(pg, ARTIFACTS / "viewer_2.png")
-    changed = np.mean(np.any(np.abs(first - second) > 30, axis=2))
-    assert changed > 0.001  # and that shows in the pixels
+def changed_share(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of pixels that changed clearly between two pictures of the canvas."""
+    return float(np.mean(np.any(np.abs(a - b) > 30, axis=2)))
+
+
+def canvas_changes(pg, before: np.ndarray, path: Path, timeout: float = PY,
+                   between: Callable[[], None] | None = None) -> np.ndarray:
+    """Screenshots of the canvas until one differs from ``before`` (≥ 0.1 % of the pixels); that one."""
+    end = time.monotonic() + timeout
+    while True:
+        if between is not None:
+            between()
+        now = canvas_png(pg, path)
+        if changed_share(before, now) > 0.001 or time.monotonic() > end:
+            return now
 
 
 def labelled(pg, label: str):
     """The row of the control whose label reads ``label`` (viser puts label and control in one row; its
     ``for`` attribute does not always point at the input, so tests find the row instead)."""
     key = f"row-{abs(hash(label))}"
+    pg.wait_for_function("""(text) => [...document.querySelectorAll('label')]
+                                         .some(e => e.innerText.trim() === text)""", arg=label, timeout=PAGE)
     found = pg.evaluate("""([text, key]) => {
         const l = [...document.querySelectorAll('label')].find(e => e.innerText.trim() === text);
         if (!l) return false;
@@ -87,18 +122,36 @@ def text_input(pg, label: str):
     return labelled(pg, label).locator("input:not([type='hidden'])").first
 
 
+def shown_value(thumb) -> float:
+    return float(thumb.get_attribute("aria-valuenow", timeout=PAGE))
+
+
+def test_page_renders_the_arm_and_it_moves(viewer):
+    _, pipeline, pg, _ = viewer
+    assert wait_until(lambda: pipeline.snapshot().calibrated, PY)  # the simulator calibrates itself
+    first = canvas_png(pg, ARTIFACTS / "viewer_1.png")
+    # a rendered scene, not a blank canvas: many distinct colours and a real spread of brightness
+    assert first.std() > 10 and len(np.unique(first.reshape(-1, 3), axis=0)) > 100
+    # the scripted arm is in motion from 4 s on, with short pauses: the picture changes
+    second = canvas_changes(pg, first, ARTIFACTS / "viewer_2.png")
+    assert changed_share(first, second) > 0.001
+
+
 def test_moving_the_beta_slider_in_the_page_changes_the_running_filter(viewer):
     _, pipeline, pg, _ = viewer
-    before = pipeline.params(0).beta
     thumb = slider(pg, "β (rad/s)")
-    assert float(thumb.get_attribute("aria-valuenow")) == pytest.approx(before)
+    before = pipeline.params(0).beta
+    assert wait_until(lambda: shown_value(thumb) == pytest.approx(pipeline.params(0).beta), PY)
     thumb.focus()
-    for _ in range(5):
-        thumb.press("ArrowRight")
-    assert wait_until(lambda: pipeline.params(0).beta > before + 1e-6, 10.0)
-    after = pipeline.params(0).beta
-    assert pipeline.params(1).beta == after  # linked by default
-    assert float(thumb.get_attribute("aria-valuenow")) == pytest.approx(after, rel=1e-6)
+    thumb.press("ArrowRight")  # one step up
+    thumb.press("ArrowRight")
+
+    def settled() -> bool:  # the running filter has the page's new value, and the page shows it
+        beta = pipeline.params(0).beta
+        return beta > before + 1e-6 and shown_value(thumb) == pytest.approx(beta, rel=1e-6)
+
+    assert wait_until(settled, PY), (before, pipeline.params(0).beta, shown_value(thumb))
+    assert pipeline.params(1).beta == pipeline.params(0).beta  # linked by default
 
 
 def test_bad_recording_name_is_refused_and_writes_nothing(viewer):
@@ -106,8 +159,8 @@ def test_bad_recording_name_is_refused_and_writes_nothing(viewer):
     name = text_input(pg, "Recording name")
     name.fill("../evil")
     name.press("Enter")
-    pg.get_by_role("button", name="Start recording").click()
-    assert wait_until(lambda: "not allowed" in pg.inner_text("body"), 10.0)
+    pg.get_by_role("button", name="Start recording").click(timeout=PAGE)
+    shows(pg, "not allowed")
     assert pipeline.snapshot().recording is None
     assert not list(tmp.rglob("evil*")) and not list(tmp.parent.glob("evil*"))
 
@@ -119,30 +172,51 @@ def test_text_in_a_number_field_changes_nothing(viewer):
     before = facing.input_value()
     facing.press_sequentially("north")
     facing.press("Enter")
-    time.sleep(0.5)
+    # a barrier instead of a pause: a later change from the page has arrived, so the typing has too
+    thumb = slider(pg, "β (rad/s)")
+    thumb.focus()
+    thumb.press("ArrowLeft")
+    assert wait_until(lambda: pipeline.params().beta != params.beta, PY)
     assert "north" not in facing.input_value()  # a number field keeps numbers only
     assert facing.input_value() == before
-    assert pipeline.snapshot().stats.url == url and pipeline.params() == params
+    assert pipeline.snapshot().stats.url == url
+    assert pipeline.params().replace(beta=params.beta) == params  # nothing but the barrier's β changed
+
+
+class Board(threading.Thread):
+    """A board on a pseudo-terminal sending still samples at about 100 Hz until stopped."""
+
+    def __init__(self, port: PtyPort) -> None:
+        super().__init__(daemon=True)
+        self.port, self.enc, self.halt = port, BoardEncoder("marg"), threading.Event()
+
+    def run(self) -> None:
+        from agof_viz.sources.base import MargSample
+
+        i = 0
+        while not self.halt.wait(0.01):  # the board's own rate, not a wait for anything
+            self.port.write(self.enc.encode(MargSample(0, i / 100, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None)))
+            i += 1
 
 
 def test_serial_disconnect_shows_in_the_status_panel(viewer):
     _, pipeline, pg, _ = viewer
     port = PtyPort()
-    enc = BoardEncoder("marg")
+    board = Board(port)
     try:
         pipeline.connect(port.path, format="marg")
-        assert wait_until(lambda: port.path in pg.inner_text("body"), 20.0)
-        from agof_viz.sources.base import MargSample
-
-        for i in range(100):
-            port.write(enc.encode(MargSample(0, i / 100, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None)))
-            time.sleep(0.005)
-        assert wait_until(lambda: "state connected" in pg.inner_text("body"), 20.0)
+        shows(pg, port.path)
+        board.start()
+        shows(pg, "state connected")
+        shows(pg, re.compile(r"sensor 0\).*received [1-9]"))  # the board's samples are counted
     finally:
+        board.halt.set()
+        if board.is_alive():
+            board.join(5.0)
         port.close()  # unplugged
-    assert wait_until(lambda: "disconnected" in pg.inner_text("body"), 20.0)
+    shows(pg, "disconnected")
     pipeline.connect("sim://arm")
-    assert wait_until(lambda: "sim://arm" in pg.inner_text("body"), 20.0)
+    shows(pg, "sim://arm")
 
 
 def test_taken_http_port_fails_clearly(viewer):
@@ -163,16 +237,22 @@ def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
         for s in Simulator(SimConfig(rate=50.0, seed=5)).generate(30.0).samples():
             w.write(s)
     pipeline.connect(str(path))
-    assert wait_until(lambda: pipeline.snapshot().timeline is not None, 20.0)
-    assert wait_until(lambda: "replayed.csv" in pg.inner_text("body"), 20.0)
-    m0 = node_state(pg, "/arm/forearm")
+    shows(pg, "replayed.csv")
+    assert wait_until(lambda: pipeline.snapshot().timeline is not None, PY)
     thumb = slider(pg, "Time (s)")
+    assert wait_until(lambda: float(thumb.get_attribute("aria-valuemax")) > 29.0, PY)  # the recording's span
+    start = canvas_png(pg, ARTIFACTS / "viewer_timeline_0.png")  # paused at 0 s: the arm hangs
     thumb.focus()
-    thumb.press("End")  # scrub to the end of the recording
-    assert wait_until(lambda: pipeline.snapshot().timeline.t > 29.0, 10.0)
-    assert wait_until(lambda: np.max(np.abs(np.subtract(m0, node_state(pg, "/arm/forearm")))) > 0.05, 10.0)
+    thumb.press("End")  # scrub to the end of the recording (elbow bent, forearm pronated)
+    assert wait_until(lambda: pipeline.snapshot().timeline.t > 29.0, PY)
+    assert wait_until(lambda: shown_value(thumb) > 29.0, PY)
+    end = canvas_changes(pg, start, ARTIFACTS / "viewer_timeline_1.png")
+    assert changed_share(start, end) > 0.001  # the arm moved to where the recording is at its end
     thumb.press("Home")
-    assert wait_until(lambda: pipeline.snapshot().timeline.t < 1.0, 10.0)
-    pg.get_by_role("button", name="Play").click()
-    assert wait_until(lambda: pipeline.snapshot().timeline.t > 2.0, 10.0)
-    assert "RMSE against the recording" in pg.inner_text("body")
+    assert wait_until(lambda: pipeline.snapshot().timeline.t < 1.0, PY)
+    pg.get_by_role("button", name="Play").click(timeout=PAGE)
+    assert wait_until(lambda: pipeline.snapshot().timeline.t > 2.0, PY)
+    from playwright.sync_api import expect
+
+    expect(pg.get_by_role("button", name="Pause")).to_be_visible(timeout=PAGE)  # what the button does now
+    shows(pg, "RMSE against the recording")

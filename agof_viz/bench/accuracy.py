@@ -20,8 +20,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.filters import peers
+from agof_viz.sources.files import SensorArrays
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -92,25 +94,14 @@ def pick_trial(files: list[Path], name: str) -> Path:
     return matches[0]
 
 
-def load_trial(path: Path, max_seconds: float | None = None) -> dict[str, FloatArray]:
-    """A BROAD trial's arrays (the fields of its README), optionally only its first ``max_seconds``."""
-    if path.suffix.lower() == ".mat":
-        from scipy.io import loadmat
-
-        d = loadmat(path)
-    else:
-        import h5py
-
-        with h5py.File(path, "r") as f:
-            d = {k: np.asarray(f[k]) for k in f}
-    out = {k: np.asarray(d[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag", "opt_quat")}
-    out["movement"] = np.asarray(d["movement"]).astype(bool).ravel()
-    rate = float(np.ravel(d["sampling_rate"])[0])
-    out["t"] = np.arange(out["imu_gyr"].shape[0]) / rate
-    if max_seconds is not None:
-        keep = out["t"] < max_seconds
-        out = {k: v[keep] for k, v in out.items()}
-    return out
+def load_trial(path: Path, max_seconds: float | None = None) -> tuple[SensorArrays, BoolArray]:
+    """A BROAD trial's one sensor (``truth`` = the optical reference) and its movement flags, optionally only
+    its first ``max_seconds``: the offline path's :func:`agof_viz.offline.load` (BROAD's one reader)."""
+    trial = offline.load(path, max_seconds=max_seconds)
+    a = trial.raw[0]
+    if a.truth is None:
+        raise ValueError(f"{path}: no reference orientation to score against")
+    return a, trial.scored[0]
 
 
 def broad_sample_errors(q_est: FloatArray, q_ref: FloatArray) -> dict[str, FloatArray]:
@@ -218,24 +209,34 @@ def run(args: argparse.Namespace) -> int:
     samples = 0
     trace: TrialTrace | None = None
     started = time.perf_counter()
+    unscored: list[str] = []
     for k, path in enumerate(files, 1):
         progress(k - 1, len(files), path.stem, started)
-        d = load_trial(path, args.max_seconds)
-        samples += d["t"].shape[0]
+        a, movement = load_trial(path, args.max_seconds)
+        truth: FloatArray = a.truth  # type: ignore[assignment]
+        samples += a.t.shape[0]
+        if not (movement & np.all(np.isfinite(truth), axis=1)).any():
+            unscored.append(path.stem)
         keep = args.plot is not None and (plot_only is None or path == plot_only)
         totals: dict[str, FloatArray] = {}
         for n in names:
             start = time.perf_counter()
-            q = peers.RUNNERS[n][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
+            q = peers.RUNNERS[n][1](a.t, a.gyr, a.acc, a.mag)
             seconds[n] += time.perf_counter() - start
-            results[n][path.stem] = broad_errors(q, d["opt_quat"], d["movement"])
+            results[n][path.stem] = broad_errors(q, truth, movement)
             if keep:
-                totals[n] = broad_sample_errors(q, d["opt_quat"])["total"]
+                totals[n] = broad_sample_errors(q, truth)["total"]
         worse = trace is None or _agof_vs_vqf(results, path.stem) > _agof_vs_vqf(results, trace.name)
         if keep and (plot_only is not None or worse):
-            trace = TrialTrace(path.stem, d["t"], d["movement"], totals)
+            trace = TrialTrace(path.stem, a.t, movement, totals)
     progress(len(files), len(files), "done", started)
     print_tables(results, groups_of, names)
+    if unscored:
+        print()
+    for name in unscored:
+        where = f"in the first {args.max_seconds:g} s" if args.max_seconds is not None else "with a reference"
+        print(f"  nan for every filter on {name}: no movement samples {where} (BROAD scores only the "
+              "movement phases, which start later; give a longer --max-seconds)")
     print("\nSpeed (µs per sample, batch call, same run; includes numba/ahrs start-up on the first trial):")
     for n in names:
         print(f"  {n:12s} {seconds[n] / samples * 1e6:9.3f}")

@@ -32,6 +32,7 @@ from agof_viz.bench.accuracy import (
 )
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, AgofResult, agof_batch
+from agof_viz.sources.files import SensorArrays
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -106,19 +107,22 @@ class Diagnosis:
     """vqf's batch outputs (bias, magDistDetected, …), None when vqf is not installed."""
 
 
-def diagnose(name: str, d: dict[str, FloatArray], params: AgofParams) -> Diagnosis:
-    """Run AGOF and vqf on trial arrays ``d`` and derive the quantities AGOF's tests look at."""
+def diagnose(name: str, trial: tuple[SensorArrays, BoolArray], params: AgofParams) -> Diagnosis:
+    """Run AGOF and vqf on a trial (its sensor and movement flags, :func:`load_trial`) and derive the
+    quantities AGOF's tests look at."""
     if params.frame != "ENU":
         raise ValueError("BROAD's references are in ENU: leave frame at 'ENU'")
-    t, gyr, acc, mag = d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"]
+    a, movement = trial
+    t, gyr, acc, mag = a.t, a.gyr, a.acc, a.mag
+    truth: FloatArray = a.truth  # type: ignore[assignment]
     res = agof_batch(t, gyr, acc, mag, params)
     estimates = {"agof": res.quat}
     vqf_out = None
     if peers.available("vqf"):
         vqf_out = peers.vqf_batch(t, gyr, acc, mag)
         estimates["vqf"] = vqf_out["quat9D"]
-    errors = {n: broad_sample_errors(q, d["opt_quat"]) for n, q in estimates.items()}
-    rmse = {n: broad_errors(q, d["opt_quat"], d["movement"]) for n, q in estimates.items()}
+    errors = {n: broad_sample_errors(q, truth) for n, q in estimates.items()}
+    rmse = {n: broad_errors(q, truth, movement) for n, q in estimates.items()}
     mag_norm = np.linalg.norm(mag, axis=1)
     up = qt.rotate(res.quat, mag / np.maximum(mag_norm, 1e-12)[:, None])[:, 2]
     dip = -np.degrees(np.arcsin(np.clip(up, -1.0, 1.0)))
@@ -130,7 +134,7 @@ def diagnose(name: str, d: dict[str, FloatArray], params: AgofParams) -> Diagnos
     m0 = float(np.nanmean(mag_norm[window]))
     up0 = qt.rotate(res.quat[i0], mean_m / np.linalg.norm(mean_m))[2]
     dip0 = -math.degrees(math.asin(max(-1.0, min(1.0, float(up0)))))
-    return Diagnosis(name, t, d["movement"], res, errors, rmse, np.linalg.norm(acc, axis=1), mag_norm, dip,
+    return Diagnosis(name, t, movement, res, errors, rmse, np.linalg.norm(acc, axis=1), mag_norm, dip,
                      m0, dip0, float(t[i0]), vqf_out)
 
 

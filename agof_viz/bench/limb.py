@@ -1,20 +1,25 @@
 """Joint-angle accuracy on the simulated arm: AGOF per sensor, N-pose calibration, ISB angles vs truth.
 
 A 60 s scripted session of the simulator (default noise, gyro bias with drift, scale errors, jitter and
-its magnetic-disturbance event on the forearm) is filtered with AGOF in each mode, calibrated from the
-N-pose at the start (still window 1–3 s, facing the simulator's heading), and decomposed into ISB angles.
+its magnetic-disturbance event on the forearm) goes through the offline path of the player and the
+exporter (:mod:`agof_viz.offline`): filtered with AGOF in each mode, calibrated from the N-pose the
+script holds at the start (1–3 s, facing the simulator's heading), decomposed into ISB angles.
 RMSE against the simulator's ground truth, in degrees (shoulder plane and axial only where the ISB
 sequence is not near its gimbal lock), and the RMS wrist-position error in cm."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
 
-from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz import offline
+from agof_viz.core import FORE, UPPER
+from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
+from agof_viz.sources.files import Recording
 from agof_viz.sources.simulator import Simulator
 
 ANGLES = ("elbow_flexion", "elbow_pronation", "elbow_carrying", "shoulder_elevation", "shoulder_plane",
@@ -33,16 +38,19 @@ def evaluate(seed: int = 0, seconds: float = 60.0, params: AgofParams | None = N
     """RMSE of each joint angle (degrees) and of the wrist position (cm) for one filter setting."""
     sim = Simulator(seed=seed)
     rec = sim.generate(seconds)
-    quats = [agof_batch(rec.t, rec.gyr[i], rec.acc[i], rec.mag[i], params).quat for i in (0, 1)]
+    trial = dataclasses.replace(offline.load(Recording(list(rec.samples()), "sim")),
+                                npose_window=CALIBRATION_WINDOW)  # where the script holds the N-pose
     limb = UpperLimb(upper_arm_length=rec.lengths["upper_arm"], forearm_length=rec.lengths["forearm"],
                      hand_length=rec.lengths["hand"])
-    w = (rec.t >= CALIBRATION_WINDOW[0]) & (rec.t < CALIBRATION_WINDOW[1])
-    limb.calibrate_static(quats[0][w], quats[1][w], facing=sim.config.heading,
-                          gyr=(rec.gyr[0][w], rec.gyr[1][w]))
-    est = limb.pose(quats[0], quats[1])
+    res = offline.process(trial, params or AgofParams(), limb=limb, facing=sim.config.heading)
+    if res.pose is None or res.npose is None or res.npose.rows is None:
+        raise RuntimeError(f"the simulated arm was not calibrated: {'; '.join(res.notes)}")
+    if not np.array_equal(res.aligned.t, rec.t):  # both sensors share the simulator's instants
+        raise RuntimeError("the offline timeline is not the simulator's")
+    est, w = res.pose, res.npose.rows
     truth = UpperLimb(upper_arm_length=limb.upper_arm_length, forearm_length=limb.forearm_length,
                       hand_length=limb.hand_length)
-    truth.calibrate_static(rec.sensor_quat[0][w], rec.sensor_quat[1][w], facing=sim.config.heading)
+    truth.calibrate_static(rec.sensor_quat[UPPER][w], rec.sensor_quat[FORE][w], facing=sim.config.heading)
     # the true pose in the limb's definitions: clinical projections and where each angle is meaningful
     ref = truth.pose(rec.sensor_quat[0], rec.sensor_quat[1])
     out: dict[str, float] = {}

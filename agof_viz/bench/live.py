@@ -1,11 +1,13 @@
 """End-to-end live performance: simulator → pipeline → viser → headless Chromium, per sensor rate.
 
-For each rate the simulated arm streams two sensors for ``--seconds`` while a headless Chromium page
-shows the viewer. Reported: the pipeline thread's CPU share and the whole server process's, samples
-processed vs produced (a backlog means the pipeline fell behind), and the latency from a sample's
-arrival at the pipeline (the simulator emits each sample at its own time stamp, so this is sample time)
-to the browser applying the scene update that carries it (p50, p95), read from the page's latency probe.
-Targets: no backlog at 2 × 1000 Hz; p95 latency ≤ 100 ms on this machine."""
+For each rate the simulated arm streams two sensors into the viewer app (pipeline, viser server, push
+thread) in this process. First with no browser attached for ``--idle-seconds`` (what ``python launch.py``
+costs while nobody looks: the process's CPU time over that span, all threads), then for ``--seconds``
+while a headless Chromium page shows the viewer. Reported: the pipeline thread's CPU share and the whole
+process's, samples processed vs produced (a backlog means the pipeline fell behind), and the latency
+from a sample's arrival at the pipeline to the browser applying the scene update that carries it (p50,
+p95), read from the page's latency probe. Targets: no browser ≤ 25 % of a core at 2 × 100 Hz and ≤ 40 %
+at 2 × 1000 Hz; no backlog at 2 × 1000 Hz; p95 latency ≤ 100 ms on this machine."""
 
 from __future__ import annotations
 
@@ -22,6 +24,8 @@ from agof_viz.viewer import browser
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=30.0, help="seconds per rate (default 30)")
     parser.add_argument("--rates", default="100,1000", help="sensor rates in Hz (default 100,1000)")
+    parser.add_argument("--idle-seconds", type=float, default=20.0,
+                        help="seconds per rate with no browser attached (default 20; 0 skips)")
     parser.add_argument("--json", metavar="FILE", help="write the figures per rate as JSON")
 
 
@@ -31,14 +35,22 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def measure(rate: float, seconds: float) -> dict[str, float]:
+def measure(rate: float, seconds: float, idle_seconds: float = 20.0) -> dict[str, float]:
     """Run one rate; figures as the module docstring describes."""
     from agof_viz.pipeline import Pipeline
     from agof_viz.viewer.app import ViewerApp
 
     pipeline = Pipeline(f"sim://arm?rate={rate:g}").start()
     app = ViewerApp(pipeline, port=free_port())
+    idle = {"idle_process_cpu_share": float("nan"), "idle_pipeline_cpu_share": float("nan")}
     try:
+        if idle_seconds > 0:
+            time.sleep(2.0)  # compiled kernels loaded, the filters initialised
+            cpu0, proc0, wall0 = pipeline.cpu_seconds, time.process_time(), time.monotonic()
+            time.sleep(idle_seconds)
+            wall = time.monotonic() - wall0
+            idle = {"idle_process_cpu_share": (time.process_time() - proc0) / wall,
+                    "idle_pipeline_cpu_share": (pipeline.cpu_seconds - cpu0) / wall}
         with browser.page(app.url, width=640, height=400) as pg:  # software rendering: keep it small
             pg.wait_for_function("() => window.__viserMutable && "
                                  "window.__viserMutable.nodeRefFromName['/latency_probe']", timeout=120_000)
@@ -58,6 +70,7 @@ def measure(rate: float, seconds: float) -> dict[str, float]:
         pipeline.close()
     produced = snap.stats.received if snap.stats else 0
     return {
+        **idle,
         "rate_hz": rate,
         "seconds": wall,
         "pipeline_cpu_share": cpu / wall,
@@ -77,13 +90,16 @@ def run(args: argparse.Namespace) -> int:
     if not browser.available():
         print("live bench: needs Debian's chromium (/usr/bin/chromium) and the playwright package")
         return 1
-    results = [measure(float(r), args.seconds) for r in args.rates.split(",")]
-    print(f"Live pipeline with a headless browser, {args.seconds:g} s per rate, 2 sensors")
-    print(f"  {'rate':>9s} {'pipeline CPU':>13s} {'process CPU':>12s} {'produced':>9s} {'processed':>10s} "
-          f"{'backlog':>8s} {'latency p50':>12s} {'p95':>8s} {'updates':>8s}")
+    results = [measure(float(r), args.seconds, args.idle_seconds) for r in args.rates.split(",")]
+    print(f"Live viewer app, 2 sensors: no browser for {args.idle_seconds:g} s, then a headless browser for "
+          f"{args.seconds:g} s, per rate")
+    print(f"  {'rate':>9s} {'no browser: process':>20s} {'pipeline':>9s} | {'browser: pipeline':>18s} "
+          f"{'process':>8s} {'produced':>9s} {'processed':>10s} {'backlog':>8s} {'latency p50':>12s} "
+          f"{'p95':>8s} {'updates':>8s}")
     for r in results:
-        print(f"  {2:d}×{r['rate_hz']:<6.0f}{100 * r['pipeline_cpu_share']:12.1f}% "
-              f"{100 * r['process_cpu_share']:11.1f}% {r['produced']:9.0f} {r['processed']:10.0f} "
+        print(f"  {2:d}×{r['rate_hz']:<6.0f}{100 * r['idle_process_cpu_share']:19.1f}% "
+              f"{100 * r['idle_pipeline_cpu_share']:8.1f}% | {100 * r['pipeline_cpu_share']:17.1f}% "
+              f"{100 * r['process_cpu_share']:7.1f}% {r['produced']:9.0f} {r['processed']:10.0f} "
               f"{r['backlog']:8.0f} {r['latency_p50_ms']:10.1f}ms {r['latency_p95_ms']:6.1f}ms "
               f"{r['latency_updates']:8.0f}")
     if args.json:

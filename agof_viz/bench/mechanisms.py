@@ -74,13 +74,13 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     for i, path in enumerate(files, 1):
         progress(i - 1, len(files), path.stem, started)
-        d = load_trial(path)
+        a, movement = load_trial(path)
         for name, params in cases.items():
-            q = agof_batch(d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"], params).quat
-            results[name][path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
+            q = agof_batch(a.t, a.gyr, a.acc, a.mag, params).quat
+            results[name][path.stem] = broad_errors(q, a.truth, movement)["total"]  # type: ignore[arg-type]
         if have_vqf:
-            q = peers.RUNNERS["vqf"][1](d["t"], d["imu_gyr"], d["imu_acc"], d["imu_mag"])
-            vqf[path.stem] = broad_errors(q, d["opt_quat"], d["movement"])["total"]
+            q = peers.RUNNERS["vqf"][1](a.t, a.gyr, a.acc, a.mag)
+            vqf[path.stem] = broad_errors(q, a.truth, movement)["total"]  # type: ignore[arg-type]
     print(f"\nMean total RMSE over {len(files)} BROAD trials (degrees), one change at a time")
     print(f"  {'configuration':72s} {'mean':>6s} {'worst':>6s} {'÷vqf':>6s}")
     rows = list(results.items()) + ([("vqf (same run)", vqf)] if vqf else [])

@@ -33,8 +33,10 @@ import numpy.typing as npt
 
 from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial
 from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.sources.files import SensorArrays
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 SPACE: dict[str, tuple[float, float]] = {
     "k_tilt": (0.05, 10.0),  # 1/s: from a 20 s to a 0.1 s pull towards the accelerometer
@@ -175,7 +177,7 @@ def coordinate_descent(
 
 # --- evaluation in a process pool ------------------------------------------------------------------------
 
-_TRIALS: dict[str, dict[str, FloatArray]] = {}  # the worker's trials, loaded once by _init_worker
+_TRIALS: dict[str, tuple[SensorArrays, BoolArray]] = {}  # the worker's trials, loaded once by _init_worker
 
 
 def _init_worker(paths: Sequence[Path], max_seconds: float | None) -> None:
@@ -185,14 +187,17 @@ def _init_worker(paths: Sequence[Path], max_seconds: float | None) -> None:
     agof_batch(np.arange(3) / 100.0, np.zeros((3, 3)), np.tile([0.0, 0.0, 9.81], (3, 1)))
 
 
-def score_trial(trial: dict[str, FloatArray], params: AgofParams) -> dict[str, float]:
-    """BROAD's RMSEs of ``params`` on one trial; an estimate that is not finite where it is scored makes the
-    error infinite (the metric alone would skip such samples and reward a diverging configuration)."""
-    r = agof_batch(trial["t"], trial["imu_gyr"], trial["imu_acc"], trial["imu_mag"], params)
-    scored = trial["movement"] & np.all(np.isfinite(trial["opt_quat"]), axis=1)
+def score_trial(trial: tuple[SensorArrays, BoolArray], params: AgofParams) -> dict[str, float]:
+    """BROAD's RMSEs of ``params`` on one trial (its sensor and movement flags, :func:`load_trial`); an
+    estimate that is not finite where it is scored makes the error infinite (the metric alone would skip
+    such samples and reward a diverging configuration)."""
+    a, movement = trial
+    truth: FloatArray = a.truth  # type: ignore[assignment]
+    r = agof_batch(a.t, a.gyr, a.acc, a.mag, params)
+    scored = movement & np.all(np.isfinite(truth), axis=1)
     if not np.all(np.isfinite(r.quat[scored])):
         return dict.fromkeys(("total", "heading", "inclination"), math.inf)
-    return broad_errors(r.quat, trial["opt_quat"], trial["movement"])
+    return broad_errors(r.quat, truth, movement)
 
 
 def _run_task(task: tuple[Config, str]) -> tuple[dict[str, float], float, int]:
@@ -200,7 +205,7 @@ def _run_task(task: tuple[Config, str]) -> tuple[dict[str, float], float, int]:
     trial = _TRIALS[name]
     start = time.perf_counter()
     errors = score_trial(trial, AgofParams().replace(**dict(config)))
-    return errors, time.perf_counter() - start, int(trial["t"].shape[0])
+    return errors, time.perf_counter() - start, int(trial[0].t.shape[0])
 
 
 class Evaluator:

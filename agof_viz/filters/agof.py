@@ -1,9 +1,11 @@
 """The adaptive-gain orientation filter (AGOF) of Tian, Wei and Tan (IEEE TNSRE 2012).
 
-One implementation: :func:`_step` is a numba-compiled update over plain floats. :class:`Agof` calls it
+One implementation: :func:`step` is a numba-compiled update over plain floats, a short sequence of
+phases (time, validity, initialisation, selection, direction, bias, integration). :class:`Agof` calls it
 once per sample (the live path) and :func:`agof_batch` loops it over arrays (the batch path), so both
-always give the same numbers. The algorithm, its errata (E1–E20) and the fixes are restated in
-``shared/docs/agof-spec.md``; comments below cite that page's sections.
+always give the same numbers. Its parameters, state and scratch are flat arrays whose slots are declared
+once (``PARAM_LAYOUT``, ``STATE_LAYOUT``, ``WORK_LAYOUT``). The algorithm, its errata (E1–E20) and the
+fixes are restated in ``shared/docs/agof-spec.md``; comments below cite that page's sections.
 
 Two presets (:meth:`AgofParams.paper`, :meth:`AgofParams.recommended`) select the printed algorithm with
 only the crash/divergence errata fixed, or the fixes of agof-spec §3 plus the mechanisms real recordings
@@ -23,7 +25,9 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+from numba.core.cpu import CPUTargetOptions
 
+from agof_viz.filters.layout import Layout, Slot
 from agof_viz.quaternion import (
     exp_s,
     from_matrix_s,
@@ -210,17 +214,13 @@ class AgofParams:
         for name, options in _CHOICES.items():
             if getattr(self, name) not in options:
                 raise ValueError(f"{name} must be one of {options}, not {getattr(self, name)!r}")
-        for name in ("beta", "zeta", "rho_acc", "rho_mag", "eps_acc", "eps_mag", "gravity", "rcond",
-                     "lm_mu", "delta_floor", "bias_max", "alpha", "dt_max", "dt_hold_max",
-                     "init_window", "init_timeout", "init_gyr_max", "init_acc_max", "k_tilt", "k_heading",
-                     "acc_lowpass", "bias_tau", "rest_gyr", "rest_acc", "rest_time", "rest_tau",
-                     "mag_clean_time", "mag_test_tau"):
+        for name in _NUMBERS:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise ValueError(f"{name} must be a number, not {value!r}")
             if value < 0:
                 raise ValueError(f"{name} must be ≥ 0, got {value}")
-        for name in ("eps_mag_rel", "eps_dip"):
+        for name in _OPTIONAL_NUMBERS:
             value = getattr(self, name)
             if value is not None and (not isinstance(value, (int, float)) or not value >= 0):
                 raise ValueError(f"{name} must be None or a number ≥ 0, got {value!r}")
@@ -257,111 +257,163 @@ class AgofParams:
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
 
     def to_array(self) -> FloatArray:
-        """The packed form the compiled kernel reads."""
-        p = np.zeros(_NP)
-        p[P_BETA], p[P_ZETA] = self.beta, self.zeta
-        p[P_RHO_ACC], p[P_RHO_MAG] = self.rho_acc, self.rho_mag
-        p[P_EPS_ACC], p[P_EPS_MAG], p[P_GRAVITY] = self.eps_acc, self.eps_mag, self.gravity
-        p[P_EPS_MAG_REL] = math.nan if self.eps_mag_rel is None else self.eps_mag_rel
-        p[P_EPS_DIP] = math.inf if self.eps_dip is None else self.eps_dip
-        p[P_RCOND], p[P_LM_MU] = self.rcond, self.lm_mu
-        p[P_DELTA_FLOOR], p[P_BIAS_MAX], p[P_ALPHA] = self.delta_floor, self.bias_max, self.alpha
-        p[P_DT_MAX], p[P_DT_HOLD_MAX] = self.dt_max, self.dt_hold_max
-        p[P_INIT_WINDOW], p[P_INIT_TIMEOUT] = self.init_window, self.init_timeout
-        p[P_INIT_GYR_MAX], p[P_INIT_ACC_MAX] = self.init_gyr_max, self.init_acc_max
-        p[P_BIAS_FREEZE] = float(self.bias_freeze)
-        for index, name in ((P_JACOBIAN, "jacobian"), (P_SOLVER, "solver"), (P_INIT, "init"),
-                            (P_SELECTION, "selection"), (P_MAG_CORRECTION, "mag_correction"),
-                            (P_MAG_REF, "mag_ref"), (P_INTEGRATOR, "integrator"),
-                            (P_UPDATE_RULE, "update_rule")):
-            p[index] = _CHOICES[name].index(getattr(self, name))
-        p[P_FRAME:P_FRAME + 4] = _FRAME_QUAT[self.frame]
-        p[P_CORRECTION] = _CHOICES["correction"].index(self.correction)
-        p[P_BIAS_RULE] = _CHOICES["bias_rule"].index(self.bias_rule)
-        p[P_K_TILT], p[P_K_HEADING], p[P_ACC_LOWPASS] = self.k_tilt, self.k_heading, self.acc_lowpass
-        p[P_BIAS_TAU], p[P_REST_GYR], p[P_REST_ACC] = self.bias_tau, self.rest_gyr, self.rest_acc
-        p[P_REST_TIME], p[P_REST_TAU] = self.rest_time, self.rest_tau
-        p[P_MAG_CLEAN_TIME], p[P_MAG_TEST_TAU] = self.mag_clean_time, self.mag_test_tau
+        """The packed form the compiled kernel reads: one slot of :data:`PARAM_LAYOUT` per field."""
+        p = np.zeros(PARAM_LAYOUT.size)
+        for slot in PARAM_LAYOUT:
+            p[slot.offset:slot.end] = _packed(slot, getattr(self, slot.name))
         return p
 
 
-# Packed parameter layout.
-(P_BETA, P_ZETA, P_RHO_ACC, P_RHO_MAG, P_EPS_ACC, P_EPS_MAG, P_EPS_MAG_REL, P_EPS_DIP, P_GRAVITY,
- P_RCOND, P_LM_MU, P_DELTA_FLOOR, P_BIAS_MAX, P_ALPHA, P_DT_MAX, P_DT_HOLD_MAX, P_INIT_WINDOW,
- P_INIT_TIMEOUT, P_INIT_GYR_MAX, P_INIT_ACC_MAX, P_BIAS_FREEZE, P_JACOBIAN, P_SOLVER, P_INIT,
- P_SELECTION, P_MAG_CORRECTION, P_MAG_REF, P_INTEGRATOR, P_UPDATE_RULE) = range(29)
-P_FRAME = 29  # 4 entries
-(P_CORRECTION, P_BIAS_RULE, P_K_TILT, P_K_HEADING, P_ACC_LOWPASS, P_BIAS_TAU, P_REST_GYR, P_REST_ACC,
- P_REST_TIME, P_REST_TAU, P_MAG_CLEAN_TIME, P_MAG_TEST_TAU) = range(33, 45)
-_NP = 45
-# Codes of the options, as packed.
-JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = 0, 1, 2
-SOLVE, PINV, LM = 0, 1, 2
-INIT_IDENTITY, INIT_TILT, INIT_TRIAD = 0, 1, 2
-SEL_OFF, SEL_REPLACE, SEL_PREDICTED = 0, 1, 2
-MAG_FULL, MAG_HEADING = 0, 1
-REF_FIXED, REF_DIP = 0, 1
-INT_EULER, INT_EXP = 0, 1
-RULE_EQ18, RULE_EQ17 = 0, 1
-CORR_FIXED, CORR_PROPORTIONAL = 0, 1
-BIAS_EQ19, BIAS_REST = 0, 1
+# The numeric fields, by their annotation (the annotations are strings here: postponed evaluation).
+_NUMBERS = tuple(f.name for f in dataclasses.fields(AgofParams) if f.type == "float")
+_OPTIONAL_NUMBERS = tuple(f.name for f in dataclasses.fields(AgofParams) if f.type == "float | None")
 
-# State layout (one float64 array per filter; the kernel is its only writer).
-S_Q = 0  # 4: internal estimate q̂_f (ENU)
-S_BIAS = 4  # 3: ˢω_b
-S_MREF = 7  # 3: ᵉz_m (unit)
-S_H = 10  # 2: horizontal direction of ᵉz_m (unit, ENU x/y)
-S_M0 = 12  # ‖m₀‖
-S_HAS_MREF = 13
-S_T_PREV = 14
-S_HAS_T = 15
-S_INITIALISED = 16
-S_T_FIRST = 17
-S_T_WIN = 18
-S_SUM_A = 19  # 3
-S_N_A = 22
-S_SUM_M = 23  # 3
-S_SUM_MN = 26
-S_N_M = 27
-S_T_BACK = 28  # last timestamp seen behind S_T_PREV
-S_N_BACK = 29  # how many consecutive such samples
-S_OUT_Q = 30  # 4: output quaternion (output frame, w ≥ 0)
-S_ACC_REJ = 34
-S_MAG_REJ = 35
-S_CORR = 36
-S_KT = 37
-S_USED = 38  # 1 when the last sample was applied, 0 when skipped
-S_C_SAMPLES = 39  # counters from here on
-S_C_BAD_TIME = 40
-S_C_BAD_GYR = 41
-S_C_ACC_INVALID = 42
-S_C_MAG_INVALID = 43
-S_C_ACC_REJ = 44
-S_C_MAG_REJ = 45
-S_C_MAG_MISSING = 46
-S_INIT_STARTED = 47
-S_ALP = 48  # 3: low-passed accelerometer, sensor frame (gyro-propagated)
-S_HAS_ALP = 51
-S_REST_G = 52  # 3: ω̄ of the rest test
-S_REST_A = 55  # 3: ā of the rest test
-S_REST_T = 58  # how long the rest conditions have held (s)
-S_REST = 59  # 1 while at rest
-S_HAS_REST_LP = 60
-S_MAG_CLEAN_T = 61  # how long the magnetometer tests have passed without a break (s)
-S_MN_LP = 62  # low-passed ‖m‖ of the tests
-S_DIP_LP = 63  # low-passed asin(up · M) of the tests
-S_HAS_MLP = 64
-_NS = 65
-COUNTERS = {
-    "samples": S_C_SAMPLES,
-    "bad_time": S_C_BAD_TIME,
-    "bad_gyr": S_C_BAD_GYR,
-    "acc_invalid": S_C_ACC_INVALID,
-    "mag_invalid": S_C_MAG_INVALID,
-    "acc_rejected": S_C_ACC_REJ,
-    "mag_rejected": S_C_MAG_REJ,
-    "mag_missing": S_C_MAG_MISSING,
-}
+
+def _packed(slot: Slot, value: object) -> float | tuple[float, ...]:
+    """One field as the kernel reads it: None as the slot's stand-in, an option as its code, the frame as
+    the rotation from ENU into it, a flag as 0/1."""
+    if value is None:
+        if slot.none is None:
+            raise ValueError(f"{slot.name} may not be None")
+        return slot.none
+    if slot.name == "frame":
+        return _FRAME_QUAT[value]  # type: ignore[index]
+    if slot.name in _CHOICES:
+        return _CHOICES[slot.name].index(value)  # type: ignore[arg-type]
+    return float(value)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Layouts of the kernel's flat arrays, each slot declared once (agof_viz.filters.layout): the offsets are
+# plain module ints, which numba compiles in as constants. Adding a slot is one line.
+
+# Parameters: one slot per AgofParams field, in field order; AgofParams.to_array packs by this list.
+PARAM_LAYOUT = Layout("params")
+_P = PARAM_LAYOUT.add
+P_BETA = _P("beta")
+P_ZETA = _P("zeta")
+P_RHO_ACC = _P("rho_acc")
+P_RHO_MAG = _P("rho_mag")
+P_EPS_ACC = _P("eps_acc")
+P_EPS_MAG = _P("eps_mag")
+P_EPS_MAG_REL = _P("eps_mag_rel", none=math.nan)  # NaN: use eps_mag
+P_EPS_DIP = _P("eps_dip", none=math.inf)  # inf: no dip test
+P_GRAVITY = _P("gravity")
+P_JACOBIAN = _P("jacobian")  # options are packed as their index in _CHOICES
+P_SOLVER = _P("solver")
+P_RCOND = _P("rcond")
+P_LM_MU = _P("lm_mu")
+P_SELECTION = _P("selection")
+P_MAG_CORRECTION = _P("mag_correction")
+P_MAG_REF = _P("mag_ref")
+P_DELTA_FLOOR = _P("delta_floor")
+P_BIAS_FREEZE = _P("bias_freeze")  # 0 or 1
+P_BIAS_MAX = _P("bias_max")
+P_INTEGRATOR = _P("integrator")
+P_UPDATE_RULE = _P("update_rule")
+P_ALPHA = _P("alpha")
+P_DT_MAX = _P("dt_max")
+P_DT_HOLD_MAX = _P("dt_hold_max")
+P_CORRECTION = _P("correction")
+P_K_TILT = _P("k_tilt")
+P_K_HEADING = _P("k_heading")
+P_ACC_LOWPASS = _P("acc_lowpass")
+P_BIAS_RULE = _P("bias_rule")
+P_BIAS_TAU = _P("bias_tau")
+P_REST_GYR = _P("rest_gyr")
+P_REST_ACC = _P("rest_acc")
+P_REST_TIME = _P("rest_time")
+P_REST_TAU = _P("rest_tau")
+P_MAG_CLEAN_TIME = _P("mag_clean_time")
+P_MAG_TEST_TAU = _P("mag_test_tau")
+P_INIT = _P("init")
+P_INIT_WINDOW = _P("init_window")
+P_INIT_TIMEOUT = _P("init_timeout")
+P_INIT_GYR_MAX = _P("init_gyr_max")
+P_INIT_ACC_MAX = _P("init_acc_max")
+P_FRAME = _P("frame", 4)  # the rotation c from ENU into the output frame
+_NP = PARAM_LAYOUT.size
+
+
+def _code(option: str, value: str) -> int:
+    """The packed code of one option value (its index in ``_CHOICES``)."""
+    return _CHOICES[option].index(value)
+
+
+JAC_PAPER, JAC_HOMOGENEOUS, JAC_TANGENT = (_code("jacobian", v) for v in ("paper", "homogeneous", "tangent"))
+SOLVE, PINV, LM = (_code("solver", v) for v in ("solve", "pinv", "lm"))
+INIT_IDENTITY, INIT_TILT, INIT_TRIAD = (_code("init", v) for v in ("identity", "tilt", "triad"))
+SEL_OFF, SEL_REPLACE, SEL_PREDICTED = (_code("selection", v) for v in ("off", "replace", "predicted"))
+MAG_FULL, MAG_HEADING = (_code("mag_correction", v) for v in ("full", "heading_only"))
+REF_FIXED, REF_DIP = (_code("mag_ref", v) for v in ("fixed", "dip_adaptive"))
+INT_EULER, INT_EXP = (_code("integrator", v) for v in ("euler", "exp"))
+RULE_EQ18, RULE_EQ17 = (_code("update_rule", v) for v in ("eq18", "eq17"))
+CORR_FIXED, CORR_PROPORTIONAL = (_code("correction", v) for v in ("fixed", "proportional"))
+BIAS_EQ19, BIAS_REST = (_code("bias_rule", v) for v in ("eq19", "rest"))
+
+# State: one float64 array per filter; the kernel is its only writer.
+STATE_LAYOUT = Layout("state")
+_S = STATE_LAYOUT.add
+S_Q = _S("q", 4)  # internal estimate q̂_f (ENU)
+S_BIAS = _S("bias", 3)  # ˢω_b
+S_MREF = _S("mref", 3)  # ᵉz_m (unit)
+S_H = _S("h", 2)  # horizontal direction of ᵉz_m (unit, ENU x/y)
+S_M0 = _S("m0")  # ‖m₀‖
+S_HAS_MREF = _S("has_mref")
+S_T_PREV = _S("t_prev")  # last accepted timestamp
+S_HAS_T = _S("has_t")
+S_INITIALISED = _S("initialised")
+S_T_FIRST = _S("t_first")  # first timestamp of the initialisation
+S_T_WIN = _S("t_win")  # start of the current still window
+S_SUM_A = _S("sum_a", 3)  # sums over the still window
+S_N_A = _S("n_a")
+S_SUM_M = _S("sum_m", 3)
+S_SUM_MN = _S("sum_mn")
+S_N_M = _S("n_m")
+S_T_BACK = _S("t_back")  # last timestamp seen behind S_T_PREV
+S_N_BACK = _S("n_back")  # how many consecutive such samples
+S_OUT_Q = _S("out_q", 4)  # output quaternion (output frame, w ≥ 0)
+S_ACC_REJ = _S("acc_rej")  # flags and values of the last sample
+S_MAG_REJ = _S("mag_rej")
+S_CORR = _S("corr")
+S_KT = _S("kt")
+S_USED = _S("used")  # 1 when the last sample was applied, 0 when skipped
+S_C_SAMPLES = _S("c_samples")  # counters "c_…": AgofResult.counts
+S_C_BAD_TIME = _S("c_bad_time")
+S_C_BAD_GYR = _S("c_bad_gyr")
+S_C_ACC_INVALID = _S("c_acc_invalid")
+S_C_MAG_INVALID = _S("c_mag_invalid")
+S_C_ACC_REJECTED = _S("c_acc_rejected")
+S_C_MAG_REJECTED = _S("c_mag_rejected")
+S_C_MAG_MISSING = _S("c_mag_missing")
+S_INIT_STARTED = _S("init_started")
+S_ALP = _S("alp", 3)  # low-passed accelerometer, sensor frame (gyro-propagated)
+S_HAS_ALP = _S("has_alp")
+S_REST_G = _S("rest_g", 3)  # ω̄ of the rest test
+S_REST_A = _S("rest_a", 3)  # ā of the rest test
+S_REST_T = _S("rest_t")  # how long the rest conditions have held (s)
+S_REST = _S("rest")  # 1 while at rest
+S_HAS_REST_LP = _S("has_rest_lp")
+S_MAG_CLEAN_T = _S("mag_clean_t")  # how long the magnetometer tests have passed without a break (s)
+S_MN_LP = _S("mn_lp")  # low-passed ‖m‖ of the tests
+S_DIP_LP = _S("dip_lp")  # low-passed asin(up · M) of the tests
+S_HAS_MLP = _S("has_mlp")
+_NS = STATE_LAYOUT.size
+COUNTERS = STATE_LAYOUT.group("c_")
+
+# Scratch of the linear solves: one flat workspace, allocated once per filter or batch.
+WORK_LAYOUT = Layout("workspace")
+_W = WORK_LAYOUT.add
+_W_J = _W("j", 24)  # 6×4 Jacobian
+_W_E = _W("e", 6)  # residual ε
+_W_A = _W("a", 16)  # JᵀJ (n×n, n ≤ 4)
+_W_B = _W("b", 4)  # Jᵀε
+_W_X = _W("x", 4)  # solution
+_W_V = _W("v", 16)  # eigenvectors of the Jacobi sweep
+_W_A2 = _W("a2", 16)  # copies kept for the pseudo-inverse fallback
+_W_B2 = _W("b2", 4)
+_NW = WORK_LAYOUT.size
+del _P, _S, _W
 
 
 def new_state() -> FloatArray:
@@ -372,16 +424,29 @@ def new_state() -> FloatArray:
     return s
 
 
+def new_workspace() -> FloatArray:
+    """Scratch space for :func:`step` (allocated once per filter or per batch, never per sample)."""
+    return np.zeros(_NW)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Compiled kernel.
 
+# The kernel allocates nothing and touches only arrays its caller holds for the whole call, so numba's
+# reference counting (NRT) has nothing to protect here; left on, it costs an atomic incref/decref pair per
+# array at every function boundary, ~10 % of a sample. The phases of ``step`` are inlined into it, as
+# fast as one long function; as plain calls, which pass every array field by field, up to 20 % slower.
+# ``_nrt`` is numba's own (underscored) target option; a numba without it just keeps NRT on.
+_KERNEL: dict[str, object] = {"cache": True, **({"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {})}
+_PHASE = {**_KERNEL, "inline": "always"}
 
-@njit(cache=True)
+
+@njit(**_KERNEL)
 def _cross(ax, ay, az, bx, by, bz):
     return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def half_form(q0, qx, qy, qz, dx, dy, dz):
     """The printed expansion of q* ⊗ d ⊗ q (eq. 11 rows, '½-form'), equal to R(q)ᵀd on ‖q‖ = 1 (E1)."""
     return (
@@ -391,7 +456,7 @@ def half_form(q0, qx, qy, qz, dx, dy, dz):
     )
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def half_form_jacobian(q0, qx, qy, qz, dx, dy, dz, homogeneous, out, row):
     """3×4 Jacobian of :func:`half_form` w.r.t. q into ``out[row:row+3]`` (eq. 13 corrected, E2–E5).
 
@@ -416,7 +481,7 @@ def half_form_jacobian(q0, qx, qy, qz, dx, dy, dz, homogeneous, out, row):
                 out[row + i, j] += 2.0 * d[i] * q[j]
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def sym_pinv_solve(a, b, n, rcond, v, x):
     """x = A⁺ b for symmetric A (n×n, overwritten) by cyclic Jacobi; eigenvalues below rcond·λ_max
     are dropped. ``v`` is n×n workspace."""
@@ -471,7 +536,7 @@ def sym_pinv_solve(a, b, n, rcond, v, x):
             x[i] += proj * v[i, k]
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def lu_solve(a, b, n, x):
     """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten). Returns False when A
     is singular to working precision, as ``np.linalg.inv`` would raise."""
@@ -505,7 +570,7 @@ def lu_solve(a, b, n, x):
     return True
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _solve_normal(p, ws, n):
     """Solve the normal equations in the workspace (A n×n, b) into its x, as ``solver`` says."""
     a = ws[_W_A:_W_A + n * n].reshape((n, n))
@@ -530,17 +595,7 @@ def _solve_normal(p, ws, n):
             sym_pinv_solve(a2, b2, n, 1e-15, v, x)
 
 
-# Scratch layout of the kernel's workspace: one flat array (a tuple of arrays would make every call
-# from Python pay numba's type check per member).
-_W_J, _W_E, _W_A, _W_B, _W_X, _W_V, _W_A2, _W_B2, _NW = 0, 24, 30, 46, 50, 54, 70, 86, 90
-
-
-def new_workspace() -> FloatArray:
-    """Scratch space for :func:`step` (allocated once per filter or per batch, never per sample)."""
-    return np.zeros(_NW)
-
-
-@njit(cache=True)
+@njit(**_KERNEL)
 def _tilt_quat(ax, ay, az):
     """Orientation with yaw 0 whose predicted gravity is a (roll = atan2(a_y, a_z), agof-spec §2.0)."""
     roll = math.atan2(ay, az)
@@ -550,7 +605,7 @@ def _tilt_quat(ax, ay, az):
     return mul_s(qy[0], qy[1], qy[2], qy[3], qx[0], qx[1], qx[2], qx[3])
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _triad_quat(ax, ay, az, mx, my, mz):
     """ENU orientation from gravity and field (TRIAD): up from a, east = m × up, north = up × east."""
     an = math.sqrt(ax * ax + ay * ay + az * az)
@@ -566,7 +621,7 @@ def _triad_quat(ax, ay, az, mx, my, mz):
     return from_matrix_s(ex, ey, ez, nx, ny, nz, ux, uy, uz)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _set_mag_reference(s, mx, my, mz, mnorm):
     """ᵉz_m = q̂ ⊗ M ⊗ q̂* (E16) and its magnitude, dip and horizontal direction."""
     q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
@@ -582,7 +637,7 @@ def _set_mag_reference(s, mx, my, mz, mnorm):
     s[S_HAS_MREF] = 1.0
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _write_output(s, p):
     c0, c1, c2, c3 = p[P_FRAME], p[P_FRAME + 1], p[P_FRAME + 2], p[P_FRAME + 3]
     w, x, y, z = mul_s(c0, c1, c2, c3, s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3])
@@ -591,7 +646,7 @@ def _write_output(s, p):
     s[S_OUT_Q], s[S_OUT_Q + 1], s[S_OUT_Q + 2], s[S_OUT_Q + 3] = w, x, y, z
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok):
     """Accumulate the first still window; initialise from its means when it is long enough (§2.0)."""
     if s[S_INIT_STARTED] == 0:
@@ -651,12 +706,12 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
         s[S_INITIALISED] = 1.0
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _lowpass_gain(dt, tau):
     return 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
     """Rest detection (deviation of ω and a from their low-passes, held for ``rest_time``) and, with
     ``bias_rule='rest'``, bias learning from the low-passed gyro while at rest."""
@@ -692,7 +747,7 @@ def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
                 s[S_BIAS + i] *= p[P_BIAS_MAX] / bn
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok):
     """Carry the low-passed accelerometer along with the gyro rotation of this sample (so it stays fixed
     in an almost inertial frame), then blend in the new reading."""
@@ -712,7 +767,7 @@ def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok):
     s[S_ALP + 2] += k * (az - s[S_ALP + 2])
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz):
     """Correction rate c (rad/s, sensor frame; the estimate turns by −c): tilt error × ``k_tilt`` about
     pa × A and heading error × ``k_heading`` (about up, or about pm × M for the full magnetometer), each
@@ -748,12 +803,13 @@ def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx
     return cx, cy, cz, math.sqrt(tilt * tilt + heading * heading)
 
 
-@njit(cache=True)
-def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
-    """One AGOF update (agof-spec §2.7) of state ``s`` with packed parameters ``p``.
+# --- the phases of one update, in the order step() runs them ------------------------------------------
 
-    ``has_mag`` False means the board sent no new magnetometer reading. Results are left in ``s``
-    (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``); invalid input is counted there and never propagates."""
+
+@njit(**_PHASE)
+def _begin_sample(s, has_mag):
+    """Count the sample and mark it skipped with both sensors rejected, so that a phase that ends the
+    update early leaves consistent flags; the phases that run clear them."""
     s[S_C_SAMPLES] += 1.0
     s[S_USED] = 0.0
     s[S_ACC_REJ] = 1.0
@@ -761,10 +817,15 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     s[S_CORR] = 0.0
     s[S_KT] = 0.0
 
-    # --- time (§3.9): timestamps only; skip repeated/backwards ones, follow a restarted clock --------
+
+@njit(**_PHASE)
+def _time_phase(s, t):
+    """Δt from timestamps only (§3.9). A repeated or backwards timestamp is skipped and counted, but a run
+    of ``RESYNC_SAMPLES`` increasing ones behind the last accepted time is a restarted device clock and is
+    followed, so one reset does not stop the filter for good. Returns (accepted, Δt; 0 on the first)."""
     if not math.isfinite(t):
         s[S_C_BAD_TIME] += 1.0
-        return
+        return False, 0.0
     dt = 0.0
     if s[S_HAS_T] > 0:
         dt = t - s[S_T_PREV]
@@ -778,14 +839,20 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
             if s[S_N_BACK] >= RESYNC_SAMPLES:
                 s[S_T_PREV] = t
                 s[S_N_BACK] = 0.0
-            return
+            return False, dt
     s[S_N_BACK] = 0.0
+    return True, dt
 
-    # --- validity of the readings (§3.10) ------------------------------------------------------------
+
+@njit(**_PHASE)
+def _validity_phase(s, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
+    """Readings that are NaN, inf, zero or beyond any board's range are counted and never used (§3.10).
+    The gyro drives the update, so without it the sample is skipped; a bad accelerometer or magnetometer
+    only drops that sensor. Returns (gyro usable, ‖ω‖, ‖a‖, acc usable, ‖m‖, mag usable)."""
     gnorm = math.sqrt(gx * gx + gy * gy + gz * gz)
-    if not (gnorm <= GYR_LIMIT):  # NaN, inf or absurd: the gyro drives the update, so skip it
+    if not (gnorm <= GYR_LIMIT):
         s[S_C_BAD_GYR] += 1.0
-        return
+        return False, gnorm, 0.0, False, 0.0, False
     an = math.sqrt(ax * ax + ay * ay + az * az)
     acc_ok = an > 1e-9 and an <= ACC_LIMIT
     mnorm = 0.0
@@ -799,46 +866,85 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         s[S_C_ACC_INVALID] += 1.0
     if has_mag and not mag_ok:
         s[S_C_MAG_INVALID] += 1.0
-    _rest_step(s, p, min(dt, p[P_DT_MAX]), gx, gy, gz, ax, ay, az, acc_ok)
+    return True, gnorm, an, acc_ok, mnorm, mag_ok
 
-    if s[S_INITIALISED] == 0:
-        _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok)
-        s[S_T_PREV] = t
-        s[S_HAS_T] = 1.0
-        s[S_USED] = 1.0
-        s[S_ACC_REJ] = 0.0 if acc_ok else 1.0
-        s[S_MAG_REJ] = 1.0 if has_mag and not mag_ok else 0.0
-        _write_output(s, p)
-        return
-    s[S_T_PREV] = t
-    dt_c = min(dt, p[P_DT_MAX])
-    dt_i = min(dt, p[P_DT_HOLD_MAX])
 
-    q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
-    selection = int(p[P_SELECTION])
-    jac = int(p[P_JACOBIAN])
-    proportional = int(p[P_CORRECTION]) == CORR_PROPORTIONAL
-    if p[P_ACC_LOWPASS] > 0:  # the filter sees (and tests) the low-passed vector
+@njit(**_PHASE)
+def _initialisation_phase(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok, has_mag):
+    """Until the first still window is complete (E16, §2.0) a sample only feeds that window: there is no
+    estimate to correct yet, and the one shown is the window's provisional attitude."""
+    _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok)
+    s[S_USED] = 1.0
+    s[S_ACC_REJ] = 0.0 if acc_ok else 1.0
+    s[S_MAG_REJ] = 1.0 if has_mag and not mag_ok else 0.0
+    _write_output(s, p)
+
+
+@njit(**_PHASE)
+def _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz, ax, ay, az, an, acc_ok):
+    """The accelerometer vector A of ε (§2.1): the low-passed vector when ``acc_lowpass`` is on (it is
+    also the one ε_a tests), else the raw one; a rejected A is replaced by the prediction from q̂_f,t (E17).
+    Predictions go through :func:`half_form`, as the residual does, so a replaced vector gives a residual
+    of exactly 0 (a rounding-level one would be normalised into a full step in a random direction).
+    Returns (used, A, predicted up pa)."""
+    if p[P_ACC_LOWPASS] > 0:
         _lowpass_acc(s, p, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok)
         if acc_ok:
             ax, ay, az = s[S_ALP], s[S_ALP + 1], s[S_ALP + 2]
             an = math.sqrt(ax * ax + ay * ay + az * az)
-
-    # --- vector selection (§2.1); predictions use q̂_f,t (E17) ------------------------------------
-    # Every prediction R(q)ᵀd goes through half_form, so a replaced vector gives a residual of exactly 0
-    # (a rounding-level residual would otherwise be normalised into a full step in a random direction).
     pax, pay, paz = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
-    acc_used = acc_ok and (selection == SEL_OFF or abs(an - p[P_GRAVITY]) <= p[P_EPS_ACC])
+    acc_used = acc_ok and (int(p[P_SELECTION]) == SEL_OFF or abs(an - p[P_GRAVITY]) <= p[P_EPS_ACC])
     if acc_used:
         Ax, Ay, Az = ax / an, ay / an, az / an
     else:
         Ax, Ay, Az = pax, pay, paz
+    s[S_ACC_REJ] = 0.0 if acc_used else 1.0
+    if not acc_used:
+        s[S_C_ACC_REJECTED] += 1.0
+    return acc_used, Ax, Ay, Az, pax, pay, paz
 
-    mag_rows = False
+
+@njit(**_PHASE)
+def _mag_disturbed(s, p, dt_c, mnorm, up_m):
+    """The magnetometer's disturbance tests: | ‖m‖ − ‖m₀‖ | > ε_m (§IV-D2) and, with ``eps_dip``, the dip
+    off the reference dip (§3.5); optionally on low-passed values (``mag_test_tau``) so noise alone does
+    not fail them, and with hysteresis (``mag_clean_time``) so a field crossing them now and then is not
+    trusted each time."""
+    eps_m = p[P_EPS_MAG]
+    if math.isfinite(p[P_EPS_MAG_REL]):
+        eps_m = p[P_EPS_MAG_REL] * s[S_M0]
+    tested_norm, tested_dip = mnorm, math.asin(up_m)
+    if p[P_MAG_TEST_TAU] > 0:
+        if s[S_HAS_MLP] == 0:
+            s[S_MN_LP], s[S_DIP_LP], s[S_HAS_MLP] = tested_norm, tested_dip, 1.0
+        k_lp = _lowpass_gain(dt_c, p[P_MAG_TEST_TAU])
+        s[S_MN_LP] += k_lp * (tested_norm - s[S_MN_LP])
+        s[S_DIP_LP] += k_lp * (tested_dip - s[S_DIP_LP])
+        tested_norm, tested_dip = s[S_MN_LP], s[S_DIP_LP]
+    disturbed = abs(tested_norm - s[S_M0]) > eps_m
+    if math.isfinite(p[P_EPS_DIP]):
+        ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
+        if abs(tested_dip - math.asin(ref_up)) > p[P_EPS_DIP]:
+            disturbed = True
+    s[S_MAG_CLEAN_T] = 0.0 if disturbed else s[S_MAG_CLEAN_T] + dt_c
+    if p[P_MAG_CLEAN_TIME] > 0 and s[S_MAG_CLEAN_T] < p[P_MAG_CLEAN_TIME]:
+        disturbed = True
+    return disturbed
+
+
+@njit(**_PHASE)
+def _mag_selection(s, p, dt_c, q0, qx, qy, qz, pax, pay, paz, mx, my, mz, mnorm, mag_ok, has_mag):
+    """The magnetometer vector M of ε and the reference ᵉz_m,t it is compared with (§2.1, §3.3). The
+    reference is fixed at initialisation ('fixed') or takes its dip from this sample ('dip_adaptive'). A
+    rejected M is replaced by its prediction from the adaptive reference q̂ ⊗ M ⊗ q̂* ('replace', the paper)
+    or the trusted reference is predicted ('predicted'); either way its residual is 0. Returns (used,
+    rows in ε, M, ᵉz_m,t)."""
     mag_used = False
+    mag_rows = False
     Mx, My, Mz = 0.0, 0.0, 0.0
-    rx, ry, rz = 0.0, 0.0, 0.0  # ᵉz_m,t used on this sample
+    rx, ry, rz = 0.0, 0.0, 0.0
     if mag_ok:
+        selection = int(p[P_SELECTION])
         Mx, My, Mz = mx / mnorm, my / mnorm, mz / mnorm
         if s[S_HAS_MREF] == 0:  # first field reading after a mag-less start
             _set_mag_reference(s, mx, my, mz, mnorm)
@@ -848,133 +954,149 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
             rx, ry, rz = s[S_H] * c, s[S_H + 1] * c, up_m
         else:
             rx, ry, rz = s[S_MREF], s[S_MREF + 1], s[S_MREF + 2]
-        eps_m = p[P_EPS_MAG]
-        if math.isfinite(p[P_EPS_MAG_REL]):
-            eps_m = p[P_EPS_MAG_REL] * s[S_M0]
-        tested_norm, tested_dip = mnorm, math.asin(up_m)
-        if p[P_MAG_TEST_TAU] > 0:
-            if s[S_HAS_MLP] == 0:
-                s[S_MN_LP], s[S_DIP_LP], s[S_HAS_MLP] = tested_norm, tested_dip, 1.0
-            k_lp = _lowpass_gain(dt_c, p[P_MAG_TEST_TAU])
-            s[S_MN_LP] += k_lp * (tested_norm - s[S_MN_LP])
-            s[S_DIP_LP] += k_lp * (tested_dip - s[S_DIP_LP])
-            tested_norm, tested_dip = s[S_MN_LP], s[S_DIP_LP]
-        disturbed = abs(tested_norm - s[S_M0]) > eps_m
-        if math.isfinite(p[P_EPS_DIP]):
-            ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
-            if abs(tested_dip - math.asin(ref_up)) > p[P_EPS_DIP]:
-                disturbed = True
-        s[S_MAG_CLEAN_T] = 0.0 if disturbed else s[S_MAG_CLEAN_T] + dt_c
-        if p[P_MAG_CLEAN_TIME] > 0 and s[S_MAG_CLEAN_T] < p[P_MAG_CLEAN_TIME]:
-            disturbed = True
+        disturbed = _mag_disturbed(s, p, dt_c, mnorm, up_m)
         mag_used = selection == SEL_OFF or not disturbed
         mag_rows = True
         if not mag_used:
             if selection == SEL_PREDICTED:
                 Mx, My, Mz = half_form(q0, qx, qy, qz, rx, ry, rz)
-            else:  # the paper: adaptive reference q̂ ⊗ M ⊗ q̂*, so that M = q̂* ⊗ ᵉz_m,t ⊗ q̂
+            else:
                 rx, ry, rz = rotate_s(q0, qx, qy, qz, Mx, My, Mz)
                 Mx, My, Mz = half_form(q0, qx, qy, qz, rx, ry, rz)
-    s[S_ACC_REJ] = 0.0 if acc_used else 1.0
     s[S_MAG_REJ] = 1.0 if has_mag and not mag_used else 0.0
-    if not acc_used:
-        s[S_C_ACC_REJ] += 1.0
     if has_mag and not mag_used:
-        s[S_C_MAG_REJ] += 1.0
+        s[S_C_MAG_REJECTED] += 1.0
+    return mag_used, mag_rows, Mx, My, Mz, rx, ry, rz
 
-    # --- Gauss-Newton direction Δq (ascent sense, E6) ----------------------------------------------
+
+@njit(**_PHASE)
+def _proportional_direction(s, p, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz,
+                            Mx, My, Mz):
+    """``correction='proportional'``: the rate c of :func:`_proportional_rate`, written as the fixed-size
+    correction's ω_e = c/β and q̇_ε = ½ q̂ ⊗ [0 ω_e], so that the update's β ω_e is c. Reports half the
+    error angle as the correction size. Returns (have a direction, q̇_ε, ω_e)."""
+    cx, cy, cz, angle = _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz)
+    s[S_CORR] = 0.5 * angle
+    if p[P_BETA] > 0 and (cx != 0.0 or cy != 0.0 or cz != 0.0):
+        ex, ey, ez = cx / p[P_BETA], cy / p[P_BETA], cz / p[P_BETA]
+        dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ex, 0.5 * ey, 0.5 * ez)
+        return True, dq0, dqx, dqy, dqz, ex, ey, ez
+    return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(**_PHASE)
+def _tangent_step(p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz):
+    """Gauss-Newton in the 3-parameter tangent space (§2.3), which has no singular JᵀJ at the identity
+    (E7). 'heading_only' lets the magnetometer turn the estimate about the predicted up only (§3.3), so
+    tilt comes from the accelerometer alone. Returns Δq = ½ q̂ ⊗ [0 u] (ascent sense, E6)."""
     rho_a, rho_m = p[P_RHO_ACC], p[P_RHO_MAG]
-    dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
-    ex, ey, ez = 0.0, 0.0, 0.0  # ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec (E13); the update turns by −β ω_e
-    have_dir = False
+    gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
+    if int(p[P_MAG_CORRECTION]) == MAG_HEADING:
+        ux, uy, uz = 0.0, 0.0, 0.0
+        if rho_a > 0:
+            ux, uy, uz = gax, gay, gaz
+        if mag_rows and rho_m > 0:
+            cpa = pax * pmx + pay * pmy + paz * pmz
+            s2 = 1.0 - cpa * cpa
+            if s2 > 1e-6:
+                gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
+                k = (pax * gmx + pay * gmy + paz * gmz) / s2
+                ux += k * pax
+                uy += k * pay
+                uz += k * paz
+    else:
+        a = ws[_W_A:_W_A + 9].reshape((3, 3))
+        b = ws[_W_B:_W_B + 3]
+        ra2, rm2 = rho_a * rho_a, (rho_m * rho_m if mag_rows else 0.0)
+        pa = (pax, pay, paz)
+        pm = (pmx, pmy, pmz)
+        for i in range(3):
+            for j in range(3):
+                a[i, j] = (ra2 + rm2 if i == j else 0.0) - ra2 * pa[i] * pa[j] - rm2 * pm[i] * pm[j]
+        gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
+        b[0] = ra2 * gax + rm2 * gmx
+        b[1] = ra2 * gay + rm2 * gmy
+        b[2] = ra2 * gaz + rm2 * gmz
+        _solve_normal(p, ws, 3)
+        ux, uy, uz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2]
+    return mul_s(q0, qx, qy, qz, 0.0, 0.5 * ux, 0.5 * uy, 0.5 * uz)  # q ⊗ exp(u/2) − q ≈ ½ q ⊗ [0 u]
+
+
+@njit(**_PHASE)
+def _quaternion_step(p, ws, q0, qx, qy, qz, Ax, Ay, Az, mag_rows, Mx, My, Mz, rx, ry, rz, homogeneous):
+    """Gauss-Newton over the 4 quaternion components, as printed (eqs. 11–15 with E1–E5): JᵀJ Δq = Jᵀε,
+    ρ-weighted rows, solved as ``solver`` says (the paper form's JᵀJ is singular at the identity, E7).
+    Returns Δq."""
+    rho_a, rho_m = p[P_RHO_ACC], p[P_RHO_MAG]
+    jm = ws[_W_J:_W_J + 24].reshape((6, 4))
+    e = ws[_W_E:_W_E + 6]
+    a = ws[_W_A:_W_A + 16].reshape((4, 4))
+    b = ws[_W_B:_W_B + 4]
+    half_form_jacobian(q0, qx, qy, qz, 0.0, 0.0, 1.0, homogeneous, jm, 0)
+    fa = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)
+    e[0], e[1], e[2] = fa[0] - Ax, fa[1] - Ay, fa[2] - Az
+    rows = 3
+    if mag_rows:
+        half_form_jacobian(q0, qx, qy, qz, rx, ry, rz, homogeneous, jm, 3)
+        fm = half_form(q0, qx, qy, qz, rx, ry, rz)
+        e[3], e[4], e[5] = fm[0] - Mx, fm[1] - My, fm[2] - Mz
+        rows = 6
+    for i in range(4):
+        b[i] = 0.0
+        for j in range(4):
+            a[i, j] = 0.0
+    for r in range(rows):
+        w2 = rho_a * rho_a if r < 3 else rho_m * rho_m
+        for i in range(4):
+            b[i] += w2 * jm[r, i] * e[r]
+            for j in range(4):
+                a[i, j] += w2 * jm[r, i] * jm[r, j]
+    _solve_normal(p, ws, 4)
+    return ws[_W_X], ws[_W_X + 1], ws[_W_X + 2], ws[_W_X + 3]
+
+
+@njit(**_PHASE)
+def _unit_direction(s, p, q0, qx, qy, qz, dq0, dqx, dqy, dqz):
+    """q̇_ε = Δq/‖Δq‖ (eq. 18; softened to Δq/max(‖Δq‖, floor/2), §3.6) and ω_e = 2 (q̂_f,t* ⊗ q̇_ε)_vec
+    (E13), with the 0/0 guard (E14): no direction when both sensors were replaced by their predictions.
+    Reports ‖Δq‖ as the correction size. Returns (have a direction, q̇_ε, ω_e)."""
+    dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
+    s[S_CORR] = dnorm
+    if not (math.isfinite(dnorm) and dnorm > 1e-12):
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])
+    dq0, dqx, dqy, dqz = dq0 / den, dqx / den, dqy / den, dqz / den
+    we = mul_s(q0, -qx, -qy, -qz, dq0, dqx, dqy, dqz)
+    return True, dq0, dqx, dqy, dqz, 2.0 * we[1], 2.0 * we[2], 2.0 * we[3]
+
+
+@njit(**_PHASE)
+def _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, Mx, My, Mz, rx, ry, rz):
+    """The correction's direction q̇_ε and ω_e (the update turns by −β ω_e) from the residual between the
+    predicted and the selected vectors, by the Jacobian and correction the options choose. Returns (have
+    a direction, q̇_ε, ω_e)."""
+    jac = int(p[P_JACOBIAN])
     if jac == JAC_TANGENT:
-        pmx, pmy, pmz = 0.0, 0.0, 0.0
+        pmx, pmy, pmz = 0.0, 0.0, 0.0  # predicted field direction
         if mag_rows:
             pmx, pmy, pmz = half_form(q0, qx, qy, qz, rx, ry, rz)
-        gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
-        if proportional:
-            cx, cy, cz, angle = _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz,
-                                                   Mx, My, Mz)
-            s[S_CORR] = 0.5 * angle
-            # written as the fixed-size correction's ω_e and q̇_ε, so that β ω_e = c
-            if p[P_BETA] > 0 and (cx != 0.0 or cy != 0.0 or cz != 0.0):
-                have_dir = True
-                ex, ey, ez = cx / p[P_BETA], cy / p[P_BETA], cz / p[P_BETA]
-                dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ex, 0.5 * ey, 0.5 * ez)
-        elif int(p[P_MAG_CORRECTION]) == MAG_HEADING:
-            ux, uy, uz = 0.0, 0.0, 0.0
-            if rho_a > 0:
-                ux, uy, uz = gax, gay, gaz
-            if mag_rows and rho_m > 0:
-                cpa = pax * pmx + pay * pmy + paz * pmz
-                s2 = 1.0 - cpa * cpa
-                if s2 > 1e-6:
-                    gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
-                    k = (pax * gmx + pay * gmy + paz * gmz) / s2
-                    ux += k * pax
-                    uy += k * pay
-                    uz += k * paz
-        else:
-            a = ws[_W_A:_W_A + 9].reshape((3, 3))
-            b = ws[_W_B:_W_B + 3]
-            ra2, rm2 = rho_a * rho_a, (rho_m * rho_m if mag_rows else 0.0)
-            pa = (pax, pay, paz)
-            pm = (pmx, pmy, pmz)
-            for i in range(3):
-                for j in range(3):
-                    a[i, j] = (ra2 + rm2 if i == j else 0.0) - ra2 * pa[i] * pa[j] - rm2 * pm[i] * pm[j]
-            gmx, gmy, gmz = _cross(pmx, pmy, pmz, Mx, My, Mz)
-            b[0] = ra2 * gax + rm2 * gmx
-            b[1] = ra2 * gay + rm2 * gmy
-            b[2] = ra2 * gaz + rm2 * gmz
-            _solve_normal(p, ws, 3)
-            ux, uy, uz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2]
-        if not proportional:  # q ⊗ exp(u/2) − q ≈ ½ q ⊗ [0 u]
-            dq0, dqx, dqy, dqz = mul_s(q0, qx, qy, qz, 0.0, 0.5 * ux, 0.5 * uy, 0.5 * uz)
+        if int(p[P_CORRECTION]) == CORR_PROPORTIONAL:
+            return _proportional_direction(s, p, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows,
+                                           pmx, pmy, pmz, Mx, My, Mz)
+        dq0, dqx, dqy, dqz = _tangent_step(p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows,
+                                           pmx, pmy, pmz, Mx, My, Mz)
     else:
-        jm = ws[_W_J:_W_J + 24].reshape((6, 4))
-        e = ws[_W_E:_W_E + 6]
-        a = ws[_W_A:_W_A + 16].reshape((4, 4))
-        b = ws[_W_B:_W_B + 4]
-        homogeneous = jac == JAC_HOMOGENEOUS
-        half_form_jacobian(q0, qx, qy, qz, 0.0, 0.0, 1.0, homogeneous, jm, 0)
-        fa = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)
-        e[0], e[1], e[2] = fa[0] - Ax, fa[1] - Ay, fa[2] - Az
-        rows = 3
-        if mag_rows:
-            half_form_jacobian(q0, qx, qy, qz, rx, ry, rz, homogeneous, jm, 3)
-            fm = half_form(q0, qx, qy, qz, rx, ry, rz)
-            e[3], e[4], e[5] = fm[0] - Mx, fm[1] - My, fm[2] - Mz
-            rows = 6
-        for i in range(4):
-            b[i] = 0.0
-            for j in range(4):
-                a[i, j] = 0.0
-        for r in range(rows):
-            w2 = rho_a * rho_a if r < 3 else rho_m * rho_m
-            for i in range(4):
-                b[i] += w2 * jm[r, i] * e[r]
-                for j in range(4):
-                    a[i, j] += w2 * jm[r, i] * jm[r, j]
-        _solve_normal(p, ws, 4)
-        dq0, dqx, dqy, dqz = ws[_W_X], ws[_W_X + 1], ws[_W_X + 2], ws[_W_X + 3]
+        dq0, dqx, dqy, dqz = _quaternion_step(p, ws, q0, qx, qy, qz, Ax, Ay, Az, mag_rows, Mx, My, Mz,
+                                              rx, ry, rz, jac == JAC_HOMOGENEOUS)
+    return _unit_direction(s, p, q0, qx, qy, qz, dq0, dqx, dqy, dqz)
 
-    # --- normalised direction q̇_ε (eq. 18) with the 0/0 guard (E14) and optional soft floor ---------
-    if not proportional:
-        dnorm = math.sqrt(dq0 * dq0 + dqx * dqx + dqy * dqy + dqz * dqz)
-        s[S_CORR] = dnorm
-        have_dir = math.isfinite(dnorm) and dnorm > 1e-12
-        if have_dir:
-            den = max(dnorm, 0.5 * p[P_DELTA_FLOOR])
-            dq0, dqx, dqy, dqz = dq0 / den, dqx / den, dqy / den, dqz / den
-            we = mul_s(q0, -qx, -qy, -qz, dq0, dqx, dqy, dqz)
-            ex, ey, ez = 2.0 * we[1], 2.0 * we[2], 2.0 * we[3]
-        else:
-            dq0, dqx, dqy, dqz = 0.0, 0.0, 0.0, 0.0
 
-    # --- gyro bias (eq. 19; bias_rule='rest' learns it in _rest_step instead) --------------------------
+@njit(**_PHASE)
+def _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen):
+    """Gyro bias by eq. 19: ω_b moves along ω_e at rate ζ, clamped to ``bias_max``; not on samples where
+    a sensor was rejected with ``bias_freeze`` (§3.7), whose ω_e then says nothing about the bias.
+    (``bias_rule='rest'`` learns it in :func:`_rest_step` instead.) Returns the rate ω − ω_b."""
     bx, by, bz = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
-    frozen = p[P_BIAS_FREEZE] > 0 and (not acc_used or (has_mag and not mag_used))
     if have_dir and not frozen and int(p[P_BIAS_RULE]) == BIAS_EQ19:
         zdt = p[P_ZETA] * dt_c
         bx, by, bz = bx + zdt * ex, by + zdt * ey, bz + zdt * ez
@@ -983,9 +1105,15 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
             f = p[P_BIAS_MAX] / bn
             bx, by, bz = bx * f, by * f, bz * f
         s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2] = bx, by, bz
-    wx, wy, wz = gx - bx, gy - by, gz - bz
+    return gx - bx, gy - by, gz - bz
 
-    # --- implicit gain of eq. 17 and the update (eq. 18, E9–E12) -----------------------------------
+
+@njit(**_PHASE)
+def _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez):
+    """The update (eq. 18, E9–E12): the gyro rate held over Δt_i, the correction −β over Δt_c (so a long
+    gap does not apply a long correction, §3.9), by Euler then normalisation or by the exact rotation
+    ('exp'). Also the implicit gain k_t of eq. 17, which scales the step by 1 − k_t only under the literal
+    'eq17' rule (E9)."""
     beta = p[P_BETA]
     qdot_w = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
     denom_k = beta + p[P_ALPHA] * qdot_w
@@ -1009,13 +1137,47 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     _write_output(s, p)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
+def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
+    """One AGOF update (agof-spec §2.7) of state ``s`` with packed parameters ``p``, phase by phase.
+
+    ``has_mag`` False means the board sent no new magnetometer reading. Results are left in ``s``
+    (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``); invalid input is counted there and never propagates."""
+    _begin_sample(s, has_mag)
+    accepted, dt = _time_phase(s, t)
+    if not accepted:
+        return
+    gyr_ok, gnorm, an, acc_ok, mnorm, mag_ok = _validity_phase(s, gx, gy, gz, ax, ay, az, mx, my, mz,
+                                                              has_mag)
+    if not gyr_ok:
+        return
+    dt_c, dt_i = min(dt, p[P_DT_MAX]), min(dt, p[P_DT_HOLD_MAX])  # Δt of the correction, of the gyro
+    _rest_step(s, p, dt_c, gx, gy, gz, ax, ay, az, acc_ok)  # rest detector: from the first sample on
+    s[S_T_PREV] = t
+    if s[S_INITIALISED] == 0:
+        s[S_HAS_T] = 1.0
+        _initialisation_phase(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok, has_mag)
+        return
+    q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
+    acc_used, Ax, Ay, Az, pax, pay, paz = _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz,
+                                                         ax, ay, az, an, acc_ok)
+    mag_used, mag_rows, Mx, My, Mz, rx, ry, rz = _mag_selection(s, p, dt_c, q0, qx, qy, qz, pax, pay, paz,
+                                                                mx, my, mz, mnorm, mag_ok, has_mag)
+    have_dir, dq0, dqx, dqy, dqz, ex, ey, ez = _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz,
+                                                                Ax, Ay, Az, mag_rows, Mx, My, Mz,
+                                                                rx, ry, rz)
+    frozen = p[P_BIAS_FREEZE] > 0 and (not acc_used or (has_mag and not mag_used))
+    wx, wy, wz = _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen)
+    _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez)
+
+
+@njit(**_KERNEL)
 def update_one(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     """Compiled entry point of the live path (scalars in, so the call from Python stays cheap)."""
     step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt):
     """The batch path: :func:`step` over every row. A mag row that is all NaN means "no reading".
 

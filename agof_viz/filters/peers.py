@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz.core import STANDARD_GRAVITY
 from agof_viz.filters.agof import AgofParams, agof_batch, enu_from
 
 FloatArray = npt.NDArray[np.float64]
@@ -20,7 +21,6 @@ Runner = Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
 
 # NWU (x north, y west, z up: Madgwick's and Fusion's default) → ENU: +90° about up.
 NWU_TO_ENU = enu_from("NWU")
-STANDARD_GRAVITY = 9.80665
 
 
 def _period(t: FloatArray) -> float:

@@ -2,6 +2,8 @@
 
 Canonical units (design.md): rad/s, m/s² (specific force, +g on the up axis at rest), µT, seconds.
 Parsing and unit conversion happen once, at the edge; everything downstream trusts these units.
+:class:`MargSample` itself lives in :mod:`agof_viz.core` (so calibration and the limb can use it without
+importing the sources) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -9,25 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
+from agof_viz.core import MargSample, Quat, Vec3
 
-
-@dataclass(frozen=True, slots=True)
-class MargSample:
-    """One reading of one sensor.
-
-    ``mag`` is ``None`` when the board sent no new magnetometer reading with this sample (multi-rate
-    boards). ``truth`` is the reference orientation [w, x, y, z] (sensor → ENU) when the source knows
-    it (simulator, BROAD), for ghost arms and live error."""
-
-    sensor: int
-    t: float
-    gyr: Vec3
-    acc: Vec3
-    mag: Vec3 | None
-    truth: Quat | None = None
-
+__all__ = ["EventKind", "MargSample", "ParseEvent", "Quat", "Vec3"]
 
 EventKind = Literal["metadata", "parse_error", "checksum_error", "no_checksum", "dropped", "info"]
 

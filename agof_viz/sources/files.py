@@ -23,6 +23,7 @@ from typing import TextIO
 
 import numpy as np
 
+from agof_viz.core import STANDARD_GRAVITY
 from agof_viz.sources.base import MargSample
 
 MAGIC = "# agof-viz recording v1"
@@ -30,7 +31,6 @@ COLUMNS = ("sensor", "t", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz", 
 FUSION_COLUMNS = ("Time (s)", "Gyroscope X (deg/s)", "Gyroscope Y (deg/s)", "Gyroscope Z (deg/s)",
                   "Accelerometer X (g)", "Accelerometer Y (g)", "Accelerometer Z (g)")
 FUSION_MAG = ("Magnetometer X (uT)", "Magnetometer Y (uT)", "Magnetometer Z (uT)")
-STANDARD_GRAVITY = 9.80665
 
 
 @dataclass
@@ -42,6 +42,9 @@ class Recording:
     """'agof-csv', 'broad' or 'fusion-csv'."""
     skipped_rows: int = 0
     metadata: dict[str, str] = field(default_factory=dict)
+    movement: np.ndarray | None = None
+    """BROAD: per sample (one sensor), True in the trial's movement phases, the samples its metric scores;
+    None for the other formats."""
 
     @property
     def duration(self) -> float:
@@ -182,39 +185,79 @@ def _row(x: np.ndarray, i: int) -> tuple[float, float, float]:
     return (float(x[i, 0]), float(x[i, 1]), float(x[i, 2]))
 
 
-def read_broad(path: str | Path) -> Recording:
-    """A BROAD trial (``.mat`` with scipy, ``.hdf5``/``.h5`` with h5py), one sensor, with the optical
-    reference orientation (sensor → ENU) as ``truth`` (None where the markers were lost)."""
+BROAD_SUFFIXES = (".mat", ".hdf5", ".h5")
+_BROAD_FIELDS = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "sampling_rate")
+
+
+@dataclass(frozen=True)
+class BroadTrial:
+    """A BROAD trial as arrays (what the benchmarks and the offline path work on; :func:`read_broad`
+    turns it into samples for a replay)."""
+
+    name: str
+    rate: float
+    """Hz; the timestamps are ``i / rate``."""
+    arrays: SensorArrays
+    """The one sensor's samples; ``truth`` is the optical reference (sensor → ENU), NaN rows where the
+    markers were lost."""
+    movement: np.ndarray
+    """(N,) bool: the trial's movement phases, the only samples BROAD's metric scores (all True when the
+    file has no ``movement`` field)."""
+
+    @property
+    def duration(self) -> float:
+        return float(self.arrays.t[-1] - self.arrays.t[0]) if self.arrays.t.size else 0.0
+
+
+def read_broad_trial(path: str | Path, max_seconds: float | None = None) -> BroadTrial:
+    """The one BROAD reader: a trial (``.mat`` with scipy, ``.hdf5``/``.h5`` with h5py) as arrays, optionally
+    only its first ``max_seconds``."""
     p = Path(path)
     if p.suffix.lower() == ".mat":
         from scipy.io import loadmat
 
         data = loadmat(p)
-        get = lambda k: np.asarray(data[k], dtype=float)  # noqa: E731
+        fields = {k: np.asarray(data[k]) for k in (*_BROAD_FIELDS, "movement") if k in data}
     else:
         try:
             import h5py
         except ImportError as exc:
             raise ValueError(f"{p}: reading BROAD .hdf5 needs h5py (pip install h5py)") from exc
         with h5py.File(p, "r") as f:
-            arrays = {k: np.asarray(f[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag",
-                                                                 "opt_quat", "sampling_rate")}
-        get = lambda k: arrays[k]  # noqa: E731
-
-    gyr, acc, mag = get("imu_gyr"), get("imu_acc"), get("imu_mag")
-    quat = get("opt_quat")
+            fields = {k: np.asarray(f[k]) for k in (*_BROAD_FIELDS, "movement") if k in f}
+    missing = [k for k in _BROAD_FIELDS if k not in fields]
+    if missing:
+        raise ValueError(f"{p}: not a BROAD trial (no {', '.join(missing)})")
+    gyr, acc, mag, quat = (np.asarray(fields[k], dtype=float) for k in _BROAD_FIELDS[:4])
+    movement = fields.get("movement")
     if gyr.shape[0] != acc.shape[0] and gyr.shape[1] == acc.shape[0]:  # column-major files
         gyr, acc, mag, quat = gyr.T, acc.T, mag.T, quat.T
-    rate = float(np.ravel(get("sampling_rate"))[0])
     n = gyr.shape[0]
+    rate = float(np.ravel(fields["sampling_rate"])[0])
+    moving = np.ones(n, bool) if movement is None else np.asarray(movement).astype(bool).ravel()
+    if moving.shape[0] != n:
+        raise ValueError(f"{p}: {moving.shape[0]} movement flags for {n} samples")
+    t = np.arange(n) / rate
+    keep = slice(None) if max_seconds is None else t < max_seconds
+    mag = np.where(np.all(np.isfinite(mag), axis=1)[:, None], mag, np.nan)  # a partial row: no reading
+    arrays = SensorArrays(t=t[keep], gyr=gyr[keep], acc=acc[keep], mag=mag[keep], truth=quat[keep])
+    return BroadTrial(p.stem, rate, arrays, moving[keep])
+
+
+def read_broad(path: str | Path) -> Recording:
+    """A BROAD trial as samples (one sensor, the optical reference as ``truth``, None where the markers
+    were lost), with its ``movement`` flags."""
+    trial = read_broad_trial(path)
+    a = trial.arrays
     samples = []
-    for i in range(n):
-        q = quat[i]
+    for i in range(a.t.shape[0]):
+        q = a.truth[i]  # type: ignore[index]
         truth = (float(q[0]), float(q[1]), float(q[2]), float(q[3])) if np.all(np.isfinite(q)) else None
-        m = mag[i]
-        samples.append(MargSample(0, i / rate, _row(gyr, i), _row(acc, i),
-                                  _row(mag, i) if np.all(np.isfinite(m)) else None, truth))
-    return Recording(samples, "broad", metadata={"sampling_rate": f"{rate}", "trial": p.stem})
+        m = a.mag[i]
+        samples.append(MargSample(0, float(a.t[i]), _row(a.gyr, i), _row(a.acc, i),
+                                  _row(a.mag, i) if np.isfinite(m[0]) else None, truth))
+    return Recording(samples, "broad", metadata={"sampling_rate": f"{trial.rate}", "trial": trial.name},
+                     movement=trial.movement)
 
 
 def read_fusion_csv(path: str | Path) -> Recording:
@@ -251,7 +294,7 @@ def read_recording(path: str | Path) -> Recording:
     if not p.is_file():
         raise FileNotFoundError(f"no such recording: {p}")
     suffix = p.suffix.lower()
-    if suffix in (".mat", ".hdf5", ".h5"):
+    if suffix in BROAD_SUFFIXES:
         return read_broad(p)
     with open(p, encoding="utf-8", errors="replace") as fh:
         first = fh.readline().strip()
@@ -266,4 +309,4 @@ def read_recording(path: str | Path) -> Recording:
 def is_recording_path(url: str) -> bool:
     """Whether ``open_source`` should treat ``url`` as a file to replay."""
     p = Path(url)
-    return p.suffix.lower() in (".csv", ".mat", ".hdf5", ".h5") and "://" not in url
+    return p.suffix.lower() in (".csv", *BROAD_SUFFIXES) and "://" not in url

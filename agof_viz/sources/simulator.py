@@ -46,6 +46,13 @@ is the N-pose a calibration should assume for this source.
 Sensor errors are drawn per sample index from counter-based generators (seed, block), and the gyro
 bias drift is a random walk on a fixed knot grid, so any window (batch or streamed chunks) gives the
 same values for the same seed.
+
+As a source (``sim://arm?…``, any ``SimConfig`` field as a query option) the stream is paced by
+``speed``: 1 real time (the default), 2 twice as fast, 0 flat out, as fast as the consumer reads, with
+a bounded queue in between and nothing dropped. The timestamps are sample time at the nominal rate at
+any speed, so everything downstream runs on sample time; ``seconds=N`` makes the stream N seconds long,
+after which the source is "finished" (``sim://arm?speed=0&seconds=30``: 30 s of data in a fraction of
+that).
 """
 
 from __future__ import annotations
@@ -335,6 +342,9 @@ class SimConfig:
     script: Script = field(default_factory=arm_script)
     accel_step: float = 1e-3
     """Step h (s) of the central second difference giving the linear acceleration."""
+    seconds: float | None = None
+    """Length (s of sample time) of :meth:`Simulator.stream`, which then ends (a source reports
+    "finished"); None = endless. ``sim://arm?seconds=30&speed=0`` is a finite stream delivered flat out."""
 
 
 @dataclass(frozen=True)
@@ -421,6 +431,8 @@ class Simulator:
         self.errors = _Errors.of(cfg)
         if not 0.0 <= self.errors.jitter < 0.5 / cfg.rate:
             raise ValueError("jitter must be below half a sample period, or timestamps could reorder")
+        if cfg.seconds is not None and not (cfg.seconds > 0 and math.isfinite(cfg.seconds)):
+            raise ValueError(f"seconds must be positive (None: endless), got {cfg.seconds}")
         self.lengths: dict[str, float] = {
             name: float(getattr(cfg, name) if getattr(cfg, name) is not None else frac * cfg.height)
             for name, frac in WINTER_FRACTIONS.items()
@@ -462,12 +474,20 @@ class Simulator:
         return self._window(self._index(start), self._index(start + duration))
 
     def stream(self, chunk: float = 1.0, start: float = 0.0) -> Iterator[MargSample]:
-        """Endless time-ordered samples, generated ``chunk`` seconds at a time (the caller paces them)."""
+        """Time-ordered samples from ``start``, generated ``chunk`` seconds at a time, endless or for
+        ``config.seconds`` (then exactly :meth:`generate`'s samples of that span).
+
+        Nothing here paces them: the consumer does (a ``PacedSource`` in real time, scaled, or flat out
+        with ``speed=0``), and a lazy generator is bounded by construction — a window is computed only
+        when the previous one has been taken, so a slow reader holds back production instead of
+        queuing it. The timestamps are sample time at the nominal rate whatever the pace."""
         n = max(1, round(chunk * self.config.rate))
         k = self._index(start)
-        while True:
-            yield from self._window(k, k + n).samples()
-            k += n
+        end = math.inf if self.config.seconds is None else self._index(start + self.config.seconds)
+        while k < end:
+            k1 = int(min(k + n, end))
+            yield from self._window(k, k1).samples()
+            k = k1
 
     def kinematics(self, t: npt.ArrayLike) -> tuple[dict[str, FloatArray], FloatArray, dict[str, FloatArray]]:
         """Truth at arbitrary times: angles (degrees), segment quats (2, N, 4), positions (N, 3) each."""

@@ -1,14 +1,16 @@
 """The viewer app: a viser server with the arm scene and the control panel, fed from a :class:`Pipeline`.
 
-A push loop reads the pipeline's latest snapshot at most 60 times a second and applies it to the scene
-inside ``server.atomic()`` (both segments change in the same frame); the panel's texts and plots are
-refreshed about 10 times a second. Nothing here waits on a port: the pipeline and the sources run in
-their own threads.
+A push loop reads the pipeline's latest frame at most 60 times a second and applies it to the scene
+inside ``server.atomic()`` (both segments change in the same frame), only when it is new; the panel's
+texts are refreshed 10 times a second from a snapshot, the plots 4 times from the pipeline's history.
+Nothing here waits on a port: the pipeline and the sources run in their own threads.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import io
 import socket
 import threading
 import time
@@ -30,8 +32,10 @@ class PortInUseError(OSError):
 
 
 def check_port_free(host: str, port: int) -> None:
-    """Fail with a clear message if ``host:port`` cannot be bound."""
+    """Fail with a clear message if another program listens on ``host:port``. ``SO_REUSEADDR`` as servers
+    set it: the closed connections of a viewer stopped a moment ago (TIME_WAIT) do not count as in use."""
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((host, port))
         except OSError as exc:
@@ -45,12 +49,13 @@ class ViewerApp:
     """The running viewer: ``app.url`` to open in a browser, ``app.close()`` to stop."""
 
     def __init__(self, pipeline: Pipeline, host: str = "127.0.0.1", port: int = 8080,
-                 assets: Path = ASSETS, recordings: Path = Path("recordings"),
-                 calibrations: Path = Path("calibration")) -> None:
+                 assets: Path = ASSETS) -> None:
+        """The folders it reads and writes are the pipeline's (``pipeline.recordings``, its calibrations)."""
         if port != 0:
             check_port_free(host, port)
         self.pipeline = pipeline
-        self.server = viser.ViserServer(host=host, port=port, label="agof-viz", verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner: one URL is ours
+            self.server = viser.ViserServer(host=host, port=port, label="agof-viz", verbose=False)
         actual = self.server.get_port()
         if port != 0 and actual != port:  # viser moved on its own: refuse rather than surprise the user
             self.server.stop()
@@ -60,7 +65,7 @@ class ViewerApp:
         limb = pipeline.limb
         self.scene = ArmScene(self.server, assets, {"upper_arm": limb.upper_arm_length,
                                                     "forearm": limb.forearm_length, "hand": limb.hand_length})
-        self.panel = ControlPanel(self.server, pipeline, recordings=recordings, calibrations=calibrations)
+        self.panel = ControlPanel(self.server, pipeline)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._push, name="viewer push", daemon=True)
         self.frames = 0
@@ -72,17 +77,27 @@ class ViewerApp:
         return f"http://{host}:{self.port}"
 
     def _push(self) -> None:
-        last_panel = 0.0
+        """The scene from the pipeline's frame at ≤ 60 Hz, only when it is new; the panels from a snapshot
+        without history at 10 Hz (the plots fetch the history themselves); nothing while no browser is
+        connected."""
+        last_panel = -PANEL_PERIOD
+        shown = -1
         while not self._stop.is_set():
             start = time.monotonic()
+            if not self.server.get_clients():  # nobody looks: nothing to draw (a new client gets the next)
+                shown, last_panel = -1, -PANEL_PERIOD
+                self._stop.wait(FRAME_PERIOD)
+                continue
             try:
-                snap = self.pipeline.snapshot()
-                with self.server.atomic():
-                    self.scene.update(snap)
-                self.frames += 1
+                frame = self.pipeline.frame()
+                if frame.seq != shown:
+                    shown = frame.seq
+                    with self.server.atomic():
+                        self.scene.update(frame)
+                    self.frames += 1
                 if start - last_panel >= PANEL_PERIOD:
                     last_panel = start
-                    self.panel.refresh(snap)
+                    self.panel.refresh(self.pipeline.snapshot(history=False))
             except Exception as exc:  # the view must keep running; say what went wrong
                 self.pipeline.note(f"viewer error: {type(exc).__name__}: {exc}")
             self._stop.wait(max(0.0, FRAME_PERIOD - (time.monotonic() - start)))
@@ -90,4 +105,5 @@ class ViewerApp:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()

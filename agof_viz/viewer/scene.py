@@ -56,8 +56,9 @@ import trimesh
 import viser
 
 from agof_viz import quaternion as qt
+from agof_viz.core import FORE, UPPER
 from agof_viz.limb import UpperLimb, body_frame
-from agof_viz.pipeline import Snapshot
+from agof_viz.pipeline import Frame, Snapshot
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -80,8 +81,8 @@ JOINTS = {"shoulder": 0.056, "elbow": 0.047, "wrist": 0.036}
 """Joint → sphere radius (m): wider than the segment meshes (and the ghost) there, so the joints show."""
 GHOST_WIDTH = 1.12
 """The ghost's cross-section relative to the arm's: a translucent sleeve, no z-fighting when they agree."""
-MOUNTS: dict[int, tuple[str, str, float, float]] = {0: ("shoulder", "elbow", 0.6, 0.041),
-                                                    1: ("elbow", "wrist", 0.8, 0.030)}
+MOUNTS: dict[int, tuple[str, str, float, float]] = {UPPER: ("shoulder", "elbow", 0.6, 0.041),
+                                                    FORE: ("elbow", "wrist", 0.8, 0.030)}
 """Sensor id → (proximal, distal joint, fraction along the segment, mesh radius there (m) + a little)."""
 _BOARD_HALF_THICKNESS = 0.005
 _Y = np.array([0.0, 1.0, 0.0])
@@ -100,18 +101,6 @@ def _glb(assets: Path, name: str) -> bytes:
         mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1.0, 0.0, 0.0]))
         mesh.apply_translation((0.0, -0.5, 0.0))
     return mesh.export(file_type="glb")
-
-
-def _arc(a: FloatArray, b: FloatArray) -> FloatArray:
-    """The shortest rotation taking unit vector ``a`` onto unit vector ``b``."""
-    c = float(a @ b)
-    if c < -1.0 + 1e-9:  # opposite: half a turn about any axis orthogonal to a
-        axis = np.cross(a, (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0))
-        return np.array([0.0, *(axis / np.linalg.norm(axis))])
-    ax, ay, az = a
-    bx, by, bz = b
-    q = np.array([1.0 + c, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])  # [1 + a·b, a × b]
-    return q / math.sqrt(float(q @ q))
 
 
 def _finite(*arrays: FloatArray) -> bool:
@@ -161,6 +150,7 @@ class ArmScene:
                          "hand": limb.hand_length, **(lengths or {})}
         self._rest_q = body_frame(0.0)  # anatomical pose facing north: segment frames = body frame
         self._last_seq: int | None = None
+        self._run: int | None = None
         self._had_data = False  # the last snapshot had a pose (otherwise the rest pose shows)
         self._calibrated = False
         self._has_truth = False
@@ -234,11 +224,14 @@ class ArmScene:
         if not self._had_data:
             self._place_arm(*self._rest_pose())
 
-    def update(self, snap: Snapshot) -> None:
-        """Apply one snapshot (nothing to do when its ``seq`` was already shown)."""
+    def update(self, snap: Frame | Snapshot) -> None:
+        """Apply one frame (nothing to do when its ``seq`` was already shown); a new run starts a new trail."""
         if snap.seq == self._last_seq:
             return
         self._last_seq = snap.seq
+        if snap.run != self._run:
+            self._run = snap.run
+            self._trail.clear()
         pos, seg = snap.positions, snap.segments
         live = all(k in pos for k in ("shoulder", "elbow", "wrist", "hand")) and all(
             k in seg for k in ("humerus", "forearm")) and _finite(*pos.values(), *seg.values())
@@ -275,7 +268,7 @@ class ArmScene:
         for j, h in self._joints.items():
             h.position = pos[j]
 
-    def _place_sensors(self, snap: Snapshot, pos: dict[str, FloatArray]) -> None:
+    def _place_sensors(self, snap: Frame | Snapshot, pos: dict[str, FloatArray]) -> None:
         for sid, frame in self._sensors.items():
             view = snap.sensors.get(sid)
             if view is None or not _finite(view.quat):
@@ -302,7 +295,7 @@ class ArmScene:
                 n = float(np.linalg.norm(d))
                 q = seg[orient]
                 if n > 1e-9:  # the estimate's orientation, turned so its −Y runs along the true segment
-                    q = qt.multiply(_arc(-qt.rotate(q, _Y), d / n), q)
+                    q = qt.multiply(qt.between_vectors(-qt.rotate(q, _Y), d / n), q)
                 h.position = truth[prox]  # type: ignore[index]
                 h.wxyz = q
             h.visible = show

@@ -1,0 +1,245 @@
+"""One table of the AGOF parameters a person sees: the viewer's filter controls and the lines that describe
+a change are built from :data:`FIELDS`, and a session file stores parameters through
+:func:`params_to_dict` / :func:`params_from_dict`.
+
+Why one table: labels, units, ranges, the paper's values and which mode a field acts in were written
+out once per control and again for the session format, and drifted apart. Here each shown field is one
+row; everything else (the paper's value, the kind of each stored field) is read from
+:class:`~agof_viz.filters.agof.AgofParams` itself, so the table cannot disagree with the filter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from agof_viz.filters.agof import AgofParams
+
+__all__ = ["FIELDS", "MODES", "PRESET_FIELDS", "Field", "by_name", "describe", "mode_of", "params_from_dict",
+           "params_to_dict", "preset_fields"]
+
+Kind = Literal["slider", "toggle", "number"]
+Mode = Literal["paper", "recommended", "both"]
+MODES: tuple[Literal["paper", "recommended"], ...] = ("paper", "recommended")
+
+_PAPER = AgofParams.paper()
+_RECOMMENDED = AgofParams.recommended()
+DEG = math.degrees(1.0)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One parameter as a person sees it.
+
+    Shown values are in display units: ``shown = stored × scale`` (radians shown in degrees). A
+    ``toggle`` switches between two stored values ``options = (off, on)``. A field with ``optional``
+    may be ``None`` (off): the control is a slider plus a tick box with that label."""
+
+    name: str
+    label: str
+    """The control's label, with its unit (e.g. 'β (rad/s)'); unique in the viewer."""
+    kind: Kind
+    help: str
+    """One line: what the field does, with the paper's equation or the spec's section."""
+    mode: Mode = "both"
+    """The preset in which it acts: in the other one the viewer hides it."""
+    unit: str = ""
+    scale: float = 1.0
+    low: float = 0.0
+    high: float = 1.0
+    step: float = 0.01
+    options: tuple[object, object] = (False, True)
+    optional: str = ""
+    needs: tuple[str, object] | None = None
+    """(other field, stored value): this one has an effect only while the other has that value."""
+
+    @property
+    def paper(self) -> object:
+        """The paper's value (from :meth:`AgofParams.paper`)."""
+        return getattr(_PAPER, self.name)
+
+    @property
+    def in_paper(self) -> bool:
+        """Whether the paper's algorithm uses this field at all (the tilt gain of the proportional
+        correction, say, has no paper's value)."""
+        return self.needs is None or getattr(_PAPER, self.needs[0]) == self.needs[1]
+
+    @property
+    def paper_text(self) -> str:
+        """The paper's value as shown ('0.0756 rad/s', 'off'), or 'none' for a field it lacks."""
+        return self.text(self.paper) if self.in_paper else "none"
+
+    @property
+    def fallback(self) -> object:
+        """What the control shows while an optional field is off: the recommended mode's value."""
+        return getattr(_RECOMMENDED, self.name)
+
+    def shown(self, stored: object) -> Any:
+        """The control's value for a stored value (``None`` for an optional field that is off)."""
+        if self.kind == "toggle":
+            return stored == self.options[1]
+        if stored is None:
+            return None
+        return float(stored) * self.scale  # type: ignore[arg-type]
+
+    def stored(self, shown: object) -> object:
+        """The parameter's value for a control's value (``None`` turns an optional field off)."""
+        if self.kind == "toggle":
+            return self.options[1] if shown else self.options[0]
+        if shown is None:
+            return None
+        return float(shown) / self.scale  # type: ignore[arg-type]
+
+    def text(self, stored: object) -> str:
+        """A stored value as shown, with its unit: '0.0756 rad/s', '5°', 'on', 'off'."""
+        if self.kind == "toggle":
+            return "on" if self.shown(stored) else "off"
+        return "off" if stored is None else _number(self.shown(stored), self.unit)
+
+    def describe(self, stored: object) -> str:
+        """A stored value in words, e.g. 'β = 0.1 rad/s', 'Dip test off', 'Proportional correction on'."""
+        if self.kind == "toggle":
+            return f"{self.label} {self.text(stored)}"
+        if stored is None:
+            return f"{self.optional} off"
+        return f"{self.symbol} = {self.text(stored)}"
+
+    @property
+    def symbol(self) -> str:
+        """The label without its unit."""
+        return self.label.rsplit(" (", 1)[0] if self.label.endswith(")") else self.label
+
+    def in_mode(self, params: AgofParams) -> bool:
+        """Whether it belongs to the mode of ``params`` (the viewer hides it otherwise)."""
+        return self.mode == "both" or mode_of(params) == self.mode
+
+    def inactive(self, params: AgofParams) -> str:
+        """Why this field does nothing with ``params`` ('' when it acts)."""
+        if not self.in_mode(params):
+            return f"only in the {self.mode} mode"
+        if self.optional and getattr(params, self.name) is None:
+            return f"acts only with {self.optional} on"
+        if self.needs is not None:
+            other, value = self.needs
+            if getattr(params, other) != value:
+                return f"acts only with {by_name(other).describe(value)}"
+        return ""
+
+
+def _number(value: float, unit: str) -> str:
+    text = f"{value:.4g}".replace("-", "−")
+    if not unit:
+        return text
+    if unit == "°":
+        return text + unit
+    return text + unit[1:] if unit.startswith("1/") else f"{text} {unit}"
+
+
+FIELDS: tuple[Field, ...] = (
+    Field("beta", "β (rad/s)", "slider", "Correction rate: the vector observations turn the estimate by at "
+          "most 2β rad/s (eq. 20).", unit="rad/s", high=0.5, step=0.0001),
+    Field("zeta", "ζ (rad/s²)", "slider", "Gyro-bias learning rate of the paper's integrator (eq. 19, 21).",
+          unit="rad/s²", high=0.05, step=0.0001, needs=("bias_rule", "eq19")),
+    Field("rho_acc", "ρ_acc (weight)", "slider", "Weight of the accelerometer rows of ε (eq. 11).",
+          high=5.0, step=0.05),
+    Field("rho_mag", "ρ_mag (weight)", "slider", "Weight of the magnetometer rows of ε (eq. 11).",
+          high=5.0, step=0.05),
+    Field("eps_acc", "ε_acc (m/s²)", "slider", "The accelerometer is used only while | ‖a‖ − g | ≤ ε_acc "
+          "(§IV-D2).", unit="m/s²", high=5.0, step=0.01),
+    Field("eps_mag", "ε_mag (µT)", "slider", "The magnetometer is used only while | ‖m‖ − ‖m₀‖ | ≤ ε_mag "
+          "(the paper's 0.02 gauss = 2 µT).", unit="µT", high=20.0, step=0.1),
+    Field("gravity", "g (m/s²)", "number", "The g of the accelerometer test | ‖a‖ − g | ≤ ε_acc (local "
+          "gravity, 9.78 at the equator to 9.83 at the poles).", unit="m/s²", low=0.0, high=20.0, step=0.01),
+    Field("eps_dip", "Dip threshold (°)", "slider", "Also reject the magnetometer when its dip angle differs "
+          "from the reference dip by more than this (agof-spec §3.5).", mode="recommended", unit="°",
+          scale=DEG, low=0.5, high=30.0, step=0.5, optional="Dip test"),
+    Field("delta_floor", "Soft floor (°)", "slider", "Errors below the floor are corrected proportionally "
+          "instead of by a full step (§3.6); 0 = the printed Δ/‖Δ‖.", mode="recommended", unit="°",
+          scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed")),
+    Field("bias_freeze", "Bias freeze while rejected", "toggle", "Do not learn gyro bias on samples where a "
+          "sensor is rejected (§3.7).", mode="recommended", needs=("bias_rule", "eq19")),
+    Field("mag_correction", "Heading-only magnetometer", "toggle", "The magnetometer may only turn the "
+          "estimate about the vertical; tilt comes from the accelerometer alone (§3.3).", mode="recommended",
+          options=("full", "heading_only")),
+    Field("mag_ref", "Dip-adaptive magnetic reference", "toggle", "Reference heading from initialisation, "
+          "dip from the current sample (§3.3).", mode="recommended", options=("fixed", "dip_adaptive")),
+    Field("correction", "Proportional correction", "toggle", "Correct tilt and heading in proportion to "
+          "their errors, each rate capped at 2β, instead of a fixed 2β step.", mode="recommended",
+          options=("fixed", "proportional")),
+    Field("k_tilt", "Tilt gain (1/s)", "slider", "How fast the accelerometer pulls the tilt.",
+          mode="recommended", unit="1/s", high=5.0, step=0.05, needs=("correction", "proportional")),
+    Field("k_heading", "Heading gain (1/s)", "slider", "How fast the magnetometer turns the heading.",
+          mode="recommended", unit="1/s", high=1.0, step=0.01, needs=("correction", "proportional")),
+    Field("acc_lowpass", "Accelerometer low-pass (s)", "slider", "Time constant of the accelerometer "
+          "low-pass in a gyro-propagated frame; 0 uses each raw sample.", mode="recommended", unit="s",
+          high=10.0, step=0.1),
+    Field("bias_rule", "Bias learned at rest only", "toggle", "Learn the gyro bias from the gyro itself "
+          "while the sensor is at rest, instead of the paper's integrator (eq. 19).", mode="recommended",
+          options=("eq19", "rest")),
+)
+
+_BY_NAME = {f.name: f for f in FIELDS}
+_STORED = dataclasses.fields(AgofParams)
+_NUMERIC = frozenset(f.name for f in _STORED if "float" in str(f.type))
+# The fields in which the two presets differ: switching the mode replaces exactly these, so the gains and
+# anything else the user set (frame, gravity, init) stay.
+PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in _STORED if getattr(_PAPER, f.name) != getattr(
+    _RECOMMENDED, f.name))
+
+_unknown = set(_BY_NAME) - {f.name for f in _STORED}
+if _unknown or len(_BY_NAME) != len(FIELDS) or len({f.label for f in FIELDS}) != len(FIELDS):
+    raise RuntimeError(f"FIELDS must name AgofParams fields once each, with unique labels ({_unknown})")
+
+
+def by_name(name: str) -> Field:
+    """The table's row for ``name`` (KeyError for a field the viewer does not show)."""
+    return _BY_NAME[name]
+
+
+def mode_of(params: AgofParams) -> Literal["paper", "recommended"]:
+    """'paper' when every preset-specific field has the paper's value, else 'recommended'."""
+    same = all(getattr(params, k) == getattr(_PAPER, k) for k in PRESET_FIELDS)
+    return "paper" if same else "recommended"
+
+
+def preset_fields(mode: str) -> dict[str, object]:
+    """The preset-specific fields of ``mode`` (what switching the mode changes)."""
+    ref = _PAPER if mode == "paper" else _RECOMMENDED
+    return {k: getattr(ref, k) for k in PRESET_FIELDS}
+
+
+def describe(changes: Mapping[str, object]) -> str:
+    """Changed fields in words with the table's labels and units ('β = 0.1 rad/s, Dip test off'); a whole
+    preset is named as such, a field the table does not show by its name."""
+    for mode in MODES:
+        if changes and dict(changes) == preset_fields(mode):
+            return f"the {mode} mode"
+    return ", ".join(_BY_NAME[k].describe(v) if k in _BY_NAME else f"{k} = {v!r}" for k, v in changes.items())
+
+
+def params_to_dict(params: AgofParams) -> dict[str, Any]:
+    """Every field, JSON-ready: JSON has no infinity, so non-finite floats become ``"inf"``/``"nan"``."""
+    out: dict[str, Any] = {}
+    for f in _STORED:
+        v = getattr(params, f.name)
+        out[f.name] = repr(float(v)) if isinstance(v, float) and not math.isfinite(v) else v
+    return out
+
+
+def params_from_dict(d: Mapping[str, Any], unknown: list[str] | None = None) -> AgofParams:
+    """:func:`params_to_dict` reversed (validated by AgofParams). Missing fields take their defaults, so an
+    older file still loads; fields this version does not know are left out and listed in ``unknown``."""
+    known = {f.name for f in _STORED}
+    kw: dict[str, Any] = {}
+    for k, v in d.items():
+        if k not in known:
+            if unknown is not None:
+                unknown.append(k)
+            continue
+        if isinstance(v, str) and k in _NUMERIC:  # "inf", "-inf", "nan" of a numeric field
+            v = float(v)
+        kw[k] = v
+    return AgofParams(**kw)

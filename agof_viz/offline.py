@@ -1,0 +1,519 @@
+"""The one offline path from a recording to joint angles, shared by the timeline player, the exporter and
+the benchmarks::
+
+    load ──▶ estimate ──▶ align ──▶ N-pose ──▶ poses
+    (Trial)  (SensorEstimates)  (Aligned)  (NPose)  (LimbPose per aligned row)   — all in :class:`Offline`
+
+* :func:`load`: a session (any of its files, or ``NAME``, through :func:`agof_viz.recording.load_session`),
+  a plain v1 or Fusion CSV, a BROAD trial (its one reader, :func:`agof_viz.sources.files.read_broad_trial`,
+  with the ``movement`` flags that say which samples BROAD scores), or samples already in memory.
+* :func:`estimate`: per sensor, **the estimates the session recorded** — they are the truth of that
+  session — turned into ENU where the parameters in force said NED or NWU. A sensor without recorded
+  estimates is filtered here with :func:`agof_batch`, and so is every sensor when re-filtering is asked for
+  (``refilter=True``; the player's sliders do that). Re-filtering uses the parameters given, else the
+  recorded ones with their changes replayed at their sample times, else the recommended defaults. The
+  estimates file has no "initialised" column: for recorded estimates it is found by running the filter's
+  initialisation over the raw samples with the recorded parameters (and every row from the recorded limb
+  calibration on counts as initialised: the live app calibrates only once both filters are).
+* :func:`align`: **one timeline**, the forearm sensor's timestamps (the lowest sensor id's without a
+  forearm sensor), from the first moment every sensor has sent a sample to the last sample of the sensor
+  that ended first; every other sensor contributes its last sample at or before each time (sample and
+  hold, as the live limb does: no interpolation, so a recorded estimate is never altered).
+* :func:`npose`: the recorded limb calibration as it is when the estimates are the recorded ones; else a
+  new N-pose on the recorded calibration's window (the second before the first joint-angle row, the live
+  app's automatic step), facing where the recorded calibration faced; else on the first still second
+  (:func:`agof_viz.limb.first_still_window`) with the given facing (default north). Notes say which.
+* :func:`assemble` (from estimates on) and :func:`process` (the whole path) give an :class:`Offline`:
+  a :class:`~agof_viz.limb.LimbPose` for every aligned row, and ``start``, the first row worth exporting
+  (the recorded calibration moment, else the first row with every filter initialised).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz import quaternion as qt
+from agof_viz.calibration import CalibrationError
+from agof_viz.core import FORE, UPPER
+from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
+from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
+from agof_viz.recording import EstimateSeries, ParamsChange, load_session
+from agof_viz.sources.files import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.intp]
+Schedule = list[tuple[float, AgofParams]]
+"""Parameters of one sensor over time: (from when, params); the first entry's time is −inf (from the
+start), each later one applies to the samples after its time."""
+ParamsArg = AgofParams | Mapping[int, AgofParams] | None
+"""Parameters to filter with: one set for every sensor, or one per sensor id."""
+
+__all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "assemble", "describe",
+           "describe_params", "estimate", "facing_of", "filter_sensor", "load", "npose", "process"]
+
+
+# --- load ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Trial:
+    """A recording as loaded: raw samples per sensor and what the recording says about them."""
+
+    path: Path
+    """What was opened."""
+    base: Path
+    """``NAME`` without suffix: outputs go next to it."""
+    kind: str
+    """'session' (it has a sidecar or estimates), 'recording' (raw samples only), 'broad' or 'memory'."""
+    raw: dict[int, SensorArrays]
+    names: dict[int, str] = field(default_factory=dict)
+    recorded: dict[int, EstimateSeries] = field(default_factory=dict)
+    """The session's estimates as written (earth frame of the parameters in force), row for row with
+    ``raw`` (a row present in only one of the two files, e.g. cut by a crash, is left out of both)."""
+    params: tuple[ParamsChange, ...] = ()
+    """The session's parameter changes (``NAME.params.jsonl``)."""
+    limb: UpperLimb | None = None
+    """The recorded arm (side, lengths, calibration), when the sidecar has one."""
+    npose_window: tuple[float, float] | None = None
+    """(t0, t1]: when the subject held the N-pose, if known (a session: the second before its first
+    joint-angle row; a benchmark may set the simulator's)."""
+    calibrated_at: float | None = None
+    """Sample time of the session's first joint-angle row: when the live app calibrated the limb."""
+    scored: dict[int, BoolArray] = field(default_factory=dict)
+    """Per sensor, the samples a score counts (BROAD: its movement phases); absent: every sample."""
+    sidecar: dict[str, Any] = field(default_factory=dict)
+    skipped: int = 0
+    """Rows that could not be read (a line cut by a crash)."""
+    notes: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return self.base.name
+
+    @property
+    def sensors(self) -> list[int]:
+        return sorted({*self.raw, *self.recorded})
+
+    def schedule(self, sensor: int) -> Schedule | None:
+        """The recorded parameters of ``sensor`` (None without a params file): those in force at the start
+        (a change for all sensors replaces each one's own), then every change at its sample time."""
+        if not self.params:
+            return None
+        t_start = self.params[0].t
+        out: Schedule = []
+        leading = True
+        for c in self.params:
+            leading = leading and c.t == t_start
+            if c.sensor is not None and c.sensor != sensor:
+                continue
+            if leading or not out:  # in force from the start (a sensor first named later: from then)
+                out[:] = [(-math.inf, c.params)]
+            elif out and c.params == out[-1][1]:
+                continue
+            else:
+                out.append((c.t, c.params))
+        return out or None
+
+
+def _pair(a: FloatArray, b: FloatArray) -> tuple[IntArray, IntArray]:
+    """Rows of two per-sample files of one sensor that belong together (equal times, in order)."""
+    n = min(a.size, b.size)
+    if np.array_equal(a[:n], b[:n]):
+        return np.arange(n), np.arange(n)
+    ia: list[int] = []
+    ib: list[int] = []
+    j = 0
+    for k, tb in enumerate(b.tolist()):  # a row missing on either side: look a little ahead
+        hit = np.flatnonzero(a[j:j + 64] == tb)
+        if hit.size:
+            j += int(hit[0])
+            ia.append(j)
+            ib.append(k)
+            j += 1
+    return np.array(ia, dtype=np.intp), np.array(ib, dtype=np.intp)
+
+
+def _take_raw(a: SensorArrays, rows: IntArray | BoolArray) -> SensorArrays:
+    return SensorArrays(a.t[rows], a.gyr[rows], a.acc[rows], a.mag[rows],
+                        None if a.truth is None else a.truth[rows])
+
+
+def _take_est(e: EstimateSeries, rows: IntArray | BoolArray) -> EstimateSeries:
+    return EstimateSeries(e.t[rows], e.quat[rows], e.bias[rows], e.acc_rejected[rows], e.mag_rejected[rows])
+
+
+def _cut(trial: Trial, max_seconds: float) -> Trial:
+    """Only the first ``max_seconds`` of sample time (from the earliest sample of any sensor)."""
+    firsts = [float(a.t[0]) for a in trial.raw.values() if a.t.size]
+    firsts += [float(e.t[0]) for e in trial.recorded.values() if e.t.size]
+    if not firsts:
+        return trial
+    end = min(firsts) + max_seconds
+    return dataclasses.replace(
+        trial, raw={s: _take_raw(a, a.t < end) for s, a in trial.raw.items()},
+        recorded={s: _take_est(e, e.t < end) for s, e in trial.recorded.items()},
+        scored={s: m[trial.raw[s].t < end] for s, m in trial.scored.items() if s in trial.raw})
+
+
+def load(source: str | Path | Recording, *, max_seconds: float | None = None) -> Trial:
+    """A session, a plain recording, a BROAD trial or samples in memory, as a :class:`Trial` (optionally only
+    its first ``max_seconds``). FileNotFoundError when there is nothing; ValueError for an unreadable
+    file."""
+    if isinstance(source, Recording):
+        raw = sensor_arrays(source.samples)
+        scored = {0: source.movement} if source.movement is not None and 0 in raw else {}
+        path = Path(source.metadata.get("path", "recording"))
+        trial = Trial(path, path.with_suffix(""), "memory", raw, scored=scored,
+                      skipped=source.skipped_rows)
+    elif Path(source).suffix.lower() in BROAD_SUFFIXES:
+        p = Path(source)
+        if not p.is_file():
+            raise FileNotFoundError(f"no such recording: {p}")
+        broad = read_broad_trial(p)
+        trial = Trial(p, p.with_suffix(""), "broad", {0: broad.arrays}, scored={0: broad.movement})
+    else:
+        trial = _from_session(Path(source))
+    return trial if max_seconds is None else _cut(trial, max_seconds)
+
+
+def _from_session(path: Path) -> Trial:
+    try:
+        session = load_session(path)
+    except FileNotFoundError as exc:
+        if str(exc).startswith("no such recording"):
+            raise
+        raise FileNotFoundError(f"no such recording: {path} ({exc})") from None
+    raw = sensor_arrays(session.samples)
+    recorded: dict[int, EstimateSeries] = {}
+    notes = list(session.notes)
+    for sid, est in session.estimates.items():
+        if not est.t.size:
+            continue
+        if sid not in raw:
+            recorded[sid] = est
+            continue
+        i_raw, i_est = _pair(raw[sid].t, est.t)
+        dropped = raw[sid].t.size - i_raw.size + est.t.size - i_est.size
+        if dropped:
+            notes.append(f"{session.paths.base.name}: sensor {sid}: {dropped} row(s) of the raw samples and "
+                         "the estimates have no counterpart in the other file and are left out")
+        raw[sid], recorded[sid] = _take_raw(raw[sid], i_raw), _take_est(est, i_est)
+    angles_t = session.angles.t[np.isfinite(session.angles.t)]
+    calibrated_at = float(angles_t[0]) if angles_t.size else None
+    window = None if calibrated_at is None else (calibrated_at - STILL_WINDOW, calibrated_at)
+    kind = "session" if session.info or recorded else "recording"
+    return Trial(path, session.paths.base, kind, raw, dict(session.sensors), recorded, tuple(session.params),
+                 session.limb, window, calibrated_at, {}, dict(session.info), sum(session.skipped.values()),
+                 tuple(notes))
+
+
+# --- estimate ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SensorEstimates:
+    """One sensor's orientation estimates, one row per sample."""
+
+    sensor: int
+    t: FloatArray
+    quat: FloatArray
+    """(N, 4) sensor → ENU, w ≥ 0."""
+    bias: FloatArray
+    """(N, 3) gyro bias, rad/s."""
+    acc_rejected: BoolArray
+    mag_rejected: BoolArray
+    initialised: BoolArray
+    """The filter's initial still window was complete (inferred for recorded estimates, see the module)."""
+    params: AgofParams | None
+    """The parameters in force at the start (None: recorded without a params file, so unknown)."""
+    recorded: bool
+    """True: as the session recorded them; False: filtered here."""
+    changes: int = 0
+    """Parameter changes after the start that these estimates went through."""
+
+
+def _param_eq(a: AgofParams, b: AgofParams, name: str) -> bool:
+    x, y = getattr(a, name), getattr(b, name)
+    return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+
+
+def describe_params(p: AgofParams, most: int = 6) -> str:
+    """``p`` in words: the preset it is closest to and the fields that differ (no '=' or line breaks, so
+    it fits a file header)."""
+    names = [f.name for f in dataclasses.fields(AgofParams)]
+    best = min((("paper", AgofParams.paper()), ("recommended", AgofParams.recommended())),
+               key=lambda kv: sum(not _param_eq(p, kv[1], n) for n in names))
+    diffs = [f"{n} {getattr(p, n)!r}" for n in names if not _param_eq(p, best[1], n)]
+    more = f" and {len(diffs) - most} more" if len(diffs) > most else ""
+    return f"AGOF {best[0]} mode" + (f" with {', '.join(diffs[:most])}{more}" if diffs else "")
+
+
+def describe(estimates: Mapping[int, SensorEstimates]) -> str:
+    """Where the estimates come from, in one line: as recorded, or filtered here, and with which
+    parameters."""
+    parts: list[str] = []
+    groups: dict[tuple[bool, str, int], list[int]] = {}
+    for sid, e in sorted(estimates.items()):
+        params = "parameters not recorded" if e.params is None else describe_params(e.params)
+        groups.setdefault((e.recorded, params, e.changes), []).append(sid)
+    for (recorded, params, changes), sids in groups.items():
+        which = "" if len(groups) == 1 else f"sensor {', '.join(map(str, sids))}: "
+        how = "as recorded" if recorded else "filtered here"
+        later = f", then {changes} parameter change(s) at their sample times" if changes else ""
+        parts.append(f"{which}{how} ({params}{later})")
+    return "; ".join(parts)
+
+
+def _frames_to_enu(t: FloatArray, q: FloatArray, schedule: Schedule) -> FloatArray:
+    """Quaternions in the earth frame of the parameters in force on each row, turned into ENU."""
+    if all(p.frame == "ENU" for _, p in schedule):
+        return q
+    which = np.searchsorted(np.array([s for s, _ in schedule]), t, side="left") - 1
+    out = q.copy()
+    for k, (_, p) in enumerate(schedule):
+        rows = which == k
+        if p.frame != "ENU" and rows.any():
+            out[rows] = qt.canonical(qt.multiply(enu_from(p.frame), q[rows]))
+    return out
+
+
+def filter_sensor(sensor: int, a: SensorArrays, schedule: Schedule | AgofParams) -> SensorEstimates:
+    """AGOF over one sensor's samples (the batch kernel; with parameter changes, the same kernel sample by
+    sample with each change applied after its time, as the live pipeline did)."""
+    sched: Schedule = [(-math.inf, schedule)] if isinstance(schedule, AgofParams) else list(schedule)
+    if len(sched) == 1:
+        r = agof_batch(a.t, a.gyr, a.acc, a.mag, sched[0][1])
+        quat, bias, acc_rej, mag_rej, init = r.quat, r.bias, r.acc_rejected, r.mag_rejected, r.initialised
+    else:
+        n = a.t.size
+        quat, bias = np.empty((n, 4)), np.empty((n, 3))
+        acc_rej, mag_rej, init = np.empty(n, bool), np.empty(n, bool), np.empty(n, bool)
+        f = Agof(sched[0][1])
+        starts = np.array([s for s, _ in sched])
+        which = np.searchsorted(starts, a.t, side="left") - 1
+        for i in range(n):
+            p = sched[int(which[i])][1]
+            if p is not f.params:
+                f.params = p
+            m = a.mag[i]
+            quat[i] = f.update(a.t[i], a.gyr[i], a.acc[i], None if np.isnan(m[0]) else m)
+            bias[i] = f.bias
+            acc_rej[i], mag_rej[i], init[i] = f.acc_rejected, f.mag_rejected, f.initialised
+    return SensorEstimates(sensor, a.t, _frames_to_enu(a.t, quat, sched), bias, acc_rej, mag_rej, init,
+                           sched[0][1], recorded=False, changes=len(sched) - 1)
+
+
+def _recorded(trial: Trial, sid: int) -> SensorEstimates:
+    e = trial.recorded[sid]
+    known = trial.schedule(sid)
+    schedule = known or [(-math.inf, AgofParams.recommended())]  # no params file: ENU, the defaults' start
+    if sid in trial.raw:  # the flag the estimates file does not have: from the filter's own initialisation
+        init = filter_sensor(sid, trial.raw[sid], schedule).initialised.copy()
+    else:
+        init = np.ones(e.t.size, bool)
+    if trial.calibrated_at is not None:
+        init |= e.t >= trial.calibrated_at
+    return SensorEstimates(sid, e.t, _frames_to_enu(e.t, e.quat, schedule), e.bias, e.acc_rejected,
+                           e.mag_rejected, init, None if known is None else schedule[0][1], recorded=True,
+                           changes=len(schedule) - 1)
+
+
+def estimate(trial: Trial, params: ParamsArg = None, *, refilter: bool = False,
+             sensors: Sequence[int] | None = None) -> dict[int, SensorEstimates]:
+    """Per sensor (all, or ``sensors``): the recorded estimates, unless ``refilter`` or the sensor has none;
+    then AGOF over its raw samples with ``params`` (one for all, or per sensor id), else the recorded
+    parameters with their changes, else the recommended defaults."""
+    out: dict[int, SensorEstimates] = {}
+    for sid in sensors if sensors is not None else trial.sensors:
+        if sid in trial.recorded and not refilter:
+            out[sid] = _recorded(trial, sid)
+            continue
+        if sid not in trial.raw:
+            raise ValueError(f"{trial.name}: sensor {sid} has no raw samples to compute orientations from")
+        given = params.get(sid) if isinstance(params, Mapping) else params
+        schedule: Schedule | AgofParams = given or trial.schedule(sid) or AgofParams.recommended()
+        out[sid] = filter_sensor(sid, trial.raw[sid], schedule)
+    if not out:
+        raise ValueError(f"{trial.name}: no samples")
+    return out
+
+
+# --- align -----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Aligned:
+    """Every sensor on one timeline (see :func:`align`)."""
+
+    t: FloatArray
+    reference: int
+    """The sensor whose timestamps ``t`` are."""
+    rows: dict[int, IntArray]
+    """Per sensor, its row (estimates and raw samples alike) at each time: the last one at or before."""
+    quat: dict[int, FloatArray]
+    """Per sensor, (N, 4) sensor → ENU at each time."""
+    ready: BoolArray
+    """Every sensor's filter initialised."""
+
+    def gyr(self, trial: Trial, sensor: int) -> FloatArray | None:
+        a = trial.raw.get(sensor)
+        return None if a is None else a.gyr[self.rows[sensor]]
+
+
+def align(estimates: Mapping[int, SensorEstimates]) -> Aligned:
+    """The forearm sensor's timestamps (else the lowest id's) while every sensor has data, each other
+    sensor's last sample at or before (ValueError when the sensors do not overlap in time)."""
+    sensors = sorted(estimates)
+    ref = FORE if FORE in estimates else sensors[0]
+    t_ref = estimates[ref].t
+    start = max(float(estimates[s].t[0]) for s in sensors)
+    end = min(float(estimates[s].t[-1]) for s in sensors)
+    keep = np.flatnonzero((t_ref >= start) & (t_ref <= end))
+    if keep.size == 0:
+        raise ValueError("the sensors' recordings do not overlap in time")
+    t = t_ref[keep]
+    rows: dict[int, IntArray] = {}
+    for s in sensors:
+        if s == ref:
+            rows[s] = keep
+            continue
+        ts = np.maximum.accumulate(estimates[s].t)  # a backwards timestamp does not break the search
+        rows[s] = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 1)
+    ready = np.logical_and.reduce([estimates[s].initialised[rows[s]] for s in sensors])
+    return Aligned(t, ref, rows, {s: estimates[s].quat[rows[s]] for s in sensors}, np.asarray(ready, bool))
+
+
+# --- N-pose ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NPose:
+    """The limb calibration the poses use, and where it came from."""
+
+    calibration: SegmentCalibration
+    t: float | None
+    """When it was held (the end of its window), if known."""
+    how: str
+    """'recorded' (the sidecar's, as it is), 'recorded window' (again, on the recorded N-pose's window),
+    or 'first still window'."""
+    rows: IntArray | None = None
+    """The aligned rows it was computed on."""
+
+
+def facing_of(calibration: SegmentCalibration) -> float:
+    """The compass bearing (degrees) the subject faced at ``calibration``."""
+    forward = qt.rotate(calibration.body, [1.0, 0.0, 0.0])
+    return math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
+
+
+def npose(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Aligned, limb: UpperLimb,
+          facing: float, notes: list[str]) -> NPose | None:
+    """Calibrate ``limb`` (see the module); None, with a note, when no calibration can be had."""
+    recorded = trial.limb.calibration if trial.limb is not None else None
+    if recorded is not None and estimates[UPPER].recorded and estimates[FORE].recorded:
+        limb.calibration = recorded
+        return NPose(recorded, trial.calibrated_at, "recorded")
+    if recorded is not None:
+        facing = facing_of(recorded)
+    t, ready = aligned.t, aligned.ready
+    q_u, q_f = aligned.quat[UPPER], aligned.quat[FORE]
+    g_u, g_f = aligned.gyr(trial, UPPER), aligned.gyr(trial, FORE)
+    gyr = None if g_u is None or g_f is None else (g_u, g_f)
+    if trial.npose_window is not None:
+        t0, t1 = trial.npose_window
+        sel = np.flatnonzero(ready & (t > t0) & (t <= t1))
+        try:
+            if sel.size < 2:
+                raise CalibrationError("no samples with both filters ready in it")
+            cal = limb.calibrate_static(q_u[sel], q_f[sel], facing=facing,
+                                        gyr=None if gyr is None else (gyr[0][sel], gyr[1][sel]))
+            return NPose(cal, float(t[sel[-1]]), "recorded window", sel)
+        except CalibrationError as exc:
+            notes.append(f"{trial.name}: the N-pose at {t0:.2f}–{t1:.2f} s did not calibrate ({exc}); "
+                         "trying the first still second")
+    if gyr is None:
+        notes.append(f"{trial.name}: no raw samples to find a still second in, so the arm is not calibrated")
+        return None
+    sel = first_still_window(t, ready, gyr[0], gyr[1])
+    if sel is None:
+        notes.append(f"{trial.name}: no still second with both sensors ready, so the arm is not calibrated")
+        return None
+    try:
+        cal = limb.calibrate_static(q_u[sel], q_f[sel], facing=facing)
+    except CalibrationError as exc:
+        notes.append(f"{trial.name}: calibration failed: {exc}")
+        return None
+    why = ("as the recorded calibration faced" if recorded is not None
+           else "assuming the subject faced north (compass 0°)" if facing == 0.0 else "as given")
+    what = "no limb calibration recorded; calibrated" if recorded is None else "calibrated again"
+    notes.append(f"{trial.name}: {what} as an N-pose (arm hanging, elbow extended, palm forward) on the "
+                 f"first still second, t = {t[sel[0]]:.2f}–{t[sel[-1]]:.2f} s, facing {facing:.0f}° ({why})")
+    return NPose(cal, float(t[sel[-1]]), "first still window", sel)
+
+
+# --- the whole path ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Offline:
+    """A recording through the whole path: estimates, one timeline, the N-pose and the arm on every row."""
+
+    trial: Trial
+    estimates: dict[int, SensorEstimates]
+    aligned: Aligned
+    limb: UpperLimb
+    """The arm the poses use (the recorded one's side and lengths when there is one), calibrated when
+    ``npose`` is not None."""
+    npose: NPose | None
+    pose: LimbPose | None
+    """Every aligned row (None without both sensors or a calibration)."""
+    start: float | None
+    """The first time worth exporting: the recorded calibration moment, else the first row with every
+    filter initialised (None: never)."""
+    start_why: str
+    notes: tuple[str, ...]
+
+    def rows(self) -> BoolArray:
+        """The aligned rows worth exporting: every filter initialised, from ``start`` on."""
+        a = self.aligned
+        return a.ready & (a.t >= self.start) if self.start is not None else np.zeros(a.t.size, bool)
+
+    @property
+    def described(self) -> str:
+        return describe(self.estimates)
+
+
+def _limb(trial: Trial, limb: UpperLimb | None) -> UpperLimb:
+    """A fresh arm to calibrate: the recorded subject's when there is one, else ``limb``'s (or a right arm
+    of Winter's lengths for 1.75 m)."""
+    base = trial.limb or limb or UpperLimb()
+    return UpperLimb(base.side, base.upper_arm_length, base.forearm_length, base.hand_length)
+
+
+def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: UpperLimb | None = None,
+             facing: float = 0.0, pose: bool = True) -> Offline:
+    """From estimates on: align, then (``pose``, with both arm sensors) the N-pose and the arm on every
+    aligned row."""
+    est = dict(estimates)
+    aligned = align(est)
+    arm = _limb(trial, limb)
+    notes: list[str] = []
+    cal = None
+    poses = None
+    if pose and UPPER in est and FORE in est:
+        cal = npose(trial, est, aligned, arm, facing, notes)
+        if cal is not None:
+            poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
+    if trial.calibrated_at is not None:
+        start, why = trial.calibrated_at, "the limb calibration (N-pose)"
+    elif aligned.ready.any():
+        start, why = float(aligned.t[np.argmax(aligned.ready)]), "every filter initialised"
+    else:
+        start, why = None, ""
+    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes))
+
+
+def process(source: str | Path | Recording | Trial, params: ParamsArg = None, *, refilter: bool = False,
+            limb: UpperLimb | None = None, facing: float = 0.0, pose: bool = True) -> Offline:
+    """The whole path: :func:`load` (unless given a :class:`Trial`), :func:`estimate`, :func:`assemble`."""
+    trial = source if isinstance(source, Trial) else load(source)
+    return assemble(trial, estimate(trial, params, refilter=refilter), limb=limb, facing=facing, pose=pose)

@@ -1,0 +1,803 @@
+"""The live pipeline: one background thread from the source to immutable snapshots.
+
+    source ──MargSample──▶ one AGOF per sensor ──▶ UpperLimb ──▶ Frame (60 Hz) / Snapshot (≤ 10 Hz)
+                                                        └──────────────────▶ recorder
+
+One owner: the pipeline thread is the only writer of filter, limb and calibration state, and it writes
+every file the live app writes (recordings, sensor calibrations, exports). The GUI posts requests
+(parameters, connect, calibrate, record, save, export) that the thread applies between two batches of
+samples, and reads immutable copies: :meth:`Pipeline.frame` (poses and a few numbers, built once per
+batch, for the 60 Hz scene), :meth:`Pipeline.snapshot` (everything the panels show) and
+:meth:`Pipeline.history` (the plots' last 10 s, copied only when asked).
+
+A *run* starts with every source (board, simulator, replay): filters, limb calibration, history, the
+recorder's time base and the timeline begin together, and every frame and snapshot carries the run's
+id. Nothing of an earlier run leaks into a later one unless the user keeps it on purpose
+(``connect(…, keep_calibration=True)``, or the sensor calibrations saved in the calibrations folder).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz import quaternion as qt
+from agof_viz.calibration import CalibrationError, SensorCalibration, load_calibrations
+from agof_viz.core import FORE, UPPER, MargSample
+from agof_viz.filters.agof import Agof, AgofParams
+from agof_viz.filters.fields import describe
+from agof_viz.limb import UpperLimb
+from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
+from agof_viz.pipeline.recorder import LiveRecorder
+from agof_viz.pipeline.views import (
+    HISTORY_RATE,
+    HISTORY_SECONDS,
+    SERIES,
+    Frame,
+    History,
+    SensorView,
+    Snapshot,
+    frame_of_player,
+    player_history,
+    pose_row,
+    uncalibrated_arm,
+)
+from agof_viz.player import SessionPlayer
+from agof_viz.recording import RecordingInfo, session_paths
+from agof_viz.sources import open_source
+from agof_viz.sources.files import is_recording_path
+from agof_viz.sources.source import ThreadedSource
+
+__all__ = ["FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES", "UPPER", "Frame", "Pipeline", "SensorView",
+           "Snapshot", "recording_path"]
+
+FloatArray = npt.NDArray[np.float64]
+Clock = Callable[[], float]
+SourceUrl = str | Sequence[str]
+
+NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
+BATCH_PERIOD = 0.01  # s: the shortest time between two batches (the scene shows ≤ 60 frames a second)
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
+
+
+def recording_path(folder: Path, name: str) -> Path:
+    """Where a recording called ``name`` goes (its raw ``.csv``; the session's other files sit beside it):
+    always inside ``folder`` (or ValueError saying why)."""
+    base = name.strip()
+    if base.lower().endswith(".csv"):
+        base = base[:-4]
+    if not base or "/" in base or "\\" in base or ".." in base or not _SAFE_NAME.match(base):
+        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.', "
+                         "no folders (recordings always go into the recordings folder)")
+    if base.lower().endswith((".estimates", ".angles")):  # would read as another session's file
+        raise ValueError(f"file name {name!r} not allowed: it ends like a session's own files "
+                         "(.estimates, .angles)")
+    path = (folder / f"{base}.csv").resolve()
+    if path.parent != folder.resolve():
+        raise ValueError(f"file name {name!r} would leave the recordings folder")
+    return path
+
+
+def _url_text(url: SourceUrl) -> str:
+    return url if isinstance(url, str) else " + ".join(url)
+
+
+class Pipeline:
+    """Source → filters → limb → frames and snapshots, in one background thread.
+
+    ``auto_calibrate`` does the N-pose calibration by itself in the first still second of each run
+    (default: for the simulator, whose script starts in the N-pose). ``clock`` is the monotonic clock of
+    countdowns and replay speed (injectable, so tests run on their own time)."""
+
+    def __init__(self, source_url: SourceUrl = "sim://arm", *, params: AgofParams | None = None,
+                 limb: UpperLimb | None = None, recordings: str | Path = "recordings",
+                 calibrations: str | Path = "calibration",
+                 auto_calibrate: bool | None = None, facing: float = 0.0, timeline: bool = True,
+                 open_fn: Callable[..., ThreadedSource] = open_source, clock: Clock = time.monotonic,
+                 **source_options: object) -> None:
+        self._open = open_fn
+        self._clock = clock
+        self._source_options = dict(source_options)
+        self._url: SourceUrl = source_url
+        self._base_params = params or AgofParams.recommended()
+        self._params: dict[int, AgofParams] = {}  # per sensor, where one is tuned alone
+        self.limb = limb or UpperLimb()
+        self.facing = facing
+        self.recordings = Path(recordings)
+        self.calibrations_dir = Path(calibrations)
+        self._calibrations: dict[str, SensorCalibration] = {}
+        if self.calibrations_dir.is_dir():  # saved calibrations are loaded at start
+            self._calibrations = dict(load_calibrations(self.calibrations_dir, strict=False))
+        self._auto_setting = auto_calibrate
+        self._auto = False  # this run calibrates itself (set per run)
+        self._live_params: tuple[AgofParams, dict[int, AgofParams]] | None = None
+        self.timeline = timeline  # recordings open on a timeline (else they stream like a board)
+        self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._lock = threading.RLock()  # the pipeline thread holds it per batch; readers take it
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
+        self._messages: collections.deque[str] = collections.deque(maxlen=8)
+        self._feedback: dict[str, str] = {}
+        self._recorder = LiveRecorder(self._message)
+        self._request_id = 0
+        self._applied_request = 0
+        self._id_lock = threading.Lock()
+        self._seq = 0
+        self._run_id = 0
+        self.cpu_seconds = 0.0
+        self._source: ThreadedSource | None = None
+        self._player: SessionPlayer | None = None
+        self._reset_run_state()
+
+    def _reset_run_state(self) -> None:
+        """Everything a run owns, new."""
+        self._filters: dict[int, Agof] = {}
+        self._latest: dict[int, MargSample] = {}
+        self._names: dict[int, str] = {}
+        self._names_read = -math.inf
+        self._hist = History()
+        self._processed = 0
+        self._arrival_wall = 0.0
+        self._cal: NPoseJob | None = None
+        self._cal_state = ""
+        self._sensor_cal: SensorCalibrationJob | None = None
+        self._sensor_cal_state = ""
+        self._frame: Frame | None = None
+        self._calibrated_at: float | None = None
+        """Sample time from which the limb calibration holds (-inf: kept from the previous run)."""
+        self._player_frame: tuple[int, Frame] | None = None
+
+    # --- life cycle -------------------------------------------------------------------------------
+    def start(self) -> Pipeline:
+        self._connect(self._url)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        if self._source is not None:
+            self._source.close()
+        self._stop_recording("the app closed")
+
+    # --- requests from the GUI (any thread) ------------------------------------------------------------
+    def _next_id(self) -> int:
+        with self._id_lock:
+            self._request_id += 1
+            return self._request_id
+
+    def set_params(self, params: AgofParams, sensor: int | None = None) -> int:
+        """New parameters for one sensor, or for both (``None``), from the next sample on; the filters keep
+        their state. Returns the request's id (``Snapshot.applied_request`` reaches it once applied)."""
+        if not isinstance(params, AgofParams):
+            raise TypeError("params must be an AgofParams")
+        rid = self._next_id()
+        self._requests.put(lambda: self._apply_params(lambda _old: params, sensor, rid, {}))
+        return rid
+
+    def change_params(self, changes: Mapping[str, object], sensor: int | None = None) -> int:
+        """Change some fields of the parameters in force (for ``sensor``, or for both with ``None``), as the
+        pipeline has them when it applies the request; the answer is in ``Snapshot.feedback['filter']``."""
+        rid = self._next_id()
+        wanted = dict(changes)
+        self._requests.put(lambda: self._apply_params(lambda old: old.replace(**wanted), sensor, rid, wanted))
+        return rid
+
+    def _apply_params(self, make: Callable[[AgofParams], AgofParams], sensor: int | None, rid: int,
+                      changes: Mapping[str, object]) -> None:
+        try:
+            current = self._base_params if sensor is None else self._params.get(sensor, self._base_params)
+            try:
+                new = make(current)
+            except (ValueError, TypeError) as exc:
+                self._reply("filter", f"Not applied: {exc}")
+                return
+            with self._lock:
+                if sensor is None:
+                    self._base_params = new
+                    self._params.clear()
+                    targets = list(self._filters)
+                else:
+                    self._params[sensor] = new
+                    targets = [sensor]
+                for sid in targets:
+                    if sid in self._filters:
+                        self._filters[sid].params = new
+                self._seq += 1
+            t = max((s.t for s in self._latest.values()), default=None)
+            if t is not None:
+                self._recorder.params_changed(t, sensor, new)
+            what = "both sensors" if sensor is None else self._sensor_name(sensor)
+            self._reply("filter", f"Applied to {what}" + (f": {describe(changes)}" if changes else ""))
+            if self._player is not None:
+                with self._lock:
+                    seconds = self._player.refilter(new, sensor)
+                    self._seq += 1
+                self._message(f"re-filtered the whole recording in {seconds:.2f} s")
+        finally:
+            self._applied_request = max(self._applied_request, rid)
+
+    def params(self, sensor: int | None = None) -> AgofParams:
+        """Parameters in force for ``sensor`` (or the shared ones)."""
+        with self._lock:
+            return self._base_params if sensor is None else self._params.get(sensor, self._base_params)
+
+    def reset_filters(self) -> None:
+        def apply() -> None:
+            for f in self._filters.values():
+                f.reset()
+            self._reply("filter", "Filters reset: they initialise again from the next still second.")
+
+        self._requests.put(apply)
+
+    def connect(self, url: SourceUrl, *, keep_calibration: bool = False, **options: object) -> None:
+        """Start a new run on ``url`` (a port, URL, recording, sim://, or two ports for two boards: upper
+        arm first); errors show in the snapshot. ``keep_calibration`` carries the limb calibration over
+        (said in the messages); otherwise the new run is calibrated anew."""
+        def apply() -> None:
+            self._source_options = dict(options)
+            self._connect(url, keep_calibration=keep_calibration)
+
+        self._requests.put(apply)
+
+    def disconnect(self) -> None:
+        def apply() -> None:
+            with self._lock:
+                what = (self._source.url if self._source is not None
+                        else self._player.path.name if self._player is not None else None)
+                self._close_source()
+                self._new_run()
+            text = f"disconnected from {what}" if what else "nothing to disconnect"
+            self._message(text)
+            self._reply("source", text)
+
+        self._requests.put(apply)
+
+    # --- the timeline of a replayed recording ------------------------------------------------------
+    def seek(self, position: float) -> None:
+        """Move the replay's playhead to ``position`` s from the recording's start."""
+        self._requests.put(lambda: self._on_player(lambda pl: pl.seek(position)))
+
+    def play(self, playing: bool = True) -> None:
+        self._requests.put(lambda: self._on_player(lambda pl: pl.play(playing)))
+
+    def set_speed(self, speed: float) -> None:
+        self._requests.put(lambda: self._on_player(lambda pl: pl.set_speed(speed)))
+
+    def _on_player(self, action: Callable[[SessionPlayer], None]) -> None:
+        with self._lock:
+            if self._player is None:
+                return
+            action(self._player)
+            self._seq += 1
+
+    # --- calibrations -------------------------------------------------------------------------------------
+    def calibrate_npose(self, countdown: float = 3.0, duration: float = 2.0,
+                        facing: float | None = None) -> None:
+        """Start an N-pose calibration: ``countdown`` s to get into the pose, then ``duration`` s still."""
+        def apply() -> None:
+            if self._player is not None:
+                self._cal_state = ("N-pose is for a live source: a replayed recording is calibrated on its "
+                                   "recorded N-pose (or its first still second)")
+                self._message(self._cal_state)
+                return
+            facing_deg = self.facing if facing is None else facing
+            self._cal = NPoseJob(self._clock() + countdown, duration, facing_deg)
+            self._cal_state = f"N-pose in {countdown:.0f} s: get into the pose"
+
+        self._requests.put(apply)
+
+    def set_calibrations(self, calibrations: Mapping[str, SensorCalibration]) -> None:
+        """Apply sensor calibrations (by sensor name) from now on; the filters restart, so a bias they had
+        learned is not subtracted twice."""
+        self._requests.put(lambda: self._apply_calibrations(dict(calibrations), "calibrations applied"))
+
+    def load_calibrations(self) -> None:
+        """Read the calibrations folder and apply what it holds (by sensor name)."""
+        def apply() -> None:
+            try:
+                loaded = load_calibrations(self.calibrations_dir) if self.calibrations_dir.is_dir() else {}
+            except CalibrationError as exc:
+                self._reply("calibration", "Not loaded: " + "; ".join(exc.reasons))
+                return
+            if not loaded:
+                self._reply("calibration", f"No calibration files in {self.calibrations_dir}.")
+                return
+            self._apply_calibrations(dict(loaded), "loaded and applied")
+
+        self._requests.put(apply)
+
+    def _apply_calibrations(self, calibrations: dict[str, SensorCalibration], what: str) -> None:
+        with self._lock:
+            self._calibrations = calibrations
+            if self._source is not None:
+                self._source.set_calibrations(dict(calibrations))
+            for f in self._filters.values():
+                f.reset()
+        text = f"{what}: {', '.join(sorted(calibrations)) or 'none'} (the filters restart)"
+        self._reply("calibration", text)
+        self._message(text)
+
+    def save_learned_bias(self) -> None:
+        """Save the gyro bias each filter has learned, on top of the calibration already applied (whose
+        magnetometer model is kept), one JSON per sensor in the calibrations folder, and apply it."""
+        def apply() -> None:
+            saved, problems = [], []
+            for sid, f in sorted(self._filters.items()):
+                name = self._sensor_name(sid)
+                if not f.initialised:
+                    problems.append(f"{name}: filter not initialised yet")
+                    continue
+                base = self._calibrations.get(name) or SensorCalibration.identity(name, sid)
+                cal = compose(base, gyr_bias=f.bias)
+                cal = replace(cal, quality={**cal.quality, "gyr_bias_from": "AGOF estimate"})
+                try:
+                    path = cal.save(self.calibrations_dir)
+                except (CalibrationError, OSError) as exc:
+                    problems.append(f"{name}: not saved: {exc}")
+                    continue
+                self._calibrations[name] = cal
+                saved.append(path.name)
+            if saved:
+                with self._lock:
+                    if self._source is not None:
+                        self._source.set_calibrations(dict(self._calibrations))
+                    for f in self._filters.values():
+                        f.reset()
+            text = (f"Saved {', '.join(saved)} in {self.calibrations_dir} and applied (the filters restart)."
+                    if saved else "Nothing saved.")
+            if problems:
+                text += " " + "; ".join(problems)
+            self._reply("calibration", text)
+            self._message(text)
+
+        self._requests.put(apply)
+
+    def start_sensor_calibration(self, kind: SensorCalibrationKind, sensor: int) -> None:
+        """Collect raw samples of ``sensor`` for a 'gyro_bias' (hold still; finishes by itself) or a
+        'magnetometer' fit (rotate in every direction, then :meth:`finish_sensor_calibration`)."""
+        job = SensorCalibrationJob.start(kind, sensor)  # ValueError at once for an unknown kind
+
+        def apply() -> None:
+            self._sensor_cal = job
+            self._sensor_cal_state = job.first_state
+
+        self._requests.put(apply)
+
+    def finish_sensor_calibration(self, cancel: bool = False) -> None:
+        """Fit and save the magnetometer calibration being collected (or drop it with ``cancel``)."""
+        def apply() -> None:
+            job, self._sensor_cal = self._sensor_cal, None
+            if job is None:
+                return
+            if cancel:
+                self._sensor_cal_state = "sensor calibration cancelled"
+            elif job.kind == "magnetometer":
+                try:
+                    self._save_sensor_calibration(job.sensor, mag=job.estimator.fit())  # type: ignore[union-attr]
+                except CalibrationError as exc:
+                    self._sensor_cal_state = "magnetometer fit refused: " + "; ".join(exc.reasons)
+            else:
+                self._sensor_cal_state = "gyro bias not finished: hold still for the whole window"
+
+        self._requests.put(apply)
+
+    def _save_sensor_calibration(self, sid: int, gyr_bias: FloatArray | None = None,
+                                 mag: object = None) -> None:
+        """Compose the new result with what is already applied at the source edge, save, and apply."""
+        name = self._sensor_name(sid)
+        base = self._calibrations.get(name) or SensorCalibration.identity(name, sid)
+        cal = compose(base, gyr_bias=gyr_bias, mag=mag)
+        try:
+            path = cal.save(self.calibrations_dir)
+        except (CalibrationError, OSError) as exc:
+            self._sensor_cal_state = f"calibration not saved: {exc}"
+            return
+        with self._lock:
+            self._calibrations[name] = cal
+            if self._source is not None:
+                self._source.set_calibrations(dict(self._calibrations))
+            if sid in self._filters:
+                self._filters[sid].reset()
+        what = "gyro bias" if gyr_bias is not None else "magnetometer"
+        self._sensor_cal_state = f"{what} calibration of {name} saved to {path.name} and applied"
+        self._message(self._sensor_cal_state)
+
+    def calibrations(self) -> dict[str, SensorCalibration]:
+        """The sensor calibrations in force (a copy)."""
+        with self._lock:
+            return dict(self._calibrations)
+
+    # --- recording and export ---------------------------------------------------------------------------
+    def start_recording(self, name: str) -> Path:
+        """Start the session ``recordings/<name>`` (docs/recording-format.md) and return its raw ``.csv``
+        (ValueError for a bad name: what the GUI names never lands outside the recordings folder)."""
+        path = recording_path(self.recordings, name)
+        self._request_recording(path, mkdir=True)
+        return path
+
+    def record_to(self, path: str | Path, *, seconds: float | None = None) -> Path:
+        """Start a session at any ``path`` (``NAME`` or one of its files; the folder must exist) and return
+        its raw ``.csv``: for the command line, whose user names the files. The GUI goes through
+        :meth:`start_recording`'s name check instead. ``seconds``: stop by itself after this much sample
+        time from the session's first sample."""
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"seconds must be > 0, got {seconds}")
+        raw = session_paths(Path(path).expanduser().absolute()).raw
+        self._request_recording(raw, seconds=seconds)
+        return raw
+
+    def _request_recording(self, path: Path, *, mkdir: bool = False, seconds: float | None = None) -> None:
+        def apply() -> None:
+            if self._player is not None:  # a replayed recording is already on disk
+                text = "not recording: a replayed recording is already saved; export it instead"
+            else:
+                try:
+                    if mkdir:
+                        self.recordings.mkdir(parents=True, exist_ok=True)
+                    text = self._recorder.start(path, source=_url_text(self._url),
+                                                sensors=self._sensor_names(), calibrations=self._calibrations,
+                                                limb=self.limb, seconds=seconds)
+                except OSError as exc:
+                    text = f"cannot record: {exc}"
+            self._reply("recording", text)
+            self._message(text)
+
+        self._requests.put(apply)
+
+    def stop_recording(self) -> None:
+        def apply() -> None:
+            if not self._stop_recording():
+                self._reply("recording", "Nothing was recording.")
+
+        self._requests.put(apply)
+
+    def _stop_recording(self, reason: str = "") -> bool:
+        stopped = self._recorder.stop(reason, sensors={**self._recorder_sensors(), **self._sensor_names()},
+                                      calibrations=self._calibrations, limb=self.limb)
+        if stopped:
+            info = self._recorder.info()
+            self._reply("recording", (f"Saved {info.paths.raw.name}" if info is not None else "Saved.") + (
+                f" ({reason})" if reason else ""))
+        return stopped
+
+    def _recorder_sensors(self) -> dict[int, str]:
+        w = self._recorder.writer
+        return dict(w.sensors) if w is not None else {}
+
+    def recording_info(self) -> RecordingInfo | None:
+        """What the session being recorded, or else the last one, has written (None before any)."""
+        with self._lock:
+            return self._recorder.info()
+
+    def export(self, to: str, units: str = "m") -> None:
+        """Export the recording on the timeline, else the last one recorded, as ``to`` (``agof_viz.export
+        .FORMATS``) into the recordings folder; runs beside the pipeline thread, answers in
+        ``Snapshot.feedback['export']``."""
+        def apply() -> None:
+            from agof_viz.export import export_session
+
+            info = self._recorder.info()
+            if self._player is not None:
+                source: Path | None = self._player.path
+            elif info is not None and not info.active:
+                source = info.paths.raw
+            elif info is not None:
+                self._reply("export", "Not exported: stop the recording first.")
+                return
+            else:
+                source = None
+            if source is None:
+                self._reply("export", ("Nothing to export: record a session or open one on the timeline "
+                                            "first."))
+                return
+            folder = self.recordings.resolve()
+            out = None if source.resolve().parent == folder else folder
+            options: dict[str, object] = {}
+            shown = list(self._player.params.values()) if self._player is not None else []
+            if self._player is not None and shown and all(p == shown[0] for p in shown) and not all(
+                    e.recorded for e in self._player.estimates.values()):
+                options["params"] = shown[0]  # what the timeline shows, not what was recorded
+            self._reply("export", f"Exporting {source.name} as {to}…")
+
+            def job() -> None:
+                notes: list[str] = []
+                try:
+                    folder.mkdir(parents=True, exist_ok=True)
+                    path = export_session(source, to, out, units=units, log=notes.append,  # type: ignore[arg-type]
+                                          **options)  # type: ignore[arg-type]
+                except Exception as exc:  # whatever went wrong, the answer must not stay "Exporting…"
+                    self._reply("export", f"Not exported: {exc}")
+                    return
+                self._reply("export", f"Exported {path.name} into {path.parent}." + "".join(
+                    f" {n}" for n in notes[-3:]))
+
+            threading.Thread(target=job, name="export", daemon=True).start()
+
+        self._requests.put(apply)
+
+    def note(self, text: str) -> None:
+        """Show a line among the GUI's messages (from any thread)."""
+        self._message(text)
+
+    # --- runs ---------------------------------------------------------------------------------------------
+    def _message(self, text: str) -> None:
+        with self._lock:
+            self._messages.append(text)
+
+    def _reply(self, topic: str, text: str) -> None:
+        """The answer to the last request of ``topic`` (shown next to its controls)."""
+        with self._lock:
+            self._feedback[topic] = text
+
+    def _close_source(self) -> None:
+        if self._source is not None:
+            self._source.close()
+        if self._player is not None and self._live_params is not None:  # back to the live settings
+            self._base_params, self._params = self._live_params
+            self._live_params = None
+        self._source = self._player = None
+
+    def _new_run(self, keep_calibration: bool = False) -> None:
+        """A new run: filters, limb calibration, history, recorder and timeline begin together."""
+        self._stop_recording("a new source started a new run")
+        kept = self.limb.calibration if keep_calibration else None
+        self.limb.calibration = kept
+        self._reset_run_state()
+        if kept is not None:
+            self._calibrated_at = -math.inf
+        self._run_id += 1
+        self._seq += 1
+        url = _url_text(self._url)
+        self._auto = url.startswith("sim") if self._auto_setting is None else self._auto_setting
+        if kept is not None:
+            self._message("kept the limb calibration of the previous run")
+
+    def _connect(self, url: SourceUrl, keep_calibration: bool = False) -> None:
+        with self._lock:  # a reader never sees the half-swapped state
+            self._close_source()
+            self._url = url
+            self._new_run(keep_calibration)
+            text = _url_text(url)
+            if self.timeline and isinstance(url, str) and is_recording_path(url):
+                self._open_player(url)
+                return
+            options = dict(self._source_options)
+            if self._calibrations:
+                options.setdefault("calibrations", dict(self._calibrations))
+            try:
+                self._source = self._open(url, **options)
+                line = f"reading {text}"
+            except (ValueError, OSError) as exc:
+                line = f"cannot open {text}: {exc}"
+        self._message(line)
+        self._reply("source", line)
+
+    def _open_player(self, url: str) -> None:
+        """A recording on the timeline, paused at 0: its recorded estimates, else filtered whole with the
+        parameters in force."""
+        try:
+            limb = UpperLimb(self.limb.side, self.limb.upper_arm_length, self.limb.forearm_length,
+                             self.limb.hand_length)
+            pl = SessionPlayer(url, self._base_params, limb, self.facing)
+        except (ValueError, OSError) as exc:
+            line = f"cannot open {url}: {exc}"
+            self._message(line)
+            self._reply("source", line)
+            return
+        self._player = pl
+        # The sliders show (and change) the recording's own parameters while it is on the timeline; the
+        # live settings come back with the next source.
+        self._live_params = (self._base_params, dict(self._params))
+        recorded = list(pl.params.values())
+        if recorded and all(p == recorded[0] for p in recorded):
+            self._base_params, self._params = recorded[0], {}
+        else:
+            self._params = dict(pl.params)
+        line = (f"opened {pl.path.name} on the timeline: {pl.duration:.1f} s, {len(pl.tracks)} sensor(s), "
+                f"ready in {pl.refilter_seconds:.2f} s")
+        self._message(line)
+        self._reply("source", line)
+        for n in pl.notes:
+            self._message(n)
+
+    # --- the thread --------------------------------------------------------------------------------
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        last = self._clock()
+        while not self._stop.is_set():
+            while True:
+                try:
+                    req = self._requests.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    req()
+                except Exception as exc:  # a bad request must not stop tracking
+                    self._message(f"error: {type(exc).__name__}: {exc}")
+            now = self._clock()
+            elapsed, last = now - last, now
+            if self._player is not None:
+                with self._lock:
+                    if self._player.playing:
+                        self._player.advance(elapsed)
+                        self._seq += 1
+                self._stop.wait(1.0 / 120.0)
+            elif self._source is None:
+                self._stop.wait(0.05)
+            else:
+                begun = time.monotonic()
+                batch = self._source.read(timeout=0.02)
+                if batch:
+                    with self._lock:
+                        self._process(batch)
+                    # A board's samples trickle in one by one: gather ≥ BATCH_PERIOD of them per batch, so
+                    # the per-batch work (pose, frame) runs ≤ 100 times a second whatever the rate.
+                    self._stop.wait(max(0.0, BATCH_PERIOD - (time.monotonic() - begun)))
+            self.cpu_seconds = time.thread_time() - cpu0
+
+    def _sensor_name(self, sid: int) -> str:
+        return self._names.get(sid) or f"sensor {sid}"
+
+    def _sensor_names(self) -> dict[int, str]:
+        src = self._source
+        if src is not None:
+            self._names.update({sid: st.name for sid, st in src.stats.sensors.items()})
+            self._names_read = self._clock()
+        return dict(self._names)
+
+    def _params_in_force(self) -> tuple[AgofParams, dict[int, AgofParams]]:
+        return self._base_params, dict(self._params)
+
+    def _process(self, batch: list[MargSample]) -> None:
+        """Filter every sample, pose the arm once per forearm sample (vectorised over the batch), record,
+        and build the frame the scene reads."""
+        wall = time.time()
+        now = self._clock()
+        if any(s.sensor not in self._names for s in batch) or now - self._names_read > NAMES_REFRESH:
+            self._sensor_names()
+        rec = self._recorder
+        for s in batch:
+            f = self._filters.get(s.sensor)
+            if f is None:
+                f = self._filters[s.sensor] = Agof(self._params.get(s.sensor, self._base_params))
+            f.update(s.t, s.gyr, s.acc, s.mag)
+            self._latest[s.sensor] = s
+            if rec.active:
+                rec.sample(s, f.quat, f.bias, f.acc_rejected, f.mag_rejected, self._params_in_force,
+                           self._sensor_names)
+            if self._auto and self._cal is None:
+                self._auto_calibration(s.t)
+            if self._cal is not None and s.sensor in (UPPER, FORE):
+                self._npose_sample(s, f.quat, now)
+            if self._sensor_cal is not None and s.sensor == self._sensor_cal.sensor:
+                self._sensor_calibration_sample(s, now)
+            if s.sensor == FORE and rec.started and self.limb.calibration is not None \
+                    and UPPER in self._filters:
+                rec.arm(s.t, self._filters[UPPER].quat, f.quat)
+            if self._hist.due(s.t) and s.sensor == max(self._latest):
+                self._hist.add(s.t, self._filters)
+        self._processed += len(batch)
+        self._arrival_wall = wall
+        rec.pose_arm()  # one angle row per forearm sample of the session, posed in one call per batch
+        self._seq += 1
+        self._frame = None  # built when the scene asks, ≤ 60 times a second
+
+    def _auto_calibration(self, t: float) -> None:
+        """Start the automatic N-pose (simulator, recorder) as soon as both filters are initialised: per
+        sample, because a file replayed flat out arrives in one batch."""
+        f0, f1 = self._filters.get(UPPER), self._filters.get(FORE)
+        if self.limb.calibration is None and f0 is not None and f1 is not None and f0.initialised \
+                and f1.initialised:
+            self._cal = NPoseJob(t, 1.0, self.facing, sample_clock=True)
+            self._auto = False
+
+    def _npose_sample(self, s: MargSample, quat: FloatArray, now: float) -> None:
+        job = self._cal
+        state, complete = job.add(s, quat, now)  # type: ignore[union-attr]
+        self._cal_state = state
+        if not complete:
+            return
+        self._cal = None
+        try:
+            self._cal_state = job.finish(self.limb)  # type: ignore[union-attr]
+            self._calibrated_at = s.t
+            self._recorder.sidecar(sensors={**self._recorder_sensors(), **self._names},
+                                   calibrations=self._calibrations, limb=self.limb)
+        except CalibrationError as exc:
+            self._cal_state = f"N-pose failed: {exc}"
+        self._message(self._cal_state)
+
+    def _sensor_calibration_sample(self, s: MargSample, now: float) -> None:
+        job = self._sensor_cal
+        state, bias = job.add(s, now)  # type: ignore[union-attr]
+        if state is not None:
+            self._sensor_cal_state = state
+        if bias is not None:
+            self._sensor_cal = None
+            self._save_sensor_calibration(job.sensor, gyr_bias=bias)  # type: ignore[union-attr]
+
+    # --- reading (any thread) --------------------------------------------------------------------------
+    def _build_frame(self) -> Frame:
+        """The scene's view of the newest sample: the limb posed once (and the truth's, where known)."""
+        sensors = {}
+        for sid, f in sorted(self._filters.items()):
+            s = self._latest.get(sid)
+            truth = None if s is None or s.truth is None else np.asarray(s.truth, float)
+            q = f.quat
+            err = (None if truth is None or not f.initialised
+                   else math.degrees(float(qt.angle_between(q, truth))))
+            sensors[sid] = SensorView(sid, self._sensor_name(sid), s.t if s else math.nan, q, f.bias,
+                                      f.acc_rejected, f.mag_rejected, f.initialised, truth, err)
+        angles: dict[str, float] = {}
+        unrel: dict[str, bool] = {}
+        pos: dict[str, FloatArray] = {}
+        seg: dict[str, FloatArray] = {}
+        truth_pos = None
+        if UPPER in sensors and FORE in sensors:
+            q_up, q_fore = sensors[UPPER].quat, sensors[FORE].quat
+            if self.limb.calibration is None:
+                pos, seg = uncalibrated_arm(self.limb, q_up, q_fore)
+            else:
+                angles, unrel, pos, seg = pose_row(self.limb.pose(q_up, q_fore), 0)
+                t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
+                if t_up is not None and t_fore is not None:
+                    truth_pos = {k: v[0].copy() for k, v in self.limb.pose(t_up, t_fore).positions.items()}
+        return Frame(self._seq, self._run_id, max((s.t for s in self._latest.values()), default=math.nan),
+                     self._arrival_wall, sensors, self.limb.calibration is not None, pos, seg,
+                     truth_pos, angles, unrel)
+
+    def frame(self) -> Frame:
+        """The newest frame (built once per batch; a replay's at its playhead)."""
+        with self._lock:
+            if self._player is not None:
+                if self._player_frame is None or self._player_frame[0] != self._seq:
+                    self._player_frame = (self._seq, frame_of_player(self._player, self._seq, self._run_id))
+                return self._player_frame[1]
+            if self._frame is None:
+                self._frame = self._build_frame()
+            return self._frame
+
+    def history(self) -> dict[str, FloatArray]:
+        """A copy of the plots' last 10 s (see ``Snapshot.history``); call it when the plots refresh."""
+        with self._lock:
+            if self._player is not None:
+                return player_history(self._player)
+            return self._hist.copy(self.limb, self._calibrated_at)
+
+    def snapshot(self, history: bool = True) -> Snapshot:
+        """A consistent copy of the current state; ``history=False`` leaves the plots' data out (the panels
+        refresh 10 times a second, the plots read :meth:`history` 4 times)."""
+        with self._lock:
+            fr = self.frame()
+            pl = self._player
+            if pl is not None:
+                params = dict(pl.params)
+                stats, processed = None, sum(tr.t.size for tr in pl.tracks.values())
+            else:
+                params = {sid: self._params.get(sid, self._base_params) for sid in self._filters}
+                stats, processed = (self._source.stats if self._source is not None else None), self._processed
+            w = self._recorder.writer
+            return Snapshot(
+                seq=fr.seq, t=fr.t, arrival_wall=fr.arrival_wall if pl is None else time.time(),
+                sensors=fr.sensors, calibrated=fr.calibrated, angles=fr.angles, unreliable=fr.unreliable,
+                positions=fr.positions, segments=fr.segments, truth_positions=fr.truth_positions,
+                history=self.history() if history else {}, stats=stats, params=params,
+                recording=w.path.name if w is not None else None, processed=processed,
+                messages=tuple(self._messages), calibration_state=self._cal_state,
+                sensor_calibration_state=self._sensor_cal_state,
+                calibrations=tuple(sorted(self._calibrations)),
+                timeline=pl.timeline() if pl is not None else None, run=self._run_id,
+                base_params=self._base_params, applied_request=self._applied_request,
+                feedback=dict(self._feedback), source_url=_url_text(self._url),
+            )

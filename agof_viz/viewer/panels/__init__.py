@@ -1,0 +1,68 @@
+"""The viewer's control panel: one small class per folder (source, timeline, filter, calibration,
+recording and export, readouts, plots, messages).
+
+One owner (design.md): the pipeline thread owns filter, limb and calibration state and writes every file.
+The panel holds none of it: each control posts a request on the :class:`~agof_viz.pipeline.Pipeline`
+(``change_params``, ``connect``, ``save_learned_bias``, ``export``, …) and :meth:`ControlPanel.refresh`
+shows a snapshot; each folder's feedback line is the pipeline's answer (``Snapshot.feedback``), or a
+refusal given at once for a value that cannot be a request.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import viser
+
+from agof_viz.filters.fields import mode_of, preset_fields
+from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.viewer.panels.base import Section
+from agof_viz.viewer.panels.calibration import CalibrationPanel
+from agof_viz.viewer.panels.filter import FieldControl, FilterPanel
+from agof_viz.viewer.panels.messages import MessagesPanel
+from agof_viz.viewer.panels.plots import PlotsPanel
+from agof_viz.viewer.panels.readouts import ReadoutsPanel
+from agof_viz.viewer.panels.recording import RecordingPanel
+from agof_viz.viewer.panels.source import SourcePanel
+from agof_viz.viewer.panels.timeline import TimelinePanel
+
+__all__ = ["CalibrationPanel", "ControlPanel", "FieldControl", "FilterPanel", "MessagesPanel", "PlotsPanel",
+           "ReadoutsPanel", "RecordingPanel", "SourcePanel", "TimelinePanel", "mode_of", "preset_fields"]
+
+
+class ControlPanel:
+    """All folders of the viewer's GUI, wired to ``pipeline``: ``panel.source``, ``.timeline``, ``.filter``,
+    ``.calibration``, ``.recording``, ``.readouts``, ``.plots``, ``.messages``.
+
+    ``recordings`` is where relative replay names are looked up (default: the pipeline's recordings
+    folder). ``calibrations`` is not used: the pipeline's calibrations folder is the one its requests
+    read and write (kept so that callers written for the old panel still work)."""
+
+    def __init__(self, server: viser.ViserServer, pipeline: Pipeline, recordings: Path | None = None,
+                 calibrations: Path | None = None) -> None:
+        del calibrations
+        snap = pipeline.snapshot(history=False)
+        gui = server.gui
+        with gui.add_folder("Source"):
+            self.source = SourcePanel(gui, pipeline, snap, Path(recordings or pipeline.recordings))
+        with gui.add_folder("Timeline"):
+            self.timeline = TimelinePanel(gui, pipeline)
+        with gui.add_folder("Filter"):
+            self.filter = FilterPanel(gui, pipeline, snap)
+        with gui.add_folder("Calibration"):
+            self.calibration = CalibrationPanel(gui, pipeline, snap)
+        with gui.add_folder("Recording"):
+            self.recording = RecordingPanel(gui, pipeline, snap)
+        with gui.add_folder("Readouts"):
+            self.readouts = ReadoutsPanel(gui)
+        with gui.add_folder("Plots"):
+            self.plots = PlotsPanel(gui, pipeline)
+        with gui.add_folder("Messages"):
+            self.messages = MessagesPanel(gui)
+        self.sections: tuple[Section, ...] = (self.source, self.timeline, self.filter, self.calibration,
+                                              self.recording, self.readouts, self.plots, self.messages)
+
+    def refresh(self, snap: Snapshot) -> None:
+        """Show ``snap`` (taken without history: the plots read theirs at ≤ 4 Hz)."""
+        for section in self.sections:
+            section.refresh(snap)

@@ -1,0 +1,88 @@
+"""The Calibration folder: the limb's N-pose, and the sensor calibrations (gyro bias, magnetometer, the
+learned bias saved, the saved files loaded). Every button is a request; the pipeline owns the
+calibrations, writes their files and answers in ``Snapshot.feedback['calibration']``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import viser
+
+from agof_viz.limb import LIMITATION
+from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.viewer.panels.base import (
+    Feedback,
+    md,
+    on_click,
+    sensor_choices,
+    sensor_id,
+    show,
+    update_choices,
+)
+
+NOT_CALIBRATED = "not calibrated: calibrate first (N-pose)"
+
+
+class CalibrationPanel:
+    """Facing, N-pose, the sensor-calibration steps, Save/Load sensor calibrations and their state."""
+
+    def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot) -> None:
+        self.pipeline = pipeline
+        folder = pipeline.calibrations_dir
+        self.facing = gui.add_number("Facing (° compass)", float(pipeline.facing), min=0.0, max=360.0,
+                                     step=1.0, hint="the direction the subject faces during the N-pose: "
+                                                    "0 = north, 90 = east")
+        self.npose = gui.add_button("N-pose calibration",
+                                    hint="3 s to get into the pose (stand, arm hanging, palm forward), then "
+                                         "2 s holding still")
+        self.status = gui.add_markdown(NOT_CALIBRATED)
+        gui.add_markdown(f"_{md(LIMITATION)}_")
+        self.sensor = gui.add_dropdown("Calibrate sensor", sensor_choices(snap),
+                                       hint="which sensor the gyro-bias and magnetometer steps use")
+        self.gyro_bias = gui.add_button("Gyro bias (hold still 3 s)",
+                                        hint="put the sensor down and keep it still; restarts if it moves")
+        self.mag_start = gui.add_button("Magnetometer: collect",
+                                        hint="rotate the sensor slowly through every direction (figure 8s)")
+        self.mag_fit = gui.add_button("Magnetometer: fit and save",
+                                      hint="needs ≥ 85 % coverage, a 22–67 µT field and < 5 % fit error")
+        self.cancel = gui.add_button("Cancel sensor calibration")
+        self.sensor_status = gui.add_markdown("")
+        self.save = gui.add_button("Save sensor calibrations",
+                                   hint=f"one JSON file per sensor in {folder}: the gyro bias the filter has "
+                                        "learned on top of the calibration in force (its magnetometer model "
+                                        "is kept)")
+        self.load = gui.add_button("Load sensor calibrations",
+                                   hint=f"read the files in {folder} and apply them by sensor name")
+        self.feedback = Feedback(gui, "calibration", snap)
+        on_click(self.npose, self._npose)
+        on_click(self.gyro_bias, lambda: pipeline.start_sensor_calibration("gyro_bias", self._sensor()))
+        on_click(self.mag_start, lambda: pipeline.start_sensor_calibration("magnetometer", self._sensor()))
+        on_click(self.mag_fit, lambda: pipeline.finish_sensor_calibration())
+        on_click(self.cancel, lambda: pipeline.finish_sensor_calibration(cancel=True))
+        on_click(self.save, lambda: self._ask(pipeline.save_learned_bias))
+        on_click(self.load, lambda: self._ask(pipeline.load_calibrations))
+
+    def _sensor(self) -> int:
+        return sensor_id(self.sensor.value)
+
+    def _ask(self, request: Callable[[], None]) -> None:
+        request()
+        self.feedback.asked()
+
+    def _npose(self) -> None:
+        facing = self.facing.value
+        if isinstance(facing, bool) or not isinstance(facing, int | float) or not math.isfinite(facing):
+            self.feedback.note(f"**Not started:** facing must be a number of degrees, not {md(repr(facing))}")
+            return
+        self.pipeline.calibrate_npose(countdown=3.0, duration=2.0, facing=float(facing) % 360.0)
+        self.feedback.note(f"N-pose requested, facing {float(facing) % 360.0:.0f}°: get into the pose.")
+
+    def refresh(self, snap: Snapshot) -> None:
+        state = "calibrated" if snap.calibrated else NOT_CALIBRATED
+        progress = f"\n\n{md(snap.calibration_state)}" if snap.calibration_state else ""
+        show(self.status, f"**{state}**{progress}")
+        show(self.sensor_status, md(snap.sensor_calibration_state) + (
+            f"\n\napplied: {md(', '.join(snap.calibrations))}" if snap.calibrations else ""))
+        update_choices(self.sensor, snap)
+        self.feedback.refresh(snap)

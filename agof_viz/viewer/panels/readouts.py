@@ -1,0 +1,52 @@
+"""The Readouts folder: the joint angles with their sequences named, and the error against truth when the
+source has one. Angles near a gimbal lock are marked unreliable instead of shown as if they were exact."""
+
+from __future__ import annotations
+
+import viser
+
+from agof_viz.pipeline import Snapshot
+from agof_viz.viewer.panels.base import deg, md, show
+
+# (angle key, label with its sequence). Labels are what the readout and a browser test show.
+READOUTS: tuple[tuple[str, str], ...] = (
+    ("elbow_flexion", "Elbow flexion (ISB Z-X′-Y″)"),
+    ("elbow_carrying", "Elbow carrying angle (ISB Z-X′-Y″)"),
+    ("elbow_pronation", "Elbow pronation (ISB Z-X′-Y″)"),
+    ("shoulder_elevation", "Shoulder elevation (ISB Y-X′-Y″)"),
+    ("shoulder_plane", "Shoulder plane of elevation (ISB Y-X′-Y″)"),
+    ("shoulder_axial", "Shoulder axial rotation (ISB Y-X′-Y″)"),
+    ("shoulder_flexion", "Shoulder flexion (clinical)"),
+    ("shoulder_abduction", "Shoulder abduction (clinical)"),
+)
+
+
+class ReadoutsPanel:
+    """One markdown list of the angles in force."""
+
+    def __init__(self, gui: viser.GuiApi) -> None:
+        self.text = gui.add_markdown("calibrate first (N-pose)")
+
+    def refresh(self, snap: Snapshot) -> None:
+        show(self.text, readout_text(snap))
+
+
+def readout_text(snap: Snapshot) -> str:
+    lines = []
+    if not snap.calibrated or not snap.angles:
+        lines.append("**calibrate first (N-pose)**")
+    else:
+        for key, label in READOUTS:
+            if key not in snap.angles:
+                continue
+            value = deg(snap.angles[key])
+            if snap.unreliable.get(key, False):
+                lines.append(f"- **{label}** _{value}: unreliable near the gimbal lock_")
+            else:
+                lines.append(f"- **{label}** {value}")
+        lines.append("\nElevation is negative with the arm raised (ISB); pronation 0 = palm forward.")
+    errors = [f"{md(v.name)} {deg(v.error_deg)}" for _, v in sorted(snap.sensors.items())
+              if v.error_deg is not None]
+    if errors:
+        lines.append("\n**Error against truth:** " + " · ".join(errors))
+    return "\n".join(lines)
