@@ -66,7 +66,6 @@ Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
-BATCH_PERIOD = 0.01  # s: the shortest time between two batches (the scene shows ≤ 60 frames a second)
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
 
 
@@ -636,14 +635,10 @@ class Pipeline:
             elif self._source is None:
                 self._stop.wait(0.05)
             else:
-                begun = time.monotonic()
                 batch = self._source.read(timeout=0.02)
                 if batch:
                     with self._lock:
                         self._process(batch)
-                    # A board's samples trickle in one by one: gather ≥ BATCH_PERIOD of them per batch, so
-                    # the per-batch work (pose, frame) runs ≤ 100 times a second whatever the rate.
-                    self._stop.wait(max(0.0, BATCH_PERIOD - (time.monotonic() - begun)))
             self.cpu_seconds = time.thread_time() - cpu0
 
     def _sensor_name(self, sid: int) -> str:
