@@ -225,7 +225,7 @@ class ArmScene:
             self._place_arm(*self._rest_pose())
 
     def update(self, snap: Frame | Snapshot) -> None:
-        """Apply one frame (nothing to do when its ``seq`` was already shown); a new run starts a new trail."""
+        """Apply one frame (nothing to do for a seq already shown); a new run starts a new trail."""
         if snap.seq == self._last_seq:
             return
         self._last_seq = snap.seq
