@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import broad_dir, broad_missing
 
 from agof_viz import quaternion as qt
 from agof_viz.bench import accuracy
@@ -18,9 +19,8 @@ from agof_viz.bench.accuracy import broad_errors, broad_sample_errors
 from agof_viz.bench.diagnose import parse_params
 from agof_viz.filters.agof import AgofParams
 
-BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
-needs_broad = pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad "
-                                 "(CI clones lack it)")
+BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
+needs_broad = pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

@@ -3,10 +3,9 @@ playing, and re-filtering when the parameters change."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from helpers import broad_dir, broad_missing
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
@@ -14,7 +13,7 @@ from agof_viz.player import SessionPlayer
 from agof_viz.sources.files import CsvRecordingWriter, Recording
 from agof_viz.sources.simulator import SimConfig, Simulator
 
-BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +91,7 @@ def test_a_recording_file_opens_with_its_sensor_names(tmp_path, sim):
     assert qt.angle_between(q[-1], p.tracks[0].truth[-1]) < np.radians(3.0)
 
 
-@pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
+@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
 def test_a_broad_trial_is_scored_on_its_movement_samples():
     import subprocess
     import sys

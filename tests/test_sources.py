@@ -7,11 +7,10 @@ import os
 import random
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import wait_until
+from helpers import broad_dir, broad_missing, wait_until
 
 from agof_viz.sources import (
     AxisRemap,
@@ -27,7 +26,7 @@ from agof_viz.sources.remap import all_remaps
 from agof_viz.sources.source import SourceStats
 from agof_viz.sources.virtual_board import BoardEncoder, PtyPort, corrupt_line
 
-BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
 
 
 def two_sensor_samples(n: int, rate: float, t0: float = 0.0) -> list[MargSample]:
@@ -92,7 +91,7 @@ def test_unknown_file_is_a_clear_error(tmp_path):
         open_source(str(tmp_path / "missing.csv"))
 
 
-@pytest.mark.skipif(not BROAD.is_dir(), reason="BROAD data not present at ../shared/data/broad")
+@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
 def test_broad_trial_with_truth():
     rec = read_broad(BROAD / "01_undisturbed_slow_rotation_A.mat")
     assert rec.kind == "broad" and len(rec.samples) > 10_000

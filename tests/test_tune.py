@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import broad_dir
 from scipy.io import savemat
 
 from agof_viz import quaternion as qt
@@ -17,7 +18,7 @@ from agof_viz.bench.__main__ import main
 from agof_viz.bench.tune import coordinate_descent, folds_from_meta, make_folds
 from agof_viz.synthetic import agof_scenario, marg_from_motion
 
-BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
 
 
 def _assert_partition(folds: dict[str, list[str]], names: list[str]) -> None:
@@ -26,7 +27,7 @@ def _assert_partition(folds: dict[str, list[str]], names: list[str]) -> None:
     assert all(folds.values())
 
 
-@pytest.mark.skipif(not (BROAD / "trials.json").is_file(), reason="BROAD trials.json not present")
+@pytest.mark.skipif(not (BROAD / "trials.json").is_file(), reason=f"BROAD trials.json not present in {BROAD}")
 def test_folds_of_the_real_trials_json_partition_the_trials():
     meta = json.loads((BROAD / "trials.json").read_text())
     names = list(meta["trials"])
