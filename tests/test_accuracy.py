@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import broad_dir, broad_missing
+from helpers import broad_dir
 
 from agof_viz import quaternion as qt
 from agof_viz.bench.accuracy import broad_errors, load_trial
@@ -55,7 +55,7 @@ def test_peers_report_in_enu_on_a_still_sensor():
         assert math.degrees(float(qt.angle_between(q[-1], [1.0, 0, 0, 0]))) < 2.0, name
 
 
-@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
+@pytest.mark.broad  # skipped with the reason where the trials are absent (conftest)
 def test_accuracy_command_on_one_trial(tmp_path):
     out = tmp_path / "acc.json"
     proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(BROAD),
@@ -70,7 +70,7 @@ def test_accuracy_command_on_one_trial(tmp_path):
     assert "all_trials" in proc.stdout and "µs per sample" in proc.stdout
 
 
-@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
+@pytest.mark.broad  # skipped with the reason where the trials are absent (conftest)
 def test_recommended_mode_beats_vqf_on_the_shipped_trials():
     """Issue 6's target on the twelve trials we have: mean total RMSE ≤ vqf's in the same run, and no
     trial worse than 2× vqf's."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import broad_dir, broad_missing
+from helpers import broad_dir
 
 from agof_viz import quaternion as qt
 from agof_viz.bench import accuracy
@@ -20,7 +20,7 @@ from agof_viz.bench.diagnose import parse_params
 from agof_viz.filters.agof import AgofParams
 
 BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
-needs_broad = pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
+needs_broad = pytest.mark.broad  # skipped with the reason where the trials are absent (conftest)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import broad_dir, broad_missing
+from helpers import broad_dir
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
@@ -91,7 +91,7 @@ def test_a_recording_file_opens_with_its_sensor_names(tmp_path, sim):
     assert qt.angle_between(q[-1], p.tracks[0].truth[-1]) < np.radians(3.0)
 
 
-@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
+@pytest.mark.broad  # skipped with the reason where the trials are absent (conftest)
 def test_a_broad_trial_is_scored_on_its_movement_samples():
     import subprocess
     import sys

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import broad_dir, broad_missing, wait_until
+from helpers import broad_dir, wait_until
 
 from agof_viz.sources import (
     AxisRemap,
@@ -91,7 +91,7 @@ def test_unknown_file_is_a_clear_error(tmp_path):
         open_source(str(tmp_path / "missing.csv"))
 
 
-@pytest.mark.skipif(broad_missing() is not None, reason=broad_missing() or "")
+@pytest.mark.broad  # skipped with the reason where the trials are absent (conftest)
 def test_broad_trial_with_truth():
     rec = read_broad(BROAD / "01_undisturbed_slow_rotation_A.mat")
     assert rec.kind == "broad" and len(rec.samples) > 10_000

@@ -27,6 +27,7 @@ def _assert_partition(folds: dict[str, list[str]], names: list[str]) -> None:
     assert all(folds.values())
 
 
+@pytest.mark.broad
 @pytest.mark.skipif(not (BROAD / "trials.json").is_file(), reason=f"BROAD trials.json not present in {BROAD}")
 def test_folds_of_the_real_trials_json_partition_the_trials():
     meta = json.loads((BROAD / "trials.json").read_text())
