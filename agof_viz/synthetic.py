@@ -24,6 +24,22 @@ def earth_field(strength: float = 50.0, dip_deg: float = 60.0) -> FloatArray:
     return np.array([0.0, strength * math.cos(dip), -strength * math.sin(dip)])
 
 
+MU0_OVER_4PI_UT = 0.1
+"""μ₀/4π in µT·m³/(A·m²): 1e-7 T·m/A × 1e6 µT/T."""
+
+
+def dipole_field(moment: npt.ArrayLike, r: npt.ArrayLike) -> FloatArray:
+    """Field (µT) of a point magnetic dipole ``moment`` (A·m², (3,) or (N, 3)) at ``r`` (m, (N, 3) or (3,)),
+    the vector from the dipole to the point: B = μ₀/4π · (3(m·r̂)r̂ − m)/|r|³. On the dipole's axis the
+    field is 0.2·|m|/|r|³ µT, across it (equatorial plane) half that, pointing against m."""
+    m = np.asarray(moment, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    rn = np.linalg.norm(r, axis=-1, keepdims=True)
+    rh = r / rn
+    b = MU0_OVER_4PI_UT * (3.0 * np.sum(m * rh, axis=-1, keepdims=True) * rh - m) / rn**3
+    return np.asarray(b, dtype=np.float64)
+
+
 def body_rate(t: FloatArray, quat: FloatArray) -> FloatArray:
     """Gyro rate (rad/s, sensor frame) that carries q[k−1] exactly to q[k] over t[k] − t[k−1]."""
     rel = qt.multiply(qt.conjugate(quat[:-1]), quat[1:])

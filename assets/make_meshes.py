@@ -8,7 +8,8 @@ segment lengths (``agof_viz.limb.UpperLimb()``); the joint spheres hide them at 
 
 ``sensor_board.glb``: a 4 × 3 × 1 cm board centred at its origin (x along the 4 cm side, z through the
 board) with a red tab sticking out of its +x edge and a dark chip on its +z face, so the board's own
-axes can be read from the mesh.
+axes can be read from the mesh. The board is amber, a colour none of the axes (red, green, blue), the
+arm (blue, teal, skin), the body (grey) or the truth ghost (magenta) uses; the viewer scales it up.
 
 Run: ``python assets/make_meshes.py``.
 """
@@ -85,9 +86,9 @@ def hand(length: float) -> trimesh.Trimesh:
 
 
 def sensor_board() -> trimesh.Scene:
-    """Green 4 × 3 × 1 cm board, red tab on its +x edge, dark chip on its +z face."""
+    """Amber 4 × 3 × 1 cm board, red tab on its +x edge, dark chip on its +z face."""
     board = trimesh.creation.box(extents=(0.04, 0.03, 0.01))
-    board.visual = _material((30, 130, 60, 255))
+    board.visual = _material((245, 180, 20, 255))
     tab = trimesh.creation.box(extents=(0.008, 0.012, 0.006))
     tab.apply_translation((0.02 + 0.004, 0.0, 0.0))
     tab.visual = _material((220, 40, 40, 255))

@@ -24,6 +24,8 @@ CONFIGS = {
     "predicted-ned": {"selection": "predicted", "frame": "NED", "init": "tilt"},
 }
 
+TESTED_FIELDS = ("acc_error", "mag_error", "mag_threshold", "dip", "dip_ref")
+
 
 def make_params(spec: dict) -> AgofParams:
     spec = dict(spec)
@@ -43,13 +45,16 @@ out = {}
 for name, spec in configs.items():
     spec = dict(spec); preset = spec.pop("preset", "recommended")
     r = agof_batch(sc.t, sc.gyr, sc.acc, mag, getattr(AgofParams, preset)(**spec))
-    out[name] = np.hstack([r.quat, r.bias, r.correction[:, None], r.k_t[:, None]]).tolist()
+    tested = [r.acc_error, r.mag_error, r.mag_threshold, r.dip, r.dip_ref]
+    out[name] = np.hstack([r.quat, r.bias, r.correction[:, None], r.k_t[:, None],
+                           *(x[:, None] for x in tested)]).tolist()
 json.dump(out, sys.stdout)
 """
 
 
 def test_compiled_equals_interpreted():
-    """The numba kernel and the same Python code run by the interpreter give identical numbers."""
+    """The numba kernel and the same Python code run by the interpreter give identical numbers (the
+    estimates and what the disturbance tests tested, NaN in the same places)."""
     results = {}
     for jit in ("0", "1"):
         env = dict(os.environ, NUMBA_DISABLE_JIT=jit)
@@ -59,7 +64,8 @@ def test_compiled_equals_interpreted():
     for name in CONFIGS:
         a, b = np.array(results["0"][name]), np.array(results["1"][name])
         assert a.shape == b.shape
-        assert np.max(np.abs(a - b)) <= 1e-12, name
+        assert np.array_equal(np.isnan(a), np.isnan(b)), name
+        assert np.nanmax(np.abs(a - b)) <= 1e-12, name
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -80,6 +86,10 @@ def test_batch_equals_per_sample_loop(name):
         assert f.correction == res.correction[i]
         assert f.k_t == res.k_t[i]
         assert f.initialised == res.initialised[i]
+        assert f.at_rest == res.rest[i]
+        for name in TESTED_FIELDS:  # what the tests tested: the same numbers, NaN on the same samples
+            live, batch = getattr(f, name), getattr(res, name)[i]
+            assert live == batch or (math.isnan(live) and math.isnan(batch)), (name, i)
     assert f.counts == res.counts
 
 

@@ -92,6 +92,33 @@ def test_counters_are_the_c_slots():
     assert set(res.counts) == set(k.COUNTERS) and res.counts["samples"] == 5
 
 
+def test_tested_slots_are_one_block_and_start_unknown():
+    """The per-sample test outputs are one contiguous block (run_batch copies it), one AgofResult field
+    and one Agof property each, NaN in a fresh state."""
+    assert list(k.TESTED) == ["acc_error", "mag_error", "mag_threshold", "dip", "dip_ref"]
+    start, end = k.STATE_LAYOUT.span("test_")
+    assert (start, end) == (k._TESTED_START, k._TESTED_END) and end - start == len(k.TESTED)
+    assert np.isnan(k.new_state()[start:end]).all()
+    res = agof_batch(np.arange(5) * 0.01, np.zeros((5, 3)), np.tile([0.0, 0.0, 9.81], (5, 1)))
+    fields = {f.name for f in dataclasses.fields(res)}
+    for name in k.TESTED:
+        assert name in fields and getattr(res, name).shape == (5,)
+        assert isinstance(getattr(k.Agof, name), property)
+
+
+def test_span_needs_contiguous_slots():
+    layout = Layout("x")
+    layout.add("out_a")
+    layout.add("out_b", 2)
+    layout.add("other")
+    assert layout.span("out_") == (0, 3)
+    layout.add("out_c")
+    with pytest.raises(ValueError, match="not contiguous"):
+        layout.span("out_")
+    with pytest.raises(ValueError, match="no slot"):
+        layout.span("none_")
+
+
 def test_layout_refuses_duplicates_and_empty_slots():
     layout = Layout("x")
     assert layout.add("a", 3) == 0 and layout.add("b") == 3 and layout.size == 4

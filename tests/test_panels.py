@@ -258,7 +258,8 @@ def test_one_sensor_tuned_alone_then_linked_again(rig: Rig) -> None:
 # --- readouts, plots, calibration ------------------------------------------------------------------------
 def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     panel = rig.refreshed()
-    assert "calibrate first (N-pose)" in panel.readouts.text.content or rig.snap().calibrated
+    assert any(w in panel.readouts.text.content for w in ("Calibrate first", "No samples yet")) \
+        or rig.snap().calibrated
     assert wait_until(lambda: rig.snap().calibrated and rig.snap().angles, 10.0)  # the simulator calibrates
     assert rig.shows(lambda p: "Elbow flexion (ISB Z-X′-Y″)" in p.readouts.text.content
                      and "Error against truth" in p.readouts.text.content)
@@ -291,10 +292,15 @@ def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig, monkeypatch: py
     plots = panel.plots
     x = plots.angles.handle.data[0]
     assert 10 < len(x) <= plots_panel.POINTS and x[-1] == 0.0 and x[0] >= -10.0
-    rejected = plots.rejected.handle.data
-    assert len(rejected) == 5 and all(len(col) == len(x) for col in rejected)
-    assert plots.euler[0].handle.title == "upper arm sensor: yaw, pitch, roll (z-y′-x″, °)"
+    states = plots.states[1].handle.data  # the forearm's bands: initialising, at rest, acc, mag rejected
+    assert len(states) == 5 and all(len(col) == len(x) for col in states)
+    for lane, col in enumerate(states[1:]):  # each band stays in its own lane
+        assert np.all((col >= lane) & (col <= lane + plots_panel.LANE_HEIGHT))
+    acc = plots.acc_test.handle.data  # |‖a‖ − g| of both sensors, then each sensor's ε_acc
+    assert np.isfinite(acc[1]).any() and np.allclose(acc[3], rig.snap().base_params.eps_acc)
+    assert plots.euler[0].handle.title == "upper arm sensor: yaw, pitch, roll (z-y′-x″ of sensor → ENU, °)"
     assert [s["label"] for s in plots.euler[1].handle.series] == ["t (s)", "yaw", "pitch", "roll"]
+    assert "ISB Z-X′-Y″" in plots.angles.handle.title
 
 
 def test_saving_the_learned_bias_keeps_a_loaded_magnetometer_model(tmp_path: Path) -> None:
@@ -442,3 +448,47 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
         rec.export_feedback.content
     header, t, columns = read_sto(rig.recordings / "trial.sto")
     assert header["DataType"] == "Quaternion" and len(columns) == 2 and t.size > 100
+
+
+def test_the_disturbances_folder_drives_the_simulator(rig: Rig) -> None:
+    dist = rig.panel.disturbances
+    dist.magnet.value = 60.0  # as a person drags it
+    dist.gyr_range.value = 500.0
+    assert wait_until(lambda: rig.pipeline.disturbances().magnet == 60.0, 5.0)
+    assert wait_until(lambda: rig.pipeline.disturbances().gyr_range == pytest.approx(np.radians(500.0)), 5.0)
+    assert rig.shows(lambda p: "magnet 60" in p.disturbances.feedback.content)
+    dist.gyr_range.value = 0.0  # 0 = no clipping
+    assert wait_until(lambda: rig.pipeline.disturbances().gyr_range is None, 5.0)
+
+
+def test_a_change_says_which_browser_tab_made_it(rig: Rig) -> None:
+    """All tabs share one panel and one filter: the answer every tab shows names the tab."""
+    rid = rig.pipeline.change_params({"beta": 0.1}, origin="browser tab 3")
+    assert wait_until(lambda: rig.snap().applied_request >= rid, 5.0)
+    assert rig.shows(lambda p: "β = 0.1 rad/s" in p.filter.feedback.content
+                     and "set from browser tab 3" in p.filter.feedback.content)
+
+
+def test_the_replay_list_offers_recordings_only(tmp_path: Path) -> None:
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    for name in ("trial.csv", "trial.estimates.csv", "trial.angles.csv", "trial_angles.csv", "notes.txt"):
+        (folder / name).write_text("x\n")
+    with make_rig(tmp_path) as rig:
+        src = rig.panel.source
+        src.source_kind.value = "replay"
+        assert tuple(src.replay_choice.options) == ("trial.csv",)  # not a session's own files
+        assert src.replay_file.value == "trial.csv"  # the newest, ready to Connect
+
+
+def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
+    cal = rig.panel.calibration
+    click(cal.npose)
+    assert cal._overlay is not None  # up at once: a person 2 m away sees it
+    assert rig.shows(lambda p: "N-pose in" in p.calibration._overlay_text.content, 3.0)
+
+    def result(p: ControlPanel) -> bool:
+        text = p.calibration._overlay_text.content if p.calibration._overlay_text is not None else ""
+        return "done" in text or "failed" in text
+
+    assert rig.shows(result, 15.0)

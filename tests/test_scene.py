@@ -13,8 +13,9 @@ import viser
 from helpers import wait_until
 
 from agof_viz import quaternion as qt
+from agof_viz.limb import body_frame, humerus_from_angles
 from agof_viz.pipeline import Pipeline, Snapshot
-from agof_viz.viewer.scene import ASSETS, SHOULDER, ArmScene
+from agof_viz.viewer.scene import ASSETS, SHOULDER, ArmScene, facing_from_frame
 
 Y = np.array([0.0, 1.0, 0.0])
 
@@ -135,12 +136,104 @@ def test_ghost_from_truth(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert np.allclose(ghost["forearm"].position, truth["elbow"])
     d = truth["wrist"] - truth["elbow"]
     assert np.allclose(qt.rotate(ghost["forearm"].wxyz, -Y), d / np.linalg.norm(d), atol=1e-9)
+    legend = server.scene._handle_from_node_name["/legend"]
+    assert legend.visible and "truth" in legend.text
+    # a wire cage (line segments, no surface to bleach the arm), a little wider than the arm
+    cage = ghost["upper_arm"].points
+    assert cage.ndim == 3 and cage.shape[1:] == (2, 3)
+    radial = np.hypot(cage[..., 0], cage[..., 2])
+    assert 0.045 < radial.max() < 0.07
     scene.ghost_visible = False
-    assert not scene.ghost_visible and not any(h.visible for h in ghost.values())
+    assert not scene.ghost_visible and not any(h.visible for h in ghost.values()) and not legend.visible
     scene.ghost_visible = True
-    assert all(h.visible for h in ghost.values())
+    assert all(h.visible for h in ghost.values()) and legend.visible
     scene.update(replace(b, seq=b.seq + 1, truth_positions=None))
+    assert not any(h.visible for h in ghost.values()) and not legend.visible
+    scene.update(replace(b, seq=b.seq + 2))  # truth again: back
+    assert all(h.visible for h in ghost.values())
+    scene.ghost_visible = False
+    scene.update(replace(b, seq=b.seq + 3))  # the toggle holds across frames
     assert not any(h.visible for h in ghost.values())
+
+
+def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
+    """A frame with exactly one sensor (a BROAD trial): its board large at the shoulder, no arm; the
+    reference orientation as a wire board; two sensors again bring the arm back."""
+    a, b = snaps
+    scene = ArmScene(server)
+    nodes = server.scene._handle_from_node_name
+    view = a.sensors[0]
+    truth = qt.multiply(qt.from_rotvec([0.0, 0.0, 0.3]), view.quat)
+    one = replace(a, seq=10, sensors={0: replace(view, truth=truth)}, positions={}, segments={},
+                  truth_positions=None, calibrated=False)
+    scene.update(one)
+    solo, ghost = nodes["/solo"], nodes["/solo_ghost"]
+    assert solo.visible and np.allclose(solo.position, SHOULDER) and np.allclose(solo.wxyz, view.quat)
+    assert np.min(nodes["/solo/board"].scale) >= 4.0  # large: ≥ 16 cm
+    assert nodes["/solo/label"].text == view.name
+    assert ghost.visible and np.allclose(ghost.wxyz, truth) and np.allclose(ghost.position, SHOULDER)
+    assert nodes["/legend"].visible
+    assert not any(h.visible for h in (*scene._seg.values(), *scene._joints.values()))
+    assert not any(h.visible for h in scene._sensors.values()) and not nodes["/body"].visible
+    scene.ghost_visible = False
+    assert not ghost.visible
+    scene.ghost_visible = True
+    scene.update(replace(one, seq=11, sensors={0: replace(view, truth=None)}))
+    assert solo.visible and not ghost.visible and not nodes["/legend"].visible
+    # the camera frames the board in this view
+    assert np.linalg.norm(server.initial_camera.look_at - np.array(SHOULDER)) < 0.5
+    scene.update(replace(b, seq=12))  # two sensors: the arm
+    assert not solo.visible and not ghost.visible
+    assert all(h.visible for h in scene._seg.values()) and nodes["/body"].visible
+    assert all(h.visible for h in scene._sensors.values())
+
+
+def test_body_compass_and_scale(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
+    a, _ = snaps
+    scene = ArmScene(server)
+    nodes = server.scene._handle_from_node_name
+    for name in ("/body/figure", "/body/face"):  # torso, head, legs; nose, eyes, feet
+        assert len(nodes[name].faces) > 0
+    # before calibration the body faces north; the head is above the shoulder, the torso to its left
+    assert scene.facing == 0.0 and np.allclose(nodes["/body"].wxyz, body_frame(0.0))
+    verts = nodes["/body/figure"].vertices
+    assert verts[:, 1].max() > 0.25 and verts[:, 1].min() < -1.3  # head top to the feet (body y up)
+    assert -0.3 < verts[:, 2].mean() < -0.1  # the midline on the left of the (right) shoulder
+    face = nodes["/body/face"].vertices
+    assert face[:, 0].mean() > 0.03  # the face and the feet are at the front (body +x)
+    assert {nodes[f"/compass/label_{k}"].text for k in "ENU"} == {"E", "N (magnetic)", "U"}
+    assert nodes["/compass"].position[2] == pytest.approx(0.0)
+    bar = nodes["/body/scale"].points
+    assert np.ptp(bar[..., 0]) == pytest.approx(1.0)
+    assert "1 m" in nodes["/body/scale/label"].text
+    assert nodes["/body/scale"].position[1] == pytest.approx(-SHOULDER[2], abs=0.01)  # on the floor
+    # the initial camera frames the arm and torso from near by, from the subject's right
+    cam = server.initial_camera
+    look, pos = np.asarray(cam.look_at), np.asarray(cam.position)
+    assert np.linalg.norm(look - (0.0, 0.0, 1.1)) < 0.4
+    assert 1.2 < np.linalg.norm(pos - look) < 2.6 and pos[0] > 1.0  # east: the right of a north-facer
+    # calibrated (the simulator's subject faces north): the body stays facing north
+    scene.update(a)
+    assert a.calibrated
+    assert abs((scene.facing + 180.0) % 360.0 - 180.0) < 3.0
+    # an explicit facing turns the body, the compass position and the camera, not the compass axes
+    scene.facing = 90.0
+    assert np.allclose(nodes["/body"].wxyz, body_frame(90.0))
+    assert np.asarray(cam.position)[1] < -1.0  # a subject facing east: its right is south
+    # the sensor labels sit away from their boards
+    for sid in (0, 1):
+        assert np.linalg.norm(scene._labels[sid].position) > 0.1
+
+
+def test_facing_from_frame(snaps: tuple[Snapshot, Snapshot]) -> None:
+    a, _ = snaps
+    for facing in (0.0, 90.0, 200.0):
+        angles = {"shoulder_plane": 30.0, "shoulder_elevation": -40.0, "shoulder_axial": 10.0}
+        hum = humerus_from_angles(body_frame(facing), *angles.values())
+        hum = hum[0] if hum.ndim == 2 else hum
+        frame = replace(a, segments={**a.segments, "humerus": hum}, angles={**a.angles, **angles})
+        assert facing_from_frame(frame) == pytest.approx(facing, abs=1e-6)
+    assert facing_from_frame(replace(a, segments={})) is None
 
 
 def test_trail_keeps_last_two_seconds(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:

@@ -114,6 +114,11 @@ def labelled(pg, label: str):
     return pg.locator(f"[data-agof-row='{key}']")
 
 
+def tab(pg, name: str) -> None:
+    """Open the panel's tab ``name`` (Live, Tune, Calibrate, Record / Replay, Plots), as a user clicks it."""
+    pg.get_by_role("tab", name=name).click(timeout=PAGE)
+
+
 def slider(pg, label: str):
     return labelled(pg, label).locator("[role='slider']").first
 
@@ -139,6 +144,7 @@ def test_page_renders_the_arm_and_it_moves(viewer):
 
 def test_moving_the_beta_slider_in_the_page_changes_the_running_filter(viewer):
     _, pipeline, pg, _ = viewer
+    tab(pg, "Tune")
     thumb = slider(pg, "β (rad/s)")
     before = pipeline.params(0).beta
     assert wait_until(lambda: shown_value(thumb) == pytest.approx(pipeline.params(0).beta), PY)
@@ -156,6 +162,7 @@ def test_moving_the_beta_slider_in_the_page_changes_the_running_filter(viewer):
 
 def test_bad_recording_name_is_refused_and_writes_nothing(viewer):
     _, pipeline, pg, tmp = viewer
+    tab(pg, "Record / Replay")
     name = text_input(pg, "Recording name")
     name.fill("../evil")
     name.press("Enter")
@@ -168,11 +175,13 @@ def test_bad_recording_name_is_refused_and_writes_nothing(viewer):
 def test_text_in_a_number_field_changes_nothing(viewer):
     _, pipeline, pg, _ = viewer
     url, params = pipeline.snapshot().stats.url, pipeline.params()
+    tab(pg, "Calibrate")
     facing = text_input(pg, "Facing (° compass)")
     before = facing.input_value()
     facing.press_sequentially("north")
     facing.press("Enter")
     # a barrier instead of a pause: a later change from the page has arrived, so the typing has too
+    tab(pg, "Tune")
     thumb = slider(pg, "β (rad/s)")
     thumb.focus()
     thumb.press("ArrowLeft")
@@ -204,6 +213,7 @@ def test_serial_disconnect_shows_in_the_status_panel(viewer):
     port = PtyPort()
     board = Board(port)
     try:
+        tab(pg, "Live")
         pipeline.connect(port.path, format="marg")
         shows(pg, port.path)
         board.start()
@@ -217,6 +227,38 @@ def test_serial_disconnect_shows_in_the_status_panel(viewer):
     shows(pg, "disconnected")
     pipeline.connect("sim://arm")
     shows(pg, "sim://arm")
+
+
+COLUMN_JS = """() => {
+    // the tallest scrolling column of the panel: the height of everything a user would scroll through
+    let tallest = 0;
+    for (const e of document.querySelectorAll('*')) {
+        const st = getComputedStyle(e);
+        if ((st.overflowY === 'auto' || st.overflowY === 'scroll') && e.scrollHeight > e.clientHeight)
+            tallest = Math.max(tallest, e.scrollHeight);
+    }
+    return Math.max(tallest, document.documentElement.scrollHeight);
+}"""
+
+
+def test_every_tab_fits_in_one_short_column_and_the_tune_tab_plots_the_tests(viewer):
+    """Issue: the panel was one ≈ 4 000 px column; the tests' quantities were never plotted."""
+    _, pipeline, pg, _ = viewer
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    heights = {}
+    for name in ("Live", "Tune", "Calibrate", "Record / Replay", "Plots"):
+        tab(pg, name)
+        pg.wait_for_timeout(300)  # one layout pass after the click (not a wait for data)
+        heights[name] = pg.evaluate(COLUMN_JS)
+    assert max(heights.values()) <= 2200, heights
+    tab(pg, "Tune")
+    shows(pg, "Accelerometer test: | ‖a‖ − g | and ε_acc (m/s²)")
+    shows(pg, "Magnetometer test: | ‖m‖ − ‖m₀‖ | and ε_mag (µT)")
+    shows(pg, "Dip test: dip angle and reference ± threshold (°)")
+    history = pipeline.history()
+    assert np.isfinite(history["acc_error_0"]).any() and np.isfinite(history["eps_acc_0"]).all()
+    assert not errors, errors
 
 
 def test_taken_http_port_fails_clearly(viewer):
@@ -237,6 +279,7 @@ def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
         for s in Simulator(SimConfig(rate=50.0, seed=5)).generate(30.0).samples():
             w.write(s)
     pipeline.connect(str(path))
+    tab(pg, "Record / Replay")
     shows(pg, "replayed.csv")
     assert wait_until(lambda: pipeline.snapshot().timeline is not None, PY)
     thumb = slider(pg, "Time (s)")
@@ -255,4 +298,33 @@ def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
     from playwright.sync_api import expect
 
     expect(pg.get_by_role("button", name="Pause")).to_be_visible(timeout=PAGE)  # what the button does now
+    shows(pg, "RMSE against the recording")
+
+
+def test_a_magnet_near_the_forearm_lights_its_band_and_the_dip_test_keeps_the_error_down(viewer):
+    """Last in this file too: on a simulated session with a magnet near the forearm, the Tune tab's
+    magnetometer band lights while the magnet is near, and unticking the dip test in the page re-filters the
+    whole recording with a larger forearm error (the Timeline's RMSE against truth)."""
+    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.sources.simulator import SimConfig, Simulator
+
+    app, pipeline, pg, tmp = viewer
+    path = tmp / "recordings" / "magnet.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with CsvRecordingWriter(path) as w:
+        for s in Simulator(SimConfig(rate=50.0, seed=0, magnet=60.0)).generate(40.0).samples():
+            w.write(s)
+    pipeline.connect(str(path))
+    assert wait_until(lambda: (tl := pipeline.snapshot().timeline) is not None and "magnet" in tl.path
+                      and 1 in tl.rmse, PY)
+    with_dip = pipeline.snapshot().timeline.rmse[1]
+    pipeline.seek(30.0)  # the forearm has swept over the magnet in the last 10 s
+    tab(pg, "Tune")
+    shows(pg, "Magnetometer test")
+    assert wait_until(lambda: np.nanmax(app.panel.plots.states[1].handle.data[4]) > 3.5, PY)  # band lit
+    labelled(pg, "Dip test").locator("input[type='checkbox']").first.click(timeout=PAGE)
+    assert wait_until(lambda: pipeline.params(1).eps_dip is None, PY)
+    assert wait_until(lambda: pipeline.snapshot().timeline.rmse[1] > 1.2 * with_dip, PY), \
+        (with_dip, pipeline.snapshot().timeline.rmse)
+    tab(pg, "Record / Replay")
     shows(pg, "RMSE against the recording")

@@ -398,8 +398,18 @@ S_MAG_CLEAN_T = _S("mag_clean_t")  # how long the magnetometer tests have passed
 S_MN_LP = _S("mn_lp")  # low-passed ‖m‖ of the tests
 S_DIP_LP = _S("dip_lp")  # low-passed asin(up · M) of the tests
 S_HAS_MLP = _S("has_mlp")
+# What the disturbance tests tested on the last sample, "test_…": the kernel compares these very numbers
+# with the thresholds, and AgofResult/Agof expose them (the viewer's threshold plots). NaN where not
+# computed on that sample; dip_ref is state (the reference's dip), NaN until there is a reference.
+S_TEST_ACC_ERROR = _S("test_acc_error")  # | ‖a‖ − g | of the vector tested (the low-passed one if on), m/s²
+S_TEST_MAG_ERROR = _S("test_mag_error")  # | ‖m‖ − ‖m₀‖ | tested (low-passed ‖m‖ with mag_test_tau), µT
+S_TEST_MAG_THRESHOLD = _S("test_mag_threshold")  # ε_m in force (eps_mag, or eps_mag_rel·‖m₀‖), µT
+S_TEST_DIP = _S("test_dip")  # dip tested (rad, positive below the horizon), NaN without the dip test
+S_TEST_DIP_REF = _S("test_dip_ref")  # dip of the reference ᵉz_m (rad, positive below the horizon)
 _NS = STATE_LAYOUT.size
 COUNTERS = STATE_LAYOUT.group("c_")
+TESTED = STATE_LAYOUT.group("test_")
+_TESTED_START, _TESTED_END = STATE_LAYOUT.span("test_")  # run_batch copies this block per row
 
 # Scratch of the linear solves: one flat workspace, allocated once per filter or batch.
 WORK_LAYOUT = Layout("workspace")
@@ -421,6 +431,7 @@ def new_state() -> FloatArray:
     s = np.zeros(_NS)
     s[S_Q] = 1.0
     s[S_OUT_Q] = 1.0
+    s[_TESTED_START:_TESTED_END] = math.nan  # nothing tested yet, no reference
     return s
 
 
@@ -635,6 +646,7 @@ def _set_mag_reference(s, mx, my, mz, mnorm):
         s[S_H], s[S_H + 1] = 0.0, 1.0
     s[S_M0] = mnorm
     s[S_HAS_MREF] = 1.0
+    s[S_TEST_DIP_REF] = -math.asin(max(-1.0, min(1.0, s[S_MREF + 2])))  # what the dip test compares with
 
 
 @njit(**_KERNEL)
@@ -816,6 +828,10 @@ def _begin_sample(s, has_mag):
     s[S_MAG_REJ] = 1.0 if has_mag else 0.0
     s[S_CORR] = 0.0
     s[S_KT] = 0.0
+    s[S_TEST_ACC_ERROR] = math.nan  # the tests that run fill these in
+    s[S_TEST_MAG_ERROR] = math.nan
+    s[S_TEST_MAG_THRESHOLD] = math.nan
+    s[S_TEST_DIP] = math.nan
 
 
 @njit(**_PHASE)
@@ -893,7 +909,11 @@ def _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz, ax, ay, az, an, acc_o
             ax, ay, az = s[S_ALP], s[S_ALP + 1], s[S_ALP + 2]
             an = math.sqrt(ax * ax + ay * ay + az * az)
     pax, pay, paz = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
-    acc_used = acc_ok and (int(p[P_SELECTION]) == SEL_OFF or abs(an - p[P_GRAVITY]) <= p[P_EPS_ACC])
+    acc_used = False
+    if acc_ok:  # the ε_a test, on the number exposed as acc_error (reported but ignored with selection off)
+        err = abs(an - p[P_GRAVITY])
+        s[S_TEST_ACC_ERROR] = err
+        acc_used = int(p[P_SELECTION]) == SEL_OFF or err <= p[P_EPS_ACC]
     if acc_used:
         Ax, Ay, Az = ax / an, ay / an, az / an
     else:
@@ -921,10 +941,14 @@ def _mag_disturbed(s, p, dt_c, mnorm, up_m):
         s[S_MN_LP] += k_lp * (tested_norm - s[S_MN_LP])
         s[S_DIP_LP] += k_lp * (tested_dip - s[S_DIP_LP])
         tested_norm, tested_dip = s[S_MN_LP], s[S_DIP_LP]
-    disturbed = abs(tested_norm - s[S_M0]) > eps_m
+    # the tests compare the numbers they expose (test_… slots); the dip is stored positive below the
+    # horizon, −asin(up · M), which changes no difference's magnitude
+    err = abs(tested_norm - s[S_M0])
+    s[S_TEST_MAG_ERROR], s[S_TEST_MAG_THRESHOLD] = err, eps_m
+    disturbed = err > eps_m
     if math.isfinite(p[P_EPS_DIP]):
-        ref_up = max(-1.0, min(1.0, s[S_MREF + 2]))
-        if abs(tested_dip - math.asin(ref_up)) > p[P_EPS_DIP]:
+        s[S_TEST_DIP] = -tested_dip
+        if abs(s[S_TEST_DIP] - s[S_TEST_DIP_REF]) > p[P_EPS_DIP]:
             disturbed = True
     s[S_MAG_CLEAN_T] = 0.0 if disturbed else s[S_MAG_CLEAN_T] + dt_c
     if p[P_MAG_CLEAN_TIME] > 0 and s[S_MAG_CLEAN_T] < p[P_MAG_CLEAN_TIME]:
@@ -1142,7 +1166,8 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
     """One AGOF update (agof-spec §2.7) of state ``s`` with packed parameters ``p``, phase by phase.
 
     ``has_mag`` False means the board sent no new magnetometer reading. Results are left in ``s``
-    (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``); invalid input is counted there and never propagates."""
+    (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``, and what the disturbance tests tested in the ``S_TEST_…``
+    slots); invalid input is counted there and never propagates."""
     _begin_sample(s, has_mag)
     accepted, dt = _time_phase(s, t)
     if not accepted:
@@ -1178,10 +1203,11 @@ def update_one(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
 
 
 @njit(**_KERNEL)
-def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt):
+def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt, out_tested=None):
     """The batch path: :func:`step` over every row. A mag row that is all NaN means "no reading".
 
-    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied, 16 at rest."""
+    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied, 16 at rest.
+    ``out_tested`` (optional, (len(TESTED), N)): row k gets the k-th ``test_…`` slot of each sample."""
     for i in range(t.shape[0]):
         has_mag = not (math.isnan(mag[i, 0]) and math.isnan(mag[i, 1]) and math.isnan(mag[i, 2]))
         step(s, p, ws, t[i], gyr[i, 0], gyr[i, 1], gyr[i, 2], acc[i, 0], acc[i, 1], acc[i, 2],
@@ -1194,6 +1220,9 @@ def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, 
                         | (int(s[S_USED]) << 3) | (int(s[S_REST]) << 4))
         out_corr[i] = s[S_CORR]
         out_kt[i] = s[S_KT]
+        if out_tested is not None:  # pruned at compile time when omitted
+            for k in range(_TESTED_END - _TESTED_START):
+                out_tested[k, i] = s[_TESTED_START + k]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -1222,6 +1251,27 @@ class AgofResult:
     """(N,) the sample was applied (False: skipped for a bad timestamp or gyro reading)."""
     rest: BoolArray
     """(N,) the rest detector found the sensor at rest."""
+    # What the disturbance tests tested, the kernel's own numbers (for plots against the thresholds). NaN
+    # on samples where the test did not run: skipped samples (bad time or gyro) and samples before
+    # ``initialised`` for all of them; an invalid accelerometer for acc_error; no or an invalid
+    # magnetometer reading for mag_error, mag_threshold and dip. With ``selection='off'`` they are
+    # computed but reject nothing.
+    acc_error: FloatArray
+    """(N,) | ‖a‖ − g | (m/s²) of the vector the ε_a test tested: the low-passed accelerometer with
+    ``acc_lowpass`` > 0 (the recommended mode), else the raw one. Rejected when > ``eps_acc``."""
+    mag_error: FloatArray
+    """(N,) | ‖m‖ − ‖m₀‖ | (µT, the magnetometer's units) tested, with ‖m‖ low-passed when
+    ``mag_test_tau`` > 0. Disturbed when > ``mag_threshold``."""
+    mag_threshold: FloatArray
+    """(N,) ε_m in force (µT): ``eps_mag``, or ``eps_mag_rel``·‖m₀‖ when that is set."""
+    dip: FloatArray
+    """(N,) dip of the field tested (rad, positive below the filter's horizontal; low-passed when
+    ``mag_test_tau`` > 0); also NaN while the dip test is off (``eps_dip=None``). Disturbed when
+    | dip − dip_ref | > ``eps_dip``."""
+    dip_ref: FloatArray
+    """(N,) dip of the magnetic reference ᵉz_m (rad, positive below the horizontal), the value the dip test
+    compares with; NaN until the filter has a magnetic reference (initialisation, or the first field reading
+    after a start without one), given from then on, whether or not that sample was tested."""
     counts: dict[str, int] = field(default_factory=dict)
     """Totals: samples, bad_time, bad_gyr, acc_invalid, mag_invalid, acc_rejected, mag_rejected,
     mag_missing."""
@@ -1258,11 +1308,14 @@ def agof_batch(
     flags = np.empty(n, dtype=np.int64)
     corr = np.empty(n)
     kt = np.empty(n)
-    run_batch(s, p, new_workspace(), times, g, a, m, out_q, out_b, flags, corr, kt)
+    tested = np.empty((len(TESTED), n))
+    run_batch(s, p, new_workspace(), times, g, a, m, out_q, out_b, flags, corr, kt, tested)
+    rows = {name: tested[k] for k, name in enumerate(TESTED)}
     return AgofResult(
         quat=out_q, bias=out_b, acc_rejected=(flags & 1) > 0, mag_rejected=(flags & 2) > 0,
         correction=corr, k_t=kt, initialised=(flags & 4) > 0, applied=(flags & 8) > 0,
-        rest=(flags & 16) > 0,
+        rest=(flags & 16) > 0, acc_error=rows["acc_error"], mag_error=rows["mag_error"],
+        mag_threshold=rows["mag_threshold"], dip=rows["dip"], dip_ref=rows["dip_ref"],
         counts={name: int(s[i]) for name, i in COUNTERS.items()},
     )
 
@@ -1350,8 +1403,35 @@ class Agof:
 
     @property
     def initialised(self) -> bool:
-        """The initial still window is complete."""
+        """The initial still window is complete (until then the tests below are NaN)."""
         return bool(self._state[S_INITIALISED])
+
+    # What the last sample's disturbance tests tested (NaN rules: AgofResult.acc_error and following).
+
+    @property
+    def acc_error(self) -> float:
+        """| ‖a‖ − g | (m/s²) the ε_a test tested on the last sample (the low-passed vector if on)."""
+        return float(self._state[S_TEST_ACC_ERROR])
+
+    @property
+    def mag_error(self) -> float:
+        """| ‖m‖ − ‖m₀‖ | (µT) the ε_m test tested on the last sample."""
+        return float(self._state[S_TEST_MAG_ERROR])
+
+    @property
+    def mag_threshold(self) -> float:
+        """ε_m (µT) in force on the last sample (``eps_mag``, or ``eps_mag_rel``·‖m₀‖)."""
+        return float(self._state[S_TEST_MAG_THRESHOLD])
+
+    @property
+    def dip(self) -> float:
+        """Dip (rad, positive below the horizontal) the dip test tested on the last sample."""
+        return float(self._state[S_TEST_DIP])
+
+    @property
+    def dip_ref(self) -> float:
+        """Dip (rad, positive below the horizontal) of the magnetic reference the dip test compares with."""
+        return float(self._state[S_TEST_DIP_REF])
 
     @property
     def counts(self) -> dict[str, int]:

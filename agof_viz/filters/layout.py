@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import pairwise
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,18 @@ class Layout:
     def group(self, prefix: str) -> dict[str, int]:
         """``{name without prefix: offset}`` of the slots named ``prefix…``, in order (e.g. counters)."""
         return {s.name[len(prefix):]: s.offset for s in self._slots.values() if s.name.startswith(prefix)}
+
+    def span(self, prefix: str) -> tuple[int, int]:
+        """``(start, end)`` of the slots named ``prefix…``, which must follow each other (a block a kernel
+        copies in one loop, e.g. the per-sample outputs)."""
+        slots = [s for s in self._slots.values() if s.name.startswith(prefix)]
+        if not slots:
+            raise ValueError(f"{self.name} layout: no slot named {prefix!r}…")
+        for before, after in pairwise(slots):
+            if after.offset != before.end:
+                raise ValueError(f"{self.name} layout: the {prefix!r}… slots are not contiguous "
+                                 f"({before.name!r}, then {after.name!r})")
+        return slots[0].offset, slots[-1].end
 
     def constants(self, prefix: str) -> dict[str, int]:
         """The module constants the slots are bound to by convention: ``prefix + NAME`` → offset."""

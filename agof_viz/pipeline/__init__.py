@@ -19,6 +19,7 @@ id. Nothing of an earlier run leaks into a later one unless the user keeps it on
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import queue
 import re
@@ -175,25 +176,28 @@ class Pipeline:
             self._request_id += 1
             return self._request_id
 
-    def set_params(self, params: AgofParams, sensor: int | None = None) -> int:
+    def set_params(self, params: AgofParams, sensor: int | None = None, *, origin: str = "") -> int:
         """New parameters for one sensor, or for both (``None``), from the next sample on; the filters keep
         their state. Returns the request's id (``Snapshot.applied_request`` reaches it once applied)."""
         if not isinstance(params, AgofParams):
             raise TypeError("params must be an AgofParams")
         rid = self._next_id()
-        self._requests.put(lambda: self._apply_params(lambda _old: params, sensor, rid, {}))
+        self._requests.put(lambda: self._apply_params(lambda _old: params, sensor, rid, {}, origin))
         return rid
 
-    def change_params(self, changes: Mapping[str, object], sensor: int | None = None) -> int:
+    def change_params(self, changes: Mapping[str, object], sensor: int | None = None, *,
+                      origin: str = "") -> int:
         """Change some fields of the parameters in force (for ``sensor``, or for both with ``None``), as the
-        pipeline has them when it applies the request; the answer is in ``Snapshot.feedback['filter']``."""
+        pipeline has them when it applies the request; the answer is in ``Snapshot.feedback['filter']``,
+        naming ``origin`` (e.g. the browser tab) when given: every tab shows who changed what."""
         rid = self._next_id()
         wanted = dict(changes)
-        self._requests.put(lambda: self._apply_params(lambda old: old.replace(**wanted), sensor, rid, wanted))
+        self._requests.put(lambda: self._apply_params(lambda old: old.replace(**wanted), sensor, rid, wanted,
+                                                      origin))
         return rid
 
     def _apply_params(self, make: Callable[[AgofParams], AgofParams], sensor: int | None, rid: int,
-                      changes: Mapping[str, object]) -> None:
+                      changes: Mapping[str, object], origin: str = "") -> None:
         try:
             current = self._base_params if sensor is None else self._params.get(sensor, self._base_params)
             try:
@@ -217,7 +221,8 @@ class Pipeline:
             if t is not None:
                 self._recorder.params_changed(t, sensor, new)
             what = "both sensors" if sensor is None else self._sensor_name(sensor)
-            self._reply("filter", f"Applied to {what}" + (f": {describe(changes)}" if changes else ""))
+            self._reply("filter", f"Applied to {what}" + (f": {describe(changes)}" if changes else "")
+                        + (f" (set from {origin})" if origin else ""))
             if self._player is not None:
                 with self._lock:
                     seconds = self._player.refilter(new, sensor)
@@ -261,6 +266,31 @@ class Pipeline:
             self._reply("source", text)
 
         self._requests.put(apply)
+
+    def set_disturbances(self, **changes: object) -> None:
+        """Switch the simulator's disturbances (magnet, shake, bias step, gyro range; see
+        ``agof_viz.sources.simulator.Disturbances``) while it runs; the answer is in
+        ``feedback['disturbances']``."""
+        def apply() -> None:
+            control = getattr(self._source, "set_disturbances", None)
+            if control is None:
+                self._reply("disturbances", "Disturbances are for the simulator: this source is a real one.")
+                return
+            try:
+                now = control(**changes)
+            except (TypeError, ValueError) as exc:
+                self._reply("disturbances", f"Not applied: {exc}")
+                return
+            on = [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                  for k, v in dataclasses.asdict(now).items()
+                  if v not in (0, 0.0, None, (0.0, 0.0, 0.0)) and k not in ("magnet_distance", "shake_hz")]
+            self._reply("disturbances", "Simulator disturbances: " + (", ".join(on) if on else "none"))
+
+        self._requests.put(apply)
+
+    def disturbances(self) -> object | None:
+        """The simulator's disturbances in force (None for other sources)."""
+        return getattr(self._source, "disturbances", None)
 
     # --- the timeline of a replayed recording ------------------------------------------------------
     def seek(self, position: float) -> None:
@@ -681,7 +711,7 @@ class Pipeline:
                     and UPPER in self._filters:
                 rec.arm(s.t, self._filters[UPPER].quat, f.quat)
             if self._hist.due(s.t) and s.sensor == max(self._latest):
-                self._hist.add(s.t, self._filters)
+                self._hist.add(s.t, self._filters, self._latest)
         self._processed += len(batch)
         self._arrival_wall = wall
         rec.pose_arm()  # one angle row per forearm sample of the session, posed in one call per batch

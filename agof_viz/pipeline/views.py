@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
-from agof_viz.core import FORE, UPPER
+from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import LimbPose, UpperLimb
 from agof_viz.player import SessionPlayer, TimelineView
@@ -114,31 +114,39 @@ class Snapshot:
 
 
 class History:
-    """The plots' last 10 s at ≤ 100 Hz of sample time: per sensor the raw state, turned into degrees and
-    joint angles only when copied (4 times a second, in one vectorised call, not 100 times)."""
+    """The plots' last 10 s at ≤ 100 Hz of sample time: per sensor one row of the filter's state and of what
+    its tests tested (the kernel's own numbers), and the raw sample; turned into degrees and joint angles
+    only when copied (4 times a second, in one vectorised call, not 100 times)."""
+
+    COLUMNS = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "acc_rej", "mag_rej", "rest", "init", "acc_error",
+               "eps_acc", "mag_error", "eps_mag", "dip", "dip_ref", "eps_dip",
+               "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz")
 
     def __init__(self) -> None:
         n = int(HISTORY_SECONDS * HISTORY_RATE)
         self.t: collections.deque[float] = collections.deque(maxlen=n)
-        self.sensors: dict[int, dict[str, collections.deque[object]]] = {}
+        self.sensors: dict[int, collections.deque[tuple[float, ...]]] = {}
         self._n = n
         self.last_t = -math.inf
 
     def due(self, t: float) -> bool:
         return t - self.last_t >= 1.0 / HISTORY_RATE
 
-    def add(self, t: float, filters: Mapping[int, Agof]) -> None:
+    def add(self, t: float, filters: Mapping[int, Agof], latest: Mapping[int, MargSample]) -> None:
         self.last_t = t
         self.t.append(t)
+        nan3 = (math.nan,) * 3
         for sid, f in filters.items():
-            d = self.sensors.get(sid)
-            if d is None:
-                d = self.sensors[sid] = {k: collections.deque(maxlen=self._n)
-                                         for k in ("quat", "bias", "acc", "mag")}
-            d["quat"].append(f.quat)
-            d["bias"].append(math.degrees(float(np.linalg.norm(f.bias))))
-            d["acc"].append(float(f.acc_rejected))
-            d["mag"].append(float(f.mag_rejected))
+            rows = self.sensors.get(sid)
+            if rows is None:
+                rows = self.sensors[sid] = collections.deque(maxlen=self._n)
+            s = latest.get(sid)
+            p = f.params
+            rows.append((*f.quat.tolist(), *f.bias.tolist(), float(f.acc_rejected), float(f.mag_rejected),
+                         float(f.at_rest), float(not f.initialised), f.acc_error, p.eps_acc, f.mag_error,
+                         f.mag_threshold, f.dip, f.dip_ref, math.nan if p.eps_dip is None else p.eps_dip,
+                         *(s.gyr if s is not None else nan3), *(s.acc if s is not None else nan3),
+                         *(s.mag if s is not None and s.mag is not None else nan3)))
 
     def copy(self, limb: UpperLimb, calibrated_at: float | None) -> dict[str, FloatArray]:
         """The keys of ``Snapshot.history``; joint angles where the limb was calibrated (NaN before
@@ -147,19 +155,14 @@ class History:
         out: dict[str, FloatArray] = {"t": t}
         n = t.size
         quats: dict[int, FloatArray] = {}
-        for sid, d in self.sensors.items():
-            q = np.full((n, 4), math.nan)
-            m = min(n, len(d["quat"]))  # a sensor that appeared later: NaN before it
+        for sid, rows in self.sensors.items():
+            a = np.full((n, len(self.COLUMNS)), math.nan)
+            m = min(n, len(rows))  # a sensor that appeared later: NaN before it
             if m:
-                q[n - m:] = np.array(d["quat"])[-m:]
-            quats[sid] = q
-            ypr = np.degrees(qt.to_euler_zyx(q))
-            out[f"yaw_{sid}"], out[f"pitch_{sid}"], out[f"roll_{sid}"] = ypr[:, 0], ypr[:, 1], ypr[:, 2]
-            for key, name in (("bias", "bias"), ("acc", "acc_rej"), ("mag", "mag_rej")):
-                col = np.full(n, math.nan)
-                if m:
-                    col[n - m:] = np.array(d[key])[-m:]
-                out[f"{name}_{sid}"] = col
+                a[n - m:] = np.array(rows)[-m:]
+            c = {name: a[:, k] for k, name in enumerate(self.COLUMNS)}
+            quats[sid] = a[:, 0:4]
+            out.update(sensor_series(sid, a[:, 0:4], a[:, 4:7], c))
         for name in SERIES:
             out[name] = np.full(n, math.nan)
         if limb.calibration is None or calibrated_at is None or UPPER not in quats or FORE not in quats:
@@ -171,6 +174,30 @@ class History:
                 out[name][ok] = np.where(pose.unreliable.get(name, np.zeros(int(ok.sum()), bool)), math.nan,
                                          pose.angles[name])
         return out
+
+
+def sensor_series(sid: int, quat: FloatArray, bias: FloatArray,
+                  c: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
+    """One sensor's plot series (``Snapshot.history`` keys ending in ``_<sid>``), in display units."""
+    out: dict[str, FloatArray] = {}
+    ypr = np.degrees(qt.to_euler_zyx(quat))
+    out[f"yaw_{sid}"], out[f"pitch_{sid}"], out[f"roll_{sid}"] = ypr[:, 0], ypr[:, 1], ypr[:, 2]
+    out[f"bias_{sid}"] = np.degrees(np.linalg.norm(bias, axis=1))
+    for k, axis in enumerate("xyz"):
+        out[f"bias_{axis}_{sid}"] = np.degrees(bias[:, k])
+    for key in ("acc_rej", "mag_rej", "rest", "init", "acc_error", "eps_acc", "mag_error", "eps_mag"):
+        if key in c:
+            out[f"{key}_{sid}"] = c[key]
+    if "dip" in c:
+        dip, ref, eps = (np.degrees(c[k]) for k in ("dip", "dip_ref", "eps_dip"))
+        out[f"dip_{sid}"], out[f"dip_ref_{sid}"] = dip, ref
+        out[f"dip_lo_{sid}"], out[f"dip_hi_{sid}"] = ref - eps, ref + eps
+    for prefix, cols, scale in (("gyr", "gx gy gz", 180.0 / math.pi), ("acc", "ax ay az", 1.0),
+                                ("mag", "mx my mz", 1.0)):
+        for axis, col in zip("xyz", cols.split(), strict=True):
+            if col in c:
+                out[f"{prefix}_{axis}_{sid}"] = c[col] * scale
+    return out
 
 
 def uncalibrated_arm(limb: UpperLimb, q0: FloatArray, q1: FloatArray) -> tuple[dict[str, FloatArray],
@@ -243,9 +270,9 @@ def player_history(pl: SessionPlayer) -> dict[str, FloatArray]:
         out[name] = values
     for sid, tr in pl.tracks.items():
         rows = np.clip(np.searchsorted(tr.t, t, side="right") - 1, 0, tr.t.size - 1)
-        ypr = np.degrees(qt.to_euler_zyx(tr.quat[rows]))
-        out[f"yaw_{sid}"], out[f"pitch_{sid}"], out[f"roll_{sid}"] = ypr[:, 0], ypr[:, 1], ypr[:, 2]
-        out[f"bias_{sid}"] = np.degrees(np.linalg.norm(tr.bias[rows], axis=1))
-        out[f"acc_rej_{sid}"] = tr.acc_rejected[rows].astype(float)
-        out[f"mag_rej_{sid}"] = tr.mag_rejected[rows].astype(float)
+        c = {"acc_rej": tr.acc_rejected[rows].astype(float), "mag_rej": tr.mag_rejected[rows].astype(float),
+             "init": (~tr.initialised[rows]).astype(float)}
+        for k, axis in enumerate("xyz"):  # what the recording holds of the tests: the raw samples
+            c[f"g{axis}"], c[f"a{axis}"], c[f"m{axis}"] = tr.gyr[rows, k], tr.acc[rows, k], tr.mag[rows, k]
+        out.update(sensor_series(sid, tr.quat[rows], tr.bias[rows], c))
     return out

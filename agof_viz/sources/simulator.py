@@ -53,11 +53,20 @@ a bounded queue in between and nothing dropped. The timestamps are sample time a
 any speed, so everything downstream runs on sample time; ``seconds=N`` makes the stream N seconds long,
 after which the source is "finished" (``sim://arm?speed=0&seconds=30``: 30 s of data in a fraction of
 that).
+
+Switchable disturbances (:class:`Disturbances`, all off by default) for tuning a filter against: a magnet
+on a table near the forearm (``magnet`` µT at the sensor, ``magnet_distance`` m), a shaking translation of
+the arm (``shake`` m/s², ``shake_hz`` Hz), a gyro-bias step (``bias_step`` rad/s) and gyro saturation
+(``gyr_range`` rad/s), e.g. ``sim://arm?magnet=60&magnet_distance=0.05&shake=5&shake_hz=3&bias_step=0.02&
+gyr_range=8.7``. While the stream runs, :meth:`Simulator.set_disturbances` (also on the source that
+``open_source("sim://arm")`` returns, with the ``disturbances`` read-back) changes them from the next block
+of 0.05 s of sample time. The truth stays the undisturbed arm's.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 
@@ -67,7 +76,7 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.limb import body_frame, forearm_from_angles, humerus_from_angles
 from agof_viz.sources.base import MargSample
-from agof_viz.synthetic import earth_field, marg_from_motion
+from agof_viz.synthetic import MU0_OVER_4PI_UT, dipole_field, earth_field, marg_from_motion
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -264,6 +273,113 @@ def default_disturbances() -> tuple[MagDisturbance, ...]:
     return (MagDisturbance(t0=30.0, duration=5.0, peak=20.0, sensor=1),)
 
 
+MAGNET_POSE_TIME = 27.5
+"""Loop time (s) of the pose that places the switchable magnet (:class:`Disturbances`): elbow at 90°, forearm
+horizontal and pointing forward, palm up, so the dorsal forearm sensor is on the underside; the start of
+the pronation/supination phase, where the scripted magnet event (:func:`default_disturbances`) is too."""
+SHAKE_DIRECTION = (1.0 / math.sqrt(2.09), 0.3 / math.sqrt(2.09), 1.0 / math.sqrt(2.09))
+"""World (ENU) direction of the shake: the shaking burst's of :func:`agof_viz.synthetic.agof_scenario`."""
+
+
+def _axes3(value: object, name: str) -> tuple[float, float, float]:
+    """A number (the same on each axis), three numbers, or their text ``"0.01,0,-0.02"``, as a 3-tuple."""
+    if isinstance(value, str):
+        value = [float(v) for v in value.replace(";", ",").split(",") if v.strip()]
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number or three numbers, not {value!r}")
+    if isinstance(value, (int, float)):
+        value = (value, value, value)
+    out = tuple(float(v) for v in value)  # type: ignore[union-attr]
+    if len(out) != 3 or not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be a finite number or three finite numbers, got {value!r}")
+    return out  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """Disturbances a user switches on (URL options of ``sim://arm`` or :meth:`Simulator.set_disturbances`
+    while it runs); all off by default. They act on the readings only: the truth (sensor orientations,
+    angles, positions) stays the undisturbed arm, and ``noise=False`` does not turn them off (they are
+    the environment or a fault, not the sensors' ordinary errors).
+
+    * **magnet**: a bar magnet lying still in the world (on a table under the hand), ``magnet_distance``
+      m in front of the forearm sensor (along the facing direction) as the sensor is at loop time
+      :data:`MAGNET_POSE_TIME` (elbow at 90°, forearm forward, palm up), its dipole moment horizontal
+      along the subject's right; ``magnet`` is the field (µT) it adds at the sensor in that pose, so the
+      moment is |m| = magnet · distance³ / 0.1 A·m² (the equatorial field of a point dipole,
+      :func:`agof_viz.synthetic.dipole_field`; 60 µT at 5 cm is 0.075 A·m², a small magnet). The field at
+      each sensor follows the sensor's position (1/r³) and is seen in its turning frame, so ‖m‖ and the
+      dip change as the arm moves: strong while the forearm is over the magnet (elbow flexion,
+      pronation/supination, 20–37 s of the loop), a fraction of a µT with the arm hanging (the N-pose,
+      so the filters initialise undisturbed) and at the upper-arm sensor.
+    * **shake**: the whole arm translated back and forth, a world-frame acceleration ``shake`` ·
+      sin(2π · ``shake_hz`` · t) (m/s², Hz) along :data:`SHAKE_DIRECTION`, the same at both sensors; it
+      adds to the accelerometers only (a translation does not rotate: gyro and field unchanged).
+    * **bias_step**: a step in the gyro bias (rad/s) of both sensors while it is on (from the moment it
+      is switched on): a number is that much on each axis, or three numbers per axis
+      (``bias_step=0.02,0,-0.01`` in a URL). Included in the recording's ``gyr_bias``.
+    * **gyr_range**: the gyros saturate, each axis clipped to ±``gyr_range`` rad/s (8.73 = ±500 °/s);
+      None or 0 = no clipping. Applied last, to the reading with its bias and noise.
+    """
+
+    magnet: float = 0.0
+    """Field (µT) the magnet adds at the forearm sensor in the magnet's pose; 0 = no magnet."""
+    magnet_distance: float = 0.05
+    """Distance (m) from the magnet to the forearm sensor in the magnet's pose."""
+    shake: float = 0.0
+    """Amplitude (m/s²) of the shaking acceleration; 0 = none."""
+    shake_hz: float = 3.0
+    """Frequency (Hz) of the shake."""
+    bias_step: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Gyro-bias step (rad/s per axis)."""
+    gyr_range: float | None = None
+    """Gyro range (rad/s per axis); None = unlimited."""
+
+    def __post_init__(self) -> None:
+        def number(name: str, low: float, *, strict: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (
+                    v <= low if strict else v < low):
+                raise ValueError(f"{name} must be a finite number {'>' if strict else '≥'} {low}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+        number("magnet", 0.0)
+        number("magnet_distance", 0.0, strict=True)
+        number("shake", 0.0)
+        number("shake_hz", 0.0, strict=True)
+        object.__setattr__(self, "bias_step", _axes3(self.bias_step, "bias_step"))
+        r = self.gyr_range
+        if isinstance(r, str) and r.strip().lower() in ("", "none", "off", "inf"):
+            r = None
+        if r is False or r == 0 or (isinstance(r, (int, float)) and r == math.inf):
+            r = None
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not r > 0):
+            raise ValueError(f"gyr_range must be a positive number of rad/s (None or 0: none), got {r!r}")
+        object.__setattr__(self, "gyr_range", None if r is None else float(r))
+
+    @property
+    def active(self) -> bool:
+        """Whether any disturbance is on."""
+        return bool(self.magnet or self.shake or any(self.bias_step) or self.gyr_range is not None)
+
+    def replace(self, **changes: object) -> Disturbances:
+        """A copy with ``changes`` (field names as above); unknown names raise ``ValueError``."""
+        unknown = set(changes) - set(DISTURBANCE_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown disturbances {sorted(unknown)}; use {DISTURBANCE_FIELDS}")
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+DISTURBANCE_FIELDS: tuple[str, ...] = (
+    "magnet", "magnet_distance", "shake", "shake_hz", "bias_step", "gyr_range",
+)
+"""The :class:`Disturbances` fields, which are also :class:`SimConfig` fields (and ``sim://arm`` options)."""
+
+EMIT_BLOCK = 0.05
+"""Sample time (s) per block to which :meth:`Simulator.stream` applies the disturbances in force: a change
+shows in the stream at most this much sample time after the samples already handed out."""
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Kinematics
 
@@ -345,6 +461,19 @@ class SimConfig:
     seconds: float | None = None
     """Length (s of sample time) of :meth:`Simulator.stream`, which then ends (a source reports
     "finished"); None = endless. ``sim://arm?seconds=30&speed=0`` is a finite stream delivered flat out."""
+    # Switchable disturbances (see :class:`Disturbances` for the models; all off by default)
+    magnet: float = 0.0
+    """Field (µT) a magnet on the table adds at the forearm sensor in the elbow-90° pose; 0 = none."""
+    magnet_distance: float = 0.05
+    """Distance (m) from that magnet to the forearm sensor in that pose."""
+    shake: float = 0.0
+    """Amplitude (m/s²) of a shaking translation of the arm; 0 = none."""
+    shake_hz: float = 3.0
+    """Frequency (Hz) of the shake."""
+    bias_step: float | tuple[float, float, float] | str = 0.0
+    """Gyro-bias step (rad/s): one number for each axis, or three (``"0.02,0,-0.01"`` in a URL)."""
+    gyr_range: float | None = None
+    """Gyro saturation (rad/s per axis, e.g. 8.73 = ±500 °/s); None or 0 = unlimited."""
 
 
 @dataclass(frozen=True)
@@ -379,6 +508,10 @@ class SimRecording:
     """(2, N, 3) µT, the world-frame field added to the earth field at each sensor."""
     scale_error: dict[str, FloatArray]
     """gyr, acc, mag: (2, 3) true per-axis scale errors (fraction)."""
+    shake_acc: FloatArray | None = None
+    """(2, N, 3) m/s², the world-frame shaking acceleration added at each sensor (None: none)."""
+    disturbances: Disturbances = field(default_factory=lambda: Disturbances())
+    """The switchable disturbances applied to this window (:meth:`Simulator.generate`: those in force)."""
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -419,7 +552,10 @@ class _Errors:
 
 
 class Simulator:
-    """Two MARG sensors on a scripted right arm; deterministic for a given seed, in batch or streamed."""
+    """Two MARG sensors on a scripted right arm; deterministic for a given seed, in batch or streamed.
+
+    ``events`` are the scripted magnetic events (``SimConfig.disturbances``); ``disturbances`` are the
+    switchable ones in force (:class:`Disturbances`), changed with :meth:`set_disturbances`."""
 
     SENSOR_NAMES = ("upper_arm", "forearm")
 
@@ -447,11 +583,19 @@ class Simulator:
         else:
             self.offsets = np.asarray(cfg.sensor_offsets, dtype=np.float64).reshape(2, 3)
         if cfg.disturbances is True:
-            self.disturbances = default_disturbances()
+            self.events = default_disturbances()
         elif cfg.disturbances is False:
-            self.disturbances = ()
+            self.events = ()
         else:
-            self.disturbances = tuple(cfg.disturbances)
+            self.events = tuple(cfg.disturbances)
+        """The scripted magnetic events (``SimConfig.disturbances``), part of the script's environment."""
+        self._lock = threading.Lock()
+        self._disturbances = Disturbances(**{name: getattr(cfg, name) for name in DISTURBANCE_FIELDS})
+        pos = self.kinematics([MAGNET_POSE_TIME])[2]
+        self._magnet_pose = (pos["forearm_sensor"][0].copy(), qt.rotate(self.thorax, [1.0, 0.0, 0.0]),
+                             qt.rotate(self.thorax, [0.0, 0.0, 1.0]))
+        """Forearm sensor position (m) in the magnet's pose, the thorax's forward axis (where the magnet
+        lies from there) and its right axis (the moment's direction), in ENU."""
         self.field = earth_field(cfg.field_strength, cfg.dip)
         # per-seed constants; standard normals scaled afterwards, so a changed std keeps the draw
         const = np.random.default_rng([cfg.seed, 0])
@@ -465,13 +609,54 @@ class Simulator:
     def script(self) -> Script:
         return self.config.script
 
+    # --- switchable disturbances ------------------------------------------------------------------------
+
+    @property
+    def disturbances(self) -> Disturbances:
+        """The switchable disturbances in force now (a frozen :class:`Disturbances`)."""
+        with self._lock:
+            return self._disturbances
+
+    @disturbances.setter
+    def disturbances(self, value: Disturbances) -> None:
+        if not isinstance(value, Disturbances):
+            raise TypeError(f"need a Disturbances, got {type(value).__name__}")
+        with self._lock:
+            self._disturbances = value
+
+    def set_disturbances(self, **changes: object) -> Disturbances:
+        """Change some disturbances (``magnet=60``, ``shake=0``, ``gyr_range=None``, …; the field names of
+        :class:`Disturbances`) and return those now in force. Thread-safe: call it from any thread while
+        :meth:`stream` runs. A change applies to every sample produced after it: :meth:`stream` takes the
+        disturbances in force for each block of :data:`EMIT_BLOCK` (0.05 s) of sample time as it hands
+        the block out, so a change shows in the stream at most 0.05 s of sample time after the samples
+        already handed out (plus what a reader has queued: nothing at speed 1, where a PacedSource
+        hands samples on as they fall due, so within 0.05 s of real time). An invalid value raises
+        ``ValueError`` and changes nothing."""
+        with self._lock:
+            self._disturbances = self._disturbances.replace(**changes)
+            return self._disturbances
+
+    def magnet_moment(self, d: Disturbances | None = None) -> FloatArray:
+        """The magnet's dipole moment (A·m², ENU) for ``d`` (default: those in force); zero without one."""
+        d = self.disturbances if d is None else d
+        return (d.magnet * d.magnet_distance**3 / MU0_OVER_4PI_UT) * self._magnet_pose[2]
+
+    def magnet_position(self, d: Disturbances | None = None) -> FloatArray:
+        """Where the magnet lies (m, ENU, shoulder at the origin): ``magnet_distance`` in front of the
+        forearm sensor (along the facing direction, towards the hand) in the magnet's pose
+        (:data:`MAGNET_POSE_TIME`)."""
+        d = self.disturbances if d is None else d
+        return self._magnet_pose[0] + d.magnet_distance * self._magnet_pose[1]
+
     # --- public -----------------------------------------------------------------------------------------
 
     def generate(self, duration: float, start: float = 0.0) -> SimRecording:
         """Samples whose nominal instants k/rate lie in [start, start + duration)."""
         if duration <= 0 or start < 0:
             raise ValueError("need duration > 0 and start ≥ 0")
-        return self._window(self._index(start), self._index(start + duration))
+        base = self._window(self._index(start), self._index(start + duration))
+        return self._disturb(base, self.disturbances)
 
     def stream(self, chunk: float = 1.0, start: float = 0.0) -> Iterator[MargSample]:
         """Time-ordered samples from ``start``, generated ``chunk`` seconds at a time, endless or for
@@ -480,13 +665,21 @@ class Simulator:
         Nothing here paces them: the consumer does (a ``PacedSource`` in real time, scaled, or flat out
         with ``speed=0``), and a lazy generator is bounded by construction — a window is computed only
         when the previous one has been taken, so a slow reader holds back production instead of
-        queuing it. The timestamps are sample time at the nominal rate whatever the pace."""
+        queuing it. The timestamps are sample time at the nominal rate whatever the pace.
+
+        The switchable disturbances (:meth:`set_disturbances`) in force are taken for each block of
+        :data:`EMIT_BLOCK` s of sample time as it is handed out, so a change shows within that much
+        sample time; with the disturbances unchanged the samples are :meth:`generate`'s."""
         n = max(1, round(chunk * self.config.rate))
+        block = max(1, round(EMIT_BLOCK * self.config.rate))
         k = self._index(start)
         end = math.inf if self.config.seconds is None else self._index(start + self.config.seconds)
         while k < end:
             k1 = int(min(k + n, end))
-            yield from self._window(k, k1).samples()
+            base = self._window(k, k1)
+            for a in range(0, k1 - k, block):
+                part = _slice(base, a, min(a + block, k1 - k))
+                yield from self._disturb(part, self.disturbances).samples()
             k = k1
 
     def kinematics(self, t: npt.ArrayLike) -> tuple[dict[str, FloatArray], FloatArray, dict[str, FloatArray]]:
@@ -574,6 +767,39 @@ class Simulator:
         walk = at(j) + frac[:, None, None] * (at(j + 1) - at(j))
         return out + sigma * math.sqrt(step) * np.moveaxis(walk, 0, 1)
 
+    def _disturb(self, rec: SimRecording, d: Disturbances) -> SimRecording:
+        """``rec`` with the switchable disturbances ``d`` added to its readings (the truth unchanged).
+
+        Each one is linear in the ideal signal, so adding it after the window's noise is the same as
+        simulating it with the physics: the magnet's and the shake's world-frame vectors are rotated
+        into each sensor frame and scaled by that sensor's scale errors, the bias step is added, and
+        the saturation clips the final reading."""
+        if not d.active:
+            return rec if rec.disturbances == d else replace(rec, disturbances=d)
+        gyr, acc, mag, bias, dist = rec.gyr, rec.acc, rec.mag, rec.gyr_bias, rec.mag_disturbance
+        sc = rec.scale_error
+        shake_acc = rec.shake_acc
+        if d.magnet > 0.0:
+            where = np.stack([rec.positions["upper_arm_sensor"], rec.positions["forearm_sensor"]])
+            added = dipole_field(self.magnet_moment(d), where - self.magnet_position(d))
+            dist = dist + added
+            mag = mag + np.stack([qt.rotate_inverse(rec.sensor_quat[s], added[s]) for s in (0, 1)]) * (
+                1.0 + sc["mag"][:, None, :])
+        if d.shake > 0.0:
+            wave = d.shake * np.sin(2.0 * math.pi * d.shake_hz * rec.t)
+            lin = np.broadcast_to(wave[:, None] * np.asarray(SHAKE_DIRECTION), (2, len(rec), 3))
+            shake_acc = lin if shake_acc is None else shake_acc + lin
+            acc = acc + np.stack([qt.rotate_inverse(rec.sensor_quat[s], lin[s]) for s in (0, 1)]) * (
+                1.0 + sc["acc"][:, None, :])
+        if any(d.bias_step):
+            step = np.asarray(d.bias_step)
+            gyr = gyr + step
+            bias = bias + step
+        if d.gyr_range is not None:
+            gyr = np.clip(gyr, -d.gyr_range, d.gyr_range)
+        return replace(rec, gyr=gyr, acc=acc, mag=mag, gyr_bias=bias, mag_disturbance=dist,
+                       shake_acc=None if shake_acc is None else np.array(shake_acc), disturbances=d)
+
     def _window(self, k0: int, k1: int) -> SimRecording:
         """Samples k0 ≤ k < k1; index k0 − 1 is evaluated too, for the gyro's first interval."""
         cfg, err = self.config, self.errors
@@ -590,7 +816,7 @@ class Simulator:
         lin = (self._sensor_positions(t + h) - 2.0 * here + self._sensor_positions(t - h)) / (h * h)
         t_loop = np.mod(t, self.script.period)
         dist = np.zeros((2, t.shape[0], 3))
-        for ev in self.disturbances:
+        for ev in self.events:
             dist[ev.sensor] += ev.field(t_loop)
         # The physics is synthetic.marg_from_motion's, noise-free; errors are added below per sample
         # index so that a window's values do not depend on how the timeline was cut into windows.
@@ -623,3 +849,15 @@ class Simulator:
             mag_disturbance=dist[:, 1:],
             scale_error={name: s.copy() for name, s in sc.items()},
         )
+
+
+def _slice(rec: SimRecording, a: int, b: int) -> SimRecording:
+    """Samples a ≤ i < b of a window (views, not copies)."""
+    return replace(
+        rec, t=rec.t[a:b], gyr=rec.gyr[:, a:b], acc=rec.acc[:, a:b], mag=rec.mag[:, a:b],
+        sensor_quat=rec.sensor_quat[:, a:b], segment_quat=rec.segment_quat[:, a:b],
+        angles={name: v[a:b] for name, v in rec.angles.items()},
+        positions={name: v[a:b] for name, v in rec.positions.items()},
+        gyr_bias=rec.gyr_bias[:, a:b], mag_disturbance=rec.mag_disturbance[:, a:b],
+        shake_acc=None if rec.shake_acc is None else rec.shake_acc[:, a:b],
+    )

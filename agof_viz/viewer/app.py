@@ -62,14 +62,26 @@ class ViewerApp:
             raise PortInUseError(f"port {port} on {host} is already in use (viser chose {actual}); "
                                  "choose another with --http-port")
         self.host, self.port = host, actual
+        # A wide panel: plots wide enough to read, labels with their units on one line; no share button
+        # (the viewer is local unless the user asks for more).
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
         limb = pipeline.limb
         self.scene = ArmScene(self.server, assets, {"upper_arm": limb.upper_arm_length,
                                                     "forearm": limb.forearm_length, "hand": limb.hand_length})
         self.panel = ControlPanel(self.server, pipeline)
+        gui = self.server.gui
+        with self.panel.live_tab, gui.add_folder("View"):  # the scene's own state, not the pipeline's
+            self.show_truth = gui.add_checkbox("Show truth (magenta wire)", True,
+                                               hint="the reference orientation where the source has one "
+                                                    "(simulator, BROAD): the arm, or one sensor's board")
+        self.show_truth.on_update(self._show_truth)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._push, name="viewer push", daemon=True)
         self.frames = 0
         self._thread.start()
+
+    def _show_truth(self, _event: viser.GuiEvent) -> None:
+        self.scene.ghost_visible = bool(self.show_truth.value)
 
     @property
     def url(self) -> str:

@@ -1,7 +1,10 @@
-"""The 3D scene: floor, arm, joints, sensors, ghost (truth) arm, wrist trail and a latency probe.
+"""The 3D scene: floor with compass and scale, a static body, the arm, joints, sensors, the truth ghost,
+the one-sensor view, wrist trail and a latency probe.
 
 Every node is added once in :class:`ArmScene`'s constructor; :meth:`ArmScene.update` only assigns
-``position``/``wxyz``/``visible`` (and the trail's points), so a frame costs a few small messages.
+``position``/``wxyz``/``visible`` (and the trail's points), so a frame costs a few small messages. What
+changes rarely (the facing direction at calibration, the switch between the arm and the one-sensor
+view) is assigned only when it changes.
 
 World: ENU (x east, y north, z up), viser's z-up world; z = 0 is the floor. The shoulder stands at
 ``SHOULDER`` = (0, 0, 1.4). The roots ``/arm``, ``/joints``, ``/sensors`` and ``/ghost`` are empty
@@ -12,7 +15,16 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
 
 ======================================  ================================================================
 ``/ground``                             grid in the floor plane, 0.25 m cells, 1 m sections
-``/north``, ``/north/label``            arrow on the floor towards magnetic north (+y), labelled "N"
+``/compass``, ``/compass/E|N|U``        ENU axes on the floor (east red, north green, up blue), each
+                                        tip labelled (``/compass/label_E|N|U``, "E", "N (magnetic)",
+                                        "U"); placed beside the subject's feet
+``/body``                               frame at the shoulder, ``wxyz`` = body → ENU of the facing
+                                        direction (north before calibration; at calibration the one
+                                        the frame's humerus and shoulder angles give), static otherwise
+``/body/figure``, ``/body/face``        grey torso, head, left arm and legs; nose, eyes and feet (the
+                                        front); hidden in the one-sensor view
+``/body/scale``, ``/body/scale/label``  a 1 m scale bar on the floor beside the subject ("1 m")
+``/legend``                             "magenta wire = truth (reference)": shown with either ghost
 ``/arm/upper_arm``                      segment meshes: origin at the proximal joint (shoulder, elbow,
 ``/arm/forearm``, ``/arm/hand``         wrist), ``wxyz`` = the segment → ENU quaternion (the hand
                                         follows the forearm), local −Y along the segment, ``scale``
@@ -20,9 +32,17 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
 ``/joints/shoulder|elbow|wrist``        spheres at the joint positions
 ``/sensors/<id>`` (0, 1)                axes (x red, y green, z blue) with ``wxyz`` = the sensor's
                                         quaternion; hidden while the snapshot has no such sensor
-``/sensors/<id>/board``, ``/label``     the board mesh and the sensor's name, children of the axes
-``/ghost/upper_arm|forearm|hand``       translucent truth arm from ``truth_positions``; each mesh's
-                                        ``visible`` is False without truth or with ``ghost_visible`` off
+``/sensors/<id>/board``, ``/label``     the (amber) board mesh and the sensor's name, children of the
+                                        axes; the label sits behind the board (along the body's −x)
+``/ghost/upper_arm|forearm|hand``       truth arm from ``truth_positions``: thin magenta wire cages a
+                                        little wider than the arm (lines, no surfaces: the arm's colours
+                                        show through); ``visible`` is False without truth or with
+                                        ``ghost_visible`` off
+``/solo``, ``/solo/board``,             the one-sensor view (a frame with exactly one sensor, e.g. a
+``/solo/label``                         BROAD trial): that sensor's axes and board, large, at the
+                                        shoulder; the arm, joints, body and trail are hidden
+``/solo_ghost``                         the reference orientation (``SensorView.truth``) there, as a
+                                        magenta wire board; hidden without truth or with the ghost off
 ``/trail``                              line segments through the wrist positions of the last
                                         ``TRAIL_SECONDS`` (source time); hidden with fewer than 2 points
 ``/latency_probe``                      empty frame at the world root (renders nothing)
@@ -37,16 +57,21 @@ with the pose it belongs to; ``y`` carries the sequence number so that every new
 message even when two arrivals are closer than viser's equality tolerance (``np.allclose``, about
 5 ms at x ≈ 500).
 
-Sensor boards sit on the skin: at 60 % down the upper arm and 80 % down the forearm (the simulator's
-mounting), moved out along the board's own +z (boards are worn z out of the skin) by the mesh radius
-there, so they show both where and how each board is worn.
+Sensor boards sit on the skin, drawn ``BOARD_SCALE`` times their real size so they read at the default
+camera: at 55 % down the upper arm and 62 % down the forearm (the simulator mounts the forearm board at
+80 %, where the wrist sphere would cover the enlarged board), moved out along the board's own +z (boards
+are worn z out of the skin) by the mesh radius there, so they show both where and how each board is
+worn.
+
+Camera: the initial camera (``server.initial_camera``: new clients and "Reset View") looks at the
+subject from its right side, a little behind (so the lateral upper-arm board and the dorsal forearm
+board both face it) and above, framing the arm and torso; it turns with the facing direction.
 
 Before any data (no filter yet, empty ``positions``) the arm hangs in the anatomical pose facing north.
 """
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
@@ -57,7 +82,7 @@ import viser
 
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER
-from agof_viz.limb import UpperLimb, body_frame
+from agof_viz.limb import UpperLimb, body_frame, humerus_from_angles
 from agof_viz.pipeline import Frame, Snapshot
 
 FloatArray = npt.NDArray[np.float64]
@@ -78,15 +103,46 @@ SEGMENTS: tuple[tuple[str, str, str, str], ...] = (
 )
 """Mesh name, orientation (``Snapshot.segments`` key), proximal and distal joint."""
 JOINTS = {"shoulder": 0.056, "elbow": 0.047, "wrist": 0.036}
-"""Joint → sphere radius (m): wider than the segment meshes (and the ghost) there, so the joints show."""
-GHOST_WIDTH = 1.12
-"""The ghost's cross-section relative to the arm's: a translucent sleeve, no z-fighting when they agree."""
-MOUNTS: dict[int, tuple[str, str, float, float]] = {UPPER: ("shoulder", "elbow", 0.6, 0.041),
-                                                    FORE: ("elbow", "wrist", 0.8, 0.030)}
+"""Joint → sphere radius (m): wider than the segment meshes there, so the joints show."""
+GHOST_COLOR = (225, 40, 190)
+"""Magenta: no axis, arm, board or body colour is near it."""
+GHOST_CAGES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "upper_arm": ((0.056, 0.056), (0.047, 0.047)),
+    "forearm": ((0.047, 0.047), (0.037, 0.037)),
+    "hand": ((0.024, 0.052), (0.022, 0.05)),
+}
+"""Ghost wire cage per segment: (x, z) half-widths (m) at the proximal and the distal end, ≈ 1.25× the
+arm's, so the cage's lines stand clear of the arm's surface when estimate and truth agree."""
+MOUNTS: dict[int, tuple[str, str, float, float]] = {UPPER: ("shoulder", "elbow", 0.55, 0.043),
+                                                    FORE: ("elbow", "wrist", 0.62, 0.034)}
 """Sensor id → (proximal, distal joint, fraction along the segment, mesh radius there (m) + a little)."""
-_BOARD_HALF_THICKNESS = 0.005
+BOARD = (0.04, 0.03, 0.01)
+"""The board mesh's size (m): x, y, z (z through the board)."""
+BOARD_SCALE = 1.6
+"""Boards on the arm are drawn this many times their size (6.4 × 4.8 × 1.6 cm)."""
+SOLO_SCALE = 5.0
+"""The one-sensor view's board: 20 × 15 × 5 cm."""
+AXES_LENGTH = 0.12
+SOLO_AXES_LENGTH = 0.3
+SOLO_LABEL_HEIGHT = 0.2
+"""The one-sensor view's name sits this far (m) above the board's centre."""
+LABEL_OFFSET = 0.13
+"""Sensor labels sit this far (m) behind their board (the body's −x: beside the board as the camera
+sees it), so they never cover the board or its axes."""
+BODY_COLOR = (178, 182, 192)
+FACE_COLOR = (95, 98, 110)
+SIDE = "right"
+CAMERA_BEARING = 124.0
+"""Degrees from the subject's forward direction towards its right (90 = from the right side)."""
+CAMERA_ELEVATION = 16.0
+CAMERA_DISTANCE = 2.05
+CAMERA_FOV = 45.0
+CAMERA_TARGET = (0.12, -0.32, -0.06)
+"""Body frame (m from the shoulder: forward, up, right): the middle of the arm and torso, a little
+forward so the figure clears the control panel on the right of the page."""
 _Y = np.array([0.0, 1.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
+_X = np.array([1.0, 0.0, 0.0])
 
 
 def _glb(assets: Path, name: str) -> bytes:
@@ -95,7 +151,7 @@ def _glb(assets: Path, name: str) -> bytes:
     if path.is_file():
         return path.read_bytes()
     if name == "sensor_board":
-        mesh = trimesh.creation.box(extents=(0.04, 0.03, 0.01))
+        mesh = trimesh.creation.box(extents=BOARD)
     else:
         mesh = trimesh.creation.capsule(height=1.0, radius=0.04, count=[12, 6])
         mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1.0, 0.0, 0.0]))
@@ -105,6 +161,105 @@ def _glb(assets: Path, name: str) -> bytes:
 
 def _finite(*arrays: FloatArray) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+def _upright(mesh: trimesh.Trimesh, centre: tuple[float, float, float],
+             scale: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> trimesh.Trimesh:
+    """A trimesh primitive made along z turned to run along the body's y (up), scaled, then moved."""
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-math.pi / 2, [1.0, 0.0, 0.0]))
+    mesh.apply_scale(scale)
+    mesh.apply_translation(centre)
+    return mesh
+
+
+def figure_meshes(side: str = SIDE) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """The static body in the body frame (x forward, y up, z right; the tracked shoulder at the origin,
+    the floor at y = −1.4): torso, neck, head, the other arm and the legs; and the front's features
+    (nose, eyes, feet), so front and back, left and right read at a glance. Simple primitives."""
+    s = 1.0 if side == "right" else -1.0
+    mid = -0.19 * s  # the body's midline: the tracked shoulder is 19 cm to its side
+    parts = [
+        _upright(trimesh.creation.capsule(height=0.34, radius=0.1, count=[16, 8]), (0.0, -0.27, mid),
+                 (1.0, 1.0, 1.45)),  # torso, 20 cm deep, 29 cm wide, 54 cm tall
+        _upright(trimesh.creation.cylinder(radius=0.05, height=0.14, sections=12), (0.0, 0.07, mid)),
+        trimesh.creation.icosphere(subdivisions=2, radius=0.1).apply_translation((0.0, 0.22, mid)),
+        _upright(trimesh.creation.capsule(height=0.62, radius=0.04, count=[12, 6]),
+                 (0.0, -0.33, mid * 2.0)),  # the other (untracked) arm, hanging
+    ]
+    for dz in (-0.09, 0.09):
+        parts.append(_upright(trimesh.creation.capsule(height=0.76, radius=0.065, count=[12, 6]),
+                              (0.0, -0.96, mid + dz)))
+    figure = trimesh.util.concatenate(parts)
+    front = [trimesh.creation.icosphere(subdivisions=1, radius=0.024).apply_scale((1.3, 1.0, 1.0))
+             .apply_translation((0.1, 0.2, mid))]
+    for dz in (-0.036, 0.036):
+        front.append(trimesh.creation.icosphere(subdivisions=1, radius=0.013)
+                     .apply_translation((0.088, 0.245, mid + dz)))
+    for dz in (-0.09, 0.09):
+        foot = trimesh.creation.box(extents=(0.26, 0.06, 0.1))
+        front.append(foot.apply_translation((0.07, -1.37, mid + dz)))
+    return figure, trimesh.util.concatenate(front)
+
+
+def _ring(cx: float, cz: float, y: float, n: int = 16) -> FloatArray:
+    a = np.linspace(0.0, 2.0 * math.pi, n + 1)
+    p = np.stack([cx * np.cos(a), np.full_like(a, y), cz * np.sin(a)], axis=1)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def ghost_cage(r0: tuple[float, float], r1: tuple[float, float], lines: int = 8) -> FloatArray:
+    """Line segments (k, 2, 3) of a wire cage over a unit-length segment along −Y from the origin: rings
+    at both ends and in the middle, ``lines`` lines along it; (x, z) half-widths r0 proximal, r1 distal."""
+    rm = ((r0[0] + r1[0]) / 2.0, (r0[1] + r1[1]) / 2.0)
+    segs = [_ring(*r0, 0.0), _ring(*rm, -0.5), _ring(*r1, -1.0)]
+    a = 2.0 * math.pi * (np.arange(lines) + 0.5) / lines
+    top = np.stack([r0[0] * np.cos(a), np.zeros(lines), r0[1] * np.sin(a)], axis=1)
+    bottom = np.stack([r1[0] * np.cos(a), -np.ones(lines), r1[1] * np.sin(a)], axis=1)
+    segs.append(np.stack([top, bottom], axis=1))
+    return np.concatenate(segs)
+
+
+def box_edges(extents: tuple[float, float, float]) -> FloatArray:
+    """The 12 edges (12, 2, 3) of a box centred at the origin, plus a stub out of its +x face (the
+    board's tab), so a wire board shows which way its x points."""
+    h = np.asarray(extents, dtype=np.float64) / 2.0
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * h
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+    segs = [corners[[i, j]] for i, j in edges]
+    segs.append(np.array([[h[0], 0.0, 0.0], [h[0] * 1.45, 0.0, 0.0]]))
+    return np.stack(segs)
+
+
+def scale_bar(length: float = 1.0, tick: float = 0.25) -> FloatArray:
+    """A bar of ``length`` (m) along x from the origin, with ticks every ``tick`` (longer at the ends)."""
+    segs = [np.array([[0.0, 0.0, 0.0], [length, 0.0, 0.0]])]
+    n = round(length / tick)
+    for k in range(n + 1):
+        x = k * tick
+        half = 0.05 if k in (0, n) else 0.025
+        segs.append(np.array([[x, 0.0, -half], [x, 0.0, half]]))
+    return np.stack(segs)
+
+
+def facing_from_frame(frame: Frame | Snapshot, side: str = SIDE) -> float | None:
+    """The compass bearing (degrees) the calibrated subject faces, from the frame's humerus orientation
+    and shoulder angles (humerus = body ⊗ R_Y(plane) R_X(elevation) R_Y(axial)); None without them."""
+    hum = frame.segments.get("humerus")
+    if hum is None or not _finite(hum):
+        return None
+    rel = None
+    ang = [frame.angles.get(k, math.nan) for k in ("shoulder_plane", "shoulder_elevation", "shoulder_axial")]
+    if side == "right" and all(math.isfinite(a) for a in ang):
+        rel = humerus_from_angles(np.array([1.0, 0.0, 0.0, 0.0]), *ang)
+        rel = rel[0] if rel.ndim == 2 else rel
+    body = qt.multiply(hum, qt.conjugate(rel)) if rel is not None else hum
+    body = body[0] if body.ndim == 2 else body
+    if abs(float(qt.rotate(body, _Y)[2])) < 0.95:  # not upright: the angles do not explain the humerus
+        body = hum
+    fwd = qt.rotate(body, _X)
+    if math.hypot(fwd[0], fwd[1]) < 1e-6:
+        return None
+    return math.degrees(math.atan2(fwd[0], fwd[1])) % 360.0
 
 
 class _Trail:
@@ -143,9 +298,11 @@ class ArmScene:
     """The arm and its sensors in a viser scene, moved by :meth:`update` from pipeline snapshots."""
 
     def __init__(self, server: viser.ViserServer, assets: Path | None = None,
-                 lengths: dict[str, float] | None = None) -> None:
+                 lengths: dict[str, float] | None = None, side: str = SIDE) -> None:
         assets = ASSETS if assets is None else Path(assets)
         limb = UpperLimb()
+        self._server = server
+        self._side = side
         self._lengths = {"upper_arm": limb.upper_arm_length, "forearm": limb.forearm_length,
                          "hand": limb.hand_length, **(lengths or {})}
         self._rest_q = body_frame(0.0)  # anatomical pose facing north: segment frames = body frame
@@ -154,35 +311,52 @@ class ArmScene:
         self._had_data = False  # the last snapshot had a pose (otherwise the rest pose shows)
         self._calibrated = False
         self._has_truth = False
+        self._solo_truth = False
         self._ghost_wanted = True
+        self._solo: bool | None = None  # None: not decided yet (the first update decides)
+        self._facing = math.nan
         self._names: dict[int, str] = {}
+        self._solo_name = ""
         self._trail = _Trail()
         sc = server.scene
 
-        cam = server.initial_camera  # front-right of the subject (who faces north), ~2.2 m away
-        cam.position = (1.25, 1.8, 1.5)
-        cam.look_at = (0.0, 0.1, 0.9)
-        cam.fov = math.radians(50.0)
-
         sc.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25, section_size=1.0,
                     position=(0.0, 0.0, 0.0))
-        sc.add_arrows("/north", np.array([[[0.0, 0.1, 0.003], [0.0, 0.5, 0.003]]]), (200, 40, 40),
-                      shaft_radius=0.008, head_radius=0.025, head_length=0.07)
-        sc.add_label("/north/label", "N (magnetic)", position=(0.0, 0.58, 0.01), anchor="center-center")
+        self._compass = sc.add_frame("/compass", show_axes=False)
+        for axis, tip, color, text in (("E", (0.4, 0.0, 0.0), (210, 40, 40), "E"),
+                                       ("N", (0.0, 0.4, 0.0), (40, 160, 60), "N (magnetic)"),
+                                       ("U", (0.0, 0.0, 0.4), (40, 80, 210), "U")):
+            sc.add_arrows(f"/compass/{axis}", np.array([[[0.0, 0.0, 0.004], tip]]), color,
+                          shaft_radius=0.008, head_radius=0.022, head_length=0.06)
+            sc.add_label(f"/compass/label_{axis}", text, position=np.array(tip) * 1.18 + (0.0, 0.0, 0.004),
+                         anchor="center-center", font_screen_scale=1.1)
+
+        self._body = sc.add_frame("/body", show_axes=False, position=SHOULDER)
+        figure, face = figure_meshes(side)
+        sc.add_mesh_simple("/body/figure", figure.vertices, figure.faces, color=BODY_COLOR,
+                           cast_shadow=False, receive_shadow=False)
+        sc.add_mesh_simple("/body/face", face.vertices, face.faces, color=FACE_COLOR, flat_shading=True,
+                           cast_shadow=False, receive_shadow=False)
+        # the scale bar on the floor beside the subject, along its forward direction
+        sc.add_line_segments("/body/scale", scale_bar(), (30, 30, 30), thickness=3.0,
+                             thickness_units="screen",
+                             position=(-0.8, -SHOULDER[2] + 0.003, -1.2 if side == "right" else 1.2))
+        sc.add_label("/body/scale/label", "1 m (grid 0.25 m)", position=(0.5, 0.05, 0.0),
+                     anchor="bottom-center", font_screen_scale=1.0)
+        self._legend = sc.add_label("/legend", "magenta wire = truth (reference)", anchor="center-right",
+                                    visible=False)
 
         for root in ("arm", "joints", "sensors", "ghost"):
             sc.add_frame(f"/{root}", show_axes=False, position=SHOULDER)
         glbs = {name: _glb(assets, name) for name in ("upper_arm", "forearm", "hand", "sensor_board")}
 
         self._seg: dict[str, viser.GlbHandle] = {}
-        self._ghost: dict[str, viser.MeshHandle] = {}
+        self._ghost: dict[str, viser.LineSegmentsHandle] = {}
         for name, *_ in SEGMENTS:
             self._seg[name] = sc.add_glb(f"/arm/{name}", glbs[name], scale=self._scale(name))
-            mesh = trimesh.load(io.BytesIO(glbs[name]), file_type="glb", force="mesh")
-            self._ghost[name] = sc.add_mesh_simple(
-                f"/ghost/{name}", mesh.vertices, mesh.faces, color=(90, 220, 120), opacity=0.3,
-                scale=self._scale(name, GHOST_WIDTH), cast_shadow=False, receive_shadow=False,
-                visible=False)
+            self._ghost[name] = sc.add_line_segments(
+                f"/ghost/{name}", ghost_cage(*GHOST_CAGES[name]), GHOST_COLOR, thickness=2.0,
+                thickness_units="screen", scale=self._scale(name), visible=False)
         self._joints = {j: sc.add_icosphere(f"/joints/{j}", radius=r, color=(60, 60, 70), subdivisions=3,
                                             receive_shadow=False)
                         for j, r in JOINTS.items()}
@@ -190,28 +364,59 @@ class ArmScene:
         self._sensors: dict[int, viser.FrameHandle] = {}
         self._labels: dict[int, viser.LabelHandle] = {}
         for sid in MOUNTS:
-            self._sensors[sid] = sc.add_frame(f"/sensors/{sid}", axes_length=0.07, axes_radius=0.0025,
-                                              origin_radius=0.004, visible=False)
-            sc.add_glb(f"/sensors/{sid}/board", glbs["sensor_board"])
-            self._labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}",
-                                             position=(0.0, 0.0, 0.08), font_screen_scale=0.8)
+            self._sensors[sid] = sc.add_frame(f"/sensors/{sid}", axes_length=AXES_LENGTH, axes_radius=0.004,
+                                              origin_radius=0.006, visible=False)
+            sc.add_glb(f"/sensors/{sid}/board", glbs["sensor_board"], scale=BOARD_SCALE)
+            self._labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}", anchor="center-right",
+                                             font_screen_scale=1.0)
+
+        self._solo_frame = sc.add_frame("/solo", axes_length=SOLO_AXES_LENGTH, axes_radius=0.008,
+                                        origin_radius=0.012, position=SHOULDER, visible=False)
+        sc.add_glb("/solo/board", glbs["sensor_board"], scale=SOLO_SCALE)
+        self._solo_label = sc.add_label("/solo/label", "sensor", anchor="bottom-center",
+                                        font_screen_scale=1.1)
+        self._solo_ghost = sc.add_line_segments(
+            "/solo_ghost", box_edges((1.08 * SOLO_SCALE * BOARD[0], 1.08 * SOLO_SCALE * BOARD[1],
+                                      1.08 * SOLO_SCALE * BOARD[2])),
+            GHOST_COLOR, thickness=2.5, thickness_units="screen", position=SHOULDER, visible=False)
 
         self._trail_handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), (240, 150, 40),
                                                   thickness=0.006, position=SHOULDER, visible=False)
         self._probe = sc.add_frame("/latency_probe", show_axes=False)
         self._place_arm(*self._rest_pose())
+        self.facing = 0.0
 
     # --- public ---------------------------------------------------------------------------------
     @property
     def ghost_visible(self) -> bool:
-        """Whether the ghost (truth) arm is shown when the snapshot has truth positions."""
+        """Whether the ghost (truth) arm, or board in the one-sensor view, is shown when there is truth."""
         return self._ghost_wanted
 
     @ghost_visible.setter
     def ghost_visible(self, value: bool) -> None:
         self._ghost_wanted = bool(value)
-        for h in self._ghost.values():
-            h.visible = self._ghost_wanted and self._has_truth
+        self._show_ghost()
+
+    @property
+    def facing(self) -> float:
+        """Compass bearing (degrees, 0 = north, 90 = east) the body faces; set at each calibration from the
+        frame, north before; assignable (e.g. the pipeline's ``facing``)."""
+        return self._facing
+
+    @facing.setter
+    def facing(self, degrees: float) -> None:
+        degrees = float(degrees) % 360.0
+        if not math.isfinite(degrees) or abs((degrees - self._facing + 180.0) % 360.0 - 180.0) < 0.5:
+            return
+        self._facing = degrees
+        body = body_frame(degrees)
+        self._body.wxyz = body
+        shoulder = np.array(SHOULDER)
+        s = 1.0 if self._side == "right" else -1.0
+        # the compass on the floor in front of the subject's feet, clear of them as the camera sees it
+        self._compass.position = shoulder + qt.rotate(body, (0.8, -SHOULDER[2], -0.7 * s))
+        self._label_offset = -LABEL_OFFSET * qt.rotate(body, _X)
+        self._aim_camera()
 
     def set_lengths(self, upper_arm: float, forearm: float, hand: float) -> None:
         """Segment lengths (m) for the meshes' scale; positions keep coming from the snapshots."""
@@ -220,25 +425,35 @@ class ArmScene:
                 raise ValueError(f"{name} must be a length in metres (0–2 m), got {v!r}")
             self._lengths[name] = float(v)
             self._seg[name].scale = self._scale(name)
-            self._ghost[name].scale = self._scale(name, GHOST_WIDTH)
+            self._ghost[name].scale = self._scale(name)
         if not self._had_data:
             self._place_arm(*self._rest_pose())
 
     def update(self, snap: Frame | Snapshot) -> None:
-        """Apply one frame (nothing to do for a seq already shown); a new run starts a new trail."""
+        """Apply one frame (nothing to do for a seq already shown); a new run starts a new trail. A frame
+        with exactly one sensor shows the one-sensor view (no arm)."""
         if snap.seq == self._last_seq:
             return
         self._last_seq = snap.seq
-        if snap.run != self._run:
+        new_run = snap.run != self._run
+        if new_run:
             self._run = snap.run
             self._trail.clear()
+        self._set_solo(len(snap.sensors) == 1)
+        if self._solo:
+            self._place_solo(snap)
+            self._probe.position = (snap.arrival_wall % 1000.0, float(snap.seq % 10000), 0.0)
+            return
         pos, seg = snap.positions, snap.segments
         live = all(k in pos for k in ("shoulder", "elbow", "wrist", "hand")) and all(
             k in seg for k in ("humerus", "forearm")) and _finite(*pos.values(), *seg.values())
         self._had_data = live
-        if snap.calibrated != self._calibrated:  # the pose jumps at calibration: start a new trail
+        if snap.calibrated != self._calibrated or (new_run and snap.calibrated):
+            # the pose jumps at calibration: start a new trail; the body turns to the calibrated facing
             self._calibrated = snap.calibrated
             self._trail.clear()
+            facing = facing_from_frame(snap, self._side) if snap.calibrated and live else None
+            self.facing = 0.0 if facing is None else facing
         if not live:
             pos, seg = self._rest_pose()
         self._place_arm(pos, seg)
@@ -248,8 +463,8 @@ class ArmScene:
         self._probe.position = (snap.arrival_wall % 1000.0, float(snap.seq % 10000), 0.0)
 
     # --- internals -------------------------------------------------------------------------------
-    def _scale(self, name: str, width: float = 1.0) -> tuple[float, float, float]:
-        return (width, self._lengths[name], width)
+    def _scale(self, name: str) -> tuple[float, float, float]:
+        return (1.0, self._lengths[name], 1.0)
 
     def _rest_pose(self) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
         q = self._rest_q
@@ -259,6 +474,56 @@ class ArmScene:
         pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
                "hand": wrist + self._lengths["hand"] * down}
         return pos, {"humerus": q, "forearm": q}
+
+    def _aim_camera(self) -> None:
+        """The initial camera (new clients and "Reset View"; a connected view is not moved): from the
+        subject's right, a little behind and above, on the arm and torso; on the board in the one-sensor
+        view."""
+        body = body_frame(self._facing)
+        s = 1.0 if self._side == "right" else -1.0
+        b, e = math.radians(CAMERA_BEARING), math.radians(CAMERA_ELEVATION)
+        view = (math.cos(e) * math.cos(b), math.sin(e), s * math.cos(e) * math.sin(b))
+        if self._solo:
+            target, distance = np.array(SHOULDER) + (0.0, 0.0, -0.3), 1.9
+        else:
+            target = np.array(SHOULDER) + qt.rotate(body, np.array(CAMERA_TARGET) * (1.0, 1.0, s))
+            distance = CAMERA_DISTANCE
+        if self._solo:  # the legend beside the board, else behind the subject's shoulder
+            self._legend.position = np.array(SHOULDER) + qt.rotate(body, (-0.2, 0.05, 0.0))
+        else:
+            self._legend.position = np.array(SHOULDER) + qt.rotate(body, (-0.3, 0.02, 0.0))
+        cam = self._server.initial_camera
+        cam.look_at = target
+        cam.position = target + distance * qt.rotate(body, view)
+        cam.fov = math.radians(CAMERA_FOV)
+        cam.up = (0.0, 0.0, 1.0)
+
+    def _set_solo(self, solo: bool) -> None:
+        """Switch between the arm (with body) and the one-sensor view; only assigns when it changes."""
+        if solo == self._solo:
+            return
+        self._solo = solo
+        for h in (*self._seg.values(), *self._joints.values()):
+            h.visible = not solo
+        self._body.visible = not solo
+        if solo:
+            for h in self._sensors.values():
+                h.visible = False
+            self._trail_handle.visible = False
+            self._has_truth = False
+        else:
+            self._solo_frame.visible = False
+            self._solo_truth = False
+        self._show_ghost()
+        self._aim_camera()
+
+    def _show_ghost(self) -> None:
+        arm = self._ghost_wanted and self._has_truth and not self._solo
+        for h in self._ghost.values():
+            h.visible = arm
+        solo = self._ghost_wanted and self._solo_truth and bool(self._solo)
+        self._solo_ghost.visible = solo
+        self._legend.visible = arm or solo
 
     def _place_arm(self, pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
         for name, orient, prox, _ in SEGMENTS:
@@ -277,20 +542,37 @@ class ArmScene:
             prox, dist, frac, radius = MOUNTS[sid]
             q = view.quat
             axis_point = pos[prox] + frac * (pos[dist] - pos[prox])
-            frame.position = axis_point + (radius + _BOARD_HALF_THICKNESS) * qt.rotate(q, _Z)
+            frame.position = axis_point + (radius + BOARD_SCALE * BOARD[2] / 2.0) * qt.rotate(q, _Z)
             frame.wxyz = q
             frame.visible = True
+            self._labels[sid].position = qt.rotate_inverse(q, self._label_offset)
             if self._names.get(sid) != view.name:
                 self._names[sid] = view.name
                 self._labels[sid].text = view.name
 
+    def _place_solo(self, snap: Frame | Snapshot) -> None:
+        view = next(iter(snap.sensors.values()))
+        ok = _finite(view.quat)
+        self._solo_frame.visible = ok
+        if ok:
+            self._solo_frame.wxyz = view.quat
+            # the name above the board whatever its orientation: a world offset, in the board's frame
+            self._solo_label.position = qt.rotate_inverse(view.quat, (0.0, 0.0, SOLO_LABEL_HEIGHT))
+        if self._solo_name != view.name:
+            self._solo_name = view.name
+            self._solo_label.text = view.name
+        truth = view.truth
+        self._solo_truth = truth is not None and _finite(truth)
+        if self._solo_truth:
+            self._solo_ghost.wxyz = truth
+        self._show_ghost()
+
     def _place_ghost(self, truth: dict[str, FloatArray] | None, seg: dict[str, FloatArray]) -> None:
         self._has_truth = truth is not None and all(k in truth for k in JOINTS) and "hand" in truth \
             and _finite(*truth.values())
-        show = self._has_truth and self._ghost_wanted
-        for name, orient, prox, dist in SEGMENTS:
-            h = self._ghost[name]
-            if show:
+        if self._has_truth and self._ghost_wanted:
+            for name, orient, prox, dist in SEGMENTS:
+                h = self._ghost[name]
                 d = truth[dist] - truth[prox]  # type: ignore[index]
                 n = float(np.linalg.norm(d))
                 q = seg[orient]
@@ -298,7 +580,7 @@ class ArmScene:
                     q = qt.multiply(qt.between_vectors(-qt.rotate(q, _Y), d / n), q)
                 h.position = truth[prox]  # type: ignore[index]
                 h.wxyz = q
-            h.visible = show
+        self._show_ghost()
 
     def _place_trail(self, t: float, wrist: FloatArray | None) -> None:
         if wrist is not None and math.isfinite(t):

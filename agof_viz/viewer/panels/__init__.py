@@ -1,5 +1,5 @@
-"""The viewer's control panel: one small class per folder (source, timeline, filter, calibration,
-recording and export, readouts, plots, messages).
+"""The viewer's control panel: five tabs (Live: source, readouts, messages; Tune: the filter beside what
+its tests see; Calibrate; Record / Replay; Plots), one small class per folder.
 
 One owner (design.md): the pipeline thread owns filter, limb and calibration state and writes every file.
 The panel holds none of it: each control posts a request on the :class:`~agof_viz.pipeline.Pipeline`
@@ -18,6 +18,7 @@ from agof_viz.filters.fields import mode_of, preset_fields
 from agof_viz.pipeline import Pipeline, Snapshot
 from agof_viz.viewer.panels.base import Section
 from agof_viz.viewer.panels.calibration import CalibrationPanel
+from agof_viz.viewer.panels.disturbances import DisturbancesPanel
 from agof_viz.viewer.panels.filter import FieldControl, FilterPanel
 from agof_viz.viewer.panels.messages import MessagesPanel
 from agof_viz.viewer.panels.plots import PlotsPanel
@@ -26,8 +27,9 @@ from agof_viz.viewer.panels.recording import RecordingPanel
 from agof_viz.viewer.panels.source import SourcePanel
 from agof_viz.viewer.panels.timeline import TimelinePanel
 
-__all__ = ["CalibrationPanel", "ControlPanel", "FieldControl", "FilterPanel", "MessagesPanel", "PlotsPanel",
-           "ReadoutsPanel", "RecordingPanel", "SourcePanel", "TimelinePanel", "mode_of", "preset_fields"]
+__all__ = ["CalibrationPanel", "ControlPanel", "DisturbancesPanel", "FieldControl", "FilterPanel",
+           "MessagesPanel", "PlotsPanel", "ReadoutsPanel", "RecordingPanel", "SourcePanel", "TimelinePanel",
+           "mode_of", "preset_fields"]
 
 
 class ControlPanel:
@@ -43,24 +45,36 @@ class ControlPanel:
         del calibrations
         snap = pipeline.snapshot(history=False)
         gui = server.gui
-        with gui.add_folder("Source"):
-            self.source = SourcePanel(gui, pipeline, snap, Path(recordings or pipeline.recordings))
-        with gui.add_folder("Timeline"):
-            self.timeline = TimelinePanel(gui, pipeline)
-        with gui.add_folder("Filter"):
-            self.filter = FilterPanel(gui, pipeline, snap)
-        with gui.add_folder("Calibration"):
+        self.plots = PlotsPanel(pipeline)
+        tabs = gui.add_tab_group()
+        self.tabs = tabs
+        self.live_tab = tabs.add_tab("Live", icon=viser.Icon.ACTIVITY)
+        with self.live_tab:
+            with gui.add_folder("Source"):
+                self.source = SourcePanel(gui, pipeline, snap, Path(recordings or pipeline.recordings))
+            with gui.add_folder("Readouts"):
+                self.readouts = ReadoutsPanel(gui)
+            with gui.add_folder("Simulator disturbances", expand_by_default=False):
+                self.disturbances = DisturbancesPanel(gui, pipeline, snap)
+            with gui.add_folder("Messages"):
+                self.messages = MessagesPanel(gui)
+        with tabs.add_tab("Tune", icon=viser.Icon.ADJUSTMENTS):
+            with gui.add_folder("Filter"):
+                self.filter = FilterPanel(gui, pipeline, snap)
+            with gui.add_folder("What the tests see"):
+                self.plots.build_tuning(gui)
+        with tabs.add_tab("Calibrate", icon=viser.Icon.TARGET):
             self.calibration = CalibrationPanel(gui, pipeline, snap)
-        with gui.add_folder("Recording"):
-            self.recording = RecordingPanel(gui, pipeline, snap)
-        with gui.add_folder("Readouts"):
-            self.readouts = ReadoutsPanel(gui)
-        with gui.add_folder("Plots"):
-            self.plots = PlotsPanel(gui, pipeline)
-        with gui.add_folder("Messages"):
-            self.messages = MessagesPanel(gui)
+        with tabs.add_tab("Record / Replay", icon=viser.Icon.PLAYER_RECORD):
+            with gui.add_folder("Timeline"):
+                self.timeline = TimelinePanel(gui, pipeline)
+            with gui.add_folder("Recording"):
+                self.recording = RecordingPanel(gui, pipeline, snap)
+        with tabs.add_tab("Plots", icon=viser.Icon.CHART_LINE):
+            self.plots.build_overview(gui)
         self.sections: tuple[Section, ...] = (self.source, self.timeline, self.filter, self.calibration,
-                                              self.recording, self.readouts, self.plots, self.messages)
+                                              self.recording, self.readouts, self.disturbances, self.plots,
+                                              self.messages)
 
     def refresh(self, snap: Snapshot) -> None:
         """Show ``snap`` (taken without history: the plots read theirs at ≤ 4 Hz)."""

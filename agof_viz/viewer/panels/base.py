@@ -36,8 +36,9 @@ def md(text: object) -> str:
 
 
 def deg(value: float) -> str:
-    """Degrees as a clinician reads them: one decimal and a real minus sign."""
-    return f"{value:.1f}°".replace("-", "−")
+    """Degrees as a clinician reads them: one decimal and a real minus sign (never "−0.0°")."""
+    shown = round(value, 1) + 0.0  # + 0.0 turns −0.0 into 0.0
+    return f"{shown:.1f}°".replace("-", "−")
 
 
 @contextlib.contextmanager
@@ -53,15 +54,27 @@ def quietly() -> Iterator[None]:
 
 def on_change(handle: viser.GuiInputHandle[Any], action: Callable[[], None]) -> None:
     """Run ``action`` when a person (not the panel itself) changes ``handle``."""
-    def callback(_event: viser.GuiEvent) -> None:
+    def callback(event: viser.GuiEvent) -> None:
         if not getattr(_local, "quiet", False):
+            _local.client = event.client_id
             action()
 
     handle.on_update(callback)
 
 
 def on_click(button: viser.GuiButtonHandle, action: Callable[[], None]) -> None:
-    button.on_click(lambda _event: action())
+    def callback(event: viser.GuiEvent) -> None:
+        _local.client = event.client_id
+        action()
+
+    button.on_click(callback)
+
+
+def origin() -> str:
+    """Who made the change being handled, for the answer every tab shows: all browser tabs share one panel
+    and steer one filter, so a change says which tab it came from."""
+    client = getattr(_local, "client", None)
+    return "" if client is None else f"browser tab {client}"
 
 
 def touched(handle: viser.GuiInputHandle[Any]) -> bool:

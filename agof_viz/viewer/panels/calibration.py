@@ -5,6 +5,7 @@ calibrations, writes their files and answers in ``Snapshot.feedback['calibration
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import viser
@@ -22,6 +23,14 @@ from agof_viz.viewer.panels.base import (
 )
 
 NOT_CALIBRATED = "not calibrated: calibrate first (N-pose)"
+OVERLAY_AFTER = 4.0  # s the N-pose overlay stays up with its result
+_FIGURE = """```
+      O
+     /|\\       arms hanging at your sides,
+    / | \\      palms facing forward,
+      |        stand upright, look ahead,
+     / \\       and keep still
+```"""
 
 
 class CalibrationPanel:
@@ -29,6 +38,11 @@ class CalibrationPanel:
 
     def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot) -> None:
         self.pipeline = pipeline
+        self._gui = gui
+        self._overlay: viser.GuiModalHandle | None = None
+        self._overlay_text: viser.GuiMarkdownHandle | None = None
+        self._watching = False  # an N-pose asked from this panel is under way
+        self._close_at: float | None = None
         folder = pipeline.calibrations_dir
         self.facing = gui.add_number("Facing (° compass)", float(pipeline.facing), min=0.0, max=360.0,
                                      step=1.0, hint="the direction the subject faces during the N-pose: "
@@ -77,6 +91,38 @@ class CalibrationPanel:
             return
         self.pipeline.calibrate_npose(countdown=3.0, duration=2.0, facing=float(facing) % 360.0)
         self.feedback.note(f"N-pose requested, facing {float(facing) % 360.0:.0f}°: get into the pose.")
+        self._watching, self._close_at = True, None
+        self._show_overlay("## Get into the N-pose\n\n" + _FIGURE)
+
+    def _show_overlay(self, text: str) -> None:
+        """A modal over the scene, large enough to follow from 2 m while standing in the pose."""
+        if self._overlay is None:
+            with self._gui.add_modal("N-pose calibration") as modal:
+                self._overlay = modal
+                self._overlay_text = self._gui.add_markdown(text)
+        elif self._overlay_text is not None:
+            show(self._overlay_text, text)
+
+    def _refresh_overlay(self, snap: Snapshot) -> None:
+        now = time.monotonic()
+        state = snap.calibration_state
+        if self._watching and state:
+            if state.startswith("N-pose in"):
+                self._show_overlay(f"# {md(state.split(':')[0])}\n\n" + _FIGURE)
+            elif "hold still" in state:
+                self._show_overlay("# Hold still…\n\n" + _FIGURE)
+            elif "done" in state or "failed" in state:
+                result = f"# {md(state)}"
+                if "done" in state and "elbow_flexion" in snap.angles:
+                    result += (f"\n\nNow: elbow flexion {snap.angles['elbow_flexion']:.1f}°, shoulder "
+                               f"elevation {snap.angles['shoulder_elevation']:.1f}° (both ≈ 0 in the N-pose)")
+                self._show_overlay(result)
+                self._watching, self._close_at = False, now + OVERLAY_AFTER
+                self.feedback.asked()  # "N-pose requested…" gives way: the status line has the result
+        if self._close_at is not None and now >= self._close_at and self._overlay is not None:
+            self._overlay.close()
+            self._overlay = self._overlay_text = None
+            self._close_at = None
 
     def refresh(self, snap: Snapshot) -> None:
         state = "calibrated" if snap.calibrated else NOT_CALIBRATED
@@ -86,3 +132,4 @@ class CalibrationPanel:
             f"\n\napplied: {md(', '.join(snap.calibrations))}" if snap.calibrations else ""))
         update_choices(self.sensor, snap)
         self.feedback.refresh(snap)
+        self._refresh_overlay(snap)

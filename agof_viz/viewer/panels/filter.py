@@ -23,6 +23,7 @@ from agof_viz.viewer.panels.base import (
     md,
     on_change,
     on_click,
+    origin,
     quietly,
     sensor_choices,
     sensor_id,
@@ -53,7 +54,8 @@ class FieldControl:
             top = max(field.high, shown)
             marks = [(field.low, f"{field.low:g}"), (top, f"{top:g}")]
             if field.in_paper and isinstance(paper, float) and field.low <= field.shown(paper) <= top:
-                marks = [m for m in marks if m[0] != field.shown(paper)] + [(field.shown(paper), "paper")]
+                at = field.shown(paper)  # the paper's mark wins over an end mark too close to read apart
+                marks = [m for m in marks if abs(m[0] - at) > 0.15 * (top - field.low)] + [(at, "paper")]
             self.handle = gui.add_slider(field.label, field.low, top, field.step, shown, hint=self._hint,
                                          marks=tuple(sorted(marks)))
 
@@ -160,7 +162,7 @@ class FilterPanel:
                         if name in self.controls:
                             self.controls[name].show(current)
                 return
-            self._pending = self.pipeline.change_params(changes, target)
+            self._pending = self.pipeline.change_params(changes, target, origin=origin())
             self.feedback.asked()
 
     def _on_linked(self) -> None:
@@ -168,7 +170,7 @@ class FilterPanel:
             self.sensor_select.visible = not self.linked.value
             if self.linked.value:  # the sensor shown so far gives both its parameters
                 shown = self.pipeline.params(sensor_id(self.sensor_select.value))
-                self._pending = self.pipeline.set_params(shown, sensor=None)
+                self._pending = self.pipeline.set_params(shown, sensor=None, origin=origin())
                 self.feedback.asked()
             else:
                 self._on_sensor()

@@ -25,7 +25,7 @@ class ReadoutsPanel:
     """One markdown list of the angles in force."""
 
     def __init__(self, gui: viser.GuiApi) -> None:
-        self.text = gui.add_markdown("calibrate first (N-pose)")
+        self.text = gui.add_markdown("No samples yet.")
 
     def refresh(self, snap: Snapshot) -> None:
         show(self.text, readout_text(snap))
@@ -33,8 +33,15 @@ class ReadoutsPanel:
 
 def readout_text(snap: Snapshot) -> str:
     lines = []
-    if not snap.calibrated or not snap.angles:
-        lines.append("**calibrate first (N-pose)**")
+    if len(snap.sensors) == 1:
+        lines.append("**No joint angles: this source has one sensor** (they need one on the upper arm and "
+                     "one on the forearm); the scene shows that sensor's orientation.")
+    elif not snap.sensors:
+        lines.append("**No samples yet.**")
+    elif not snap.calibrated or not snap.angles:
+        lines.append("**Not calibrated: the recording has no N-pose and no still second with both sensors "
+                     "ready**" if snap.timeline is not None else
+                     "**Calibrate first:** stand in the N-pose (Calibrate tab)")
     else:
         for key, label in READOUTS:
             if key not in snap.angles:

@@ -17,6 +17,7 @@ from agof_viz.sources.source import SensorStats
 from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, quietly, show
 
 KINDS = ("simulator", "serial", "replay")
+NO_RECORDING = "(no recordings yet)"
 WIRE_FORMATS = ("auto", "marg", "motioncal", "ximu3")
 SIMULATOR_URL = "sim://arm"
 NO_PORT = "(none found: type one below)"
@@ -55,6 +56,9 @@ class SourcePanel:
         self.baud = gui.add_number("Baud", 115200, min=1, step=1, hint="serial speed in bit/s (115200 usual)")
         self.wire_format = gui.add_dropdown("Format", WIRE_FORMATS, initial_value="auto",
                                             hint="wire format; auto detects $MARG, MotionCal Raw: and x-IMU3")
+        self.replay_choice = gui.add_dropdown("Recordings", self._recording_choices(),
+                                              hint=f"the recordings in {recordings} (newest first): "
+                                                   "choosing one fills the field below")
         self.replay_file = gui.add_text("Replay file", url if kind == "replay" else "",
                                         hint=f"a recording name in {recordings} (e.g. trial-1.csv), a "
                                              "BROAD trial or an absolute path; it opens on the Timeline; "
@@ -65,6 +69,7 @@ class SourcePanel:
         self.status = gui.add_markdown(self._status_text(snap, time.monotonic()))
         self._show_fields()
         on_change(self.source_kind, self._show_fields)
+        on_change(self.replay_choice, self._choose_recording)
         on_click(self.refresh_ports, self._refresh_ports)
         on_click(self.swap_ports, self._swap_ports)
         on_click(self.connect, self._connect)
@@ -88,7 +93,12 @@ class SourcePanel:
         for h in (self.port, self.port_text, self.second_port, self.swap_ports, self.refresh_ports, self.baud,
                   self.wire_format):
             h.visible = kind == "serial"
-        self.replay_file.visible = kind == "replay"
+        self.replay_file.visible = self.replay_choice.visible = kind == "replay"
+        if kind == "replay":
+            with quietly():
+                self.replay_choice.options = choices = self._recording_choices()
+                if not self.replay_file.value.strip() and choices[0] != NO_RECORDING:
+                    self.replay_file.value = choices[0]  # the newest, ready to Connect
 
     def _refresh_ports(self) -> None:
         choices = self._port_choices()
@@ -123,10 +133,26 @@ class SourcePanel:
         if not is_recording_path(str(path)):
             raise ValueError(f"{text!r} is not a recording (.csv, .mat, .hdf5, .h5)")
         if not path.is_file():
-            there = sorted(p.name for p in self.recordings.glob("*.csv")) if self.recordings.is_dir() else []
+            there = [c for c in self._recording_choices() if c != NO_RECORDING]
             hint = f"; recordings there: {', '.join(there[:8])}" if there else ""
             raise ValueError(f"no such recording: {path}{hint}")
         return path
+
+    def _recording_choices(self) -> tuple[str, ...]:
+        """Replayable recordings of the folder: sessions' raw CSVs and BROAD trials, not a session's own
+        .estimates/.angles files."""
+        try:
+            files = [p for p in self.recordings.iterdir() if p.is_file() and is_recording_path(str(p))
+                     and not p.name.lower().endswith((".estimates.csv", ".angles.csv", "_angles.csv"))]
+        except OSError:
+            files = []
+        files.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+        return tuple(p.name for p in files[:50]) or (NO_RECORDING,)
+
+    def _choose_recording(self) -> None:
+        if self.replay_choice.value != NO_RECORDING:
+            with quietly():
+                self.replay_file.value = self.replay_choice.value
 
     def _swap_ports(self) -> None:
         first = self.port_text.value.strip() or (self.port.value if self.port.value != NO_PORT else "")

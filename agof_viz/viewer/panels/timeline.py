@@ -41,9 +41,14 @@ class TimelinePanel:
         with quietly():
             for h in (self.slider, self.play):
                 h.disabled = tl is None
+            shown_speed = f"{tl.speed:g}×" if tl is not None else "1×"  # a new source starts at 1×, at 0 s
+            if self.speed.value != shown_speed and shown_speed in self.speed.options:
+                self.speed.value = shown_speed
             if tl is None:
                 show(self.info, NO_RECORDING)
                 show(self.score, "")
+                if self.slider.value != 0.0:
+                    self.slider.value = 0.0
                 return
             end = max(math.ceil(tl.duration * 100.0) / 100.0, 0.01)
             if self.slider.max != end:
