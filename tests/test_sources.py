@@ -183,13 +183,24 @@ def board_lines(samples: list[MargSample], encoder: BoardEncoder) -> list[bytes]
 
 
 def write_paced(port: PtyPort, chunks: list[bytes], rate: float) -> None:
+    """Write at ``rate`` lines per second; a full pty buffer (the reader briefly descheduled on a loaded
+    machine) is waited out for up to 2 s, as a board with flow control would, so only what the test
+    corrupts is lost."""
     start = time.monotonic()
     for i, data in enumerate(chunks):
         due = start + i / rate
         delay = due - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        port.write(data)
+        rest, give_up = memoryview(data), time.monotonic() + 2.0
+        while rest and time.monotonic() < give_up:
+            try:
+                rest = rest[os.write(port.master, rest):]
+            except BlockingIOError:
+                time.sleep(0.001)
+            except OSError:  # no reader has the port open: the bytes are lost, as on a real UART
+                break
+        port.lost_bytes += len(rest)
 
 
 def open_pty_reader(path: str, **kw) -> tuple:
