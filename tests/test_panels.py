@@ -492,3 +492,13 @@ def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
         return "done" in text or "failed" in text
 
     assert rig.shows(result, 15.0)
+
+
+def test_the_ab_comparison_folder_starts_the_second_filter_and_shows_the_angles(rig: Rig) -> None:
+    cmp = rig.panel.compare
+    cmp.choice.value = "paper mode"
+    assert wait_until(lambda: rig.pipeline.frame().compare_label == "paper mode", 5.0)
+    assert rig.shows(lambda p: "Angle between the two estimates" in p.compare.text.content
+                     and "forearm" in p.compare.text.content, 10.0)
+    cmp.choice.value = "none"
+    assert wait_until(lambda: rig.pipeline.frame().compare_label == "", 5.0)

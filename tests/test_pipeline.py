@@ -237,3 +237,29 @@ def test_parameter_requests_are_applied_in_order_and_answered(tmp_path):
         assert p.params(1).k_tilt == 2.0 and p.params(1).beta == 0.2 and p.params(0).k_tilt == 1.0
     finally:
         p.close()
+
+
+def test_an_ab_comparison_runs_a_second_filter_on_the_same_samples(tmp_path):
+    p = Pipeline(_flat(1, 20), recordings=tmp_path / "rec", calibrations=tmp_path / "cal",
+                 params=AgofParams.recommended(beta=0.0)).start()
+    try:
+        with pytest.raises(ValueError, match="unknown comparison"):
+            p.set_compare("kalman")
+        p.set_compare("paper")
+        assert _done(p, 2 * 100 * 20)
+        fr = p.frame()
+        assert fr.compare_label == "paper mode" and fr.compare_positions is not None
+        assert set(fr.compare_segments) == {"humerus", "forearm"}  # type: ignore[arg-type]
+        for v in fr.sensors.values():  # the paper mode (β 0.0756) and the tuned filter (β = 0) differ
+            assert v.compare is not None and v.compare_deg is not None and v.compare_deg > 0.0
+            assert v.compare_deg == pytest.approx(np.degrees(qt_angle(v.quat, v.compare)), abs=1e-9)
+        p.set_compare(None)
+        assert wait_until(lambda: p.frame().compare_positions is None, 10.0)
+    finally:
+        p.close()
+
+
+def qt_angle(a, b) -> float:
+    from agof_viz import quaternion as qt
+
+    return float(qt.angle_between(a, b))

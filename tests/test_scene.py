@@ -14,7 +14,7 @@ from helpers import wait_until
 
 from agof_viz import quaternion as qt
 from agof_viz.limb import body_frame, humerus_from_angles
-from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.pipeline import Frame, Pipeline, Snapshot
 from agof_viz.viewer.scene import ASSETS, SHOULDER, ArmScene, facing_from_frame
 
 Y = np.array([0.0, 1.0, 0.0])
@@ -154,6 +154,92 @@ def test_ghost_from_truth(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     scene.ghost_visible = False
     scene.update(replace(b, seq=b.seq + 3))  # the toggle holds across frames
     assert not any(h.visible for h in ghost.values())
+
+
+def _frame(snap: Snapshot, **changes: object) -> Frame:
+    """The snapshot's 3D part as a frame (which carries the A/B comparison fields), with ``changes``."""
+    base = {k: getattr(snap, k) for k in ("seq", "run", "t", "arrival_wall", "sensors", "calibrated",
+                                          "positions", "segments", "truth_positions", "angles", "unreliable")}
+    return Frame(**{**base, **changes})  # type: ignore[arg-type]
+
+
+def _turned(snap: Snapshot, angle: float) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The snapshot's arm turned ``angle`` rad about the vertical through the shoulder: a second pose."""
+    r = qt.from_rotvec([0.0, 0.0, angle])
+    return ({k: qt.rotate(r, v) for k, v in snap.positions.items()},
+            {k: qt.multiply(r, v) for k, v in snap.segments.items()})
+
+
+def test_compare_ghost(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
+    """The A/B arm: hidden without the comparison fields, posed from them, toggled by
+    ``compare_visible``; its legend line follows it, independent of the truth ghost."""
+    _, b = snaps
+    scene = ArmScene(server)
+    nodes = server.scene._handle_from_node_name
+    compare, legend = scene._compare, nodes["/legend_compare"]
+    scene.update(_frame(b))
+    assert not any(h.visible for h in compare.values()) and not legend.visible
+    assert all(h.visible for h in scene._ghost.values())  # the truth ghost is unaffected
+    pos, seg = _turned(b, 0.4)
+    f = _frame(b, seq=b.seq + 1, compare_positions=pos, compare_segments=seg, compare_label="paper mode")
+    scene.update(f)
+    assert all(h.visible for h in compare.values()) and legend.visible
+    assert "paper mode" in legend.text and "teal" in legend.text
+    assert nodes["/legend"].visible and not np.allclose(legend.position, nodes["/legend"].position)
+    for name, orient, prox, dist in (("upper_arm", "humerus", "shoulder", "elbow"),
+                                     ("forearm", "forearm", "elbow", "wrist"),
+                                     ("hand", "forearm", "wrist", "hand")):
+        h = compare[name]
+        assert np.allclose(h.position, pos[prox])
+        d = pos[dist] - pos[prox]
+        assert np.allclose(qt.rotate(h.wxyz, -Y), d / np.linalg.norm(d), atol=1e-6)
+        assert qt.angle_between(h.wxyz, seg[orient]) < 1e-3  # the second filter's own orientation
+    # distinct from the truth wire: another colour, a little wider
+    assert not np.allclose(compare["forearm"].colors, scene._ghost["forearm"].colors)
+    def radial(pts: np.ndarray) -> float:
+        return float(np.hypot(pts[..., 0], pts[..., 2]).max())
+
+    assert radial(compare["forearm"].points) > radial(scene._ghost["forearm"].points)
+    scene.compare_visible = False
+    assert not scene.compare_visible and not any(h.visible for h in compare.values()) and not legend.visible
+    assert all(h.visible for h in scene._ghost.values()) and nodes["/legend"].visible
+    scene.update(replace(f, seq=b.seq + 2))  # the toggle holds across frames
+    assert not any(h.visible for h in compare.values())
+    scene.compare_visible = True
+    assert all(h.visible for h in compare.values()) and legend.visible
+    scene.ghost_visible = False  # the truth toggle leaves the comparison alone
+    assert all(h.visible for h in compare.values()) and legend.visible and not nodes["/legend"].visible
+    scene.update(replace(f, seq=b.seq + 3, compare_positions=None, compare_segments=None, compare_label=""))
+    assert not any(h.visible for h in compare.values()) and not legend.visible
+    bad = {**pos, "wrist": np.full(3, np.nan)}
+    scene.update(replace(f, seq=b.seq + 4, compare_positions=bad))
+    assert not any(h.visible for h in compare.values())
+    scene.set_lengths(0.31, 0.27, 0.19)
+    assert compare["forearm"].scale == (1.0, 0.27, 1.0)
+
+
+def test_one_sensor_compare_board(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
+    a, b = snaps
+    scene = ArmScene(server)
+    nodes = server.scene._handle_from_node_name
+    view = a.sensors[0]
+    other = qt.multiply(qt.from_rotvec([0.2, 0.0, 0.0]), view.quat)
+    one = _frame(a, seq=20, sensors={0: replace(view, truth=None, compare=other)}, positions={},
+                 segments={}, truth_positions=None, calibrated=False, compare_label="paper mode")
+    scene.update(one)
+    board, legend = nodes["/solo_compare"], nodes["/legend_compare"]
+    assert board.visible and np.allclose(board.wxyz, other) and np.allclose(board.position, SHOULDER)
+    assert legend.visible and "paper mode" in legend.text
+    assert not nodes["/solo_ghost"].visible and not nodes["/legend"].visible
+    assert not any(h.visible for h in scene._compare.values())
+    scene.compare_visible = False
+    assert not board.visible and not legend.visible
+    scene.compare_visible = True
+    assert board.visible
+    scene.update(replace(one, seq=21, sensors={0: replace(view, compare=None)}))
+    assert nodes["/solo"].visible and not board.visible and not legend.visible
+    scene.update(_frame(b, seq=22))  # two sensors: the arm, no comparison board
+    assert not board.visible and not legend.visible
 
 
 def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:

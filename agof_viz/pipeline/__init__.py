@@ -59,14 +59,17 @@ from agof_viz.sources import open_source
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import ThreadedSource
 
-__all__ = ["FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES", "UPPER", "Frame", "Pipeline", "SensorView",
-           "Snapshot", "recording_path"]
+__all__ = ["COMPARE_LABELS", "COMPARE_MODES", "FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES", "UPPER",
+           "Frame", "Pipeline", "SensorView", "Snapshot", "recording_path"]
 
 FloatArray = npt.NDArray[np.float64]
 Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
+COMPARE_MODES: dict[str, Callable[[], AgofParams]] = {"paper": AgofParams.paper}
+"""Filters the A/B comparison can run beside the one being tuned."""
+COMPARE_LABELS = {"paper": "paper mode"}
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
 
 
@@ -121,6 +124,7 @@ class Pipeline:
         self._auto_setting = auto_calibrate
         self._auto = False  # this run calibrates itself (set per run)
         self._live_params: tuple[AgofParams, dict[int, AgofParams]] | None = None
+        self._compare_mode: str | None = None  # the A/B comparison filter (a setting: kept across runs)
         self.timeline = timeline  # recordings open on a timeline (else they stream like a board)
         self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._lock = threading.RLock()  # the pipeline thread holds it per batch; readers take it
@@ -142,6 +146,7 @@ class Pipeline:
     def _reset_run_state(self) -> None:
         """Everything a run owns, new."""
         self._filters: dict[int, Agof] = {}
+        self._compare: dict[int, Agof] = {}  # the A/B comparison filter per sensor, on the same samples
         self._latest: dict[int, MargSample] = {}
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
@@ -240,6 +245,7 @@ class Pipeline:
         def apply() -> None:
             for f in self._filters.values():
                 f.reset()
+            self._compare = {}  # the comparison restarts with them
             self._reply("filter", "Filters reset: they initialise again from the next still second.")
 
         self._requests.put(apply)
@@ -285,6 +291,20 @@ class Pipeline:
                   for k, v in dataclasses.asdict(now).items()
                   if v not in (0, 0.0, None, (0.0, 0.0, 0.0)) and k not in ("magnet_distance", "shake_hz")]
             self._reply("disturbances", "Simulator disturbances: " + (", ".join(on) if on else "none"))
+
+        self._requests.put(apply)
+
+    def set_compare(self, mode: str | None) -> None:
+        """Run a second filter on the same samples for a live A/B comparison (``None``: none); it starts
+        with the next sample and is drawn as a second ghost arm. Modes: :data:`COMPARE_MODES`."""
+        if mode is not None and mode not in COMPARE_MODES:
+            raise ValueError(f"unknown comparison {mode!r}: one of {', '.join(COMPARE_MODES)} or None")
+
+        def apply() -> None:
+            with self._lock:
+                self._compare_mode, self._compare = mode, {}
+                self._frame = None
+            self._reply("filter", f"A/B comparison: {COMPARE_LABELS[mode]}" if mode else "A/B comparison off")
 
         self._requests.put(apply)
 
@@ -353,6 +373,7 @@ class Pipeline:
                 self._source.set_calibrations(dict(calibrations))
             for f in self._filters.values():
                 f.reset()
+            self._compare = {}  # the comparison restarts with them
         text = f"{what}: {', '.join(sorted(calibrations)) or 'none'} (the filters restart)"
         self._reply("calibration", text)
         self._message(text)
@@ -383,6 +404,7 @@ class Pipeline:
                         self._source.set_calibrations(dict(self._calibrations))
                     for f in self._filters.values():
                         f.reset()
+                    self._compare = {}  # the comparison restarts with them
             text = (f"Saved {', '.join(saved)} in {self.calibrations_dir} and applied (the filters restart)."
                     if saved else "Nothing saved.")
             if problems:
@@ -438,6 +460,7 @@ class Pipeline:
                 self._source.set_calibrations(dict(self._calibrations))
             if sid in self._filters:
                 self._filters[sid].reset()
+                self._compare.pop(sid, None)
         what = "gyro bias" if gyr_bias is not None else "magnetometer"
         self._sensor_cal_state = f"{what} calibration of {name} saved to {path.name} and applied"
         self._message(self._sensor_cal_state)
@@ -697,6 +720,11 @@ class Pipeline:
             if f is None:
                 f = self._filters[s.sensor] = Agof(self._params.get(s.sensor, self._base_params))
             f.update(s.t, s.gyr, s.acc, s.mag)
+            if self._compare_mode is not None:
+                c = self._compare.get(s.sensor)
+                if c is None:
+                    c = self._compare[s.sensor] = Agof(COMPARE_MODES[self._compare_mode]())
+                c.update(s.t, s.gyr, s.acc, s.mag)
             self._latest[s.sensor] = s
             if rec.active:
                 rec.sample(s, f.quat, f.bias, f.acc_rejected, f.mag_rejected, self._params_in_force,
@@ -762,15 +790,22 @@ class Pipeline:
             q = f.quat
             err = (None if truth is None or not f.initialised
                    else math.degrees(float(qt.angle_between(q, truth))))
+            c = self._compare.get(sid) if self._compare_mode is not None else None
+            cq = c.quat if c is not None and c.initialised else None
+            c_deg = None if cq is None else math.degrees(float(qt.angle_between(q, cq)))
             sensors[sid] = SensorView(sid, self._sensor_name(sid), s.t if s else math.nan, q, f.bias,
-                                      f.acc_rejected, f.mag_rejected, f.initialised, truth, err)
+                                      f.acc_rejected, f.mag_rejected, f.initialised, truth, err, cq, c_deg)
         angles: dict[str, float] = {}
         unrel: dict[str, bool] = {}
         pos: dict[str, FloatArray] = {}
         seg: dict[str, FloatArray] = {}
         truth_pos = None
+        compare_pos = compare_seg = None
         if UPPER in sensors and FORE in sensors:
             q_up, q_fore = sensors[UPPER].quat, sensors[FORE].quat
+            c_up, c_fore = sensors[UPPER].compare, sensors[FORE].compare
+            if self.limb.calibration is not None and c_up is not None and c_fore is not None:
+                _, _, compare_pos, compare_seg = pose_row(self.limb.pose(c_up, c_fore), 0)
             if self.limb.calibration is None:
                 pos, seg = uncalibrated_arm(self.limb, q_up, q_fore)
             else:
@@ -780,7 +815,8 @@ class Pipeline:
                     truth_pos = {k: v[0].copy() for k, v in self.limb.pose(t_up, t_fore).positions.items()}
         return Frame(self._seq, self._run_id, max((s.t for s in self._latest.values()), default=math.nan),
                      self._arrival_wall, sensors, self.limb.calibration is not None, pos, seg,
-                     truth_pos, angles, unrel)
+                     truth_pos, angles, unrel, compare_pos, compare_seg,
+                     COMPARE_LABELS.get(self._compare_mode or "", ""))
 
     def frame(self) -> Frame:
         """The newest frame (built once per batch; a replay's at its playhead)."""

@@ -45,6 +45,10 @@ class SensorView:
     truth: FloatArray | None
     error_deg: float | None
     """Angle between estimate and the source's truth, when it has one."""
+    compare: FloatArray | None = None
+    """(4,) the A/B comparison filter's orientation of this sensor, when one runs."""
+    compare_deg: float | None = None
+    """Angle (°) between the two filters' estimates."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,11 @@ class Frame:
     truth_positions: dict[str, FloatArray] | None
     angles: dict[str, float]
     unreliable: dict[str, bool]
+    compare_positions: dict[str, FloatArray] | None = None
+    """The arm posed from the A/B comparison filter's estimates (None: no comparison or not calibrated)."""
+    compare_segments: dict[str, FloatArray] | None = None
+    compare_label: str = ""
+    """What the comparison filter is, e.g. 'paper mode' ('' when none runs)."""
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,10 @@ class ViewerApp:
             self.show_truth = gui.add_checkbox("Show truth (magenta wire)", True,
                                                hint="the reference orientation where the source has one "
                                                     "(simulator, BROAD): the arm, or one sensor's board")
+            self.show_compare = gui.add_checkbox("Show A/B comparison (teal wire)", True,
+                                                 hint="the second filter of Tune → A/B comparison")
         self.show_truth.on_update(self._show_truth)
+        self.show_compare.on_update(self._show_compare)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._push, name="viewer push", daemon=True)
         self.frames = 0
@@ -82,6 +85,9 @@ class ViewerApp:
 
     def _show_truth(self, _event: viser.GuiEvent) -> None:
         self.scene.ghost_visible = bool(self.show_truth.value)
+
+    def _show_compare(self, _event: viser.GuiEvent) -> None:
+        self.scene.compare_visible = bool(self.show_compare.value)
 
     @property
     def url(self) -> str:

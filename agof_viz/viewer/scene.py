@@ -1,5 +1,5 @@
 """The 3D scene: floor with compass and scale, a static body, the arm, joints, sensors, the truth ghost,
-the one-sensor view, wrist trail and a latency probe.
+the A/B comparison ghost, the one-sensor view, wrist trail and a latency probe.
 
 Every node is added once in :class:`ArmScene`'s constructor; :meth:`ArmScene.update` only assigns
 ``position``/``wxyz``/``visible`` (and the trail's points), so a frame costs a few small messages. What
@@ -7,9 +7,10 @@ changes rarely (the facing direction at calibration, the switch between the arm 
 view) is assigned only when it changes.
 
 World: ENU (x east, y north, z up), viser's z-up world; z = 0 is the floor. The shoulder stands at
-``SHOULDER`` = (0, 0, 1.4). The roots ``/arm``, ``/joints``, ``/sensors`` and ``/ghost`` are empty
-frames placed at the shoulder, and so is the ``/trail`` node, so their children (and the trail's points)
-carry ``Snapshot.positions`` unchanged (shoulder-relative ENU metres): world = local + (0, 0, 1.4).
+``SHOULDER`` = (0, 0, 1.4). The roots ``/arm``, ``/joints``, ``/sensors``, ``/ghost`` and ``/compare``
+are empty frames placed at the shoulder, and so is the ``/trail`` node, so their children (and the
+trail's points) carry ``Snapshot.positions`` unchanged (shoulder-relative ENU metres): world = local +
+(0, 0, 1.4).
 
 Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFromName[name]``):
 
@@ -25,6 +26,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
                                         front); hidden in the one-sensor view
 ``/body/scale``, ``/body/scale/label``  a 1 m scale bar on the floor beside the subject ("1 m")
 ``/legend``                             "magenta wire = truth (reference)": shown with either ghost
+``/legend_compare``                     "teal wire = <compare_label> (A/B)", just below: shown with
+                                        either comparison ghost
 ``/arm/upper_arm``                      segment meshes: origin at the proximal joint (shoulder, elbow,
 ``/arm/forearm``, ``/arm/hand``         wrist), ``wxyz`` = the segment → ENU quaternion (the hand
                                         follows the forearm), local −Y along the segment, ``scale``
@@ -38,11 +41,18 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
                                         little wider than the arm (lines, no surfaces: the arm's colours
                                         show through); ``visible`` is False without truth or with
                                         ``ghost_visible`` off
+``/compare/upper_arm|forearm|hand``     the A/B arm (a second filter on the same samples) from
+                                        ``compare_positions`` and ``compare_segments``: thin teal wire
+                                        cages, the truth ghost's construction a little wider; ``visible``
+                                        is False without them or with ``compare_visible`` off
 ``/solo``, ``/solo/board``,             the one-sensor view (a frame with exactly one sensor, e.g. a
 ``/solo/label``                         BROAD trial): that sensor's axes and board, large, at the
                                         shoulder; the arm, joints, body and trail are hidden
 ``/solo_ghost``                         the reference orientation (``SensorView.truth``) there, as a
                                         magenta wire board; hidden without truth or with the ghost off
+``/solo_compare``                       the second filter's orientation there (``SensorView.compare``)
+                                        as a slightly larger teal wire board; hidden without it or with
+                                        ``compare_visible`` off
 ``/trail``                              line segments through the wrist positions of the last
                                         ``TRAIL_SECONDS`` (source time); hidden with fewer than 2 points
 ``/latency_probe``                      empty frame at the world root (renders nothing)
@@ -113,6 +123,11 @@ GHOST_CAGES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 }
 """Ghost wire cage per segment: (x, z) half-widths (m) at the proximal and the distal end, ≈ 1.25× the
 arm's, so the cage's lines stand clear of the arm's surface when estimate and truth agree."""
+COMPARE_COLOR = (20, 190, 200)
+"""Teal: the A/B comparison ghost (a second filter on the same samples), apart from magenta and the
+amber boards, orange trail and grey arm."""
+COMPARE_WIDEN = 1.15
+"""The comparison cage is this much wider than the truth cage, so both show where they coincide."""
 MOUNTS: dict[int, tuple[str, str, float, float]] = {UPPER: ("shoulder", "elbow", 0.55, 0.043),
                                                     FORE: ("elbow", "wrist", 0.62, 0.034)}
 """Sensor id → (proximal, distal joint, fraction along the segment, mesh radius there (m) + a little)."""
@@ -262,6 +277,11 @@ def facing_from_frame(frame: Frame | Snapshot, side: str = SIDE) -> float | None
     return math.degrees(math.atan2(fwd[0], fwd[1])) % 360.0
 
 
+def compare_legend(label: str) -> str:
+    """The A/B ghost's legend line."""
+    return f"teal wire = {label or 'second filter'} (A/B)"
+
+
 class _Trail:
     """Ring buffer of (t, wrist position): the scene keeps what it was given, not the pipeline history."""
 
@@ -294,6 +314,51 @@ class _Trail:
         return self.p[idx[self.t[idx] >= now - seconds]]
 
 
+class _WireArm:
+    """A ghost arm: one thin wire cage per segment under its root frame (at the shoulder), posed from joint
+    positions; used for the truth ghost and for the A/B comparison ghost."""
+
+    def __init__(self, sc: viser.SceneApi, root: str, color: tuple[int, int, int],
+                 scales: dict[str, tuple[float, float, float]], widen: float = 1.0,
+                 thickness: float = 2.0) -> None:
+        sc.add_frame(root, show_axes=False, position=SHOULDER)
+        self.handles: dict[str, viser.LineSegmentsHandle] = {}
+        for name, *_ in SEGMENTS:
+            r0, r1 = GHOST_CAGES[name]
+            cage = ghost_cage((r0[0] * widen, r0[1] * widen), (r1[0] * widen, r1[1] * widen))
+            self.handles[name] = sc.add_line_segments(f"{root}/{name}", cage, color, thickness=thickness,
+                                                      thickness_units="screen", scale=scales[name],
+                                                      visible=False)
+        self._visible = False
+
+    @staticmethod
+    def valid(pos: dict[str, FloatArray] | None) -> bool:
+        return pos is not None and all(k in pos for k in ("shoulder", "elbow", "wrist", "hand")) \
+            and _finite(*pos.values())
+
+    def set_scale(self, name: str, scale: tuple[float, float, float]) -> None:
+        self.handles[name].scale = scale
+
+    def set_visible(self, visible: bool) -> None:
+        if visible != self._visible:
+            self._visible = visible
+            for h in self.handles.values():
+                h.visible = visible
+
+    def place(self, pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
+        """Each cage at its proximal joint, ``seg``'s orientation turned so its −Y runs to the distal
+        joint (a no-op when ``seg`` already poses ``pos``)."""
+        for name, orient, prox, dist in SEGMENTS:
+            h = self.handles[name]
+            d = pos[dist] - pos[prox]
+            n = float(np.linalg.norm(d))
+            q = seg[orient]
+            if n > 1e-9:
+                q = qt.multiply(qt.between_vectors(-qt.rotate(q, _Y), d / n), q)
+            h.position = pos[prox]
+            h.wxyz = q
+
+
 class ArmScene:
     """The arm and its sensors in a viser scene, moved by :meth:`update` from pipeline snapshots."""
 
@@ -313,6 +378,10 @@ class ArmScene:
         self._has_truth = False
         self._solo_truth = False
         self._ghost_wanted = True
+        self._has_compare = False
+        self._solo_compare_ok = False
+        self._compare_wanted = True
+        self._compare_label = ""
         self._solo: bool | None = None  # None: not decided yet (the first update decides)
         self._facing = math.nan
         self._names: dict[int, str] = {}
@@ -345,18 +414,22 @@ class ArmScene:
                      anchor="bottom-center", font_screen_scale=1.0)
         self._legend = sc.add_label("/legend", "magenta wire = truth (reference)", anchor="center-right",
                                     visible=False)
+        self._legend_compare = sc.add_label("/legend_compare", compare_legend(""), anchor="center-right",
+                                            visible=False)
 
-        for root in ("arm", "joints", "sensors", "ghost"):
+        for root in ("arm", "joints", "sensors"):
             sc.add_frame(f"/{root}", show_axes=False, position=SHOULDER)
         glbs = {name: _glb(assets, name) for name in ("upper_arm", "forearm", "hand", "sensor_board")}
 
         self._seg: dict[str, viser.GlbHandle] = {}
-        self._ghost: dict[str, viser.LineSegmentsHandle] = {}
         for name, *_ in SEGMENTS:
             self._seg[name] = sc.add_glb(f"/arm/{name}", glbs[name], scale=self._scale(name))
-            self._ghost[name] = sc.add_line_segments(
-                f"/ghost/{name}", ghost_cage(*GHOST_CAGES[name]), GHOST_COLOR, thickness=2.0,
-                thickness_units="screen", scale=self._scale(name), visible=False)
+        scales = {name: self._scale(name) for name, *_ in SEGMENTS}
+        self._truth_wire = _WireArm(sc, "/ghost", GHOST_COLOR, scales)
+        self._compare_wire = _WireArm(sc, "/compare", COMPARE_COLOR, scales, widen=COMPARE_WIDEN,
+                                      thickness=1.5)
+        self._ghost = self._truth_wire.handles
+        self._compare = self._compare_wire.handles
         self._joints = {j: sc.add_icosphere(f"/joints/{j}", radius=r, color=(60, 60, 70), subdivisions=3,
                                             receive_shadow=False)
                         for j, r in JOINTS.items()}
@@ -379,6 +452,10 @@ class ArmScene:
             "/solo_ghost", box_edges((1.08 * SOLO_SCALE * BOARD[0], 1.08 * SOLO_SCALE * BOARD[1],
                                       1.08 * SOLO_SCALE * BOARD[2])),
             GHOST_COLOR, thickness=2.5, thickness_units="screen", position=SHOULDER, visible=False)
+        self._solo_compare = sc.add_line_segments(
+            "/solo_compare", box_edges((1.16 * SOLO_SCALE * BOARD[0], 1.16 * SOLO_SCALE * BOARD[1],
+                                        1.16 * SOLO_SCALE * BOARD[2])),
+            COMPARE_COLOR, thickness=2.0, thickness_units="screen", position=SHOULDER, visible=False)
 
         self._trail_handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), (240, 150, 40),
                                                   thickness=0.006, position=SHOULDER, visible=False)
@@ -395,6 +472,17 @@ class ArmScene:
     @ghost_visible.setter
     def ghost_visible(self, value: bool) -> None:
         self._ghost_wanted = bool(value)
+        self._show_ghost()
+
+    @property
+    def compare_visible(self) -> bool:
+        """Whether the comparison (A/B) ghost arm, or board in the one-sensor view, is shown when the frame
+        has a second filter's estimate."""
+        return self._compare_wanted
+
+    @compare_visible.setter
+    def compare_visible(self, value: bool) -> None:
+        self._compare_wanted = bool(value)
         self._show_ghost()
 
     @property
@@ -425,7 +513,8 @@ class ArmScene:
                 raise ValueError(f"{name} must be a length in metres (0–2 m), got {v!r}")
             self._lengths[name] = float(v)
             self._seg[name].scale = self._scale(name)
-            self._ghost[name].scale = self._scale(name)
+            self._truth_wire.set_scale(name, self._scale(name))
+            self._compare_wire.set_scale(name, self._scale(name))
         if not self._had_data:
             self._place_arm(*self._rest_pose())
 
@@ -459,6 +548,7 @@ class ArmScene:
         self._place_arm(pos, seg)
         self._place_sensors(snap, pos)
         self._place_ghost(snap.truth_positions, seg)
+        self._place_compare(snap, seg)
         self._place_trail(snap.t, pos["wrist"] if live else None)
         self._probe.position = (snap.arrival_wall % 1000.0, float(snap.seq % 10000), 0.0)
 
@@ -488,10 +578,11 @@ class ArmScene:
         else:
             target = np.array(SHOULDER) + qt.rotate(body, np.array(CAMERA_TARGET) * (1.0, 1.0, s))
             distance = CAMERA_DISTANCE
-        if self._solo:  # the legend beside the board, else behind the subject's shoulder
-            self._legend.position = np.array(SHOULDER) + qt.rotate(body, (-0.2, 0.05, 0.0))
-        else:
-            self._legend.position = np.array(SHOULDER) + qt.rotate(body, (-0.3, 0.02, 0.0))
+        # the legend beside the board, else behind the subject's shoulder; the A/B line just below it
+        legend = (-0.2, 0.05, 0.0) if self._solo else (-0.3, 0.02, 0.0)
+        self._legend.position = np.array(SHOULDER) + qt.rotate(body, legend)
+        below = np.add(legend, (0.0, -0.06, 0.0))
+        self._legend_compare.position = np.array(SHOULDER) + qt.rotate(body, below)
         cam = self._server.initial_camera
         cam.look_at = target
         cam.position = target + distance * qt.rotate(body, view)
@@ -511,19 +602,30 @@ class ArmScene:
                 h.visible = False
             self._trail_handle.visible = False
             self._has_truth = False
+            self._has_compare = False
         else:
             self._solo_frame.visible = False
             self._solo_truth = False
+            self._solo_compare_ok = False
         self._show_ghost()
         self._aim_camera()
 
     def _show_ghost(self) -> None:
         arm = self._ghost_wanted and self._has_truth and not self._solo
-        for h in self._ghost.values():
-            h.visible = arm
+        self._truth_wire.set_visible(arm)
         solo = self._ghost_wanted and self._solo_truth and bool(self._solo)
         self._solo_ghost.visible = solo
         self._legend.visible = arm or solo
+        arm = self._compare_wanted and self._has_compare and not self._solo
+        self._compare_wire.set_visible(arm)
+        solo = self._compare_wanted and self._solo_compare_ok and bool(self._solo)
+        self._solo_compare.visible = solo
+        self._legend_compare.visible = arm or solo
+
+    def _set_compare_label(self, label: str) -> None:
+        if label != self._compare_label:
+            self._compare_label = label
+            self._legend_compare.text = compare_legend(label)
 
     def _place_arm(self, pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
         for name, orient, prox, _ in SEGMENTS:
@@ -565,21 +667,29 @@ class ArmScene:
         self._solo_truth = truth is not None and _finite(truth)
         if self._solo_truth:
             self._solo_ghost.wxyz = truth
+        compare = getattr(view, "compare", None)
+        self._solo_compare_ok = compare is not None and _finite(compare)
+        if self._solo_compare_ok:
+            self._solo_compare.wxyz = compare
+            self._set_compare_label(getattr(snap, "compare_label", "") or "")
         self._show_ghost()
 
     def _place_ghost(self, truth: dict[str, FloatArray] | None, seg: dict[str, FloatArray]) -> None:
-        self._has_truth = truth is not None and all(k in truth for k in JOINTS) and "hand" in truth \
-            and _finite(*truth.values())
+        """The truth arm: the estimate's segment orientations turned to run along the true segments."""
+        self._has_truth = _WireArm.valid(truth)
         if self._has_truth and self._ghost_wanted:
-            for name, orient, prox, dist in SEGMENTS:
-                h = self._ghost[name]
-                d = truth[dist] - truth[prox]  # type: ignore[index]
-                n = float(np.linalg.norm(d))
-                q = seg[orient]
-                if n > 1e-9:  # the estimate's orientation, turned so its −Y runs along the true segment
-                    q = qt.multiply(qt.between_vectors(-qt.rotate(q, _Y), d / n), q)
-                h.position = truth[prox]  # type: ignore[index]
-                h.wxyz = q
+            self._truth_wire.place(truth, seg)  # type: ignore[arg-type]
+        self._show_ghost()
+
+    def _place_compare(self, snap: Frame | Snapshot, seg: dict[str, FloatArray]) -> None:
+        """The A/B arm from the second filter's positions and segments (the estimate's where it has none)."""
+        pos = getattr(snap, "compare_positions", None)
+        self._has_compare = _WireArm.valid(pos)
+        if self._has_compare and self._compare_wanted:
+            cseg = getattr(snap, "compare_segments", None) or {}
+            cseg = {k: cseg[k] if k in cseg and _finite(cseg[k]) else seg[k] for k in ("humerus", "forearm")}
+            self._compare_wire.place(pos, cseg)  # type: ignore[arg-type]
+            self._set_compare_label(getattr(snap, "compare_label", "") or "")
         self._show_ghost()
 
     def _place_trail(self, t: float, wrist: FloatArray | None) -> None:

@@ -18,6 +18,7 @@ from agof_viz.filters.fields import mode_of, preset_fields
 from agof_viz.pipeline import Pipeline, Snapshot
 from agof_viz.viewer.panels.base import Section
 from agof_viz.viewer.panels.calibration import CalibrationPanel
+from agof_viz.viewer.panels.compare import ComparePanel
 from agof_viz.viewer.panels.disturbances import DisturbancesPanel
 from agof_viz.viewer.panels.filter import FieldControl, FilterPanel
 from agof_viz.viewer.panels.messages import MessagesPanel
@@ -61,6 +62,8 @@ class ControlPanel:
         with tabs.add_tab("Tune", icon=viser.Icon.ADJUSTMENTS):
             with gui.add_folder("Filter"):
                 self.filter = FilterPanel(gui, pipeline, snap)
+            with gui.add_folder("A/B comparison", expand_by_default=False):
+                self.compare = ComparePanel(gui, pipeline, snap)
             with gui.add_folder("What the tests see"):
                 self.plots.build_tuning(gui)
         with tabs.add_tab("Calibrate", icon=viser.Icon.TARGET):
@@ -73,8 +76,8 @@ class ControlPanel:
         with tabs.add_tab("Plots", icon=viser.Icon.CHART_LINE):
             self.plots.build_overview(gui)
         self.sections: tuple[Section, ...] = (self.source, self.timeline, self.filter, self.calibration,
-                                              self.recording, self.readouts, self.disturbances, self.plots,
-                                              self.messages)
+                                              self.recording, self.readouts, self.disturbances, self.compare,
+                                              self.plots, self.messages)
 
     def refresh(self, snap: Snapshot) -> None:
         """Show ``snap`` (taken without history: the plots read theirs at ≤ 4 Hz)."""
