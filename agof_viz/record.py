@@ -38,6 +38,7 @@ from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
 from agof_viz.pipeline import Pipeline
 from agof_viz.recording import RecordingInfo, SessionPaths, load_session, session_paths
+from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.remap import SensorMapping
 
@@ -86,7 +87,7 @@ def _source(args: argparse.Namespace) -> tuple[str, dict[str, object], str]:
         raise UsageError("--source is empty: simulator, a sim:// URL, a port or a recording file")
     if text in ("simulator", "sim"):
         return "sim://arm", {}, "simulator"
-    if text.startswith("sim://"):
+    if is_simulator_url(text):
         return text, {}, "simulator"
     if is_recording_path(text):
         if not Path(text).is_file():

@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -55,9 +56,12 @@ from agof_viz.pipeline.views import (
 )
 from agof_viz.player import SessionPlayer
 from agof_viz.recording import RecordingInfo, session_paths
-from agof_viz.sources import open_source
+from agof_viz.sources import is_simulator_url, open_source
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import ThreadedSource
+
+if TYPE_CHECKING:
+    from agof_viz.sources.simulator import Disturbances
 
 __all__ = ["COMPARE_LABELS", "COMPARE_MODES", "FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES", "UPPER",
            "Frame", "Pipeline", "SensorView", "Snapshot", "recording_path"]
@@ -308,7 +312,7 @@ class Pipeline:
 
         self._requests.put(apply)
 
-    def disturbances(self) -> object | None:
+    def disturbances(self) -> Disturbances | None:
         """The simulator's disturbances in force (None for other sources)."""
         return getattr(self._source, "disturbances", None)
 
@@ -610,8 +614,8 @@ class Pipeline:
             self._calibrated_at = -math.inf
         self._run_id += 1
         self._seq += 1
-        url = _url_text(self._url)
-        self._auto = url.startswith("sim") if self._auto_setting is None else self._auto_setting
+        simulated = isinstance(self._url, str) and is_simulator_url(self._url)
+        self._auto = simulated if self._auto_setting is None else self._auto_setting
         if kept is not None:
             self._message("kept the limb calibration of the previous run")
 

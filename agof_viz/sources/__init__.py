@@ -25,8 +25,15 @@ if TYPE_CHECKING:
 __all__ = [
     "AxisRemap", "CsvRecordingWriter", "MargSample", "MultiSource", "ParseEvent", "Recording",
     "ReplaySource", "SensorMapping", "SensorStats", "SerialSource", "SourceStats", "ThreadedSource",
-    "list_serial_ports", "open_source", "read_recording", "simulator_from_url", "simulator_source",
+    "is_simulator_url", "list_serial_ports", "open_source", "read_recording", "simulator_from_url",
+    "simulator_source",
 ]
+
+
+def is_simulator_url(url: str) -> bool:
+    """``sim`` or a ``sim://…`` URL: the built-in simulator (what :func:`open_source` opens as one)."""
+    text = url.strip()
+    return text == "sim" or text.startswith("sim://")
 
 
 def _query_value(text: str) -> object:
@@ -154,7 +161,7 @@ def open_source(url: str | Sequence[str], format: str = "auto", baud: int = 1152
     text = url.strip()
     if not text:
         raise ValueError("no source given: a port, a pyserial URL, a recording path or sim://arm")
-    if text == "sim" or text.startswith("sim://"):
+    if is_simulator_url(text):
         return simulator_source(text, speed=speed, mappings=mappings, calibrations=calibrations).start()
     if is_recording_path(text):
         return ReplaySource(text, speed=1.0 if speed is None else speed, loop=loop, mappings=mappings,

@@ -175,9 +175,9 @@ class TcpPort:
 
 
 def _samples(source: str, seed: int, rate: float) -> Iterable[MargSample]:
-    if source == "sim" or source.startswith("sim://"):
-        from agof_viz.sources import simulator_from_url
+    from agof_viz.sources import is_simulator_url, simulator_from_url
 
+    if is_simulator_url(source):
         return simulator_from_url(source, seed=seed, rate=rate)[0].stream()
     from agof_viz.sources.files import read_recording
 

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import viser
 
 from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.sources import is_simulator_url
 from agof_viz.viewer.panels.base import Feedback, on_change
 
 
@@ -53,7 +54,7 @@ class DisturbancesPanel:
         on_change(handle, post)
 
     def refresh(self, snap: Snapshot) -> None:
-        simulated = snap.source_url.startswith("sim")
+        simulated = is_simulator_url(snap.source_url)
         for h in self.controls:
             if h.disabled == simulated:
                 h.disabled = not simulated

@@ -11,6 +11,7 @@ from pathlib import Path
 import viser
 
 from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.serial_source import list_serial_ports
 from agof_viz.sources.source import SensorStats
@@ -25,7 +26,7 @@ STALE_AFTER = 1.0  # s without a new sample before a sensor's rate is shown as "
 
 
 def _kind(url: str) -> str:
-    return "simulator" if url.startswith("sim") else "replay" if is_recording_path(url) else "serial"
+    return "simulator" if is_simulator_url(url) else "replay" if is_recording_path(url) else "serial"
 
 
 class SourcePanel:
