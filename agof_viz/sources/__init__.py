@@ -20,13 +20,13 @@ from agof_viz.sources.serial_source import SerialSource, list_serial_ports
 from agof_viz.sources.source import SensorStats, SourceStats, ThreadedSource
 
 if TYPE_CHECKING:
-    from agof_viz.sources.simulator import Simulator
+    from agof_viz.sources.simulator import Disturbances, Simulator
 
 __all__ = [
     "AxisRemap", "CsvRecordingWriter", "MargSample", "MultiSource", "ParseEvent", "Recording",
-    "ReplaySource", "SensorMapping", "SensorStats", "SerialSource", "SourceStats", "ThreadedSource",
-    "is_simulator_url", "list_serial_ports", "open_source", "read_recording", "simulator_from_url",
-    "simulator_source",
+    "ReplaySource", "SensorMapping", "SensorStats", "SerialSource", "SimulatorSource", "SourceStats",
+    "ThreadedSource", "is_simulator_url", "list_serial_ports", "open_source", "read_recording",
+    "simulator_from_url", "simulator_source",
 ]
 
 
@@ -69,7 +69,7 @@ def simulator_from_url(url: str, **defaults: object) -> tuple[Simulator, float]:
 
 def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
                      mappings: dict[int, SensorMapping] | None = None,
-                     calibrations: dict[str, SampleCalibration] | None = None) -> PacedSource:
+                     calibrations: dict[str, SampleCalibration] | None = None) -> SimulatorSource:
     """The simulated two-sensor arm, e.g. ``sim://arm?seed=3&rate=100`` (any ``SimConfig`` field as a
     query option; ``speed=0`` runs as fast as the consumer takes samples)."""
     sim, query_speed = simulator_from_url(url)
@@ -78,9 +78,27 @@ def simulator_source(url: str = "sim://arm", *, speed: float | None = None,
     maps = {sid: SensorMapping(name=name) for sid, name in names.items()}
     for sid, m in (mappings or {}).items():
         maps[sid] = m if m.name else replace(m, name=names.get(sid))
-    source = PacedSource(url, sim.stream, speed=play_speed, mappings=maps, calibrations=calibrations)
-    source._tracker.format = "simulator"
-    return source
+    return SimulatorSource(url, sim, speed=play_speed, mappings=maps, calibrations=calibrations)
+
+
+class SimulatorSource(PacedSource):
+    """The simulated arm as a source, whose disturbances can be switched while it runs (see
+    :meth:`agof_viz.sources.simulator.Simulator.set_disturbances`, which says how soon a change shows);
+    other sources have no such controls."""
+
+    def __init__(self, url: str, simulator: Simulator, *, speed: float,
+                 mappings: dict[int, SensorMapping] | None = None,
+                 calibrations: dict[str, SampleCalibration] | None = None) -> None:
+        super().__init__(url, simulator.stream, speed=speed, mappings=mappings, calibrations=calibrations)
+        self.simulator = simulator
+        self._tracker.format = "simulator"
+
+    def set_disturbances(self, **changes: object) -> Disturbances:
+        return self.simulator.set_disturbances(**changes)
+
+    @property
+    def disturbances(self) -> Disturbances:
+        return self.simulator.disturbances
 
 
 class MultiSource(ThreadedSource):

@@ -26,19 +26,6 @@ class PacedSource(ThreadedSource):
         self.speed = float(speed)
         self._samples = samples
 
-    _CONTROLS = ("set_disturbances", "disturbances")
-    """Attributes handed on to the object whose bound method produces the samples, when it has them: a
-    simulator source (``samples=simulator.stream``) thus has ``set_disturbances(**changes)`` and
-    ``disturbances`` (see :meth:`agof_viz.sources.simulator.Simulator.set_disturbances`, which says how
-    soon a change shows); other sources have neither (``AttributeError``)."""
-
-    def __getattr__(self, name: str) -> object:  # only called when the ordinary lookup fails
-        if name in PacedSource._CONTROLS:
-            owner = getattr(self.__dict__.get("_samples"), "__self__", None)
-            if owner is not None and hasattr(owner, name):
-                return getattr(owner, name)
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-
     def _produce(self) -> None:
         self._tracker.set_state("connected")
         it: Iterator[MargSample] = iter(self._samples())
