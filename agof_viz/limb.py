@@ -74,6 +74,12 @@ def body_frame(facing: float) -> FloatArray:
     return qt.from_matrix(np.column_stack([forward, (0.0, 0.0, 1.0), right]))
 
 
+def facing_of(body: npt.ArrayLike) -> float:
+    """The compass bearing (degrees) of a body frame's forward axis: :func:`body_frame` reversed."""
+    forward = qt.rotate(body, [1.0, 0.0, 0.0])
+    return math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
+
+
 def humerus_from_angles(body: npt.ArrayLike, plane: npt.ArrayLike, elevation: npt.ArrayLike,
                         axial: npt.ArrayLike) -> FloatArray:
     """Humerus → ENU = body ⊗ R_Y(plane) ⊗ R_X(elevation) ⊗ R_Y(axial) (ISB Y-X′-Y″, degrees)."""

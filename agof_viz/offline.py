@@ -44,7 +44,7 @@ from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
-from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, first_still_window
+from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, facing_of, first_still_window
 from agof_viz.recording import EstimateSeries, ParamsChange, load_session
 from agof_viz.sources.files import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
 
@@ -58,7 +58,7 @@ ParamsArg = AgofParams | Mapping[int, AgofParams] | None
 """Parameters to filter with: one set for every sensor, or one per sensor id."""
 
 __all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "assemble", "describe",
-           "describe_params", "estimate", "facing_of", "filter_sensor", "load", "npose", "process"]
+           "describe_params", "estimate", "filter_sensor", "load", "npose", "process"]
 
 
 # --- load ------------------------------------------------------------------------------------------------
@@ -401,12 +401,6 @@ class NPose:
     """The aligned rows it was computed on."""
 
 
-def facing_of(calibration: SegmentCalibration) -> float:
-    """The compass bearing (degrees) the subject faced at ``calibration``."""
-    forward = qt.rotate(calibration.body, [1.0, 0.0, 0.0])
-    return math.degrees(math.atan2(float(forward[0]), float(forward[1]))) % 360.0
-
-
 def npose(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Aligned, limb: UpperLimb,
           facing: float, notes: list[str]) -> NPose | None:
     """Calibrate ``limb`` (see the module); None, with a note, when no calibration can be had."""
@@ -415,7 +409,7 @@ def npose(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Align
         limb.calibration = recorded
         return NPose(recorded, trial.calibrated_at, "recorded")
     if recorded is not None:
-        facing = facing_of(recorded)
+        facing = facing_of(recorded.body)
     t, ready = aligned.t, aligned.ready
     q_u, q_f = aligned.quat[UPPER], aligned.quat[FORE]
     g_u, g_f = aligned.gyr(trial, UPPER), aligned.gyr(trial, FORE)

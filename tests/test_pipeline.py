@@ -263,3 +263,14 @@ def qt_angle(a, b) -> float:
     from agof_viz import quaternion as qt
 
     return float(qt.angle_between(a, b))
+
+
+def test_frames_carry_the_facing_of_the_calibration(tmp_path):
+    p = Pipeline(_flat(1, 5), recordings=tmp_path / "rec", calibrations=tmp_path / "cal", facing=90.0).start()
+    try:
+        assert p.frame().facing is None or not p.frame().calibrated
+        assert _done(p, 2 * 100 * 5)
+        assert p.frame().facing == pytest.approx(90.0)
+        assert p.snapshot(history=False).facing == p.frame().facing
+    finally:
+        p.close()

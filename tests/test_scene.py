@@ -13,9 +13,9 @@ import viser
 from helpers import wait_until
 
 from agof_viz import quaternion as qt
-from agof_viz.limb import body_frame, humerus_from_angles
+from agof_viz.limb import body_frame, facing_of
 from agof_viz.pipeline import Frame, Pipeline, Snapshot
-from agof_viz.viewer.scene import ASSETS, SHOULDER, ArmScene, facing_from_frame
+from agof_viz.viewer.scene import ASSETS, SHOULDER, ArmScene
 
 Y = np.array([0.0, 1.0, 0.0])
 
@@ -311,15 +311,17 @@ def test_body_compass_and_scale(server: viser.ViserServer, snaps: tuple[Snapshot
         assert np.linalg.norm(scene._labels[sid].position) > 0.1
 
 
-def test_facing_from_frame(snaps: tuple[Snapshot, Snapshot]) -> None:
+def test_the_body_turns_to_the_calibrations_facing(server: viser.ViserServer,
+                                                   snaps: tuple[Snapshot, Snapshot]) -> None:
     a, _ = snaps
-    for facing in (0.0, 90.0, 200.0):
-        angles = {"shoulder_plane": 30.0, "shoulder_elevation": -40.0, "shoulder_axial": 10.0}
-        hum = humerus_from_angles(body_frame(facing), *angles.values())
-        hum = hum[0] if hum.ndim == 2 else hum
-        frame = replace(a, segments={**a.segments, "humerus": hum}, angles={**a.angles, **angles})
-        assert facing_from_frame(frame) == pytest.approx(facing, abs=1e-6)
-    assert facing_from_frame(replace(a, segments={})) is None
+    assert a.calibrated and a.facing == pytest.approx(0.0, abs=1e-9)  # the pipeline's default facing
+    for k, facing in enumerate((90.0, 200.0)):
+        scene = ArmScene(server)
+        scene.update(replace(a, seq=a.seq + 10 + k, facing=facing))
+        assert scene.facing == pytest.approx(facing)
+        body = server.scene._handle_from_node_name["/body"].wxyz
+        assert abs(abs(float(np.dot(body, body_frame(facing)))) - 1.0) < 1e-9  # the subject turned
+    assert facing_of(body_frame(200.0)) == pytest.approx(200.0)  # body_frame reversed
 
 
 def test_trail_keeps_last_two_seconds(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:

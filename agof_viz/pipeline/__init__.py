@@ -38,7 +38,7 @@ from agof_viz.calibration import CalibrationError, SensorCalibration, load_calib
 from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
-from agof_viz.limb import UpperLimb
+from agof_viz.limb import UpperLimb, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.views import (
@@ -820,7 +820,8 @@ class Pipeline:
         return Frame(self._seq, self._run_id, max((s.t for s in self._latest.values()), default=math.nan),
                      self._arrival_wall, sensors, self.limb.calibration is not None, pos, seg,
                      truth_pos, angles, unrel, compare_pos, compare_seg,
-                     COMPARE_LABELS.get(self._compare_mode or "", ""))
+                     COMPARE_LABELS.get(self._compare_mode or "", ""),
+                     None if self.limb.calibration is None else facing_of(self.limb.calibration.body))
 
     def frame(self) -> Frame:
         """The newest frame (built once per batch; a replay's at its playhead)."""
@@ -864,5 +865,5 @@ class Pipeline:
                 calibrations=tuple(sorted(self._calibrations)),
                 timeline=pl.timeline() if pl is not None else None, run=self._run_id,
                 base_params=self._base_params, applied_request=self._applied_request,
-                feedback=dict(self._feedback), source_url=_url_text(self._url),
+                feedback=dict(self._feedback), source_url=_url_text(self._url), facing=fr.facing,
             )

@@ -19,7 +19,7 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
-from agof_viz.limb import LimbPose, UpperLimb
+from agof_viz.limb import LimbPose, UpperLimb, facing_of
 from agof_viz.player import SessionPlayer, TimelineView
 from agof_viz.sources.source import SourceStats
 
@@ -74,6 +74,8 @@ class Frame:
     compare_segments: dict[str, FloatArray] | None = None
     compare_label: str = ""
     """What the comparison filter is, e.g. 'paper mode' ('' when none runs)."""
+    facing: float | None = None
+    """The compass bearing (°) the subject faced at the limb calibration (None before it)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,8 @@ class Snapshot:
     'recording', 'export')."""
     source_url: str = ""
     """What the run reads (a port, URL, recording, or two ports joined by ' + ')."""
+    facing: float | None = None
+    """As :attr:`Frame.facing`."""
 
 
 class History:
@@ -253,8 +257,9 @@ def frame_of_player(pl: SessionPlayer, seq: int, run: int) -> Frame:
             truth_pos = {k: v[0].copy() for k, v in pl.limb.pose(t_up, t_fore).positions.items()}
     elif UPPER in sensors and FORE in sensors:
         pos, seg = uncalibrated_arm(pl.limb, sensors[UPPER].quat, sensors[FORE].quat)
-    return Frame(seq, run, pl.t, time.time(), sensors, pl.pose is not None, pos, seg, truth_pos, angles,
-                 unrel)
+    cal = pl.calibration
+    return Frame(seq, run, pl.t, time.time(), sensors, cal is not None, pos, seg, truth_pos, angles, unrel,
+                 facing=None if cal is None else facing_of(cal.body))
 
 
 def player_history(pl: SessionPlayer) -> dict[str, FloatArray]:

@@ -92,7 +92,7 @@ import viser
 
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER
-from agof_viz.limb import UpperLimb, body_frame, humerus_from_angles
+from agof_viz.limb import UpperLimb, body_frame
 from agof_viz.pipeline import Frame, Snapshot
 
 FloatArray = npt.NDArray[np.float64]
@@ -254,27 +254,6 @@ def scale_bar(length: float = 1.0, tick: float = 0.25) -> FloatArray:
         half = 0.05 if k in (0, n) else 0.025
         segs.append(np.array([[x, 0.0, -half], [x, 0.0, half]]))
     return np.stack(segs)
-
-
-def facing_from_frame(frame: Frame | Snapshot, side: str = SIDE) -> float | None:
-    """The compass bearing (degrees) the calibrated subject faces, from the frame's humerus orientation
-    and shoulder angles (humerus = body ⊗ R_Y(plane) R_X(elevation) R_Y(axial)); None without them."""
-    hum = frame.segments.get("humerus")
-    if hum is None or not _finite(hum):
-        return None
-    rel = None
-    ang = [frame.angles.get(k, math.nan) for k in ("shoulder_plane", "shoulder_elevation", "shoulder_axial")]
-    if side == "right" and all(math.isfinite(a) for a in ang):
-        rel = humerus_from_angles(np.array([1.0, 0.0, 0.0, 0.0]), *ang)
-        rel = rel[0] if rel.ndim == 2 else rel
-    body = qt.multiply(hum, qt.conjugate(rel)) if rel is not None else hum
-    body = body[0] if body.ndim == 2 else body
-    if abs(float(qt.rotate(body, _Y)[2])) < 0.95:  # not upright: the angles do not explain the humerus
-        body = hum
-    fwd = qt.rotate(body, _X)
-    if math.hypot(fwd[0], fwd[1]) < 1e-6:
-        return None
-    return math.degrees(math.atan2(fwd[0], fwd[1])) % 360.0
 
 
 def compare_legend(label: str) -> str:
@@ -541,7 +520,7 @@ class ArmScene:
             # the pose jumps at calibration: start a new trail; the body turns to the calibrated facing
             self._calibrated = snap.calibrated
             self._trail.clear()
-            facing = facing_from_frame(snap, self._side) if snap.calibrated and live else None
+            facing = snap.facing if snap.calibrated else None
             self.facing = 0.0 if facing is None else facing
         if not live:
             pos, seg = self._rest_pose()
