@@ -58,7 +58,7 @@ ParamsArg = AgofParams | Mapping[int, AgofParams] | None
 """Parameters to filter with: one set for every sensor, or one per sensor id."""
 
 __all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "assemble", "describe",
-           "describe_params", "estimate", "filter_sensor", "load", "npose", "process"]
+           "describe_params", "estimate", "estimate_peer", "filter_sensor", "load", "npose", "process"]
 
 
 # --- load ------------------------------------------------------------------------------------------------
@@ -340,6 +340,35 @@ def estimate(trial: Trial, params: ParamsArg = None, *, refilter: bool = False,
         out[sid] = filter_sensor(sid, trial.raw[sid], schedule)
     if not out:
         raise ValueError(f"{trial.name}: no samples")
+    return out
+
+
+def estimate_peer(trial: Trial, peer: str, *,
+                  sensors: Sequence[int] | None = None) -> dict[int, SensorEstimates]:
+    """Per sensor with raw samples (all, or ``sensors``): the A/B comparison filter ``peer`` (a key of
+    ``agof_viz.filters.streaming.PEERS``: 'paper', 'vqf', 'madgwick') over the whole recording, in its
+    batch form, which gives what its streaming form gives live. The paper mode goes through
+    :func:`filter_sensor` (bias and rejections included); a peer's bias and rejections are NaN/False and
+    its ``params`` None (not AGOF). ValueError for an unknown peer or one whose package is missing."""
+    from agof_viz.filters.streaming import PEERS
+
+    if peer not in PEERS:
+        raise ValueError(f"unknown comparison {peer!r}: one of {', '.join(PEERS)}")
+    p = PEERS[peer]
+    if not p.available:
+        raise ValueError(f"the {p.label} comparison needs a package that is not installed (the peers extra)")
+    out: dict[int, SensorEstimates] = {}
+    for sid in sensors if sensors is not None else sorted(trial.raw):
+        a = trial.raw.get(sid)
+        if a is None:
+            continue
+        if peer == "paper":
+            out[sid] = filter_sensor(sid, a, AgofParams.paper())
+            continue
+        quat, init = p.batch(a.t, a.gyr, a.acc, a.mag)
+        n = a.t.size
+        out[sid] = SensorEstimates(sid, a.t, quat, np.full((n, 3), math.nan), np.zeros(n, bool),
+                                   np.zeros(n, bool), init, None, recorded=False)
     return out
 
 

@@ -146,6 +146,11 @@ class SessionPlayer:
         self.notes: list[str] = []
         self.rmse: dict[int, float] = {}
         self.paper_rmse = self._score(AgofParams.paper())
+        self.compare_mode: str | None = None
+        """The A/B comparison shown beside the estimates (a mode of ``agof_viz.filters.streaming.PEERS``)."""
+        self.compare: dict[int, offline.SensorEstimates] = {}
+        """Its estimates over the whole recording, row for row with the tracks (``offline.estimate_peer``);
+        they do not depend on the sliders, so a re-filter keeps them."""
         self._rebuild()
         self._note(f"replay: estimates {offline.describe(estimates)}")
         self.refilter_seconds = time.perf_counter() - start
@@ -211,6 +216,21 @@ class SessionPlayer:
     @property
     def calibration(self) -> SegmentCalibration | None:
         return self.limb.calibration if self.pose is not None else None
+
+    def set_compare(self, mode: str | None,
+                    estimates: Mapping[int, offline.SensorEstimates] | None = None) -> None:
+        """Show ``mode``'s ``estimates`` (``offline.estimate_peer`` over this recording) beside the current
+        ones; ``None`` for none. Computed apart, since a peer in Python may take seconds on a long one."""
+        self.compare_mode = None if mode is None or estimates is None else mode
+        self.compare = dict(estimates) if self.compare_mode is not None else {}
+
+    def compare_at(self, sensor: int) -> FloatArray | None:
+        """The comparison's orientation of ``sensor`` at the playhead (None: none, or not initialised)."""
+        e, tr = self.compare.get(sensor), self.tracks.get(sensor)
+        if e is None or tr is None or e.t.size != tr.t.size:
+            return None
+        i = tr.index(self.t)
+        return e.quat[i].copy() if e.initialised[i] and np.all(np.isfinite(e.quat[i])) else None
 
     # --- timeline ---------------------------------------------------------------------------------------
     def seek(self, position: float) -> None:

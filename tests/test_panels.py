@@ -502,3 +502,43 @@ def test_the_ab_comparison_folder_starts_the_second_filter_and_shows_the_angles(
                      and "forearm" in p.compare.text.content, 10.0)
     cmp.choice.value = "none"
     assert wait_until(lambda: rig.pipeline.frame().compare_label == "", 5.0)
+
+
+def test_beta_says_it_only_caps_the_proportional_correction(rig: Rig) -> None:
+    """Issue: β above the cap looked live in the recommended mode; there it only caps each correction rate
+    at 2β, the tilt and heading gains act below it. The line under β says so, in the labels' own words."""
+    beta = rig.control("beta")
+    assert beta.note is not None
+    rig.refreshed()
+    note = beta.note.content
+    for f in ("correction", "k_tilt", "k_heading"):  # named as their controls and the feedback name them
+        assert by_name(f).symbol in note, (f, note)
+    assert by_name("correction").describe("proportional") in note  # 'Proportional correction on'
+    assert "caps each correction rate at 2β" in note and f"Now: {note.strip('_')}" in (beta.handle.hint or "")
+    assert not beta.handle.disabled  # it still acts (as the cap)
+    rig.control("correction").handle.value = False  # the fixed step: β is the rate itself
+    assert wait_until(lambda: rig.snap().base_params.correction == "fixed", 2.0)
+    assert rig.shows(lambda p: rig.control("beta").note.content == ""  # type: ignore[union-attr]
+                     and "Now:" not in (rig.control("beta").handle.hint or ""))
+
+
+def test_the_comparison_offers_only_the_installed_filters(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from agof_viz.filters import streaming
+
+    with make_rig(tmp_path) as rig:
+        offered = tuple(rig.panel.compare.choice.options)
+        assert offered[0] == "none" and "paper mode" in offered
+        for name, peer in streaming.PEERS.items():
+            assert (peer.label in offered) == peer.available, name
+    monkeypatch.setattr(streaming, "available", lambda runner: runner == "agof-paper")  # no peers extra
+    with make_rig(tmp_path / "bare") as rig:
+        assert tuple(rig.panel.compare.choice.options) == ("none", "paper mode")
+
+
+def test_a_peer_filter_chosen_in_the_folder_runs_beside_agof(rig: Rig) -> None:
+    pytest.importorskip("vqf", reason="vqf needs the peers extra")
+    rig.panel.compare.choice.value = "vqf"
+    assert wait_until(lambda: rig.pipeline.frame().compare_label == "vqf", 5.0)
+    assert rig.shows(lambda p: "Angle between the two estimates" in p.compare.text.content
+                     and "A/B comparison: vqf" in p.compare.feedback.content, 10.0)

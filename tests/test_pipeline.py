@@ -274,3 +274,88 @@ def test_frames_carry_the_facing_of_the_calibration(tmp_path):
         assert p.snapshot(history=False).facing == p.frame().facing
     finally:
         p.close()
+
+
+@pytest.mark.parametrize("mode", ["vqf", "madgwick"])
+def test_an_ab_comparison_with_a_peer_filter_follows_the_truth_beside_agof(tmp_path, mode):
+    """vqf and Madgwick (the peers extra) as the second filter, sample by sample on the same samples."""
+    from agof_viz.filters import peers, streaming
+
+    pytest.importorskip(peers.RUNNERS[streaming.PEERS[mode].runner][0],
+                        reason=f"{mode} needs the peers extra")
+    p = Pipeline(_flat(3, 12), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        p.set_compare(mode)
+        assert _done(p, 2 * 100 * 12)
+        assert wait_until(lambda: p.snapshot(history=False).feedback.get("filter") == (
+            f"A/B comparison: {streaming.PEERS[mode].label}"), 10.0)
+        fr = p.frame()
+        assert fr.compare_label == streaming.PEERS[mode].label and fr.compare_positions is not None
+        for v in fr.sensors.values():
+            assert v.compare is not None and v.truth is not None and v.compare[0] >= 0.0
+            assert np.degrees(qt_angle(v.compare, v.truth)) < 15.0, (mode, v.name)  # a real estimate
+            assert v.compare_deg == pytest.approx(np.degrees(qt_angle(v.quat, v.compare)), abs=1e-9)
+    finally:
+        p.close()
+
+
+def test_a_comparison_whose_package_is_missing_is_refused(tmp_path, monkeypatch):
+    from agof_viz.filters import streaming
+    from agof_viz.pipeline import compare_choices
+
+    monkeypatch.setattr(streaming, "available", lambda runner: runner != "madgwick")
+    assert "madgwick" not in compare_choices() and "paper" in compare_choices()
+    p = Pipeline(_flat(1, 1), recordings=tmp_path / "rec", calibrations=tmp_path / "cal")
+    with pytest.raises(ValueError, match="needs the package"):
+        p.set_compare("madgwick")
+
+
+@pytest.mark.parametrize("mode", ["paper", "vqf"])
+def test_a_replayed_recording_shows_the_comparison_computed_over_it_at_the_playhead(tmp_path, mode):
+    """On the timeline the comparison is the peer's batch form over the whole recording (through
+    offline.estimate_peer), shown at the playhead in the live frame's fields; it follows seeks, survives
+    a re-filter, and a recording opened while a comparison is chosen gets it too."""
+    from agof_viz import offline
+    from agof_viz.pipeline import COMPARE_LABELS
+    from agof_viz.sources.simulator import SimConfig, Simulator
+
+    if mode == "vqf":
+        pytest.importorskip("vqf", reason="vqf needs the peers extra")
+    label = COMPARE_LABELS[mode]
+
+    path = tmp_path / "sim.csv"
+    with CsvRecordingWriter(path) as w:
+        for s in Simulator(SimConfig(rate=50.0, seed=2)).generate(12.0).samples():
+            w.write(s)
+    p = Pipeline(str(path), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).timeline is not None, 30.0)
+        assert p.frame().compare_label == ""
+        p.set_compare(mode)
+        assert wait_until(lambda: p.frame().compare_label == label, 30.0)
+        assert "over the whole recording" in p.snapshot(history=False).feedback["filter"]
+        p.seek(9.0)
+        assert wait_until(lambda: p.snapshot(history=False).timeline.t == 9.0, 10.0)
+        fr = p.frame()
+        assert fr.compare_positions is not None and set(fr.compare_segments or {}) == {"humerus", "forearm"}
+        expected = offline.estimate_peer(offline.load(path), mode)
+        for sid, v in fr.sensors.items():
+            e = expected[sid]
+            i = int(np.searchsorted(e.t, v.t, side="right")) - 1
+            assert v.compare is not None and np.allclose(v.compare, e.quat[i], atol=1e-12)
+            assert v.compare_deg == pytest.approx(np.degrees(qt_angle(v.quat, v.compare)), abs=1e-9)
+        before = fr.sensors[1].compare
+        p.seek(3.0)
+        assert wait_until(lambda: p.frame().sensors[1].t < 3.1, 10.0)
+        assert qt_angle(p.frame().sensors[1].compare, before) > 0.01  # it moved with the playhead
+        rid = p.change_params({"beta": 0.3})  # a re-filter of the estimates leaves the comparison as it was
+        assert wait_until(lambda: p.snapshot(history=False).applied_request >= rid, 30.0)
+        assert p.frame().compare_label == label
+        p.connect(str(path))  # a new run on the same recording: the chosen comparison comes with it
+        assert wait_until(lambda: p.frame().compare_label == label
+                          and p.snapshot(history=False).run > fr.run, 30.0)
+        p.set_compare(None)
+        assert wait_until(lambda: p.frame().compare_label == "" and all(
+            v.compare is None for v in p.frame().sensors.values()), 10.0)
+    finally:
+        p.close()

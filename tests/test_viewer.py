@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import wait_until
+from helpers import broad_dir, wait_until
 
 from agof_viz.bench.live import free_port
 from agof_viz.pipeline import Pipeline
@@ -267,6 +267,99 @@ def test_taken_http_port_fails_clearly(viewer):
         ViewerApp(pipeline, port=app.port)
 
 
+LABELS_JS = """() => [...document.querySelectorAll('label')].filter(l => l.getBoundingClientRect().height > 0)
+    .map(l => [l.innerText.trim(), l.getBoundingClientRect().height,
+               parseFloat(getComputedStyle(l.parentElement).lineHeight)])"""
+
+
+def test_the_tune_tabs_labels_with_units_stay_on_one_line_at_1600_by_1000(viewer):
+    """Issue: 'Heading gain (1/ s)' wrapped in viser's narrow label column."""
+    _, _, pg, _ = viewer
+    pg.set_viewport_size({"width": 1600, "height": 1000})
+    try:
+        tab(pg, "Tune")
+        labelled(pg, "Heading gain (1/s)")
+        heights = {text: (h, line) for text, h, line in pg.evaluate(LABELS_JS)}
+        for name in ("Heading gain (1/s)", "Tilt gain (1/s)", "Dip threshold (°)", "Proportional correction"):
+            h, line = heights[name]
+            assert h < 1.5 * line, (name, h, line)  # one line, not two
+    finally:
+        pg.set_viewport_size({"width": 800, "height": 500})
+
+
+def test_the_npose_overlay_counts_down_in_the_page(viewer):
+    """The countdown, then the result for OVERLAY_AFTER (4 s), in a modal over the scene."""
+    from playwright.sync_api import expect
+
+    _, _, pg, _ = viewer
+    tab(pg, "Calibrate")
+    pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
+    overlay = pg.get_by_role("dialog")
+    expect(overlay).to_contain_text(re.compile(r"N-pose in \d"), timeout=PAGE)  # the countdown, large
+    expect(overlay.locator("h1")).to_contain_text("N-pose in", timeout=PAGE)
+    expect(overlay).to_contain_text(re.compile("done|failed"), timeout=PAGE)  # then the result
+    expect(overlay).to_have_count(0, timeout=PAGE)  # and it goes, leaving the panel usable
+
+
+def test_the_replay_list_in_the_page_offers_recordings_only(viewer):
+    from playwright.sync_api import expect
+
+    app, _, pg, tmp = viewer
+    folder = tmp / "recordings"
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("listed.csv", "listed.estimates.csv", "listed.angles.csv", "notes.txt"):
+        (folder / name).write_text("t\n")
+    tab(pg, "Live")
+    labelled(pg, "Source kind").locator("input").first.click(timeout=PAGE)
+    pg.get_by_role("option", name="replay").click(timeout=PAGE)
+    try:
+        labelled(pg, "Recordings").locator("input").first.click(timeout=PAGE)
+        options = pg.get_by_role("option")
+        expect(options.first).to_be_visible(timeout=PAGE)
+        assert options.all_inner_texts() == ["listed.csv"]  # not the session's own files, not notes
+        pg.keyboard.press("Escape")
+    finally:  # back as it was, from the server's side (a page action costs seconds here)
+        app.panel.source.source_kind.value = "simulator"
+
+
+def test_a_magnet_set_in_the_disturbances_folder_reaches_the_simulator(viewer):
+    app, pipeline, pg, _ = viewer
+    tab(pg, "Live")
+    assert wait_until(lambda: pipeline.disturbances() is not None, PY)  # the simulator runs
+    if not labelled(pg, "Magnet near the forearm (µT)").is_visible():
+        pg.get_by_text("Simulator disturbances", exact=True).click(timeout=PAGE)  # a closed folder
+    thumb = slider(pg, "Magnet near the forearm (µT)")
+    thumb.focus()
+    thumb.press("ArrowRight")  # one 5 µT step
+    try:
+        assert wait_until(lambda: pipeline.disturbances().magnet == 5.0, PY), pipeline.disturbances()
+    finally:
+        app.panel.disturbances.magnet.value = 0.0  # back to no magnet, from the server's side
+        assert wait_until(lambda: pipeline.disturbances().magnet == 0.0, PY)
+
+
+def test_the_legend_names_each_ghost_and_goes_with_its_toggle(viewer):
+    app, pipeline, pg, _ = viewer
+    truth, compare = "magenta wire = truth (reference)", "teal wire = paper mode (A/B)"
+    assert wait_until(lambda: truth in app.scene.legends, PY)  # the simulator has truth
+    pipeline.set_compare("paper")
+    try:
+        assert wait_until(lambda: compare in app.scene.legends, PY)
+        tab(pg, "Live")  # each toggle unticked in the page, ticked again from the server's side
+        labelled(pg, "Show truth (magenta wire)").locator("input[type='checkbox']").first.click(timeout=PAGE)
+        assert wait_until(lambda: truth not in app.scene.legends and compare in app.scene.legends, PY)
+        app.show_truth.value = True
+        assert wait_until(lambda: truth in app.scene.legends, PY)
+        labelled(pg, "Show A/B comparison (teal wire)").locator("input[type='checkbox']").first.click(
+            timeout=PAGE)
+        assert wait_until(lambda: compare not in app.scene.legends and truth in app.scene.legends, PY)
+        app.show_compare.value = True
+        assert wait_until(lambda: compare in app.scene.legends, PY)
+    finally:
+        pipeline.set_compare(None)
+    assert wait_until(lambda: compare not in app.scene.legends, PY)
+
+
 def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
     """Last in this file: it leaves the shared viewer on a replayed recording."""
     from agof_viz.sources.files import CsvRecordingWriter
@@ -328,3 +421,16 @@ def test_a_magnet_near_the_forearm_lights_its_band_and_the_dip_test_keeps_the_er
         (with_dip, pipeline.snapshot().timeline.rmse)
     tab(pg, "Record / Replay")
     shows(pg, "RMSE against the recording")
+
+
+@pytest.mark.broad
+def test_a_broad_trial_shows_its_one_sensor_and_says_why_there_are_no_joint_angles(viewer):
+    """After the tests above (it leaves the viewer on a BROAD trial): one sensor, so no arm."""
+    _, pipeline, pg, _ = viewer
+    trial = sorted(broad_dir().glob("*.mat"))[0]
+    pipeline.connect(str(trial))
+    assert wait_until(lambda: (tl := pipeline.snapshot().timeline) is not None and trial.name in tl.path, PY)
+    tab(pg, "Live")
+    shows(pg, "No joint angles: this source has one sensor")
+    pg.wait_for_function("() => window.__viserMutable.nodeRefFromName['/solo'].visible", timeout=PAGE)
+    assert not pg.evaluate("() => window.__viserMutable.nodeRefFromName['/arm/forearm'].visible")

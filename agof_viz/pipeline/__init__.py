@@ -33,11 +33,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError, SensorCalibration, load_calibrations
 from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
+from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
 from agof_viz.limb import UpperLimb, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
@@ -64,16 +66,17 @@ if TYPE_CHECKING:
     from agof_viz.sources.simulator import Disturbances
 
 __all__ = ["COMPARE_LABELS", "COMPARE_MODES", "FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES", "UPPER",
-           "Frame", "Pipeline", "SensorView", "Snapshot", "recording_path"]
+           "Frame", "Pipeline", "SensorView", "Snapshot", "compare_choices", "recording_path"]
 
 FloatArray = npt.NDArray[np.float64]
 Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
-COMPARE_MODES: dict[str, Callable[[], AgofParams]] = {"paper": AgofParams.paper}
-"""Filters the A/B comparison can run beside the one being tuned."""
-COMPARE_LABELS = {"paper": "paper mode"}
+COMPARE_MODES: dict[str, Callable[[], StreamingFilter]] = {k: p.make for k, p in PEERS.items()}
+"""Filters the A/B comparison can run beside the one being tuned (installed or not: see
+:func:`compare_choices`): AGOF's paper mode, vqf and Madgwick (``agof_viz.filters.streaming``)."""
+COMPARE_LABELS = {k: p.label for k, p in PEERS.items()}
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
 
 
@@ -93,6 +96,12 @@ def recording_path(folder: Path, name: str) -> Path:
     if path.parent != folder.resolve():
         raise ValueError(f"file name {name!r} would leave the recordings folder")
     return path
+
+
+def compare_choices() -> dict[str, str]:
+    """The comparisons on offer, mode → label: those of :data:`COMPARE_MODES` whose package is installed
+    (vqf and Madgwick come from the ``peers`` extra)."""
+    return {k: p.label for k, p in available_peers().items()}
 
 
 def _url_text(url: SourceUrl) -> str:
@@ -150,7 +159,7 @@ class Pipeline:
     def _reset_run_state(self) -> None:
         """Everything a run owns, new."""
         self._filters: dict[int, Agof] = {}
-        self._compare: dict[int, Agof] = {}  # the A/B comparison filter per sensor, on the same samples
+        self._compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self._latest: dict[int, MargSample] = {}
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
@@ -299,18 +308,66 @@ class Pipeline:
         self._requests.put(apply)
 
     def set_compare(self, mode: str | None) -> None:
-        """Run a second filter on the same samples for a live A/B comparison (``None``: none); it starts
-        with the next sample and is drawn as a second ghost arm. Modes: :data:`COMPARE_MODES`."""
+        """Run a second filter on the same samples for an A/B comparison (``None``: none), drawn as a
+        second ghost arm: live, it starts with the next sample; on a replayed recording it is computed over
+        the whole recording in the background and shown at the playhead. Modes: :func:`compare_choices`
+        (ValueError for an unknown one, or one whose package is not installed)."""
         if mode is not None and mode not in COMPARE_MODES:
             raise ValueError(f"unknown comparison {mode!r}: one of {', '.join(COMPARE_MODES)} or None")
+        if mode is not None and mode not in compare_choices():
+            raise ValueError(f"the {COMPARE_LABELS[mode]} comparison needs the package "
+                             f"{PEERS[mode].runner!r}: pip install -e '.[peers]'")
 
         def apply() -> None:
             with self._lock:
                 self._compare_mode, self._compare = mode, {}
                 self._frame = None
-            self._reply("filter", f"A/B comparison: {COMPARE_LABELS[mode]}" if mode else "A/B comparison off")
+                self._seq += 1
+            if self._player is not None:
+                self._player_compare(mode)
+            else:
+                self._reply("filter", f"A/B comparison: {COMPARE_LABELS[mode]}" if mode
+                            else "A/B comparison off")
 
         self._requests.put(apply)
+
+    def _player_compare(self, mode: str | None) -> None:
+        """The comparison over the whole replayed recording, in batch (``offline.estimate_peer``), beside
+        the pipeline thread (Madgwick in Python takes ≈ 0.1 ms a sample); attached by a request once done,
+        if the recording and the choice are still the same."""
+        pl = self._player
+        if pl is None:
+            return
+        with self._lock:
+            pl.set_compare(None)
+            self._seq += 1
+        if mode is None:
+            self._reply("filter", "A/B comparison off")
+            return
+        label = COMPARE_LABELS[mode]
+        self._reply("filter", f"A/B comparison: computing {label} over the recording…")
+
+        def job() -> None:
+            start = time.perf_counter()
+            try:
+                estimates = offline.estimate_peer(pl.trial, mode)
+            except Exception as exc:  # whatever went wrong, the answer must not stay "computing…"
+                self._reply("filter", f"A/B comparison not computed: {exc}")
+                return
+            seconds = time.perf_counter() - start
+
+            def attach() -> None:
+                if self._player is not pl or self._compare_mode != mode:
+                    return  # another recording or another choice since
+                with self._lock:
+                    pl.set_compare(mode, estimates)
+                    self._seq += 1
+                self._reply("filter", f"A/B comparison: {label} over the whole recording "
+                                      f"(computed in {seconds:.2f} s)")
+
+            self._requests.put(attach)
+
+        threading.Thread(target=job, name="compare", daemon=True).start()
 
     def disturbances(self) -> Disturbances | None:
         """The simulator's disturbances in force (None for other sources)."""
@@ -666,6 +723,8 @@ class Pipeline:
         self._reply("source", line)
         for n in pl.notes:
             self._message(n)
+        if self._compare_mode is not None:
+            self._player_compare(self._compare_mode)
 
     # --- the thread --------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -727,7 +786,7 @@ class Pipeline:
             if self._compare_mode is not None:
                 c = self._compare.get(s.sensor)
                 if c is None:
-                    c = self._compare[s.sensor] = Agof(COMPARE_MODES[self._compare_mode]())
+                    c = self._compare[s.sensor] = COMPARE_MODES[self._compare_mode]()
                 c.update(s.t, s.gyr, s.acc, s.mag)
             self._latest[s.sensor] = s
             if rec.active:
@@ -828,7 +887,9 @@ class Pipeline:
         with self._lock:
             if self._player is not None:
                 if self._player_frame is None or self._player_frame[0] != self._seq:
-                    self._player_frame = (self._seq, frame_of_player(self._player, self._seq, self._run_id))
+                    fr = _with_player_compare(frame_of_player(self._player, self._seq, self._run_id),
+                                              self._player)
+                    self._player_frame = (self._seq, fr)
                 return self._player_frame[1]
             if self._frame is None:
                 self._frame = self._build_frame()
@@ -867,3 +928,23 @@ class Pipeline:
                 base_params=self._base_params, applied_request=self._applied_request,
                 feedback=dict(self._feedback), source_url=_url_text(self._url), facing=fr.facing,
             )
+
+
+def _with_player_compare(fr: Frame, pl: SessionPlayer) -> Frame:
+    """A replay's frame with the comparison computed over the recording (``SessionPlayer.compare``) at
+    the playhead, in the fields a live comparison fills; the arm posed with the recording's calibration."""
+    if pl.compare_mode is None:
+        return fr
+    sensors = dict(fr.sensors)
+    quats: dict[int, FloatArray] = {}
+    for sid, v in fr.sensors.items():
+        q = pl.compare_at(sid)
+        if q is None:
+            continue
+        quats[sid] = q
+        sensors[sid] = replace(v, compare=q, compare_deg=math.degrees(float(qt.angle_between(v.quat, q))))
+    pos = seg = None
+    if fr.calibrated and UPPER in quats and FORE in quats:
+        _, _, pos, seg = pose_row(pl.limb.pose(quats[UPPER], quats[FORE]), 0)
+    return replace(fr, sensors=sensors, compare_positions=pos, compare_segments=seg,
+                   compare_label=COMPARE_LABELS[pl.compare_mode])

@@ -465,6 +465,11 @@ class ArmScene:
         self._show_ghost()
 
     @property
+    def legends(self) -> tuple[str, ...]:
+        """The legend lines the scene shows now (one per ghost on view), as sent to the browsers."""
+        return tuple(h.text for h in (self._legend, self._legend_compare) if h.visible)
+
+    @property
     def facing(self) -> float:
         """Compass bearing (degrees, 0 = north, 90 = east) the body faces; set at each calibration from the
         frame, north before; assignable (e.g. the pipeline's ``facing``)."""

@@ -28,6 +28,13 @@ from agof_viz.viewer.panels.recording import RecordingPanel
 from agof_viz.viewer.panels.source import SourcePanel
 from agof_viz.viewer.panels.timeline import TimelinePanel
 
+LABEL_WIDTH_CSS = """<style>
+/* viser's label column is 7.25 em less 0.64 em per folder level: 'Heading gain (1/s)' and half the
+   Tune tab's labels wrapped there. One width for every level, wide enough for a label with its unit. */
+div:has(> p.mantine-Text-root > label[for]) { width: 9em !important; }
+</style>"""
+"""A style for viser's control labels (viser has no setting for their width), sent as an HTML element."""
+
 __all__ = ["CalibrationPanel", "ControlPanel", "DisturbancesPanel", "FieldControl", "FilterPanel",
            "MessagesPanel", "PlotsPanel", "ReadoutsPanel", "RecordingPanel", "SourcePanel", "TimelinePanel",
            "mode_of", "preset_fields"]
@@ -75,6 +82,7 @@ class ControlPanel:
                 self.recording = RecordingPanel(gui, pipeline, snap)
         with tabs.add_tab("Plots", icon=viser.Icon.CHART_LINE):
             self.plots.build_overview(gui)
+        self.label_style = gui.add_html(LABEL_WIDTH_CSS)  # outside the tabs: in force whichever is open
         self.sections: tuple[Section, ...] = (self.source, self.timeline, self.filter, self.calibration,
                                               self.recording, self.readouts, self.disturbances, self.compare,
                                               self.plots, self.messages)

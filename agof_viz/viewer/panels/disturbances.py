@@ -32,7 +32,7 @@ class DisturbancesPanel:
         self.shake_hz = gui.add_slider("Shake frequency (Hz)", 0.5, 10.0, 0.5, 3.0)
         self.bias_step = gui.add_slider("Gyro-bias step (°/s)", 0.0, 5.0, 0.1, 0.0,
                                         hint="added to every gyro axis of both sensors from now on")
-        self.gyr_range = gui.add_slider("Gyro range (°/s)", 0.0, 2000.0, 50.0, 0.0,
+        self.gyr_range = gui.add_slider("Clip the gyro at (°/s)", 0.0, 2000.0, 50.0, 0.0,
                                         hint="the gyros saturate at ± this (0 = no clipping; cheap boards: "
                                              "250–2000)")
         self.feedback = Feedback(gui, "disturbances", snap)

@@ -16,7 +16,7 @@ from typing import Any
 import viser
 
 from agof_viz.filters.agof import AgofParams
-from agof_viz.filters.fields import FIELDS, MODES, Field, describe, mode_of, preset_fields
+from agof_viz.filters.fields import FIELDS, MODES, Field, by_name, describe, mode_of, preset_fields
 from agof_viz.pipeline import Pipeline, Snapshot
 from agof_viz.viewer.panels.base import (
     Feedback,
@@ -31,6 +31,16 @@ from agof_viz.viewer.panels.base import (
     touched,
     update_choices,
 )
+
+
+def limited(field: Field, params: AgofParams) -> str:
+    """What a control that acts only in part does with ``params``, in the table's labels ('' when it acts
+    as its help says). β in the recommended mode: the proportional correction turns the estimate at the
+    tilt and heading gains times the error, capped at 2β, so above what the gains ask β changes nothing."""
+    if field.name == "beta" and params.correction == "proportional":
+        return (f"β only caps each correction rate at 2β; below the cap {by_name('k_tilt').symbol} and "
+                f"{by_name('k_heading').symbol} act ({by_name('correction').describe('proportional')})")
+    return ""
 
 
 class FieldControl:
@@ -58,6 +68,8 @@ class FieldControl:
                 marks = [m for m in marks if abs(m[0] - at) > 0.15 * (top - field.low)] + [(at, "paper")]
             self.handle = gui.add_slider(field.label, field.low, top, field.step, shown, hint=self._hint,
                                          marks=tuple(sorted(marks)))
+        # a line right under a control that may act only in part (β: a cap under proportional correction)
+        self.note = gui.add_markdown("") if field.name == "beta" else None
 
     @property
     def handles(self) -> tuple[viser.GuiInputHandle[Any], ...]:
@@ -92,7 +104,11 @@ class FieldControl:
         for h in self.handles:
             h.visible = visible
         self.handle.disabled = bool(reason)
-        self.handle.hint = self._hint + (f" Inactive now: {reason}." if reason else "")
+        part = "" if reason else limited(self.field, params)
+        self.handle.hint = self._hint + (f" Inactive now: {reason}." if reason else "") + (
+            f" Now: {part}." if part else "")
+        if self.note is not None:
+            show(self.note, f"_{md(part)}._" if part and visible else "")
         return reason if visible else ""
 
 
