@@ -207,3 +207,67 @@ def gyro_integration(t: FloatArray, gyr: FloatArray, q0: npt.ArrayLike) -> Float
     for k in range(1, t.shape[0]):
         out[k] = qt.multiply(out[k - 1], steps[k - 1])
     return out
+
+
+def swing_scenario(
+    seed: int = 0,
+    *,
+    rate: float = 100.0,
+    peak: float = 15.0,
+    gyr_range: float | None = 8.73,
+    swing_at: float = 8.0,
+    swing_angle_deg: float = 120.0,
+    return_time: float = 1.5,
+    radius: float = 0.25,
+    duration: float = 20.0,
+    gyr_bias: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> Scenario:
+    """A forearm flick that saturates the gyro: still 0–3 s, a gentle sway, then at ``swing_at`` a fast
+    swing about the sensor's y axis (a half sine of the rate, peak ``peak`` rad/s, turning
+    ``swing_angle_deg``), a 0.3 s hold and a slow return over ``return_time`` s (minimum jerk), then the
+    sway again. Fast out and slow back, as arms move: the rotation a clipped gyro misses on the way out is
+    not given back on the way in. The sensor sits ``radius`` m from the swing's axis, so the
+    accelerometer feels the swing's tangential and centripetal acceleration (≈ 56 m/s² at 15 rad/s); the
+    gyro is clipped to ±``gyr_range`` rad/s (8.73 = ±500 °/s; None: not clipped). Windows: 'swing' (out,
+    hold and back) and 'after' (from its end)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration, 1.0 / rate)
+    angle = math.radians(swing_angle_deg)
+    out = angle * math.pi / (2.0 * peak)  # ∫ peak·sin(π u) over the swing = angle
+    back_at = swing_at + out + 0.3
+    end = back_at + return_time
+    swing = np.zeros_like(t)
+    u = np.clip((t - swing_at) / out, 0.0, 1.0)
+    swing += angle * 0.5 * (1.0 - np.cos(math.pi * u))
+    v = np.clip((t - back_at) / return_time, 0.0, 1.0)
+    swing -= angle * (10 * v**3 - 15 * v**4 + 6 * v**5)
+    sway_on = np.clip((t - 3.0) / 1.0, 0.0, 1.0)
+    roll = sway_on * math.radians(10.0) * np.sin(2.0 * math.pi * 0.2 * t)
+    yaw = sway_on * math.radians(15.0) * np.sin(2.0 * math.pi * 0.13 * t)
+    q_start = qt.from_euler_zyx(math.radians(30.0), 0.0, 0.0)
+    q_sway = qt.from_euler_zyx(yaw, np.zeros_like(t), roll)
+    q_swing = qt.from_rotvec(np.outer(swing, [0.0, 1.0, 0.0]))
+    quat = qt.canonical(qt.multiply(qt.multiply(q_start, q_sway), q_swing))
+    # the sensor is `radius` m along its x axis from the joint: its earth-frame acceleration
+    pos = qt.rotate(quat, np.tile([radius, 0.0, 0.0], (t.shape[0], 1)))
+    lin = np.gradient(np.gradient(pos, t, axis=0), t, axis=0)
+    bias = np.asarray(gyr_bias, float)
+    gyr, acc, mag = marg_from_motion(t, quat, rng=rng, lin_acc=lin, gyr_bias=bias)
+    if gyr_range is not None:
+        gyr = np.clip(gyr, -gyr_range, gyr_range)
+    windows = {"static_start": (0.0, 3.0), "swing": (swing_at, end), "after": (end, duration)}
+    return Scenario(t=t, gyr=gyr, acc=acc, mag=mag, quat=quat, gyr_bias=bias, windows=windows)
+
+
+def recovery_time(t: FloatArray, error_deg: FloatArray, start: float, below: float = 2.0) -> float:
+    """Seconds from ``start`` until ``error_deg`` falls below ``below`` for good (inf if it never does)."""
+    after = t >= start
+    bad = after & ~(error_deg < below)
+    if not after.any():
+        return math.inf
+    if not bad.any():
+        return 0.0
+    last = int(np.flatnonzero(bad)[-1])
+    if last == t.shape[0] - 1:
+        return math.inf
+    return float(t[last + 1] - start)

@@ -57,10 +57,10 @@ def test_every_field_has_a_slot_in_field_order():
 
 
 def test_numeric_fields_are_found_and_packed_in_their_slots():
-    full = dataclasses.asdict(AgofParams(eps_mag_rel=0.05))  # every optional number set
+    full = dataclasses.asdict(AgofParams(eps_mag_rel=0.05, gyr_range=8.7))  # every optional number set
     numeric = [name for name, v in full.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
     assert set(k._NUMBERS) | set(k._OPTIONAL_NUMBERS) == set(numeric)
-    assert len(k._NUMBERS) == 28 and set(k._OPTIONAL_NUMBERS) == {"eps_mag_rel", "eps_dip"}
+    assert len(k._NUMBERS) == 32 and set(k._OPTIONAL_NUMBERS) == {"eps_mag_rel", "eps_dip", "gyr_range"}
     distinct = {name: 0.25 + i for i, name in enumerate(numeric)}  # all valid
     p = AgofParams(**distinct).to_array()
     for name, value in distinct.items():
@@ -87,7 +87,7 @@ def test_stand_ins_options_and_frame_are_packed():
 
 def test_counters_are_the_c_slots():
     assert list(k.COUNTERS) == ["samples", "bad_time", "bad_gyr", "acc_invalid", "mag_invalid",
-                                "acc_rejected", "mag_rejected", "mag_missing"]
+                                "acc_rejected", "mag_rejected", "mag_missing", "gyr_saturated"]
     res = agof_batch(np.arange(5) * 0.01, np.zeros((5, 3)), np.tile([0.0, 0.0, 9.81], (5, 1)))
     assert set(res.counts) == set(k.COUNTERS) and res.counts["samples"] == 5
 

@@ -54,10 +54,11 @@ def live(params: AgofParams, t, gyr, acc, mag) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("mode", ["paper", "recommended"])
 def test_still_sensor_acc_error_is_its_distance_from_g(mode):
     """Held still, reading 9.81 m/s² with g = 9.80665: acc_error = |9.81 − g| on every sample once
-    initialised (the low-passed vector of the recommended mode is the same constant vector)."""
+    initialised (the low-passed vector of the recommended mode is the same constant vector), when the
+    test compares with the fixed g."""
     g = 9.80665
     t, gyr, acc, mag = still(300)
-    res = agof_batch(t, gyr, acc, mag, getattr(AgofParams, mode)(gravity=g))
+    res = agof_batch(t, gyr, acc, mag, getattr(AgofParams, mode)(gravity=g, gravity_ref="fixed"))
     on = after_init(res)
     assert on.sum() > 150
     assert np.allclose(res.acc_error[on], abs(9.81 - g), rtol=0, atol=1e-12)
@@ -65,6 +66,18 @@ def test_still_sensor_acc_error_is_its_distance_from_g(mode):
     assert np.allclose(res.mag_error[on], 0.0, atol=1e-12)
     assert np.allclose(res.mag_threshold[on], AgofParams().eps_mag)
     assert np.allclose(res.dip_ref[on], math.radians(60.0), atol=1e-9)
+
+
+def test_acc_error_is_measured_from_the_norm_read_at_rest():
+    """gravity_ref='initial' (the recommended mode): an accelerometer reading 2 % low (9.61 m/s² at rest)
+    is not taken for acceleration; the ε_a test compares with the norm of the initial still window."""
+    t, gyr, acc, mag = still(300)
+    low = acc * 0.98
+    for ref, expected in (("initial", 0.0), ("fixed", 9.81 - 0.98 * 9.81)):
+        res = agof_batch(t, gyr, low, mag, AgofParams(gravity_ref=ref, eps_acc=0.1))
+        on = after_init(res)
+        assert np.allclose(res.acc_error[on], expected, atol=1e-9), ref
+        assert res.acc_rejected[on].all() == (ref == "fixed")
 
 
 # fields added (earth frame, µT): passes both tests; fails ε_m (×2); fails both; and one that turns the

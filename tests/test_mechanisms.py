@@ -1,12 +1,14 @@
 """The recommended mode's mechanisms for real recordings, one test each (docs/recommended-mode.md):
 proportional correction with separate tilt and heading gains, the accelerometer low-pass in a
-gyro-propagated frame, and bias learning only at rest."""
+gyro-propagated frame, bias learning at rest and in motion, predicting before correcting, and the
+response to a saturated gyro."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 
 from agof_viz import quaternion as qt
 from agof_viz.filters import agof as k
@@ -235,3 +237,141 @@ def test_low_passed_field_tests_ignore_noise_but_not_a_swinging_field():
             rejected[tau, name] = float(np.mean(flags[100:]))
     assert rejected[0.0, "clean"] > 0.05 and rejected[0.5, "clean"] == 0.0
     assert rejected[0.0, "swinging"] < 0.9 and rejected[0.5, "swinging"] == 1.0
+
+
+# ------------------------------------------------------------------------------ predict, then correct
+def test_predicting_first_removes_the_one_sample_lag():
+    """Turning steadily at 1 rad/s with exact readings: compared with the estimate carried to the sample's
+    time the filter stays exact; compared with the previous estimate (the paper) it settles ~0.5° off."""
+    err = {}
+    for first in (True, False):
+        f = settled(AgofParams(predict_first=first))
+        t, g, a, m, q = rotating(100.0, 3.0, np.array([1.0, 0.0, 0.3]))
+        for row in zip(t + 1.5, g, a, m, strict=True):
+            f.update(*row)
+        err[first] = math.degrees(float(qt.angle_between(f.quat, q[-1])))
+    assert err[True] < 1e-6 and err[False] > 0.3
+
+
+# ------------------------------------------------------------------------------ bias learned in motion
+def _moving(seconds: float, bias: np.ndarray, seed: int = 3, rate: float = 100.0):
+    """Slow continuous turning about every axis (never at rest after the first 2 s) with a constant gyro
+    bias, exact otherwise; 6D."""
+    from agof_viz.synthetic import marg_from_motion
+
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    on = np.clip((t - 2.0) / 2.0, 0.0, 1.0)
+    yaw = on * 1.2 * np.sin(2 * np.pi * t / 11.0)
+    pitch = on * 0.6 * np.sin(2 * np.pi * t / 7.0)
+    roll = on * 0.8 * np.sin(2 * np.pi * t / 5.0)
+    q = qt.multiply(Q_TRUE, qt.from_euler_zyx(yaw, pitch, roll))
+    gyr, acc, _ = marg_from_motion(t, q, rng=np.random.default_rng(seed), gyr_bias=bias, gyr_noise=0.0,
+                                   acc_noise=0.0)
+    return t, gyr, acc, q
+
+
+def test_bias_is_learned_in_motion_without_any_rest():
+    """No rest after initialisation (the rest detector is never satisfied), a 0.6 °/s bias: learned in
+    motion its error is about halved in 90 s (the components across gravity; the one along the vertical
+    only as the sensor tilts); without, the bias stays unknown."""
+    bias = np.radians([0.4, -0.3, 0.35])
+    t, gyr, acc, _ = _moving(90.0, bias)
+    no_rest = dict(rest_time=1e9)
+    on = agof_batch(t, gyr, acc, None, AgofParams(**no_rest))
+    off = agof_batch(t, gyr, acc, None, AgofParams(bias_motion_tau=0.0, **no_rest))
+    assert not on.rest.any()
+    err_on = np.degrees(np.linalg.norm(on.bias[-1] - bias))
+    err_off = np.degrees(np.linalg.norm(off.bias[-1] - bias))
+    assert err_off == pytest.approx(np.degrees(np.linalg.norm(bias)))
+    assert err_on < 0.6 * err_off, (err_on, err_off)
+
+
+def test_a_bias_known_from_rest_is_kept_certain():
+    """At rest the bias uncertainty shrinks to a tenth of the prior, so learning in motion then moves it
+    far less than from the prior."""
+    f = settled(AgofParams())
+    for row in still_rows(Q_TRUE, 1000, t0=1.5):
+        f.update(*row)
+    assert f.at_rest
+    p = f._state[k.S_BIAS_P:k.S_BIAS_P + 9].reshape(3, 3)
+    sigma = AgofParams().bias_sigma
+    assert np.all(np.diag(p) < (2 * k.BIAS_REST_SIGMA * sigma) ** 2)  # the drift it allows on top
+    fresh = Agof(AgofParams(rest_time=1e9))
+    for row in still_rows(Q_TRUE, 150):
+        fresh.update(*row)
+    p_fresh = fresh._state[k.S_BIAS_P:k.S_BIAS_P + 9].reshape(3, 3)
+    assert np.allclose(np.diag(p_fresh), sigma**2, rtol=0.05)
+
+
+# ------------------------------------------------------------------------------ gyro saturation
+def test_saturation_is_flagged_at_a_given_range_and_counted():
+    from agof_viz.synthetic import swing_scenario
+
+    sc = swing_scenario(rate=100.0)
+    r = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, AgofParams(gyr_range=8.73))
+    clipped = np.any(np.abs(sc.gyr) >= 0.995 * 8.73, axis=1)
+    assert clipped.sum() > 5
+    assert np.array_equal(r.gyr_saturated, clipped)
+    assert r.counts["gyr_saturated"] == clipped.sum()
+    f = Agof(AgofParams(gyr_range=8.73))
+    flags = []
+    for i in range(sc.t.size):
+        f.update(sc.t[i], sc.gyr[i], sc.acc[i], sc.mag[i])
+        flags.append(f.gyr_saturated)
+    assert np.array_equal(flags, clipped) and f.gyr_range == pytest.approx(8.73)
+
+
+def test_the_range_is_inferred_from_flat_tops_but_not_from_repeated_readings():
+    """A board that repeats readings (up to 6 identical ones in a row, at any level, as BROAD's do) is not
+    saturated; a clipped gyro is, from its second flat top at the same level or a first long one."""
+    rng = np.random.default_rng(2)
+    n = 3000
+    t = np.arange(n) / 100.0
+    base = 3.0 * np.sin(2 * np.pi * t / 1.3)[:, None] * np.array([1.0, 0.5, -0.7])
+    held = np.repeat(base[::6] + rng.normal(0, 0.01, base[::6].shape), 6, axis=0)[:n]  # 6 in a row
+    acc = np.tile([0.0, 0.0, G], (n, 1))
+    r = agof_batch(t, held, acc, None)
+    assert not r.gyr_saturated.any()
+    f = Agof()
+    for i in range(n):
+        f.update(t[i], held[i], acc[i])
+    assert f.gyr_range is None
+    clipped = np.clip(base * 2.0, -4.5, 4.5)  # flat tops of ~13 samples at ±4.5
+    r = agof_batch(t, clipped, acc, None)
+    assert r.gyr_saturated.any()
+    assert r.gyr_saturated.sum() >= 0.9 * np.any(np.abs(clipped) >= 4.5 * 0.995, axis=1).sum()
+
+
+@pytest.mark.parametrize("rate", [100.0, 200.0])
+def test_a_saturating_swing_is_survived_within_two_seconds(rate):
+    """Issue 13's target: a 15 rad/s swing on a ±8.73 rad/s gyro leaves the recommended mode under 2° within
+    2 s of the swing's end, with the range given or inferred; without the response it is still off by far
+    more (the rotation the clipped gyro missed)."""
+    from agof_viz.synthetic import recovery_time, swing_scenario
+
+    sc = swing_scenario(rate=rate)
+    end = sc.windows["swing"][1]
+    times = {}
+    for name, params in (("given", AgofParams(gyr_range=8.73)), ("inferred", AgofParams()),
+                         ("off", AgofParams(sat_recovery=0.0))):
+        r = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, params)
+        err = np.degrees(qt.angle_between(r.quat, sc.quat))
+        times[name] = recovery_time(sc.t, err, end)
+        if name != "off":
+            assert r.gyr_saturated.any() and r.recovering.any()
+    assert times["given"] <= 2.0 and times["inferred"] <= 2.0, times
+    assert times["off"] > 5.0, times
+
+
+def test_vqf_takes_longer_after_the_same_swing():
+    pytest.importorskip("vqf", reason="vqf needs the peers extra")
+    from agof_viz.filters import peers
+    from agof_viz.synthetic import recovery_time, swing_scenario
+
+    sc = swing_scenario(rate=100.0, duration=40.0)
+    end = sc.windows["swing"][1]
+    ours = recovery_time(sc.t, np.degrees(qt.angle_between(agof_batch(sc.t, sc.gyr, sc.acc, sc.mag).quat,
+                                                           sc.quat)), end)
+    theirs = recovery_time(sc.t, np.degrees(qt.angle_between(peers.run_vqf(sc.t, sc.gyr, sc.acc, sc.mag),
+                                                             sc.quat)), end)
+    assert ours <= 2.0 < theirs, (ours, theirs)

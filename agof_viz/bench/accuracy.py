@@ -5,7 +5,11 @@ BROAD's own metric (``shared/data/broad/README.md``): per sample the earth-frame
 ``2·acos√(w² + z²)``; RMSE over the samples with ``movement == 1`` (NaN references ignored), no heading
 offset removed; a group's figure is the plain mean of its trials. Every filter runs over the whole trial
 and initialises from the data only. Speed is µs per sample of each filter's batch call, same run.
-``--plot`` draws the per-trial RMSEs and one trial's error over time (needs the ``plot`` extra)."""
+``--plot`` draws the per-trial RMSEs and one trial's error over time (needs the ``plot`` extra).
+
+Beside BROAD, in the same run: the dfjimu two-sensor recordings (:mod:`agof_viz.bench.dfjimu`, 6D,
+relative orientation) and gyro saturation (:mod:`agof_viz.bench.saturation`, a synthetic flick and BROAD
+trials clipped to a range); ``--sections`` picks them."""
 
 from __future__ import annotations
 
@@ -53,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="use only the first S seconds of each trial (quick looks, tests)")
     parser.add_argument("--plot", type=Path, metavar="FILE.png",
                         help="draw per-trial total RMSE bars and one trial's error over time (plot extra)")
+    parser.add_argument("--sections", default="broad,dfjimu,saturation",
+                        help="comma-separated, from broad, dfjimu, saturation")
+    parser.add_argument("--dfjimu", type=Path, default=None, help="folder of dfjimu recordings (.mat)")
     parser.add_argument("--plot-trial", metavar="NAME",
                         help="the trial of the error-over-time panel (name or unique part of it; default: "
                         "where agof is worst relative to vqf)")
@@ -177,6 +184,25 @@ def _agof_vs_vqf(results: dict[str, dict[str, dict[str, float]]], trial: str) ->
 
 
 def run(args: argparse.Namespace) -> int:
+    sections = {s for s in args.sections.split(",") if s}
+    if sections - {"broad", "dfjimu", "saturation"}:
+        print(f"unknown sections {sorted(sections - {'broad', 'dfjimu', 'saturation'})}")
+        return 2
+    code = run_broad(args) if "broad" in sections else 0
+    if "dfjimu" in sections:
+        from agof_viz.bench import dfjimu
+
+        names = [n for n in args.filters.split(",") if n in peers.RUNNERS and peers.available(n)]
+        if dfjimu.run(names, args.dfjimu) is None:
+            code = code or 1
+    if "saturation" in sections:
+        from agof_viz.bench import saturation
+
+        saturation.report(broad_trials(args))
+    return code
+
+
+def run_broad(args: argparse.Namespace) -> int:
     files = broad_trials(args)
     if not files:
         return 1

@@ -1,9 +1,10 @@
-"""What each mechanism of the recommended mode is worth on BROAD: one change at a time, both ways.
+"""What each mechanism of the recommended mode is worth on BROAD and dfjimu: one change at a time, both ways.
 
 Adds each mechanism alone to the paper mode, removes each one alone from the recommended mode, tries the
-options it leaves off on top of it, and prints the mean total RMSE over the trials (BROAD metric, as in
-``accuracy``), the worst trial and the worst ratio to vqf from the same run. The figures of
-``docs/recommended-mode.md`` come from here."""
+options it leaves off on top of it, and prints the mean total RMSE over the BROAD trials (BROAD metric,
+as in ``accuracy``), the worst trial and the worst ratio to vqf from the same run, and the mean relative
+orientation RMSE over the dfjimu recordings (6D, each heading aligned at 5 s, as in ``accuracy``; vqf 6D
+in the same run). The figures of ``docs/recommended-mode.md`` come from here."""
 
 from __future__ import annotations
 
@@ -32,6 +33,11 @@ MECHANISMS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
     "exact (exp) integrator, Δt cap": ({"integrator": "exp", "dt_max": 0.1},
                                        {"integrator": "euler", "dt_max": float("inf")}),
     "bias freeze while rejected (eq. 19 only)": ({"bias_freeze": True}, {}),
+    "predict, then correct": ({"predict_first": True}, {"predict_first": False}),
+    "ε_a 1 m/s² (paper: 0.25)": ({"eps_acc": 1.0}, {"eps_acc": 0.25}),
+    "ε_a from the norm at rest": ({"gravity_ref": "initial"}, {"gravity_ref": "fixed"}),
+    "bias learned in motion (τ 20 s)": ({"bias_motion_tau": 20.0}, {"bias_motion_tau": 0.0}),
+    "gyro saturation response": ({"sat_recovery": 2.0}, {"sat_recovery": 0.0}),
 }
 # Options the recommended mode leaves off, tried on top of it.
 EXTRAS: dict[str, dict[str, object]] = {
@@ -47,6 +53,7 @@ EXTRAS: dict[str, dict[str, object]] = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--broad", type=Path, default=None, help="folder of BROAD trials (.mat/.hdf5)")
     parser.add_argument("--trials", default="", help="only trials whose name contains one of these (comma)")
+    parser.add_argument("--dfjimu", type=Path, default=None, help="folder of dfjimu recordings (.mat)")
     parser.add_argument("--json", metavar="FILE", help="write {config: {trial: total RMSE}} in degrees")
 
 
@@ -81,13 +88,37 @@ def run(args: argparse.Namespace) -> int:
         if have_vqf:
             q = peers.RUNNERS["vqf"][1](a.t, a.gyr, a.acc, a.mag)
             vqf[path.stem] = broad_errors(q, a.truth, movement)["total"]  # type: ignore[arg-type]
-    print(f"\nMean total RMSE over {len(files)} BROAD trials (degrees), one change at a time")
-    print(f"  {'configuration':72s} {'mean':>6s} {'worst':>6s} {'÷vqf':>6s}")
+    joint = _dfjimu(cases, args.dfjimu, have_vqf)
+    print(f"\nMean total RMSE over {len(files)} BROAD trials (degrees), one change at a time; dfjimu: mean "
+          f"relative RMSE over {len(next(iter(joint.values()), {}))} recordings (6D)")
+    print(f"  {'configuration':72s} {'mean':>6s} {'worst':>6s} {'÷vqf':>6s} {'dfjimu':>7s}")
     rows = list(results.items()) + ([("vqf (same run)", vqf)] if vqf else [])
     for name, per_trial in rows:
         values = np.array(list(per_trial.values()))
         ratio = max(per_trial[k] / vqf[k] for k in per_trial) if vqf else float("nan")
-        print(f"  {name:72s} {values.mean():6.2f} {values.max():6.2f} {ratio:6.2f}")
+        jm = np.mean(list(joint[name].values())) if joint.get(name) else float("nan")
+        print(f"  {name:72s} {values.mean():6.2f} {values.max():6.2f} {ratio:6.2f} {jm:7.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({**results, **({"vqf": vqf} if vqf else {})}, indent=1))
+        Path(args.json).write_text(json.dumps({**results, **({"vqf": vqf} if vqf else {}),
+                                               "dfjimu": joint}, indent=1))
     return 0
+
+
+def _dfjimu(cases: dict[str, AgofParams], folder: Path | None, have_vqf: bool) -> dict[str, dict[str, float]]:
+    """Each configuration (and vqf 6D) on the dfjimu recordings: {config: {recording: relative RMSE}};
+    empty where the recordings are absent."""
+    from agof_viz.bench import dfjimu
+    from agof_viz.sources.files import read_joint_trial
+
+    out: dict[str, dict[str, float]] = {name: {} for name in cases}
+    if have_vqf:
+        out["vqf (same run)"] = {}
+    for path in dfjimu.joint_files(folder or dfjimu.default_dfjimu()):
+        trial = read_joint_trial(path)
+        for name, params in cases.items():
+            q1, q2 = (agof_batch(s.t, s.gyr, s.acc, None, params).quat for s in trial.sensors)
+            out[name][trial.name] = dfjimu.relative_rmse(trial, q1, q2)
+        if have_vqf:
+            q1, q2 = (peers.run_vqf(s.t, s.gyr, s.acc, s.mag) for s in trial.sensors)
+            out["vqf (same run)"][trial.name] = dfjimu.relative_rmse(trial, q1, q2)
+    return out

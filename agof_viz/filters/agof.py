@@ -50,6 +50,7 @@ Integrator = Literal["euler", "exp"]
 UpdateRule = Literal["eq18", "eq17"]
 Correction = Literal["fixed", "proportional"]
 BiasRule = Literal["eq19", "rest"]
+GravityRef = Literal["fixed", "initial"]
 EarthFrame = Literal["ENU", "NED", "NWU"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
@@ -63,6 +64,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "update_rule": ("eq18", "eq17"),
     "correction": ("fixed", "proportional"),
     "bias_rule": ("eq19", "rest"),
+    "gravity_ref": ("fixed", "initial"),
     "frame": ("ENU", "NED", "NWU"),
 }
 
@@ -89,6 +91,23 @@ MAG_LIMIT = 1e5  # µT
 # Consecutive samples behind the last accepted time, increasing among themselves, after which the
 # filter takes them as a restarted device clock instead of skipping everything that follows.
 RESYNC_SAMPLES = 5
+# Gyro saturation (AgofParams.gyr_range, sat_recovery).
+SAT_LEVEL = 0.995  # a reading at this fraction of the range is saturated
+SAT_INFER_MIN = 2.0  # rad/s: flat tops below this are not taken for a range
+# Boards repeat readings (BROAD: runs of up to 6 identical ones at any level); a clipped gyro repeats its
+# range, the very same reading on an axis and side every time: a flat top of SAT_INFER_RUN readings is the
+# range once a second one has the identical reading, and at once when it lasts SAT_INFER_LONG readings.
+SAT_INFER_RUN = 4
+SAT_INFER_LONG = 8
+RECOVERY_GAIN = 2.0  # 1/s: the tilt gain, at least, while recovering
+RECOVERY_CAP = 10.0  # × the 2β cap while recovering
+RECOVERY_ACC_TAU = 0.5  # s: the accelerometer low-pass while recovering
+RECOVERY_SLOW = 1.0  # rad/s: recovery corrections wait until the rotation is slower than this
+SAT_MAX_SPAN = 0.25  # s: a longer stretch is not a peak whose shape the entry tells; not reconstructed
+# Bias learned in motion (AgofParams.bias_motion_tau): the uncertainty at rest, relative to bias_sigma,
+# and the largest innovation taken from one sample, in bias_sigma.
+BIAS_REST_SIGMA = 0.1
+BIAS_INNOVATION_MAX = 3.0
 
 
 @dataclass
@@ -108,8 +127,11 @@ class AgofParams:
     """Weight ρ_a of the accelerometer rows of ε (eq. 11)."""
     rho_mag: float = 1.0
     """Weight ρ_m of the magnetometer rows of ε (eq. 11)."""
-    eps_acc: float = 0.25
-    """ε_a (m/s²): the accelerometer is used only while | ‖a‖ − g | ≤ ε_a (§IV-D2)."""
+    eps_acc: float = 1.0
+    """ε_a (m/s²): the accelerometer is used only while | ‖a‖ − g | ≤ ε_a (§IV-D2). The paper's 0.25 is
+    for a raw reading; the recommended mode tests the 3 s low-passed one, whose norm is off by the
+    accelerometer's orientation-dependent scale errors and by centripetal acceleration that does not
+    average out, where it is still the best tilt there is (dfjimu: 8–16 % of samples rejected at 0.25)."""
     eps_mag: float = 2.0
     """ε_m (µT; the paper's 0.02 gauss): the magnetometer is used only while | ‖m‖ − ‖m₀‖ | ≤ ε_m."""
     eps_mag_rel: float | None = None
@@ -119,6 +141,12 @@ class AgofParams:
     reference dip by more than this (agof-spec §3.5); ``None`` turns the test off."""
     gravity: float = 9.81
     """‖g‖ (m/s²) of the accelerometer test."""
+    gravity_ref: GravityRef = "initial"
+    """What ε_a compares ‖a‖ with: 'fixed', ``gravity`` (the paper); 'initial', ‖a₀‖, the norm the
+    accelerometer reads at rest (like ‖m₀‖ for ε_m): the mean over the initial still window, then followed
+    while the rest detector finds the sensor still. So a scale error of the accelerometer (1–3 % on
+    uncalibrated boards, 0.1–0.3 m/s²) is not taken for acceleration. ``gravity`` until a still window
+    or a rest is seen, and wherever the norm is more than 10 % off it."""
 
     jacobian: Jacobian = "tangent"
     """'paper': the 6×4 Jacobian of eq. 13 (entries E2–E4 corrected), singular at identity (E7);
@@ -194,6 +222,32 @@ class AgofParams:
     """Time constant (s) of a low-pass of ‖m‖ and of the dip before the ε_m and dip tests, so that sensor
     noise alone does not fail them while a field that swings with orientation (a magnet carried with
     the sensor) does. 0 tests each raw sample (the paper)."""
+    bias_motion_tau: float = 20.0
+    """Gyro bias learned in motion (s): the components of the bias the accelerometer (and a trusted
+    magnetometer) make observable show up as the correction rate that holds the estimate; a Kalman-style
+    gain with this time constant at the prior uncertainty ``bias_sigma`` moves the bias along them, and
+    shrinks as the estimate becomes certain, so a bias learned at rest is kept. 0: off (the paper)."""
+    bias_sigma: float = math.radians(0.5)
+    """Prior uncertainty (rad/s) of each bias component: where learning in motion starts, and the level
+    the uncertainty grows back to over ``bias_forget``."""
+    bias_forget: float = 100.0
+    """Time (s) in which a bias known from rest becomes as uncertain as the prior again (bias drift)."""
+    gyr_range: float | None = None
+    """Full scale (rad/s) of each gyro axis (8.73 = ±500 °/s): readings at 99.5 % of it are saturated.
+    ``None``: inferred from a flat top (three identical readings of ≥ 2 rad/s in a row)."""
+    sat_recovery: float = 2.0
+    """The response to a saturated gyro (s): the rotation lost above the range is reconstructed from the
+    shape of the clipped peak and applied as the axis leaves saturation; then, for this long of samples
+    with a usable accelerometer once the rotation has slowed below 1 rad/s, the tilt is pulled faster
+    from a shorter low-pass of the accelerometer (what the reconstruction missed). 0: detect and flag
+    only (the paper)."""
+
+    predict_first: bool = True
+    """Compare each sample's vectors with the estimate carried to that sample's time by its own gyro
+    reading (predict, then correct), so that estimate and readings belong to the same instant. False: with
+    the previous estimate, as the paper's eq. 18 does (E13, E17), which lags by one sample's rotation
+    (0.55° of steady error at 1 rad/s and 100 Hz, and a correction a bias learned in motion would take
+    for bias)."""
 
     init: Init = "triad"
     """Initial orientation from a still window: 'triad' (gravity + field, heading = magnetic north),
@@ -228,6 +282,8 @@ class AgofParams:
             raise ValueError("mag_correction='heading_only' needs jacobian='tangent'")
         if self.correction == "proportional" and self.jacobian != "tangent":
             raise ValueError("correction='proportional' needs jacobian='tangent'")
+        if self.gyr_range is not None and not self.gyr_range > 0:
+            raise ValueError(f"gyr_range must be None or > 0 rad/s, got {self.gyr_range!r}")
         if self.dt_max <= 0 or self.dt_hold_max <= 0:
             raise ValueError("dt_max and dt_hold_max must be > 0")
 
@@ -241,7 +297,8 @@ class AgofParams:
             jacobian="paper", solver="solve", selection="replace", mag_correction="full",
             mag_ref="fixed", eps_dip=None, delta_floor=0.0, bias_freeze=False, bias_max=math.inf,
             integrator="euler", update_rule="eq18", dt_max=math.inf, correction="fixed", acc_lowpass=0.0,
-            bias_rule="eq19", mag_clean_time=0.0,
+            bias_rule="eq19", mag_clean_time=0.0, bias_motion_tau=0.0, sat_recovery=0.0, predict_first=False,
+            gravity_ref="fixed", eps_acc=0.25,
         )
         base.update(changes)
         return cls(**base)  # type: ignore[arg-type]
@@ -299,6 +356,7 @@ P_EPS_MAG = _P("eps_mag")
 P_EPS_MAG_REL = _P("eps_mag_rel", none=math.nan)  # NaN: use eps_mag
 P_EPS_DIP = _P("eps_dip", none=math.inf)  # inf: no dip test
 P_GRAVITY = _P("gravity")
+P_GRAVITY_REF = _P("gravity_ref")
 P_JACOBIAN = _P("jacobian")  # options are packed as their index in _CHOICES
 P_SOLVER = _P("solver")
 P_RCOND = _P("rcond")
@@ -326,6 +384,12 @@ P_REST_TIME = _P("rest_time")
 P_REST_TAU = _P("rest_tau")
 P_MAG_CLEAN_TIME = _P("mag_clean_time")
 P_MAG_TEST_TAU = _P("mag_test_tau")
+P_BIAS_MOTION_TAU = _P("bias_motion_tau")
+P_BIAS_SIGMA = _P("bias_sigma")
+P_BIAS_FORGET = _P("bias_forget")
+P_GYR_RANGE = _P("gyr_range", none=0.0)  # 0: infer the range from flat tops
+P_SAT_RECOVERY = _P("sat_recovery")
+P_PREDICT_FIRST = _P("predict_first")  # 0 or 1
 P_INIT = _P("init")
 P_INIT_WINDOW = _P("init_window")
 P_INIT_TIMEOUT = _P("init_timeout")
@@ -350,6 +414,7 @@ INT_EULER, INT_EXP = (_code("integrator", v) for v in ("euler", "exp"))
 RULE_EQ18, RULE_EQ17 = (_code("update_rule", v) for v in ("eq18", "eq17"))
 CORR_FIXED, CORR_PROPORTIONAL = (_code("correction", v) for v in ("fixed", "proportional"))
 BIAS_EQ19, BIAS_REST = (_code("bias_rule", v) for v in ("eq19", "rest"))
+G_FIXED, G_INITIAL = (_code("gravity_ref", v) for v in ("fixed", "initial"))
 
 # State: one float64 array per filter; the kernel is its only writer.
 STATE_LAYOUT = Layout("state")
@@ -359,6 +424,8 @@ S_BIAS = _S("bias", 3)  # ˢω_b
 S_MREF = _S("mref", 3)  # ᵉz_m (unit)
 S_H = _S("h", 2)  # horizontal direction of ᵉz_m (unit, ENU x/y)
 S_M0 = _S("m0")  # ‖m₀‖
+S_A0 = _S("a0")  # ‖a₀‖: the norm ε_a compares with (gravity, or the initial window's mean norm)
+S_SUM_AN = _S("sum_an")  # sum of ‖a‖ over the still window
 S_HAS_MREF = _S("has_mref")
 S_T_PREV = _S("t_prev")  # last accepted timestamp
 S_HAS_T = _S("has_t")
@@ -386,6 +453,7 @@ S_C_MAG_INVALID = _S("c_mag_invalid")
 S_C_ACC_REJECTED = _S("c_acc_rejected")
 S_C_MAG_REJECTED = _S("c_mag_rejected")
 S_C_MAG_MISSING = _S("c_mag_missing")
+S_C_GYR_SATURATED = _S("c_gyr_saturated")
 S_INIT_STARTED = _S("init_started")
 S_ALP = _S("alp", 3)  # low-passed accelerometer, sensor frame (gyro-propagated)
 S_HAS_ALP = _S("has_alp")
@@ -398,6 +466,28 @@ S_MAG_CLEAN_T = _S("mag_clean_t")  # how long the magnetometer tests have passed
 S_MN_LP = _S("mn_lp")  # low-passed ‖m‖ of the tests
 S_DIP_LP = _S("dip_lp")  # low-passed asin(up · M) of the tests
 S_HAS_MLP = _S("has_mlp")
+S_BIAS_P = _S("bias_p", 9)  # covariance (3×3, row-major) of the bias learned in motion, (rad/s)²
+S_BM_H = _S("bm_h", 9)  # low-passed rows of R (sensor → earth): what the low-passed correction observes
+S_BM_Z = _S("bm_z", 3)  # low-passed correction rate, earth frame (rad/s)
+S_BM_FILL = _S("bm_fill")  # how long (s) the low-passes have been fed without a break (accelerometer)
+S_BM_FILL_M = _S("bm_fill_m")  # … and with the magnetometer used
+S_SAT = _S("sat")  # 1 when the last sample had a saturated gyro axis
+S_SAT_RANGE = _S("sat_range")  # the gyro range in force: given, or inferred from a flat top (0: unknown)
+S_SAT_ACTIVE = _S("sat_active", 3)  # per axis: inside a saturated stretch
+S_SAT_SIGN = _S("sat_sign", 3)  # its sign
+S_SAT_T_IN = _S("sat_t_in", 3)  # when the reading crossed the range
+S_SAT_SLOPE = _S("sat_slope", 3)  # |dω/dt| as it crossed (rad/s²)
+S_SAT_TURN = _S("sat_turn", 12)  # per axis: the rotation (quaternion) measured since the stretch began
+S_SAT_EXIT = _S("sat_exit", 3)  # per axis: |ω| of the first reading below the range (0: no stretch ending)
+S_SAT_T_EXIT = _S("sat_t_exit", 3)  # … its time
+S_SAT_RUN = _S("sat_run", 3)  # identical readings in a row (flat-top inference)
+S_SAT_CANDIDATE = _S("sat_candidate", 3)  # per axis: a flat top's reading not yet confirmed (0: none)
+S_RECOVER = _S("recover")  # seconds of recovery left after a saturation
+S_RECOVERING = _S("recovering")  # 1 when the last sample was corrected with the recovery gains
+S_G_PREV = _S("g_prev", 3)  # previous raw gyro reading
+S_G_SLOPE = _S("g_slope", 6)  # per axis: the last two slopes between differing unsaturated readings
+S_G_T_CHANGE = _S("g_t_change", 3)  # when the reading last changed
+S_HAS_G_PREV = _S("has_g_prev")
 # What the disturbance tests tested on the last sample, "test_…": the kernel compares these very numbers
 # with the thresholds, and AgofResult/Agof expose them (the viewer's threshold plots). NaN where not
 # computed on that sample; dip_ref is state (the reference's dip), NaN until there is a reference.
@@ -673,6 +763,7 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
             s[S_SUM_A + i] = 0.0
             s[S_SUM_M + i] = 0.0
         s[S_N_A] = 0.0
+        s[S_SUM_AN] = 0.0
         s[S_N_M] = 0.0
         s[S_SUM_MN] = 0.0
         s[S_T_WIN] = t
@@ -684,6 +775,7 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
         s[S_SUM_A] += ax
         s[S_SUM_A + 1] += ay
         s[S_SUM_A + 2] += az
+        s[S_SUM_AN] += an
         s[S_N_A] += 1.0
     if mag_ok:
         s[S_SUM_M] += mx
@@ -715,6 +807,12 @@ def _initialise_step(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_
                 _set_mag_reference(s, m0, m1, m2, mean_norm)
                 s[S_M0] = s[S_SUM_MN] / s[S_N_M]
         s[S_MAG_CLEAN_T] = p[P_MAG_CLEAN_TIME]  # the window's field is the reference: trusted
+        a_norm = s[S_SUM_AN] / s[S_N_A]
+        s[S_A0] = p[P_GRAVITY]
+        if int(p[P_GRAVITY_REF]) == G_INITIAL and still and abs(a_norm - p[P_GRAVITY]) <= 0.1 * p[P_GRAVITY]:
+            s[S_A0] = a_norm
+        for i in range(3):
+            s[S_BIAS_P + 4 * i] = p[P_BIAS_SIGMA] ** 2
         s[S_INITIALISED] = 1.0
 
 
@@ -747,6 +845,10 @@ def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
     still = acc_ok and dev_g <= p[P_REST_GYR] ** 2 and dev_a <= p[P_REST_ACC] ** 2
     s[S_REST_T] = s[S_REST_T] + dt if still else 0.0
     s[S_REST] = 1.0 if still and s[S_REST_T] >= p[P_REST_TIME] else 0.0
+    if s[S_REST] > 0 and s[S_INITIALISED] > 0 and int(p[P_GRAVITY_REF]) == G_INITIAL:
+        an = math.sqrt(s[S_REST_A] ** 2 + s[S_REST_A + 1] ** 2 + s[S_REST_A + 2] ** 2)
+        if abs(an - p[P_GRAVITY]) <= 0.1 * p[P_GRAVITY]:  # ‖a₀‖: what the accelerometer reads at rest
+            s[S_A0] += _lowpass_gain(dt, p[P_BIAS_TAU]) * (an - s[S_A0])
     if s[S_REST] > 0 and int(p[P_BIAS_RULE]) == BIAS_REST:
         kb = _lowpass_gain(dt, p[P_BIAS_TAU])
         bn = 0.0
@@ -757,10 +859,13 @@ def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
         if bn > p[P_BIAS_MAX]:
             for i in range(3):
                 s[S_BIAS + i] *= p[P_BIAS_MAX] / bn
+        p_rest = (BIAS_REST_SIGMA * p[P_BIAS_SIGMA]) ** 2  # the rest estimate is the better one
+        for i in range(9):
+            s[S_BIAS_P + i] += kb * ((p_rest if i % 4 == 0 else 0.0) - s[S_BIAS_P + i])
 
 
 @njit(**_KERNEL)
-def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok):
+def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok, tau):
     """Carry the low-passed accelerometer along with the gyro rotation of this sample (so it stays fixed
     in an almost inertial frame), then blend in the new reading."""
     if s[S_HAS_ALP] > 0:
@@ -773,24 +878,30 @@ def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok):
         s[S_ALP], s[S_ALP + 1], s[S_ALP + 2] = ax, ay, az
         s[S_HAS_ALP] = 1.0
         return
-    k = _lowpass_gain(dt, p[P_ACC_LOWPASS])
+    k = _lowpass_gain(dt, tau)
     s[S_ALP] += k * (ax - s[S_ALP])
     s[S_ALP + 1] += k * (ay - s[S_ALP + 1])
     s[S_ALP + 2] += k * (az - s[S_ALP + 2])
 
 
 @njit(**_KERNEL)
-def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz):
+def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz, recovering):
     """Correction rate c (rad/s, sensor frame; the estimate turns by −c): tilt error × ``k_tilt`` about
     pa × A and heading error × ``k_heading`` (about up, or about pm × M for the full magnetometer), each
-    capped at 2β. Also returns the total error angle (rad)."""
+    capped at 2β; while ``recovering`` from a gyro saturation, the tilt at a gain of at least
+    ``RECOVERY_GAIN`` under a cap ``RECOVERY_CAP`` times higher (not the heading: a field that passes the
+    tests can still be off, and pulling it harder costs more than it repairs). Also returns the total
+    error angle (rad)."""
     cap = 2.0 * p[P_BETA]
+    k_tilt, k_heading, cap_tilt = p[P_K_TILT], p[P_K_HEADING], cap
+    if recovering:
+        k_tilt, cap_tilt = max(k_tilt, RECOVERY_GAIN), cap * RECOVERY_CAP
     cx, cy, cz = 0.0, 0.0, 0.0
     gax, gay, gaz = _cross(pax, pay, paz, Ax, Ay, Az)
     sa = math.sqrt(gax * gax + gay * gay + gaz * gaz)
     tilt = math.atan2(sa, pax * Ax + pay * Ay + paz * Az)
     if sa > 1e-12:
-        rate = min(p[P_RHO_ACC] * p[P_K_TILT] * tilt, cap) / sa
+        rate = min(p[P_RHO_ACC] * k_tilt * tilt, cap_tilt) / sa
         cx, cy, cz = gax * rate, gay * rate, gaz * rate
     heading = 0.0
     if mag_rows:
@@ -802,7 +913,7 @@ def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx
             if hmx * hmx + hmy * hmy + hmz * hmz > 1e-6 and hMx * hMx + hMy * hMy + hMz * hMz > 1e-6:
                 gx, gy, gz = _cross(hmx, hmy, hmz, hMx, hMy, hMz)
                 heading = math.atan2(pax * gx + pay * gy + paz * gz, hmx * hMx + hmy * hMy + hmz * hMz)
-                rate = min(p[P_RHO_MAG] * p[P_K_HEADING] * abs(heading), cap)
+                rate = min(p[P_RHO_MAG] * k_heading * abs(heading), cap)
                 rate = rate if heading > 0 else -rate
                 cx, cy, cz = cx + rate * pax, cy + rate * pay, cz + rate * paz
         else:
@@ -810,7 +921,7 @@ def _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx
             sm = math.sqrt(gmx * gmx + gmy * gmy + gmz * gmz)
             heading = math.atan2(sm, pmx * Mx + pmy * My + pmz * Mz)
             if sm > 1e-12:
-                rate = min(p[P_RHO_MAG] * p[P_K_HEADING] * heading, cap) / sm
+                rate = min(p[P_RHO_MAG] * k_heading * heading, cap) / sm
                 cx, cy, cz = cx + gmx * rate, cy + gmy * rate, cz + gmz * rate
     return cx, cy, cz, math.sqrt(tilt * tilt + heading * heading)
 
@@ -828,6 +939,8 @@ def _begin_sample(s, has_mag):
     s[S_MAG_REJ] = 1.0 if has_mag else 0.0
     s[S_CORR] = 0.0
     s[S_KT] = 0.0
+    s[S_SAT] = 0.0
+    s[S_RECOVERING] = 0.0
     s[S_TEST_ACC_ERROR] = math.nan  # the tests that run fill these in
     s[S_TEST_MAG_ERROR] = math.nan
     s[S_TEST_MAG_THRESHOLD] = math.nan
@@ -896,22 +1009,128 @@ def _initialisation_phase(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm,
     _write_output(s, p)
 
 
+@njit(**_KERNEL)
+def _reconstruct(s, p, i, rng, s_out, dt):
+    """Apply the rotation axis ``i`` lost above the range in the stretch that has just ended (see
+    :func:`_saturation_phase`); ``s_out`` the slope (rad/s²) with which the reading left the range, 0 if
+    unknown (then the entry slope stands for both)."""
+    s_in = s[S_SAT_SLOPE + i]
+    if not s_out > 0:
+        s_out = s_in
+    lag = (SAT_LEVEL * rng - s[S_SAT_EXIT + i]) / s_out if s_out > 0 else 0.0
+    t_out = s[S_SAT_T_EXIT + i] - max(0.0, min(dt, lag))  # when the true rate came back below the range
+    span = max(0.0, t_out - s[S_SAT_T_IN + i])
+    s[S_SAT_EXIT + i] = 0.0
+    if not (p[P_SAT_RECOVERY] > 0 and s[S_INITIALISED] > 0 and span <= SAT_MAX_SPAN):
+        return
+    area = s[S_SAT_SIGN + i] * min(0.5 * (s_in + s_out) * span * span / 6.0, 2.0 / 3.0 * rng * span)
+    # about the axis as it was halfway through the stretch, written in today's sensor frame
+    d = S_SAT_TURN + 4 * i
+    w = max(-1.0, min(1.0, s[d]))
+    half = 0.5 * math.acos(w)
+    sn = math.sin(2.0 * half)
+    f = half / sn if sn > 1e-12 else 0.5
+    hq = exp_s(f * s[d + 1], f * s[d + 2], f * s[d + 3])
+    mx, my, mz = rotate_inv_s(hq[0], hq[1], hq[2], hq[3], area if i == 0 else 0.0, area if i == 1 else 0.0,
+                              area if i == 2 else 0.0)
+    m = exp_s(mx, my, mz)
+    s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = normalize_s(*mul_s(s[S_Q], s[S_Q + 1], s[S_Q + 2],
+                                                                   s[S_Q + 3], m[0], m[1], m[2], m[3]))
+    s[S_ALP], s[S_ALP + 1], s[S_ALP + 2] = rotate_inv_s(m[0], m[1], m[2], m[3], s[S_ALP], s[S_ALP + 1],
+                                                        s[S_ALP + 2])
+
+
 @njit(**_PHASE)
-def _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz, ax, ay, az, an, acc_ok):
+def _saturation_phase(s, p, t, dt, gx, gy, gz):
+    """Gyro saturation: an axis at ``SAT_LEVEL`` of the range (``gyr_range``, or inferred from flat tops of
+    identical readings ≥ ``SAT_INFER_MIN``: two at one level, or one long one) is saturated, and its
+    reading is short of the true rate. A range is inferred only once (the first), and only where none
+    is given.
+
+    With ``sat_recovery`` > 0, the rotation lost above the range is reconstructed per axis and stretch from
+    the time T the true rate stayed above it (crossings interpolated) and the slopes s_in, s_out with which
+    the reading arrived and left: the excess is taken as a parabola, area (s_in + s_out)/2·T²/6 (94 % of
+    a clipped sine peak at 1.7× the range), at most that of an excess as high as the range, and only for
+    stretches up to ``SAT_MAX_SPAN`` (a longer one is no peak whose shape the slopes tell). It is applied
+    one sample after the axis leaves saturation (when s_out is known), to the estimate and the low-passed
+    accelerometer alike, about that axis as it was halfway through the stretch. Returns whether this
+    sample is saturated."""
+    if p[P_GYR_RANGE] > 0:
+        s[S_SAT_RANGE] = p[P_GYR_RANGE]
+    g = (gx, gy, gz)
+    r = exp_s((gx - s[S_BIAS]) * dt, (gy - s[S_BIAS + 1]) * dt, (gz - s[S_BIAS + 2]) * dt)
+    saturated = False
+    for i in range(3):
+        v, prev = g[i], s[S_G_PREV + i]
+        a = abs(v)
+        flat = s[S_HAS_G_PREV] > 0 and v == prev and a >= SAT_INFER_MIN
+        s[S_SAT_RUN + i] = s[S_SAT_RUN + i] + 1.0 if flat else 0.0
+        inferred = False
+        run = s[S_SAT_RUN + i] + 1.0  # identical readings so far
+        if p[P_GYR_RANGE] <= 0 and s[S_SAT_RANGE] == 0 and run >= SAT_INFER_RUN:
+            if run >= SAT_INFER_LONG or (run == SAT_INFER_RUN and v == s[S_SAT_CANDIDATE + i]):
+                s[S_SAT_RANGE] = a  # the flat top is the range (its stretch began at the last change)
+                inferred = True
+            elif run == SAT_INFER_RUN:
+                s[S_SAT_CANDIDATE + i] = v
+        rng = s[S_SAT_RANGE]
+        sat = rng > 0 and a >= SAT_LEVEL * rng
+        d = S_SAT_TURN + 4 * i
+        if s[S_SAT_EXIT + i] > 0:  # a stretch ended on the previous sample: now its exit slope is known
+            s_out = (s[S_SAT_EXIT + i] - a) / dt if not sat and dt > 0 else 0.0
+            _reconstruct(s, p, i, rng, s_out, dt)
+        if sat and s[S_SAT_ACTIVE + i] == 0:
+            s[S_SAT_ACTIVE + i] = 1.0
+            s[S_SAT_SIGN + i] = 1.0 if v > 0 else -1.0
+            if inferred:  # the flat top began when the reading last changed
+                s[S_SAT_T_IN + i] = s[S_G_T_CHANGE + i] - 0.5 * dt
+                s[S_SAT_SLOPE + i] = abs(s[S_G_SLOPE + 2 * i])
+            else:  # crossed the range between the previous reading and this one
+                slope = abs(s[S_G_SLOPE + 2 * i + 1])
+                lead = (SAT_LEVEL * rng - abs(prev)) / slope if slope > 0 else 0.5 * dt
+                s[S_SAT_T_IN + i] = t - dt + max(0.0, min(dt, lead))
+                s[S_SAT_SLOPE + i] = slope
+            s[d], s[d + 1], s[d + 2], s[d + 3] = 1.0, 0.0, 0.0, 0.0
+        if s[S_SAT_ACTIVE + i] > 0:
+            s[d], s[d + 1], s[d + 2], s[d + 3] = normalize_s(*mul_s(s[d], s[d + 1], s[d + 2], s[d + 3],
+                                                                   r[0], r[1], r[2], r[3]))
+        if not sat and s[S_SAT_ACTIVE + i] > 0:
+            s[S_SAT_ACTIVE + i] = 0.0
+            s[S_SAT_EXIT + i], s[S_SAT_T_EXIT + i] = max(a, 1e-9), t
+        if not sat and s[S_HAS_G_PREV] > 0 and v != prev and dt > 0:
+            s[S_G_SLOPE + 2 * i] = s[S_G_SLOPE + 2 * i + 1]
+            s[S_G_SLOPE + 2 * i + 1] = (v - prev) / dt
+            s[S_G_T_CHANGE + i] = t
+        s[S_G_PREV + i] = v
+        saturated = saturated or sat
+    s[S_HAS_G_PREV] = 1.0
+    s[S_SAT] = 1.0 if saturated else 0.0
+    if saturated:
+        s[S_C_GYR_SATURATED] += 1.0
+        s[S_RECOVER] = p[P_SAT_RECOVERY]
+    return saturated
+
+
+@njit(**_PHASE)
+def _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz, ax, ay, az, an, acc_ok, recovering):
     """The accelerometer vector A of ε (§2.1): the low-passed vector when ``acc_lowpass`` is on (it is
     also the one ε_a tests), else the raw one; a rejected A is replaced by the prediction from q̂_f,t (E17).
     Predictions go through :func:`half_form`, as the residual does, so a replaced vector gives a residual
     of exactly 0 (a rounding-level one would be normalised into a full step in a random direction).
+    While ``recovering`` from a gyro saturation the low-pass is short (``RECOVERY_ACC_TAU``), so that the
+    tilt the clipped gyro carried into the low-passed vector is replaced within a fraction of a second.
     Returns (used, A, predicted up pa)."""
     if p[P_ACC_LOWPASS] > 0:
-        _lowpass_acc(s, p, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok)
+        tau = min(p[P_ACC_LOWPASS], RECOVERY_ACC_TAU) if recovering else p[P_ACC_LOWPASS]
+        _lowpass_acc(s, p, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok,
+                     tau)
         if acc_ok:
             ax, ay, az = s[S_ALP], s[S_ALP + 1], s[S_ALP + 2]
             an = math.sqrt(ax * ax + ay * ay + az * az)
     pax, pay, paz = half_form(q0, qx, qy, qz, 0.0, 0.0, 1.0)  # predicted up, sensor frame
     acc_used = False
     if acc_ok:  # the ε_a test, on the number exposed as acc_error (reported but ignored with selection off)
-        err = abs(an - p[P_GRAVITY])
+        err = abs(an - (s[S_A0] if int(p[P_GRAVITY_REF]) == G_INITIAL else p[P_GRAVITY]))
         s[S_TEST_ACC_ERROR] = err
         acc_used = int(p[P_SELECTION]) == SEL_OFF or err <= p[P_EPS_ACC]
     if acc_used:
@@ -995,11 +1214,12 @@ def _mag_selection(s, p, dt_c, q0, qx, qy, qz, pax, pay, paz, mx, my, mz, mnorm,
 
 @njit(**_PHASE)
 def _proportional_direction(s, p, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz,
-                            Mx, My, Mz):
+                            Mx, My, Mz, recovering):
     """``correction='proportional'``: the rate c of :func:`_proportional_rate`, written as the fixed-size
     correction's ω_e = c/β and q̇_ε = ½ q̂ ⊗ [0 ω_e], so that the update's β ω_e is c. Reports half the
     error angle as the correction size. Returns (have a direction, q̇_ε, ω_e)."""
-    cx, cy, cz, angle = _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz)
+    cx, cy, cz, angle = _proportional_rate(p, pax, pay, paz, Ax, Ay, Az, mag_rows, pmx, pmy, pmz, Mx, My, Mz,
+                                           recovering)
     s[S_CORR] = 0.5 * angle
     if p[P_BETA] > 0 and (cx != 0.0 or cy != 0.0 or cz != 0.0):
         ex, ey, ez = cx / p[P_BETA], cy / p[P_BETA], cz / p[P_BETA]
@@ -1095,7 +1315,8 @@ def _unit_direction(s, p, q0, qx, qy, qz, dq0, dqx, dqy, dqz):
 
 
 @njit(**_PHASE)
-def _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, Mx, My, Mz, rx, ry, rz):
+def _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows, Mx, My, Mz, rx, ry, rz,
+                     recovering):
     """The correction's direction q̇_ε and ω_e (the update turns by −β ω_e) from the residual between the
     predicted and the selected vectors, by the Jacobian and correction the options choose. Returns (have
     a direction, q̇_ε, ω_e)."""
@@ -1106,7 +1327,7 @@ def _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_ro
             pmx, pmy, pmz = half_form(q0, qx, qy, qz, rx, ry, rz)
         if int(p[P_CORRECTION]) == CORR_PROPORTIONAL:
             return _proportional_direction(s, p, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows,
-                                           pmx, pmy, pmz, Mx, My, Mz)
+                                           pmx, pmy, pmz, Mx, My, Mz, recovering)
         dq0, dqx, dqy, dqz = _tangent_step(p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_rows,
                                            pmx, pmy, pmz, Mx, My, Mz)
     else:
@@ -1115,29 +1336,101 @@ def _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz, Ax, Ay, Az, mag_ro
     return _unit_direction(s, p, q0, qx, qy, qz, dq0, dqx, dqy, dqz)
 
 
+@njit(**_KERNEL)
+def _bias_observe(s, p, dt, ux, uy, uz, z):
+    """One scalar Kalman update of the bias along the unit vector u (sensor frame) from the innovation
+    ``z`` (rad/s), with the noise that gives the gain 1/``bias_motion_tau`` at the prior uncertainty."""
+    r = p[P_BIAS_SIGMA] ** 2 * p[P_BIAS_MOTION_TAU] / dt
+    lim = BIAS_INNOVATION_MAX * p[P_BIAS_SIGMA]
+    z = max(-lim, min(lim, z))
+    u = (ux, uy, uz)
+    pu0, pu1, pu2 = 0.0, 0.0, 0.0
+    for j in range(3):
+        pu0 += s[S_BIAS_P + j] * u[j]
+        pu1 += s[S_BIAS_P + 3 + j] * u[j]
+        pu2 += s[S_BIAS_P + 6 + j] * u[j]
+    upu = ux * pu0 + uy * pu1 + uz * pu2
+    if not upu > 0.0:
+        return
+    inv = 1.0 / (upu + r)
+    pu = (pu0, pu1, pu2)
+    for i in range(3):
+        s[S_BIAS + i] += pu[i] * inv * z
+        for j in range(3):
+            s[S_BIAS_P + 3 * i + j] -= pu[i] * pu[j] * inv
+
+
 @njit(**_PHASE)
-def _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen):
+def _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen, q0, qx, qy, qz, acc_used, mag_used,
+                steady):
     """Gyro bias by eq. 19: ω_b moves along ω_e at rate ζ, clamped to ``bias_max``; not on samples where
     a sensor was rejected with ``bias_freeze`` (§3.7), whose ω_e then says nothing about the bias.
-    (``bias_rule='rest'`` learns it in :func:`_rest_step` instead.) Returns the rate ω − ω_b."""
-    bx, by, bz = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
+    (``bias_rule='rest'`` learns it in :func:`_rest_step` instead.)
+
+    Learned in motion (``bias_motion_tau``): a bias error turns the estimate away from the vectors at
+    its own rate, so the correction rate c = β ω_e that holds it settles, with the lag of the accelerometer
+    low-pass, at the error's horizontal components (earth frame) and, while the magnetometer is used, at
+    its vertical one. So c in the earth frame and the rows of R that map the bias into it are low-passed
+    alike, and each row is one scalar Kalman update. Without the field the update is kept off the current
+    vertical, whose bias turns the heading, which nothing observes then (the covariance is not; a
+    simplification). The uncertainty grows back over ``bias_forget`` and shrinks at rest. Only on
+    ``steady`` samples with a usable accelerometer: not at rest, not saturated or recovering. Returns the
+    rate ω − ω_b."""
     if have_dir and not frozen and int(p[P_BIAS_RULE]) == BIAS_EQ19:
         zdt = p[P_ZETA] * dt_c
-        bx, by, bz = bx + zdt * ex, by + zdt * ey, bz + zdt * ez
-        bn = math.sqrt(bx * bx + by * by + bz * bz)
-        if bn > p[P_BIAS_MAX]:
-            f = p[P_BIAS_MAX] / bn
-            bx, by, bz = bx * f, by * f, bz * f
+        s[S_BIAS] += zdt * ex
+        s[S_BIAS + 1] += zdt * ey
+        s[S_BIAS + 2] += zdt * ez
+    if p[P_BIAS_MOTION_TAU] > 0 and dt_c > 0:
+        grow = p[P_BIAS_SIGMA] ** 2 / max(p[P_BIAS_FORGET], 1e-9) * dt_c
+        for i in range(3):
+            if s[S_BIAS_P + 4 * i] < p[P_BIAS_SIGMA] ** 2:
+                s[S_BIAS_P + 4 * i] += grow
+        if not (have_dir and steady and acc_used and s[S_REST] == 0):
+            s[S_BM_FILL], s[S_BM_FILL_M] = 0.0, 0.0  # the low-passes start again
+        else:
+            tau = p[P_ACC_LOWPASS] if p[P_ACC_LOWPASS] > 0 else 1.0
+            k = _lowpass_gain(dt_c, tau)
+            if s[S_BM_FILL] == 0:
+                k = 1.0
+            beta = p[P_BETA]
+            cz = rotate_s(q0, qx, qy, qz, beta * ex, beta * ey, beta * ez)
+            for j in range(3):
+                h = rotate_inv_s(q0, qx, qy, qz, 1.0 if j == 0 else 0.0, 1.0 if j == 1 else 0.0,
+                                 1.0 if j == 2 else 0.0)
+                for i in range(3):
+                    s[S_BM_H + 3 * j + i] += k * (h[i] - s[S_BM_H + 3 * j + i])
+                s[S_BM_Z + j] += k * (cz[j] - s[S_BM_Z + j])
+            s[S_BM_FILL] += dt_c
+            s[S_BM_FILL_M] = s[S_BM_FILL_M] + dt_c if mag_used else 0.0
+            rows = 2 if s[S_BM_FILL_M] < tau else 3  # the vertical only while the field is trusted
+            if s[S_BM_FILL] >= tau:
+                b0x, b0y, b0z = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
+                for j in range(rows):
+                    _bias_observe(s, p, dt_c, s[S_BM_H + 3 * j], s[S_BM_H + 3 * j + 1], s[S_BM_H + 3 * j + 2],
+                                  s[S_BM_Z + j])
+                if rows == 2:  # without the field, leave the heading rate alone
+                    ux, uy, uz = rotate_inv_s(q0, qx, qy, qz, 0.0, 0.0, 1.0)
+                    dx, dy, dz = s[S_BIAS] - b0x, s[S_BIAS + 1] - b0y, s[S_BIAS + 2] - b0z
+                    du = dx * ux + dy * uy + dz * uz
+                    s[S_BIAS] -= du * ux
+                    s[S_BIAS + 1] -= du * uy
+                    s[S_BIAS + 2] -= du * uz
+    bx, by, bz = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
+    bn = math.sqrt(bx * bx + by * by + bz * bz)
+    if bn > p[P_BIAS_MAX]:
+        f = p[P_BIAS_MAX] / bn
+        bx, by, bz = bx * f, by * f, bz * f
         s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2] = bx, by, bz
     return gx - bx, gy - by, gz - bz
 
 
 @njit(**_PHASE)
-def _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez):
+def _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez, dt_g):
     """The update (eq. 18, E9–E12): the gyro rate held over Δt_i, the correction −β over Δt_c (so a long
     gap does not apply a long correction, §3.9), by Euler then normalisation or by the exact rotation
     ('exp'). Also the implicit gain k_t of eq. 17, which scales the step by 1 − k_t only under the literal
-    'eq17' rule (E9)."""
+    'eq17' rule (E9). ``dt_g`` is the Δt of the gyro term: 0 when ``predict_first`` has applied it."""
     beta = p[P_BETA]
     qdot_w = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
     denom_k = beta + p[P_ALPHA] * qdot_w
@@ -1145,16 +1438,16 @@ def _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, d
     s[S_KT] = k_t
     scale = 1.0 - k_t if int(p[P_UPDATE_RULE]) == RULE_EQ17 else 1.0
     if int(p[P_INTEGRATOR]) == INT_EXP:
-        r = exp_s(scale * (wx * dt_i - beta * dt_c * ex),
-                  scale * (wy * dt_i - beta * dt_c * ey),
-                  scale * (wz * dt_i - beta * dt_c * ez))
+        r = exp_s(scale * (wx * dt_g - beta * dt_c * ex),
+                  scale * (wy * dt_g - beta * dt_c * ey),
+                  scale * (wz * dt_g - beta * dt_c * ez))
         n = mul_s(q0, qx, qy, qz, r[0], r[1], r[2], r[3])
     else:
         w = mul_s(q0, qx, qy, qz, 0.0, 0.5 * wx, 0.5 * wy, 0.5 * wz)
-        n = (q0 + scale * (w[0] * dt_i - beta * dq0 * dt_c),
-             qx + scale * (w[1] * dt_i - beta * dqx * dt_c),
-             qy + scale * (w[2] * dt_i - beta * dqy * dt_c),
-             qz + scale * (w[3] * dt_i - beta * dqz * dt_c))
+        n = (q0 + scale * (w[0] * dt_g - beta * dq0 * dt_c),
+             qx + scale * (w[1] * dt_g - beta * dqx * dt_c),
+             qy + scale * (w[2] * dt_g - beta * dqy * dt_c),
+             qz + scale * (w[3] * dt_g - beta * dqz * dt_c))
     n = normalize_s(n[0], n[1], n[2], n[3])
     s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = n
     s[S_USED] = 1.0
@@ -1178,22 +1471,38 @@ def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
         return
     dt_c, dt_i = min(dt, p[P_DT_MAX]), min(dt, p[P_DT_HOLD_MAX])  # Δt of the correction, of the gyro
     _rest_step(s, p, dt_c, gx, gy, gz, ax, ay, az, acc_ok)  # rest detector: from the first sample on
+    saturated = _saturation_phase(s, p, t, dt_i, gx, gy, gz)
     s[S_T_PREV] = t
     if s[S_INITIALISED] == 0:
         s[S_HAS_T] = 1.0
         _initialisation_phase(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, mag_ok, has_mag)
         return
     q0, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
+    dt_g = dt_i
+    if p[P_PREDICT_FIRST] > 0:  # carry the estimate to this sample's time before comparing
+        r = exp_s((gx - s[S_BIAS]) * dt_i, (gy - s[S_BIAS + 1]) * dt_i, (gz - s[S_BIAS + 2]) * dt_i)
+        q0, qx, qy, qz = normalize_s(*mul_s(q0, qx, qy, qz, r[0], r[1], r[2], r[3]))
+        dt_g = 0.0
+    slow = (gx - s[S_BIAS]) ** 2 + (gy - s[S_BIAS + 1]) ** 2 + (gz - s[S_BIAS + 2]) ** 2 < RECOVERY_SLOW ** 2
+    recovering = s[S_RECOVER] > 0 and slow and not saturated
     acc_used, Ax, Ay, Az, pax, pay, paz = _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz,
-                                                         ax, ay, az, an, acc_ok)
+                                                         ax, ay, az, an, acc_ok, recovering)
     mag_used, mag_rows, Mx, My, Mz, rx, ry, rz = _mag_selection(s, p, dt_c, q0, qx, qy, qz, pax, pay, paz,
                                                                 mx, my, mz, mnorm, mag_ok, has_mag)
     have_dir, dq0, dqx, dqy, dqz, ex, ey, ez = _direction_phase(s, p, ws, q0, qx, qy, qz, pax, pay, paz,
                                                                 Ax, Ay, Az, mag_rows, Mx, My, Mz,
-                                                                rx, ry, rz)
+                                                                rx, ry, rz, recovering)
+    if recovering:
+        s[S_RECOVERING] = 1.0
+        if acc_used:
+            s[S_RECOVER] = max(0.0, s[S_RECOVER] - dt_c)
+    elif s[S_RECOVER] > 0 and not saturated:  # a motion that never slows lets it lapse, 10× slower
+        s[S_RECOVER] = max(0.0, s[S_RECOVER] - 0.1 * dt_c)
     frozen = p[P_BIAS_FREEZE] > 0 and (not acc_used or (has_mag and not mag_used))
-    wx, wy, wz = _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen)
-    _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez)
+    steady = not saturated and s[S_RECOVER] <= 0
+    wx, wy, wz = _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen, q0, qx, qy, qz, acc_used,
+                             mag_used, steady)
+    _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, dqy, dqz, ex, ey, ez, dt_g)
 
 
 @njit(**_KERNEL)
@@ -1206,7 +1515,8 @@ def update_one(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
 def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, out_kt, out_tested=None):
     """The batch path: :func:`step` over every row. A mag row that is all NaN means "no reading".
 
-    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied, 16 at rest.
+    ``out_flags`` bits: 1 acc rejected, 2 mag rejected, 4 initialised, 8 sample applied, 16 at rest,
+    32 gyro saturated, 64 recovering from a saturation.
     ``out_tested`` (optional, (len(TESTED), N)): row k gets the k-th ``test_…`` slot of each sample."""
     for i in range(t.shape[0]):
         has_mag = not (math.isnan(mag[i, 0]) and math.isnan(mag[i, 1]) and math.isnan(mag[i, 2]))
@@ -1217,7 +1527,8 @@ def run_batch(s, p, ws, t, gyr, acc, mag, out_q, out_bias, out_flags, out_corr, 
         for k in range(3):
             out_bias[i, k] = s[S_BIAS + k]
         out_flags[i] = (int(s[S_ACC_REJ]) | (int(s[S_MAG_REJ]) << 1) | (int(s[S_INITIALISED]) << 2)
-                        | (int(s[S_USED]) << 3) | (int(s[S_REST]) << 4))
+                        | (int(s[S_USED]) << 3) | (int(s[S_REST]) << 4) | (int(s[S_SAT]) << 5)
+                        | (int(s[S_RECOVERING]) << 6))
         out_corr[i] = s[S_CORR]
         out_kt[i] = s[S_KT]
         if out_tested is not None:  # pruned at compile time when omitted
@@ -1251,6 +1562,10 @@ class AgofResult:
     """(N,) the sample was applied (False: skipped for a bad timestamp or gyro reading)."""
     rest: BoolArray
     """(N,) the rest detector found the sensor at rest."""
+    gyr_saturated: BoolArray
+    """(N,) a gyro axis was at its range (``gyr_range``, or a flat top): the reading is short of the rate."""
+    recovering: BoolArray
+    """(N,) corrected with the recovery gains after a saturation (``sat_recovery``)."""
     # What the disturbance tests tested, the kernel's own numbers (for plots against the thresholds). NaN
     # on samples where the test did not run: skipped samples (bad time or gyro) and samples before
     # ``initialised`` for all of them; an invalid accelerometer for acc_error; no or an invalid
@@ -1274,7 +1589,7 @@ class AgofResult:
     after a start without one), given from then on, whether or not that sample was tested."""
     counts: dict[str, int] = field(default_factory=dict)
     """Totals: samples, bad_time, bad_gyr, acc_invalid, mag_invalid, acc_rejected, mag_rejected,
-    mag_missing."""
+    mag_missing, gyr_saturated."""
 
 
 def _as_rows(name: str, values: npt.ArrayLike, n: int) -> FloatArray:
@@ -1314,7 +1629,8 @@ def agof_batch(
     return AgofResult(
         quat=out_q, bias=out_b, acc_rejected=(flags & 1) > 0, mag_rejected=(flags & 2) > 0,
         correction=corr, k_t=kt, initialised=(flags & 4) > 0, applied=(flags & 8) > 0,
-        rest=(flags & 16) > 0, acc_error=rows["acc_error"], mag_error=rows["mag_error"],
+        rest=(flags & 16) > 0, gyr_saturated=(flags & 32) > 0, recovering=(flags & 64) > 0,
+        acc_error=rows["acc_error"], mag_error=rows["mag_error"],
         mag_threshold=rows["mag_threshold"], dip=rows["dip"], dip_ref=rows["dip_ref"],
         counts={name: int(s[i]) for name, i in COUNTERS.items()},
     )
@@ -1400,6 +1716,22 @@ class Agof:
     def at_rest(self) -> bool:
         """The rest detector finds the sensor at rest."""
         return bool(self._state[S_REST])
+
+    @property
+    def gyr_saturated(self) -> bool:
+        """The last sample had a gyro axis at its range (``gyr_range``, or an inferred flat top)."""
+        return bool(self._state[S_SAT])
+
+    @property
+    def recovering(self) -> bool:
+        """The last sample was corrected with the recovery gains after a gyro saturation."""
+        return bool(self._state[S_RECOVERING])
+
+    @property
+    def gyr_range(self) -> float | None:
+        """The gyro range in force (rad/s): ``params.gyr_range``, or the level of a flat top seen so far."""
+        r = float(self._state[S_SAT_RANGE])
+        return r if r > 0 else None
 
     @property
     def initialised(self) -> bool:

@@ -53,6 +53,9 @@ class Field:
     step: float = 0.01
     options: tuple[object, object] = (False, True)
     optional: str = ""
+    off_value: float | None = None
+    """The stored value an optional field's control shows while it is off, where the recommended mode has
+    it off too (the gyro range: none given)."""
     needs: tuple[str, object] | None = None
     """(other field, stored value): this one has an effect only while the other has that value."""
 
@@ -74,8 +77,10 @@ class Field:
 
     @property
     def fallback(self) -> object:
-        """What the control shows while an optional field is off: the recommended mode's value."""
-        return getattr(_RECOMMENDED, self.name)
+        """What the control shows while an optional field is off: the recommended mode's value (or
+        ``off_value`` where that is off as well)."""
+        value = getattr(_RECOMMENDED, self.name)
+        return self.off_value if value is None else value
 
     def shown(self, stored: object) -> Any:
         """The control's value for a stored value (``None`` for an optional field that is off)."""
@@ -140,7 +145,8 @@ def _number(value: float, unit: str) -> str:
 
 FIELDS: tuple[Field, ...] = (
     Field("beta", "β (rad/s)", "slider", "Correction rate: the vector observations turn the estimate by at "
-          "most 2β rad/s (eq. 20).", unit="rad/s", high=0.5, step=0.0001),
+          "most 2β rad/s (eq. 20); with proportional correction only the cap of its rates.", unit="rad/s",
+          high=0.5, step=0.0001),
     Field("zeta", "ζ (rad/s²)", "slider", "Gyro-bias learning rate of the paper's integrator (eq. 19, 21).",
           unit="rad/s²", high=0.05, step=0.0001, needs=("bias_rule", "eq19")),
     Field("rho_acc", "ρ_acc (weight)", "slider", "Weight of the accelerometer rows of ε (eq. 11).",
@@ -179,6 +185,21 @@ FIELDS: tuple[Field, ...] = (
     Field("bias_rule", "Bias learned at rest only", "toggle", "Learn the gyro bias from the gyro itself "
           "while the sensor is at rest, instead of the paper's integrator (eq. 19).", mode="recommended",
           options=("eq19", "rest")),
+    Field("bias_motion_tau", "Bias in motion τ (s)", "slider", "Also learn the bias components the "
+          "accelerometer (and a trusted magnetometer) make observable during motion, with this time "
+          "constant at full uncertainty; 0 = off.", mode="recommended", unit="s", high=120.0, step=1.0),
+    Field("predict_first", "Predict, then correct", "toggle", "Compare each sample with the estimate carried "
+          "to its time by its own gyro reading, not the previous one (one sample of lag, E13/E17).",
+          mode="recommended"),
+    Field("gravity_ref", "ε_acc from the rest norm", "toggle", "Test | ‖a‖ − ‖a₀‖ | with ‖a₀‖ the norm the "
+          "accelerometer reads at rest, so its scale error is not taken for acceleration.",
+          mode="recommended", options=("fixed", "initial")),
+    Field("gyr_range", "Gyro range (°/s)", "slider", "Readings at the range are saturated; off: the range "
+          "is inferred from flat tops in the data.", unit="°/s", scale=DEG, low=100.0, high=4000.0,
+          step=50.0, optional="Given gyro range", off_value=math.radians(500.0)),
+    Field("sat_recovery", "Saturation recovery (s)", "slider", "After a saturated gyro: reconstruct the "
+          "clipped rotation, then pull the tilt faster for this long; 0 = flag only.", mode="recommended",
+          unit="s", high=5.0, step=0.1),
 )
 
 _BY_NAME = {f.name: f for f in FIELDS}

@@ -131,7 +131,8 @@ class History:
     its tests tested (the kernel's own numbers), and the raw sample; turned into degrees and joint angles
     only when copied (4 times a second, in one vectorised call, not 100 times)."""
 
-    COLUMNS = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "acc_rej", "mag_rej", "rest", "init", "acc_error",
+    COLUMNS = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "acc_rej", "mag_rej", "rest", "init", "gyr_sat",
+               "acc_error",
                "eps_acc", "mag_error", "eps_mag", "dip", "dip_ref", "eps_dip",
                "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz")
 
@@ -156,7 +157,8 @@ class History:
             s = latest.get(sid)
             p = f.params
             rows.append((*f.quat.tolist(), *f.bias.tolist(), float(f.acc_rejected), float(f.mag_rejected),
-                         float(f.at_rest), float(not f.initialised), f.acc_error, p.eps_acc, f.mag_error,
+                         float(f.at_rest), float(not f.initialised), float(f.gyr_saturated), f.acc_error,
+                         p.eps_acc, f.mag_error,
                          f.mag_threshold, f.dip, f.dip_ref, math.nan if p.eps_dip is None else p.eps_dip,
                          *(s.gyr if s is not None else nan3), *(s.acc if s is not None else nan3),
                          *(s.mag if s is not None and s.mag is not None else nan3)))
@@ -198,7 +200,8 @@ def sensor_series(sid: int, quat: FloatArray, bias: FloatArray,
     out[f"bias_{sid}"] = np.degrees(np.linalg.norm(bias, axis=1))
     for k, axis in enumerate("xyz"):
         out[f"bias_{axis}_{sid}"] = np.degrees(bias[:, k])
-    for key in ("acc_rej", "mag_rej", "rest", "init", "acc_error", "eps_acc", "mag_error", "eps_mag"):
+    for key in ("acc_rej", "mag_rej", "rest", "init", "gyr_sat", "acc_error", "eps_acc", "mag_error",
+                "eps_mag"):
         if key in c:
             out[f"{key}_{sid}"] = c[key]
     if "dip" in c:

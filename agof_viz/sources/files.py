@@ -310,3 +310,49 @@ def is_recording_path(url: str) -> bool:
     """Whether ``open_source`` should treat ``url`` as a file to replay."""
     p = Path(url)
     return p.suffix.lower() in (".csv", *BROAD_SUFFIXES) and "://" not in url
+
+
+@dataclass(frozen=True)
+class JointTrial:
+    """A dfjimu recording (``shared/data/dfjimu``): two sensors on segments joined by a 1-, 2- or 3-DoF
+    joint, accelerometer and gyroscope only, with an optical reference per sensor."""
+
+    name: str
+    rate: float
+    """Hz; the timestamps are ``i / rate``."""
+    sensors: tuple[SensorArrays, SensorArrays]
+    """Sensor 1 and sensor 2 (``mag`` all NaN: no magnetometer); ``truth`` the reference, sensor → the
+    rig's global frame, advanced by one sample (the gyro lags the reference by about one sample), with
+    NaN rows where the reference flips 180° for a single sample."""
+    dof: int
+    """Degrees of freedom of the joint (from the file name, ``data_2D_07`` → 2; 0 when not named)."""
+
+
+def read_joint_trial(path: str | Path) -> JointTrial:
+    """A dfjimu ``.mat`` file with its documented quirks handled: the reference is shifted so that row
+    i+1 of the sensors meets row i of the reference, and isolated reference samples more than 20° from
+    both neighbours are dropped (NaN)."""
+    from scipy.io import loadmat
+
+    p = Path(path)
+    try:
+        d = loadmat(p, squeeze_me=True, struct_as_record=False)["data"]
+        data, ref, rate = np.asarray(d.sensorData, float), np.asarray(d.ref, float), float(d.rate)
+    except (KeyError, AttributeError) as exc:
+        raise ValueError(f"{p}: not a dfjimu recording (no data.sensorData/ref/rate)") from exc
+    n = data.shape[0]
+    t = np.arange(n) / rate
+    sensors = []
+    for k in range(2):
+        q = np.full((n, 4), np.nan)
+        q[1:] = ref[:-1, 4 * k:4 * k + 4]  # estimate[i + 1] against reference[i]
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        step = np.full(n, 0.0)
+        step[1:] = 2 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0, 1))
+        jump_in, jump_out = step > np.radians(20), np.r_[step[1:], 0.0] > np.radians(20)
+        q[jump_in & jump_out] = np.nan
+        sensors.append(SensorArrays(t=t, acc=np.ascontiguousarray(data[:, 6 * k:6 * k + 3]),
+                                    gyr=np.ascontiguousarray(data[:, 6 * k + 3:6 * k + 6]),
+                                    mag=np.full((n, 3), np.nan), truth=q))
+    digits = [c for c in p.stem.split("_")[1] if c.isdigit()] if "_" in p.stem else []
+    return JointTrial(p.stem, rate, (sensors[0], sensors[1]), int(digits[0]) if digits else 0)

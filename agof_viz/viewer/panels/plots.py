@@ -32,6 +32,7 @@ LANES: tuple[tuple[str, str, str], ...] = (
     ("rest", "at rest", "#2ca02c"),
     ("acc_rej", "accelerometer rejected", "#ff7f0e"),
     ("mag_rej", "magnetometer rejected", "#9467bd"),
+    ("gyr_sat", "gyro saturated", "#e41a1c"),
 )
 """State bands, bottom to top: (history key prefix, label, colour)."""
 LANE_HEIGHT = 0.8
