@@ -292,8 +292,8 @@ def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig, monkeypatch: py
     plots = panel.plots
     x = plots.angles.handle.data[0]
     assert 10 < len(x) <= plots_panel.POINTS and x[-1] == 0.0 and x[0] >= -10.0
-    states = plots.states[1].handle.data  # the forearm's bands: initialising, at rest, acc, mag rejected
-    assert len(states) == 5 and all(len(col) == len(x) for col in states)
+    states = plots.states[1].handle.data  # the forearm's bands: initialising, rest, acc, mag, gyro saturated
+    assert len(states) == 1 + len(plots_panel.LANES) and all(len(col) == len(x) for col in states)
     for lane, col in enumerate(states[1:]):  # each band stays in its own lane
         assert np.all((col >= lane) & (col <= lane + plots_panel.LANE_HEIGHT))
     acc = plots.acc_test.handle.data  # |‖a‖ − g| of both sensors, then each sensor's ε_acc

@@ -58,6 +58,9 @@ class Field:
     it off too (the gyro range: none given)."""
     needs: tuple[str, object] | None = None
     """(other field, stored value): this one has an effect only while the other has that value."""
+    advanced: bool = False
+    """A mechanism's switch or time constant rather than a gain or threshold: the viewer keeps it in a
+    folder of its own, closed at first."""
 
     @property
     def paper(self) -> object:
@@ -164,17 +167,18 @@ FIELDS: tuple[Field, ...] = (
           scale=DEG, low=0.5, high=30.0, step=0.5, optional="Dip test"),
     Field("delta_floor", "Soft floor (°)", "slider", "Errors below the floor are corrected proportionally "
           "instead of by a full step (§3.6); 0 = the printed Δ/‖Δ‖.", mode="recommended", unit="°",
-          scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed")),
+          scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed"), advanced=True),
     Field("bias_freeze", "Bias freeze while rejected", "toggle", "Do not learn gyro bias on samples where a "
-          "sensor is rejected (§3.7).", mode="recommended", needs=("bias_rule", "eq19")),
+          "sensor is rejected (§3.7).", mode="recommended", needs=("bias_rule", "eq19"), advanced=True),
     Field("mag_correction", "Heading-only magnetometer", "toggle", "The magnetometer may only turn the "
           "estimate about the vertical; tilt comes from the accelerometer alone (§3.3).", mode="recommended",
-          options=("full", "heading_only")),
+          options=("full", "heading_only"), advanced=True),
     Field("mag_ref", "Dip-adaptive magnetic reference", "toggle", "Reference heading from initialisation, "
-          "dip from the current sample (§3.3).", mode="recommended", options=("fixed", "dip_adaptive")),
+          "dip from the current sample (§3.3).", mode="recommended", options=("fixed", "dip_adaptive"),
+          advanced=True),
     Field("correction", "Proportional correction", "toggle", "Correct tilt and heading in proportion to "
           "their errors, each rate capped at 2β, instead of a fixed 2β step.", mode="recommended",
-          options=("fixed", "proportional")),
+          options=("fixed", "proportional"), advanced=True),
     Field("k_tilt", "Tilt gain (1/s)", "slider", "How fast the accelerometer pulls the tilt.",
           mode="recommended", unit="1/s", high=5.0, step=0.05, needs=("correction", "proportional")),
     Field("k_heading", "Heading gain (1/s)", "slider", "How fast the magnetometer turns the heading.",
@@ -184,22 +188,23 @@ FIELDS: tuple[Field, ...] = (
           high=10.0, step=0.1),
     Field("bias_rule", "Bias learned at rest only", "toggle", "Learn the gyro bias from the gyro itself "
           "while the sensor is at rest, instead of the paper's integrator (eq. 19).", mode="recommended",
-          options=("eq19", "rest")),
+          options=("eq19", "rest"), advanced=True),
     Field("bias_motion_tau", "Bias in motion τ (s)", "slider", "Also learn the bias components the "
           "accelerometer (and a trusted magnetometer) make observable during motion, with this time "
-          "constant at full uncertainty; 0 = off.", mode="recommended", unit="s", high=120.0, step=1.0),
+          "constant at full uncertainty; 0 = off.", mode="recommended", unit="s", high=120.0, step=1.0,
+          advanced=True),
     Field("predict_first", "Predict, then correct", "toggle", "Compare each sample with the estimate carried "
           "to its time by its own gyro reading, not the previous one (one sample of lag, E13/E17).",
-          mode="recommended"),
+          mode="recommended", advanced=True),
     Field("gravity_ref", "ε_acc from the rest norm", "toggle", "Test | ‖a‖ − ‖a₀‖ | with ‖a₀‖ the norm the "
           "accelerometer reads at rest, so its scale error is not taken for acceleration.",
-          mode="recommended", options=("fixed", "initial")),
+          mode="recommended", options=("fixed", "initial"), advanced=True),
     Field("gyr_range", "Gyro range (°/s)", "slider", "Readings at the range are saturated; off: the range "
           "is inferred from flat tops in the data.", unit="°/s", scale=DEG, low=100.0, high=4000.0,
           step=50.0, optional="Given gyro range", off_value=math.radians(500.0)),
     Field("sat_recovery", "Saturation recovery (s)", "slider", "After a saturated gyro: reconstruct the "
           "clipped rotation, then pull the tilt faster for this long; 0 = flag only.", mode="recommended",
-          unit="s", high=5.0, step=0.1),
+          unit="s", high=5.0, step=0.1, advanced=True),
 )
 
 _BY_NAME = {f.name: f for f in FIELDS}

@@ -127,7 +127,11 @@ class FilterPanel:
                                      hint="paper: the printed algorithm with only the crash/divergence "
                                           "errata fixed; recommended: the fixes of agof-spec §3 and the "
                                           "mechanisms for real recordings (docs/recommended-mode.md)")
-        self.controls = {f.name: FieldControl(gui, f, getattr(p, f.name)) for f in FIELDS}
+        # gains and thresholds first; the mechanisms' switches in a folder closed at first (short column)
+        self.controls = {f.name: FieldControl(gui, f, getattr(p, f.name)) for f in FIELDS if not f.advanced}
+        with gui.add_folder("Mechanisms", expand_by_default=False):
+            for f in (f for f in FIELDS if f.advanced):
+                self.controls[f.name] = FieldControl(gui, f, getattr(p, f.name))
         self.inactive = gui.add_markdown("")
         self.reset_paper = gui.add_button("Reset to paper values",
                                           hint="the fields of both modes (β, ζ, ρ, ε, g) back to the paper's "
