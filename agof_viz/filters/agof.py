@@ -1058,7 +1058,8 @@ def _saturation_phase(s, p, t, dt, gx, gy, gz):
     if p[P_GYR_RANGE] > 0:
         s[S_SAT_RANGE] = p[P_GYR_RANGE]
     g = (gx, gy, gz)
-    r = exp_s((gx - s[S_BIAS]) * dt, (gy - s[S_BIAS + 1]) * dt, (gz - s[S_BIAS + 2]) * dt)
+    r = (1.0, 0.0, 0.0, 0.0)  # this sample's turn, computed only inside a stretch
+    have_r = False
     saturated = False
     for i in range(3):
         v, prev = g[i], s[S_G_PREV + i]
@@ -1092,6 +1093,9 @@ def _saturation_phase(s, p, t, dt, gx, gy, gz):
                 s[S_SAT_SLOPE + i] = slope
             s[d], s[d + 1], s[d + 2], s[d + 3] = 1.0, 0.0, 0.0, 0.0
         if s[S_SAT_ACTIVE + i] > 0:
+            if not have_r:
+                r = exp_s((gx - s[S_BIAS]) * dt, (gy - s[S_BIAS + 1]) * dt, (gz - s[S_BIAS + 2]) * dt)
+                have_r = True
             s[d], s[d + 1], s[d + 2], s[d + 3] = normalize_s(*mul_s(s[d], s[d + 1], s[d + 2], s[d + 3],
                                                                    r[0], r[1], r[2], r[3]))
         if not sat and s[S_SAT_ACTIVE + i] > 0:
@@ -1394,13 +1398,15 @@ def _bias_phase(s, p, dt_c, gx, gy, gz, have_dir, ex, ey, ez, frozen, q0, qx, qy
             if s[S_BM_FILL] == 0:
                 k = 1.0
             beta = p[P_BETA]
-            cz = rotate_s(q0, qx, qy, qz, beta * ex, beta * ey, beta * ez)
+            # R (sensor → earth) from q; its row j is earth axis j in the sensor frame
+            m = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - q0 * qz), 2.0 * (qx * qz + q0 * qy),
+                 2.0 * (qx * qy + q0 * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - q0 * qx),
+                 2.0 * (qx * qz - q0 * qy), 2.0 * (qy * qz + q0 * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
             for j in range(3):
-                h = rotate_inv_s(q0, qx, qy, qz, 1.0 if j == 0 else 0.0, 1.0 if j == 1 else 0.0,
-                                 1.0 if j == 2 else 0.0)
+                cj = beta * (m[3 * j] * ex + m[3 * j + 1] * ey + m[3 * j + 2] * ez)  # (R c)_j
                 for i in range(3):
-                    s[S_BM_H + 3 * j + i] += k * (h[i] - s[S_BM_H + 3 * j + i])
-                s[S_BM_Z + j] += k * (cz[j] - s[S_BM_Z + j])
+                    s[S_BM_H + 3 * j + i] += k * (m[3 * j + i] - s[S_BM_H + 3 * j + i])
+                s[S_BM_Z + j] += k * (cj - s[S_BM_Z + j])
             s[S_BM_FILL] += dt_c
             s[S_BM_FILL_M] = s[S_BM_FILL_M] + dt_c if mag_used else 0.0
             rows = 2 if s[S_BM_FILL_M] < tau else 3  # the vertical only while the field is trusted
