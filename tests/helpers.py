@@ -34,3 +34,13 @@ def broad_missing(folder: Path | None = None) -> str | None:
     if folder.is_dir():
         return None
     return f"BROAD data not present at {folder} (set {BROAD_ENV} to the folder of BROAD trials)"
+
+
+DFJIMU_ENV = "AGOF_DFJIMU"
+
+
+def dfjimu_dir() -> Path:
+    """The dfjimu recordings the ``broad``-marked joint tests read: ``$AGOF_DFJIMU``, else
+    ``../shared/data/dfjimu`` next to this clone."""
+    env = os.environ.get(DFJIMU_ENV)
+    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfjimu"

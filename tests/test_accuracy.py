@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import broad_dir
+from helpers import broad_dir, dfjimu_dir
 
 from agof_viz import quaternion as qt
 from agof_viz.bench.accuracy import broad_errors, load_trial
@@ -86,6 +86,28 @@ def test_recommended_mode_beats_vqf_on_the_shipped_trials():
     assert len(ours) == 12
     assert np.mean(list(ours.values())) <= np.mean(list(theirs.values())), (ours, theirs)
     assert all(ours[k] <= 2.0 * theirs[k] for k in ours), {k: ours[k] / theirs[k] for k in ours}
+
+
+@pytest.mark.broad  # reads ../shared (skipped with the reason where it is absent)
+def test_recommended_mode_beats_vqf_6d_on_the_dfjimu_recordings():
+    """Issue 13's target: each sensor alone, 6D, heading aligned at 5 s, the relative orientation's mean
+    RMSE over the five shared dfjimu files ≤ vqf 6D's in the same run."""
+    from agof_viz.bench.dfjimu import joint_files, relative_rmse
+    from agof_viz.filters.agof import agof_batch
+    from agof_viz.sources.files import read_joint_trial
+
+    files = joint_files(dfjimu_dir())
+    if not files:
+        pytest.skip(f"dfjimu recordings not present at {dfjimu_dir()} (set AGOF_DFJIMU)")
+    ours, theirs = [], []
+    for path in files:
+        trial = read_joint_trial(path)
+        q1, q2 = (agof_batch(s.t, s.gyr, s.acc, None).quat for s in trial.sensors)
+        ours.append(relative_rmse(trial, q1, q2))
+        v1, v2 = (peers.run_vqf(s.t, s.gyr, s.acc, s.mag) for s in trial.sensors)
+        theirs.append(relative_rmse(trial, v1, v2))
+    assert len(ours) == 5 and np.all(np.isfinite(ours))
+    assert np.mean(ours) <= np.mean(theirs), (ours, theirs)
 
 
 def _trial(path: Path, seconds: float, still: float) -> None:

@@ -359,3 +359,18 @@ def test_a_replayed_recording_shows_the_comparison_computed_over_it_at_the_playh
             v.compare is None for v in p.frame().sensors.values()), 10.0)
     finally:
         p.close()
+
+
+def test_a_clipped_simulator_gyro_shows_in_the_saturation_band(tmp_path):
+    """Issue 13: the gyro saturation flag reaches the plots' history (the 'gyro saturated' band): the
+    simulator clipped at ±2.05 rad/s saturates in the arm's fastest move (at 40 s), and the filter infers
+    the range from the flat tops."""
+    p = Pipeline("sim://arm?seed=1&speed=0&seconds=42&gyr_range=2.05", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 42, 60.0)
+        hist = p.history()
+        flags = np.concatenate([hist[f"gyr_sat_{sid}"] for sid in (0, 1)])
+        assert set(np.unique(flags[np.isfinite(flags)])) <= {0.0, 1.0} and flags[np.isfinite(flags)].max() == 1.0
+    finally:
+        p.close()
