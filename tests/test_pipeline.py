@@ -371,6 +371,7 @@ def test_a_clipped_simulator_gyro_shows_in_the_saturation_band(tmp_path):
         assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 42, 60.0)
         hist = p.history()
         flags = np.concatenate([hist[f"gyr_sat_{sid}"] for sid in (0, 1)])
-        assert set(np.unique(flags[np.isfinite(flags)])) <= {0.0, 1.0} and flags[np.isfinite(flags)].max() == 1.0
+        seen = flags[np.isfinite(flags)]
+        assert set(np.unique(seen)) <= {0.0, 1.0} and seen.max() == 1.0
     finally:
         p.close()
