@@ -37,7 +37,10 @@ BoolArray = npt.NDArray[np.bool_]
 Joint = Literal["1d", "2d", "3d"]
 
 REFIT = 2.0
-"""Seconds between two lever-arm fits."""
+"""Seconds between two lever-arm fits while they still change …"""
+REFIT_MAX = 16.0
+"""… doubling up to this while they stay within ``LEVER_STEADY``."""
+LEVER_STEADY = 0.005
 FIT_WINDOW = 60.0
 """Seconds of the most recent motion each fit uses."""
 FIT_RATE = 25.0
@@ -81,6 +84,8 @@ CORRELATION = 0.2
 filter counts one independent measurement per this long."""
 FIT_MOTION = 2.0
 """s of motion a lever-arm fit needs before its answer is used."""
+MAG_PRIOR = math.radians(5.0)
+"""rad: how far apart two magnetometer-referenced headings are taken to start."""
 
 
 def angular_acceleration(t: FloatArray, gyr: FloatArray) -> FloatArray:
@@ -125,7 +130,7 @@ def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArra
             return None
         step = np.linalg.solve(a, -(jac.T @ (w * e)))
         x = x + step
-        if np.linalg.norm(step) < 1e-5:
+        if np.linalg.norm(step) < 1e-4:
             break
     if not np.all(np.isfinite(x)) or np.linalg.norm(x[:3]) > LEVER_MAX or np.linalg.norm(x[3:]) > LEVER_MAX:
         return None
@@ -208,19 +213,23 @@ def track_pair(
     x = None
     period = float(np.median(np.diff(times))) if n > 1 else 1.0
     step = max(1, round(1.0 / (FIT_RATE * period)))
-    next_fit = times[0] + REFIT if n else 0.0
-    for i in range(n):
-        if times[i] >= next_fit:  # refit on the recent motion: only samples before this one (causal)
-            lo = int(np.searchsorted(times, times[i] - FIT_WINDOW))
-            rows = np.arange(lo, i, step)
-            rows = rows[np.linalg.norm(w1[rows], axis=1) + np.linalg.norm(w2[rows], axis=1) > 0.3]
-            if rows.size * step * period >= FIT_MOTION:
-                fit = fit_levers(a1[rows], k1[rows], a2[rows], k2[rows], x)
-                if fit is not None:
-                    x = fit
-            next_fit = times[i] + REFIT
+    # refit on the recent motion from the samples before the fit only (causal), every REFIT s and less
+    # often (up to REFIT_MAX) while the answer stays put; each answer holds until the next fit
+    gap, at = REFIT, times[0] + REFIT if n else math.inf
+    while n and at < times[-1]:
+        i = int(np.searchsorted(times, at))
+        lo = int(np.searchsorted(times, times[i] - FIT_WINDOW))
+        rows = np.arange(lo, i, step)
+        rows = rows[np.linalg.norm(w1[rows], axis=1) + np.linalg.norm(w2[rows], axis=1) > 0.3]
+        if rows.size * step * period >= FIT_MOTION:
+            fit = fit_levers(a1[rows], k1[rows], a2[rows], k2[rows], x)
+            if fit is not None:
+                steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
+                gap = min(2.0 * gap, REFIT_MAX) if steady else REFIT
+                x = fit
         if x is not None:
-            lever[i] = x
+            lever[i:] = x
+        at = times[i] + gap
     have = np.all(np.isfinite(lever), axis=1)
     j1 = np.full((n, 3), np.nan)
     j2 = np.full((n, 3), np.nan)
@@ -235,7 +244,9 @@ def track_pair(
           & r1.initialised & r2.initialised)
     delta = np.empty(n)
     var = np.empty(n)
-    _heading_filter(times, np.ascontiguousarray(h1), np.ascontiguousarray(h2), ok, 0.0, math.pi**2,
+    # with both magnetometers the frames share magnetic north: δ starts at 0 ± MAG_PRIOR; without, unknown
+    var0 = MAG_PRIOR**2 if mag1 is not None and mag2 is not None else math.pi**2
+    _heading_filter(times, np.ascontiguousarray(h1), np.ascontiguousarray(h2), ok, 0.0, var0,
                     HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var)
     turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
     q2 = qt.canonical(qt.multiply(turn, r2.quat))

@@ -8,6 +8,7 @@ import sys
 from agof_viz.bench import (
     accuracy,
     diagnose,
+    joints,
     limb,
     live,
     mechanisms,
@@ -20,7 +21,7 @@ from agof_viz.bench import (
 
 BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy,
            "diagnose": diagnose, "paper-table": paper_table, "mechanisms": mechanisms,
-           "tune": tune, "refilter": refilter}
+           "tune": tune, "refilter": refilter, "joints": joints}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,157 @@
+"""Two sensors joined by a joint: the relative orientation of sensor 2 in sensor 1 on the dfjimu recordings.
+
+Per file and mean, RMSE in degrees after 5 s (the data's README metric), every method in one run:
+
+* ``track_pair`` (:mod:`agof_viz.joints`, 6D): the heading between the sensors from the joint itself,
+  nothing given: no axes, no lever arms, no alignment;
+* AGOF and vqf per sensor, 6D, each heading aligned once to the reference at 5 s (an oracle the joint
+  methods do not get);
+* MEKF-acc (Weygers & Kok 2020, the ``dfjimu`` package, optional) given the rig's lever arms, as its
+  authors run it, and with its own lever-arm estimate.
+
+Speed: µs per sample pair of each method's whole run, same run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz import quaternion as qt
+from agof_viz.bench import dfjimu
+from agof_viz.filters import peers
+from agof_viz.joints import track_pair
+from agof_viz.sources.files import JointTrial, read_joint_trial
+
+FloatArray = npt.NDArray[np.float64]
+Method = Callable[[JointTrial], tuple[FloatArray, FloatArray]]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=None, help="folder of dfjimu recordings (.mat)")
+    parser.add_argument("--json", metavar="FILE", help="write {method: {recording: RMSE}} in degrees")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png",
+                        help="error over time per method for one recording (plot extra)")
+    parser.add_argument("--plot-file", metavar="NAME", default="data_2D_07", help="the recording to plot")
+
+
+def _aligned(run: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]) -> Method:
+    def method(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
+        q1, q2 = (run(s.t, s.gyr, s.acc, s.mag) for s in trial.sensors)
+        i0 = int(np.searchsorted(trial.sensors[0].t, dfjimu.ALIGN_AT))
+        return (dfjimu.heading_aligned(q1, trial.sensors[0].truth, i0),  # type: ignore[arg-type]
+                dfjimu.heading_aligned(q2, trial.sensors[1].truth, i0))  # type: ignore[arg-type]
+    return method
+
+
+def _track_pair(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
+    s1, s2 = trial.sensors
+    joint = f"{max(trial.dof, 1)}d"
+    r = track_pair(s1.t, s1.gyr, s1.acc, None, s2.gyr, s2.acc, None, joint=joint)  # type: ignore[arg-type]
+    return r.quat1, r.quat2
+
+
+def _mekf(given_levers: bool) -> Method:
+    def method(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
+        import dfjimu as mekf
+        from scipy.io import loadmat
+
+        s1, s2 = trial.sensors
+        r1 = r2 = None
+        if given_levers:  # dfjimu's lever arms point from the joint centre to the sensor
+            d = loadmat(trial_path[trial.name], squeeze_me=True, struct_as_record=False)["data"]
+            r1, r2 = -np.asarray(d.r_12, float), -np.asarray(d.r_21, float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            q1, q2 = mekf.mekf_acc(s1.gyr, s2.gyr, s1.acc, s2.acc, r1=r1, r2=r2, Fs=trial.rate,
+                                   q_init=np.array([1.0, 0.0, 0.0, 0.0]))
+        return np.asarray(q1, float), np.asarray(q2, float)
+    return method
+
+
+trial_path: dict[str, Path] = {}
+
+
+def methods() -> dict[str, Method]:
+    """The methods compared, by name; peers only where installed."""
+    import importlib.util
+
+    out: dict[str, Method] = {"track_pair 6D": _track_pair,
+                              "agof aligned": _aligned(peers.RUNNERS["agof"][1])}
+    if peers.available("vqf"):
+        out["vqf aligned"] = _aligned(peers.run_vqf)
+    if importlib.util.find_spec("dfjimu") is not None:
+        out["MEKF-acc (levers given)"] = _mekf(True)
+        out["MEKF-acc (levers estimated)"] = _mekf(False)
+    return out
+
+
+def relative_errors(trial: JointTrial, q1: FloatArray, q2: FloatArray) -> FloatArray:
+    """Angle (degrees) between the estimated and the reference relative orientation, NaN before 5 s."""
+    s1, s2 = trial.sensors
+    rel = qt.multiply(qt.conjugate(q1), q2)
+    ref = qt.multiply(qt.conjugate(s1.truth), s2.truth)  # type: ignore[arg-type]
+    err = np.degrees(qt.angle_between(rel, ref))
+    err[s1.t < dfjimu.ALIGN_AT] = np.nan
+    return err
+
+
+def run(args: argparse.Namespace) -> int:
+    folder = args.data or dfjimu.default_dfjimu()
+    files = dfjimu.joint_files(folder)
+    if not files:
+        print(f"no dfjimu recordings found in {folder} (give --data DIR)")
+        return 1
+    chosen = methods()
+    results: dict[str, dict[str, float]] = {n: {} for n in chosen}
+    seconds = dict.fromkeys(chosen, 0.0)
+    samples = 0
+    traces: dict[str, FloatArray] = {}
+    plot_t: FloatArray | None = None
+    for path in files:
+        trial = read_joint_trial(path)
+        trial_path[trial.name] = path
+        samples += trial.sensors[0].t.shape[0]
+        for name, method in chosen.items():
+            start = time.perf_counter()
+            q1, q2 = method(trial)
+            seconds[name] += time.perf_counter() - start
+            err = relative_errors(trial, q1, q2)
+            ok = np.isfinite(err)
+            results[name][trial.name] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
+            if trial.name == args.plot_file:
+                traces[name], plot_t = err, trial.sensors[0].t
+    names = list(chosen)
+    print(f"\nRelative orientation of sensor 2 in sensor 1, RMSE after {dfjimu.ALIGN_AT:g} s (degrees), "
+          f"{folder}")
+    print(f"  {'recording':14s}" + "".join(f"{n[:26]:>28s}" for n in names))
+    for trial_name in results[names[0]]:
+        print(f"  {trial_name:14s}" + "".join(f"{results[n][trial_name]:28.2f}" for n in names))
+    print(f"  {'mean':14s}" + "".join(f"{np.mean(list(results[n].values())):28.2f}" for n in names))
+    print(f"  {'µs/sample pair':14s}" + "".join(f"{seconds[n] / samples * 1e6:28.2f}" for n in names))
+    print("  (aligned: each sensor's heading set to the reference at 5 s; track_pair and MEKF-acc get no "
+          "alignment, MEKF-acc starts both sensors at the same orientation, as the rig does)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    if args.plot and plot_t is not None:
+        from agof_viz.bench.accuracy import new_figure
+
+        fig = new_figure(12.0, 5.0)
+        ax = fig.subplots()
+        for name, err in traces.items():
+            ax.plot(plot_t, err, lw=0.8, label=f"{name} ({results[name][args.plot_file]:.2f}°)")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("relative orientation error (°)")
+        ax.set_title(f"{args.plot_file}: error over time")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.savefig(args.plot)
+        print(f"plot written to {args.plot}")
+    return 0

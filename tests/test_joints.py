@@ -1,0 +1,103 @@
+"""Two sensors joined by a joint (agof_viz.joints): the heading between them from the joint centre's
+acceleration, on synthetic segments with ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agof_viz import quaternion as qt
+from agof_viz.joints import fit_levers, track_pair
+from agof_viz.synthetic import marg_from_motion
+
+RATE = 100.0
+LEVER1 = np.array([0.15, 0.01, -0.02])  # sensor → joint centre, each sensor's frame (m)
+LEVER2 = np.array([-0.12, 0.0, 0.02])
+
+
+def pair(seconds: float = 60.0, seed: int = 0, moving: bool = True, heading2: float = 70.0):
+    """Segment 1 swinging about the joint in 3D, segment 2 turning about it in 3D on top (a ball joint), the
+    joint centre carried around (as the shoulder carries the elbow: a fixed centre would tell nothing);
+    sensor 2 starts ``heading2`` degrees of heading away from sensor 1."""
+    t = np.arange(0.0, seconds, 1.0 / RATE)
+    on = np.clip((t - 2.0) / 2.0, 0.0, 1.0) if moving else np.zeros_like(t)
+    s1 = qt.from_euler_zyx(on * 0.8 * np.sin(2 * np.pi * t / 6.0), on * 0.5 * np.sin(2 * np.pi * t / 3.1),
+                           on * 0.4 * np.sin(2 * np.pi * t / 4.3))
+    joint = qt.from_euler_zyx(math.radians(heading2) + on * 0.6 * np.sin(2 * np.pi * t / 2.3),
+                              on * 0.7 * np.sin(2 * np.pi * t / 1.7 + 1.0),
+                              on * 0.5 * np.sin(2 * np.pi * t / 2.9))
+    q1, q2 = s1, qt.multiply(s1, joint)
+    rng = np.random.default_rng(seed)
+    centre = on[:, None] * np.column_stack([0.10 * np.sin(2 * np.pi * 0.7 * t),
+                                            0.08 * np.sin(2 * np.pi * 0.5 * t + 1),
+                                            0.05 * np.sin(2 * np.pi * 0.9 * t)])
+    out = []
+    for q, lever in ((q1, LEVER1), (q2, LEVER2)):
+        pos = centre - qt.rotate(q, np.tile(lever, (t.size, 1)))  # the sensor: the centre less its lever
+        lin = np.gradient(np.gradient(pos, t, axis=0), t, axis=0)
+        out.append(marg_from_motion(t, q, rng=rng, lin_acc=lin, gyr_noise=0.003, acc_noise=0.03))
+    return t, q1, q2, out
+
+
+def relative_error_deg(q1, q2, t1, t2) -> np.ndarray:
+    return np.degrees(qt.angle_between(qt.multiply(qt.conjugate(q1), q2), qt.multiply(qt.conjugate(t1), t2)))
+
+
+def test_the_lever_arms_come_from_the_motion_alone():
+    t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(30.0)
+    from agof_viz.joints import _gamma, angular_acceleration
+
+    k1, k2 = _gamma(g1, angular_acceleration(t, g1)), _gamma(g2, angular_acceleration(t, g2))
+    x = fit_levers(a1[300::4], k1[300::4], a2[300::4], k2[300::4])
+    assert x is not None
+    assert np.linalg.norm(x[:3] - LEVER1) < 0.02 and np.linalg.norm(x[3:] - LEVER2) < 0.02, x
+
+
+@pytest.mark.parametrize("joint", ["1d", "2d", "3d"])
+def test_the_joint_carries_the_heading_between_the_sensors_without_a_magnetometer(joint):
+    """6D: each filter's heading is its own (sensor 2 starts 70° away); after the first seconds of motion
+    the relative orientation is right to a few degrees, and the filter says it has converged."""
+    t, q1, q2, ((g1, a1, _), (g2, a2, _)) = pair()
+    r = track_pair(t, g1, a1, None, g2, a2, None, joint=joint)
+    err = relative_error_deg(r.quat1, r.quat2, q1, q2)
+    assert np.median(err[t < 3.0]) > 20.0  # the two headings start far apart
+    late = t > 20.0
+    assert np.sqrt(np.mean(err[late] ** 2)) < 3.0
+    assert r.converged[late].all() and np.all(np.isfinite(r.lever1[late]))
+
+
+def test_a_still_pair_learns_nothing_and_says_so():
+    t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(20.0, moving=False)
+    r = track_pair(t, g1, a1, None, g2, a2, None)
+    assert not r.converged.any()
+    assert np.all(r.heading_offset == 0.0) and np.all(r.heading_sigma > math.radians(90.0))
+    assert np.all(np.isfinite(r.quat2))
+
+
+def test_a_correct_heading_is_not_moved():
+    """9D with a clean field: both headings are right from the start, and the joint keeps them so."""
+    t, q1, q2, ((g1, a1, m1), (g2, a2, m2)) = pair(heading2=70.0)
+    r = track_pair(t, g1, a1, m1, g2, a2, m2)
+    assert np.degrees(np.abs(r.heading_offset)).max() < 3.0
+    assert np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[t > 5.0] ** 2)) < 2.0
+
+
+def test_bad_samples_leave_the_estimate_finite():
+    t, q1, q2, ((g1, a1, _), (g2, a2, _)) = pair(40.0)
+    a2 = a2.copy()
+    g1 = g1.copy()
+    a2[1000:1100] = np.nan  # an accelerometer that drops out
+    g1[2000:2010] = np.nan  # and a gyro
+    r = track_pair(t, g1, a1, None, g2, a2, None)
+    assert np.all(np.isfinite(r.quat1)) and np.all(np.isfinite(r.quat2))
+    assert np.all(np.isfinite(r.heading_offset))
+    err = relative_error_deg(r.quat1, r.quat2, q1, q2)
+    assert np.sqrt(np.mean(err[t > 25.0] ** 2)) < 3.0
+
+
+def test_an_unknown_joint_is_refused():
+    t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(5.0)
+    with pytest.raises(ValueError, match="joint"):
+        track_pair(t, g1, a1, None, g2, a2, None, joint="4d")  # type: ignore[arg-type]
