@@ -481,6 +481,40 @@ def test_the_replay_list_offers_recordings_only(tmp_path: Path) -> None:
         assert src.replay_file.value == "trial.csv"  # the newest, ready to Connect
 
 
+def test_an_uploaded_recording_lands_in_the_recordings_folder_and_is_offered(tmp_path: Path) -> None:
+    """Replay by choosing: a small file uploaded in the page is saved by the pipeline inside the recordings
+    folder (a path in its name is dropped, an existing file is never overwritten), listed and chosen."""
+    from viser._gui_handles import UploadedFile
+
+    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.sources.simulator import Simulator
+
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    (folder / "walk.csv").write_text("old\n")
+    made = tmp_path / "made.csv"  # a real recording to replay
+    with CsvRecordingWriter(made) as w:
+        for sample in Simulator(seed=2).generate(3.0).samples():
+            w.write(sample)
+    with make_rig(tmp_path) as rig:
+        src = rig.panel.source
+        src.source_kind.value = "replay"
+        src.upload._impl.value = UploadedFile("../../elsewhere/walk.csv", made.read_bytes())
+        src._upload()
+        assert rig.shows(lambda p: p.source.replay_file.value == "walk-1.csv", 5.0)
+        assert (folder / "walk.csv").read_text() == "old\n"
+        assert (folder / "walk-1.csv").read_bytes() == made.read_bytes()
+        assert not (tmp_path / "elsewhere").exists()
+        assert "walk-1.csv" in src.replay_choice.options
+        assert "Uploaded walk-1.csv" in rig.snap().feedback["source"]
+        click(src.connect)  # and it replays
+        assert wait_until(lambda: (rig.snap().source_url or "").endswith("walk-1.csv"), 10.0)
+        src.upload._impl.value = UploadedFile("notes.txt", b"x")
+        src._upload()
+        assert rig.shows(lambda p: "Upload refused" in p.source.feedback.content, 5.0)
+        assert sorted(q.name for q in folder.iterdir()) == ["walk-1.csv", "walk.csv"]
+
+
 def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
     cal = rig.panel.calibration
     click(cal.npose)

@@ -98,6 +98,33 @@ def recording_path(folder: Path, name: str) -> Path:
     return path
 
 
+UPLOAD_MAX = 50 * 1024 * 1024
+"""Bytes: the largest recording the viewer takes as an upload (a browser upload is for small files)."""
+UPLOAD_SUFFIXES = (".csv", ".mat", ".hdf5", ".h5")
+
+
+def upload_path(folder: Path, name: str) -> Path:
+    """Where an uploaded recording called ``name`` goes: inside ``folder``, under the name's own safe stem
+    and suffix (one of ``UPLOAD_SUFFIXES``), never over an existing file (``name-1.csv``, … instead); a
+    ValueError says why a name is refused."""
+    base = Path(name.strip().replace("\\", "/")).name  # a browser may send a path: keep the file name
+    stem, suffix = Path(base).stem, Path(base).suffix.lower()
+    if suffix not in UPLOAD_SUFFIXES:
+        raise ValueError(f"{name!r} is not a recording ({', '.join(UPLOAD_SUFFIXES)})")
+    if not stem or ".." in stem or not _SAFE_NAME.match(stem):
+        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.'")
+    if stem.lower().endswith((".estimates", ".angles")):
+        raise ValueError(f"{name!r} is a session's own file, not a recording to replay")
+    root = folder.resolve()
+    path, k = root / f"{stem}{suffix}", 0
+    while path.exists():
+        k += 1
+        path = root / f"{stem}-{k}{suffix}"
+    if path.parent != root:
+        raise ValueError(f"file name {name!r} would leave the recordings folder")
+    return path
+
+
 def compare_choices() -> dict[str, str]:
     """The comparisons on offer, mode → label: those of :data:`COMPARE_MODES` whose package is installed
     (vqf and Madgwick come from the ``peers`` extra)."""
@@ -130,6 +157,7 @@ class Pipeline:
         self.limb = limb or UpperLimb()
         self.facing = facing
         self.recordings = Path(recordings)
+        self._uploaded: str | None = None
         self.calibrations_dir = Path(calibrations)
         self._calibrations: dict[str, SensorCalibration] = {}
         if self.calibrations_dir.is_dir():  # saved calibrations are loaded at start
@@ -532,6 +560,40 @@ class Pipeline:
             return dict(self._calibrations)
 
     # --- recording and export ---------------------------------------------------------------------------
+    def upload_recording(self, name: str, content: bytes) -> None:
+        """Save a recording uploaded from the browser into the recordings folder (the GUI writes nowhere
+        else), so that it can be chosen and replayed; the answer ("source" feedback) names the file. Too
+        large, a bad name or a full disk is refused with the reason and leaves nothing behind."""
+        def apply() -> None:
+            try:
+                if len(content) > UPLOAD_MAX:
+                    raise ValueError(f"{len(content) / 1e6:.1f} MB is more than an upload takes "
+                                     f"({UPLOAD_MAX / 1e6:.0f} MB): copy it into {self.recordings}")
+                if not content:
+                    raise ValueError("the file is empty")
+                self.recordings.mkdir(parents=True, exist_ok=True)
+                path = upload_path(self.recordings, name)
+                part = path.with_name(path.name + ".part")
+                try:
+                    part.write_bytes(content)
+                    part.replace(path)
+                finally:
+                    part.unlink(missing_ok=True)
+            except (ValueError, OSError) as exc:
+                self._reply("source", f"Upload refused: {exc}")
+                return
+            self._reply("source", f"Uploaded {path.name} ({len(content) / 1e3:.0f} kB) to the recordings "
+                                  "folder: Connect to replay it")
+            with self._lock:
+                self._uploaded = path.name
+
+        self._requests.put(apply)
+
+    def uploaded(self) -> str | None:
+        """The file name of the last upload saved (None before one)."""
+        with self._lock:
+            return self._uploaded
+
     def start_recording(self, name: str) -> Path:
         """Start the session ``recordings/<name>`` (docs/recording-format.md) and return its raw ``.csv``
         (ValueError for a bad name: what the GUI names never lands outside the recordings folder)."""

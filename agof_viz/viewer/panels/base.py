@@ -70,6 +70,14 @@ def on_click(button: viser.GuiButtonHandle, action: Callable[[], None]) -> None:
     button.on_click(callback)
 
 
+def on_upload(button: viser.GuiUploadButtonHandle, action: Callable[[], None]) -> None:
+    def callback(event: viser.GuiEvent) -> None:
+        _local.client = event.client_id
+        action()
+
+    button.on_upload(callback)
+
+
 def origin() -> str:
     """Who made the change being handled, for the answer every tab shows: all browser tabs share one panel
     and steer one filter, so a change says which tab it came from."""

@@ -15,7 +15,7 @@ from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.serial_source import list_serial_ports
 from agof_viz.sources.source import SensorStats
-from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, quietly, show
+from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, on_upload, quietly, show
 
 KINDS = ("simulator", "serial", "replay")
 NO_RECORDING = "(no recordings yet)"
@@ -64,6 +64,10 @@ class SourcePanel:
                                         hint=f"a recording name in {recordings} (e.g. trial-1.csv), a "
                                              "BROAD trial or an absolute path; it opens on the Timeline; "
                                              "only read, never written")
+        self.upload = gui.add_upload_button("Upload a recording",
+                                            hint=f"a small recording (.csv, .mat, .hdf5, ≤ 50 MB) from this "
+                                                 f"computer, saved into {recordings} and then chosen here")
+        self._uploaded = pipeline.uploaded()
         self.connect = gui.add_button("Connect", color="green")
         self.disconnect = gui.add_button("Disconnect")
         self.feedback = Feedback(gui, "source", snap)
@@ -71,6 +75,7 @@ class SourcePanel:
         self._show_fields()
         on_change(self.source_kind, self._show_fields)
         on_change(self.replay_choice, self._choose_recording)
+        on_upload(self.upload, self._upload)
         on_click(self.refresh_ports, self._refresh_ports)
         on_click(self.swap_ports, self._swap_ports)
         on_click(self.connect, self._connect)
@@ -79,6 +84,13 @@ class SourcePanel:
     def refresh(self, snap: Snapshot) -> None:
         show(self.status, self._status_text(snap, time.monotonic()))
         self.feedback.refresh(snap)
+        uploaded = self.pipeline.uploaded()
+        if uploaded != self._uploaded:  # a new upload is saved: offer it, ready to Connect
+            self._uploaded = uploaded
+            with quietly():
+                self.replay_choice.options = self._recording_choices()
+                if uploaded in self.replay_choice.options:
+                    self.replay_choice.value = self.replay_file.value = uploaded
 
     # --- requests ----------------------------------------------------------------------------------
     @staticmethod
@@ -94,7 +106,7 @@ class SourcePanel:
         for h in (self.port, self.port_text, self.second_port, self.swap_ports, self.refresh_ports, self.baud,
                   self.wire_format):
             h.visible = kind == "serial"
-        self.replay_file.visible = self.replay_choice.visible = kind == "replay"
+        self.replay_file.visible = self.replay_choice.visible = self.upload.visible = kind == "replay"
         if kind == "replay":
             with quietly():
                 self.replay_choice.options = choices = self._recording_choices()
@@ -149,6 +161,13 @@ class SourcePanel:
             files = []
         files.sort(key=lambda p: p.stat().st_mtime, reverse=True)
         return tuple(p.name for p in files[:50]) or (NO_RECORDING,)
+
+    def _upload(self) -> None:
+        file = self.upload.value
+        if file is None:
+            return
+        self.pipeline.upload_recording(file.name, file.content)
+        self.feedback.asked()
 
     def _choose_recording(self) -> None:
         if self.replay_choice.value != NO_RECORDING:
