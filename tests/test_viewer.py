@@ -322,6 +322,26 @@ def test_the_replay_list_in_the_page_offers_recordings_only(viewer):
         app.panel.source.source_kind.value = "simulator"
 
 
+def test_a_recording_uploaded_in_the_page_is_saved_in_the_recordings_folder(viewer):
+    """Replay by choosing, from another computer: the upload button's file lands in the recordings folder
+    (and nowhere else) and is offered, ready to Connect."""
+    app, pipeline, pg, tmp = viewer
+    made = tmp / "from-laptop.csv"
+    made.write_text("# agof-viz recording v1\nsensor,t,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz\n"
+                    "0,0.0,0,0,0,0,0,9.81,20,0,-40,,,,\n")
+    tab(pg, "Live")
+    labelled(pg, "Source kind").locator("input").first.click(timeout=PAGE)
+    pg.get_by_role("option", name="replay").click(timeout=PAGE)
+    try:
+        pg.locator("input[type='file']").first.set_input_files(str(made), timeout=PAGE)
+        saved = tmp / "recordings" / "from-laptop.csv"
+        assert wait_until(lambda: saved.is_file(), PY)
+        assert saved.read_bytes() == made.read_bytes()
+        assert wait_until(lambda: app.panel.source.replay_file.value == "from-laptop.csv", PY)
+    finally:  # back as it was, from the server's side
+        app.panel.source.source_kind.value = "simulator"
+
+
 def test_a_magnet_set_in_the_disturbances_folder_reaches_the_simulator(viewer):
     app, pipeline, pg, _ = viewer
     tab(pg, "Live")
