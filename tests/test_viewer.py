@@ -325,7 +325,7 @@ def test_the_replay_list_in_the_page_offers_recordings_only(viewer):
 def test_a_recording_uploaded_in_the_page_is_saved_in_the_recordings_folder(viewer):
     """Replay by choosing, from another computer: the upload button's file lands in the recordings folder
     (and nowhere else) and is offered, ready to Connect."""
-    app, pipeline, pg, tmp = viewer
+    app, _, pg, tmp = viewer
     made = tmp / "from-laptop.csv"
     made.write_text("# agof-viz recording v1\nsensor,t,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz\n"
                     "0,0.0,0,0,0,0,0,9.81,20,0,-40,,,,\n")
