@@ -234,7 +234,8 @@ class AgofParams:
     """Time (s) in which a bias known from rest becomes as uncertain as the prior again (bias drift)."""
     gyr_range: float | None = None
     """Full scale (rad/s) of each gyro axis (8.73 = ±500 °/s): readings at 99.5 % of it are saturated.
-    ``None``: inferred from a flat top (three identical readings of ≥ 2 rad/s in a row)."""
+    ``None``: inferred from flat tops of identical readings ≥ 2 rad/s (two of 4 at the very same reading, or
+    one of 8)."""
     sat_recovery: float = 2.0
     """The response to a saturated gyro (s): the rotation lost above the range is reconstructed from the
     shape of the clipped peak and applied as the axis leaves saturation; then, for this long of samples
@@ -1026,10 +1027,9 @@ def _reconstruct(s, p, i, rng, s_out, dt):
     area = s[S_SAT_SIGN + i] * min(0.5 * (s_in + s_out) * span * span / 6.0, 2.0 / 3.0 * rng * span)
     # about the axis as it was halfway through the stretch, written in today's sensor frame
     d = S_SAT_TURN + 4 * i
-    w = max(-1.0, min(1.0, s[d]))
-    half = 0.5 * math.acos(w)
-    sn = math.sin(2.0 * half)
-    f = half / sn if sn > 1e-12 else 0.5
+    half = math.acos(max(-1.0, min(1.0, s[d])))  # half the stretch's turn angle, as its rotation vector:
+    sn = math.sin(half)  # axis · half = v · half / sin(half), v the quaternion's vector part
+    f = half / sn if sn > 1e-12 else 1.0
     hq = exp_s(f * s[d + 1], f * s[d + 2], f * s[d + 3])
     mx, my, mz = rotate_inv_s(hq[0], hq[1], hq[2], hq[3], area if i == 0 else 0.0, area if i == 1 else 0.0,
                               area if i == 2 else 0.0)
