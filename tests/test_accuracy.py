@@ -60,7 +60,7 @@ def test_accuracy_command_on_one_trial(tmp_path):
     out = tmp_path / "acc.json"
     proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(BROAD),
                            "--trials", "02_undisturbed", "--filters", "agof,agof-paper,vqf",
-                           "--json", str(out)],
+                           "--json", str(out), "--sections", "broad"],
                           capture_output=True, text=True, check=True, timeout=300)
     data = json.loads(out.read_text())
     assert set(data) == {"agof", "agof-paper", "vqf"}
@@ -110,6 +110,18 @@ def test_recommended_mode_beats_vqf_6d_on_the_dfjimu_recordings():
     assert np.mean(ours) <= np.mean(theirs), (ours, theirs)
 
 
+@pytest.mark.broad  # reads ../shared (skipped with the reason where it is absent)
+def test_accuracy_command_scores_dfjimu_and_saturation_beside_broad():
+    proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(BROAD),
+                           "--trials", "24_disturbed", "--filters", "agof,vqf",
+                           "--dfjimu", str(dfjimu_dir())],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "dfjimu" in proc.stdout and "data_2D_07" in proc.stdout
+    assert "Saturation, synthetic flick" in proc.stdout and "agof (range given)" in proc.stdout
+    assert "BROAD trials clipped to ±500 °/s" in proc.stdout  # trial 24 exceeds it (9.1 rad/s)
+
+
 def _trial(path: Path, seconds: float, still: float) -> None:
     """A BROAD-format trial of a sensor at rest, level, facing east, "moving" only after ``still`` s."""
     from scipy.io import savemat
@@ -129,7 +141,8 @@ def test_a_cut_before_the_movement_says_why_it_scores_nan(tmp_path):
     _trial(tmp_path / "early.mat", 40.0, still=5.0)
     out = tmp_path / "r.json"
     proc = subprocess.run([sys.executable, "-m", "agof_viz.bench", "accuracy", "--broad", str(tmp_path),
-                           "--filters", "agof", "--max-seconds", "30", "--json", str(out)],
+                           "--filters", "agof", "--max-seconds", "30", "--json", str(out),
+                           "--sections", "broad"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())["agof"]

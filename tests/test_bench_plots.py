@@ -85,14 +85,15 @@ def test_missing_matplotlib_names_the_plot_extra(monkeypatch):
 def test_accuracy_plot_is_a_png_of_the_worst_trial(tmp_path):
     out, data = tmp_path / "acc.png", tmp_path / "acc.json"
     proc = _bench("accuracy", "--broad", str(BROAD), "--trials", "02_undisturbed,08_undisturbed",
-                  "--filters", "agof,vqf", "--max-seconds", "45", "--json", str(data), "--plot", str(out))
+                  "--filters", "agof,vqf", "--max-seconds", "45", "--json", str(data), "--plot", str(out),
+                  "--sections", "broad")
     _assert_png(out, 800, 600)
     results = json.loads(data.read_text())
     if "vqf" in results:  # the default trial is where agof is worst relative to vqf
         ratio = {tr: e["total"] / results["vqf"][tr]["total"] for tr, e in results["agof"].items()}
         assert f"error over time: {max(ratio, key=ratio.__getitem__)}" in proc.stdout
     _bench("accuracy", "--broad", str(BROAD), "--trials", "08_undisturbed", "--filters", "agof",
-           "--max-seconds", "35", "--plot", str(out), "--plot-trial", "08")
+           "--max-seconds", "35", "--plot", str(out), "--plot-trial", "08", "--sections", "broad")
     _assert_png(out, 800, 600)
 
 

@@ -279,6 +279,8 @@ def test_the_tune_tabs_labels_with_units_stay_on_one_line_at_1600_by_1000(viewer
     try:
         tab(pg, "Tune")
         labelled(pg, "Heading gain (1/s)")
+        pg.get_by_text("Mechanisms", exact=True).click(timeout=PAGE)  # the switches' folder, closed at first
+        labelled(pg, "Proportional correction")
         heights = {text: (h, line) for text, h, line in pg.evaluate(LABELS_JS)}
         for name in ("Heading gain (1/s)", "Tilt gain (1/s)", "Dip threshold (°)", "Proportional correction"):
             h, line = heights[name]

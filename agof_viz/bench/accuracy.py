@@ -193,8 +193,8 @@ def run(args: argparse.Namespace) -> int:
         from agof_viz.bench import dfjimu
 
         names = [n for n in args.filters.split(",") if n in peers.RUNNERS and peers.available(n)]
-        if dfjimu.run(names, args.dfjimu) is None:
-            code = code or 1
+        if dfjimu.run(names, args.dfjimu) is None and args.dfjimu is not None:
+            code = code or 1  # asked for and not found; the default folder may simply be absent
     if "saturation" in sections:
         from agof_viz.bench import saturation
 
