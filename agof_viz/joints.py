@@ -10,8 +10,9 @@ between the frames. So:
 
 1. the lever arms r₁, r₂ are estimated from the data alone, by Gauss-Newton on the orientation-free
    condition ‖a₁,joint‖ = ‖a₂,joint‖ over the recent motion (re-estimated every ``REFIT`` s, causal);
-2. each sample with enough horizontal acceleration at the joint measures δ; a scalar Kalman filter
-   (random walk, its variance the certainty) follows it, wrapped on the circle;
+2. the joint accelerations are high-passed in each earth frame (a tilt error's gravity leak varies
+   slowly); each sample with enough horizontal acceleration at the joint measures δ; a scalar Kalman
+   filter (random walk, its variance the certainty) follows it, wrapped on the circle;
 3. sensor 2's orientation is turned by δ about the vertical into sensor 1's earth frame.
 
 The same holds for a hinge (1D), the elbow (2D) or a ball joint (3D): no axes, no lever arms, no reference
@@ -196,8 +197,10 @@ def track_pair(
     """Both sensors' orientations in one earth frame, the heading between them carried by the joint.
 
     ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT or None (6D). ``joint``
-    is the joint's degrees of freedom; the estimate here uses only what every joint has, a centre, so it
-    is the same for all three (kept for the constraints of the axes, which are stronger). Causal."""
+    is the joint's degrees of freedom. The estimate uses only what every joint has, a centre, so today it
+    is the same for all three; the stronger constraints of a hinge's or an elbow's axes are not used yet.
+    Causal: the lever arms at a sample come from the samples before it; the heading filter runs forward.
+    The high-passed joint accelerations (``HIGH_PASS``) and the time constants are the module's."""
     if joint not in ("1d", "2d", "3d"):
         raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
     times = np.asarray(t, dtype=np.float64).reshape(-1)
