@@ -1,6 +1,13 @@
 """The joint as a sensor: two sensors on segments joined by a joint, each filtered by its own AGOF, and the
 heading between their earth frames estimated from the joint itself.
 
+For a hinge or an elbow the axes add a second, acceleration-free constraint: the relative rate of the two
+sensors lies along the hinge's axis, or in the plane of the elbow's two axes (flexion fixed in segment 1,
+pronation in segment 2), only for the right heading offset. The axes are fitted from the motion (a
+hinge's as the relative rate's principal direction; an elbow's by least squares) every ``AXIS_REFIT`` s,
+with the heading offset the acceleration gave so far, and each sample's residual, linearised in δ, is one
+more measurement of the same filter.
+
 Without a magnetometer each sensor's heading is its own, and drifts with its gyro bias; indoors the
 magnetometer may be no better. But the two segments meet at the joint centre, so both sensors feel the
 same acceleration there: measured by sensor k as a_k + ω_k × (ω_k × r_k) + ω̇_k × r_k, with r_k the
@@ -32,6 +39,7 @@ from numba import njit
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.quaternion import mul_s, rotate_s
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -68,8 +76,19 @@ class PairResult:
     """(N, 3) the lever arm of sensor 1 to the joint centre in use (m, sensor frame; NaN before a fit)."""
     lever2: FloatArray
     """(N, 3) the same for sensor 2."""
+    axis1: FloatArray
+    """(N, 3) the joint axis in use in sensor 1's frame (a hinge's, or an elbow's flexion axis; sign
+    arbitrary); NaN before a fit, for a ball joint, or where the motion did not fit the joint."""
+    axis2: FloatArray
+    """(N, 3) sensor 2's: an elbow's second (pronation) axis; for a hinge the same axis, in frame 1."""
 
 
+AXIS_REFIT = 5.0
+"""s between two fits of a hinge's or an elbow's axes."""
+AXIS_PLANAR = 0.1
+"""A fit is used only when what the axes leave unexplained is below this share of the relative rate."""
+ROT_NOISE = 0.3
+"""rad/s: the noise of the axis constraint's residual (gyro noise, the joint's slack, axis error)."""
 CONVERGED_SIGMA = math.radians(3.0)
 HEADING_DRIFT = math.radians(0.3)
 """rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
@@ -159,7 +178,28 @@ def _high_pass(t, x, tau):
 
 
 @njit(cache=True)
-def _heading_filter(t, h1, h2, ok, delta0, var0, drift, noise, correlation, out_delta, out_var):
+def _axis_residual(q1, q2, w1, w2, j1, j2, dof, delta):
+    """The axis constraint's residual with the heading offset ``delta``: for a hinge (dof 1) the relative
+    rate's part across the axis j1 (frame 1), for an elbow (dof 2) the relative rate's part across the
+    plane of j1 and j2 (frame 2's axis seen in frame 1); both 0 for a perfect joint and the right δ."""
+    c, sn = math.cos(0.5 * delta), math.sin(0.5 * delta)
+    r2 = mul_s(c, 0.0, 0.0, sn, q2[0], q2[1], q2[2], q2[3])  # sensor 2 in frame 1's earth frame
+    rel = mul_s(q1[0], -q1[1], -q1[2], -q1[3], r2[0], r2[1], r2[2], r2[3])
+    v = rotate_s(rel[0], rel[1], rel[2], rel[3], w2[0], w2[1], w2[2])
+    wx, wy, wz = v[0] - w1[0], v[1] - w1[1], v[2] - w1[2]
+    if dof == 1:
+        return (j1[1] * wz - j1[2] * wy, j1[2] * wx - j1[0] * wz, j1[0] * wy - j1[1] * wx)
+    a = rotate_s(rel[0], rel[1], rel[2], rel[3], j2[0], j2[1], j2[2])
+    nx, ny, nz = j1[1] * a[2] - j1[2] * a[1], j1[2] * a[0] - j1[0] * a[2], j1[0] * a[1] - j1[1] * a[0]
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn < 1e-6:
+        return (0.0, 0.0, 0.0)
+    return ((nx * wx + ny * wy + nz * wz) / nn, 0.0, 0.0)
+
+
+@njit(cache=True)
+def _heading_filter(t, h1, h2, ok, delta0, var0, drift, noise, correlation, out_delta, out_var,
+                    q1, q2, w1, w2, j1, j2, dof, rot_noise):
     """The scalar Kalman filter of δ: a random walk of density ``drift``², measured by the angle from the
     horizontal joint acceleration h2 (sensor 2's earth frame) to h1 (sensor 1's), with the variance
     (noise/‖h‖)² of an angle read off a vector of that length."""
@@ -179,8 +219,71 @@ def _heading_filter(t, h1, h2, ok, delta0, var0, drift, noise, correlation, out_
             k = var / (var + r)
             delta = math.atan2(math.sin(delta + k * innov), math.cos(delta + k * innov))
             var = (1.0 - k) * var
+        if dof > 0 and math.isfinite(j1[i, 0]) and math.isfinite(w1[i, 0]) and math.isfinite(w2[i, 0]):
+            # the axis constraint, linearised in δ: one Gauss-Newton step as the measurement
+            e0 = _axis_residual(q1[i], q2[i], w1[i], w2[i], j1[i], j2[i], dof, delta)
+            e1 = _axis_residual(q1[i], q2[i], w1[i], w2[i], j1[i], j2[i], dof, delta + 1e-4)
+            gg, ge = 0.0, 0.0
+            for k3 in range(3):
+                g = (e1[k3] - e0[k3]) / 1e-4
+                gg += g * g
+                ge += g * e0[k3]
+            if gg > 1e-6:
+                dt = t[i] - t[i - 1] if i > 0 else correlation
+                r = rot_noise * rot_noise / gg * max(1.0, correlation / max(dt, 1e-9))
+                k = var / (var + r)
+                delta = delta - k * ge / gg
+                delta = math.atan2(math.sin(delta), math.cos(delta))
+                var = (1.0 - k) * var
         out_delta[i] = delta
         out_var[i] = var
+
+
+def _sph(x: FloatArray) -> FloatArray:
+    return np.array([math.cos(x[0]) * math.cos(x[1]), math.cos(x[0]) * math.sin(x[1]), math.sin(x[0])])
+
+
+def _fit_axes(t: FloatArray, q1: FloatArray, q2: FloatArray, w1: FloatArray, w2: FloatArray,
+              delta: FloatArray, dof: int) -> tuple[FloatArray, FloatArray]:
+    """The joint's axes over time, causal: refitted every ``AXIS_REFIT`` s on the last ``FIT_WINDOW`` s
+    with the heading offset estimated so far; a hinge's j1 (frame 1) as the relative rate's principal
+    direction, an elbow's j1 (frame 1) and j2 (frame 2) as the axes whose plane holds the relative rate
+    (least squares, Huber). NaN rows until the motion determines them."""
+    from scipy.optimize import least_squares
+
+    n = t.shape[0]
+    ax1, ax2 = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
+    rel = qt.multiply(qt.conjugate(q1), qt.multiply(turn, q2))
+    wrel = qt.rotate(rel, w2) - w1
+    x = None
+    for at in np.arange(t[0] + 2 * AXIS_REFIT, t[-1], AXIS_REFIT):
+        i = int(np.searchsorted(t, at))
+        lo = int(np.searchsorted(t, t[i] - FIT_WINDOW))
+        rows = np.arange(lo, i, 4)
+        rows = rows[np.isfinite(wrel[rows, 0]) & (np.linalg.norm(wrel[rows], axis=1) > 0.2)]
+        if rows.size < 100:
+            continue
+        if dof == 1:
+            _, sv, vt = np.linalg.svd(wrel[rows], full_matrices=False)
+            if sv[1] < AXIS_PLANAR * sv[0]:
+                ax1[i:], ax2[i:] = vt[0], vt[0]
+            continue
+
+        def residual(p: FloatArray, rows: npt.NDArray[np.int64] = rows) -> FloatArray:
+            a = qt.rotate(rel[rows], np.tile(_sph(p[2:]), (rows.size, 1)))
+            nrm = np.cross(_sph(p[:2]), a)
+            return np.sum(nrm * wrel[rows], axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+
+        starts = [x] if x is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
+                                             for b in (0.0, 1.5, 3.0, -1.5)]
+        best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
+                   key=lambda sol: sol.cost)
+        rms = math.sqrt(2.0 * best.cost / rows.size)
+        if rms < AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel[rows] ** 2, axis=1)))):
+            x = best.x
+            ax1[i:], ax2[i:] = _sph(x[:2]), _sph(x[2:])
+    return ax1, ax2
 
 
 def track_pair(
@@ -197,8 +300,9 @@ def track_pair(
     """Both sensors' orientations in one earth frame, the heading between them carried by the joint.
 
     ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT or None (6D). ``joint``
-    is the joint's degrees of freedom. The estimate uses only what every joint has, a centre, so today it
-    is the same for all three; the stronger constraints of a hinge's or an elbow's axes are not used yet.
+    is the joint's degrees of freedom: every joint has a centre (the acceleration constraint); a hinge
+    (``"1d"``) and an elbow (``"2d"``) also have axes, fitted from the motion, whose rate constraint is
+    added where the fit holds (``AXIS_PLANAR``).
     Causal: the lever arms at a sample come from the samples before it; the heading filter runs forward.
     The high-passed joint accelerations (``HIGH_PASS``) and the time constants are the module's."""
     if joint not in ("1d", "2d", "3d"):
@@ -249,10 +353,19 @@ def track_pair(
     var = np.empty(n)
     # with both magnetometers the frames share magnetic north: δ starts at 0 ± MAG_PRIOR; without, unknown
     var0 = MAG_PRIOR**2 if mag1 is not None and mag2 is not None else math.pi**2
-    _heading_filter(times, np.ascontiguousarray(h1), np.ascontiguousarray(h2), ok, 0.0, var0,
-                    HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var)
+    hc1, hc2 = np.ascontiguousarray(h1), np.ascontiguousarray(h2)
+    nan3 = np.full((n, 3), np.nan)
+    _heading_filter(times, hc1, hc2, ok, 0.0, var0, HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var,
+                    r1.quat, r2.quat, w1, w2, nan3, nan3, 0, ROT_NOISE)
+    dof = {"1d": 1, "2d": 2}.get(joint, 0)
+    ax1, ax2 = nan3, nan3
+    if dof:  # the axes, fitted on what the joint did so far with that δ; then both constraints together
+        ax1, ax2 = _fit_axes(times, r1.quat, r2.quat, w1, w2, delta, dof)
+        _heading_filter(times, hc1, hc2, ok, 0.0, var0, HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var,
+                        r1.quat, r2.quat, w1, w2, ax1, ax2, dof, ROT_NOISE)
     turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
     q2 = qt.canonical(qt.multiply(turn, r2.quat))
     sigma = np.sqrt(var)
     return PairResult(quat1=r1.quat, quat2=q2, heading_offset=delta, heading_sigma=sigma,
-                      converged=sigma < CONVERGED_SIGMA, lever1=lever[:, :3], lever2=lever[:, 3:])
+                      converged=sigma < CONVERGED_SIGMA, lever1=lever[:, :3], lever2=lever[:, 3:],
+                      axis1=ax1, axis2=ax2)

@@ -101,3 +101,28 @@ def test_an_unknown_joint_is_refused():
     t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(5.0)
     with pytest.raises(ValueError, match="joint"):
         track_pair(t, g1, a1, None, g2, a2, None, joint="4d")  # type: ignore[arg-type]
+
+
+def test_a_hinge_gives_its_axis_and_the_heading():
+    """A hinge about sensor 1's y axis (and sensor 2's): the fitted axis is that one, and the heading
+    between the sensors is recovered."""
+    t = np.arange(0.0, 60.0, 1.0 / RATE)
+    on = np.clip((t - 2.0) / 2.0, 0.0, 1.0)
+    s1 = qt.from_euler_zyx(on * 0.8 * np.sin(2 * np.pi * t / 6.0), on * 0.5 * np.sin(2 * np.pi * t / 3.1),
+                           on * 0.4 * np.sin(2 * np.pi * t / 4.3))
+    hinge = qt.from_rotvec(np.outer(0.3 + on * 0.9 * (1 + np.sin(2 * np.pi * t / 2.1)), [0.0, 1.0, 0.0]))
+    q1, q2 = s1, qt.multiply(s1, hinge)
+    rng = np.random.default_rng(4)
+    centre = on[:, None] * np.column_stack([0.10 * np.sin(2 * np.pi * 0.7 * t),
+                                            0.08 * np.sin(2 * np.pi * 0.5 * t + 1), np.zeros_like(t)])
+    data = []
+    for q, lever in ((q1, LEVER1), (q2, LEVER2)):
+        pos = centre - qt.rotate(q, np.tile(lever, (t.size, 1)))
+        lin = np.gradient(np.gradient(pos, t, axis=0), t, axis=0)
+        data.append(marg_from_motion(t, q, rng=rng, lin_acc=lin, gyr_noise=0.003, acc_noise=0.03))
+    (g1, a1, _), (g2, a2, _) = data
+    r = track_pair(t, g1, a1, None, g2, a2, None, joint="1d")
+    late = t > 30.0
+    assert np.all(np.isfinite(r.axis1[late]))
+    assert np.degrees(np.arccos(np.abs(r.axis1[-1] @ [0.0, 1.0, 0.0]))) < 5.0
+    assert np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[late] ** 2)) < 3.0
