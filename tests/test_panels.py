@@ -137,6 +137,10 @@ def test_params_round_trip_through_the_session_form() -> None:
     assert unknown == ["from_the_future"]
     with pytest.raises(ValueError):
         params_from_dict({"beta": -1.0})
+    # a paper-mode file from before a mechanism existed stays the paper mode
+    older = {k: v for k, v in params_to_dict(AgofParams.paper(beta=0.05)).items()
+             if k not in ("predict_first", "bias_motion_tau", "sat_recovery", "gravity_ref")}
+    assert params_from_dict(older) == AgofParams.paper(beta=0.05)
 
 
 # --- the filter folder --------------------------------------------------------------------------------

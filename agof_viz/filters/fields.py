@@ -257,9 +257,13 @@ def params_to_dict(params: AgofParams) -> dict[str, Any]:
 
 def params_from_dict(d: Mapping[str, Any], unknown: list[str] | None = None) -> AgofParams:
     """:func:`params_to_dict` reversed (validated by AgofParams). Missing fields take their defaults, so an
-    older file still loads; fields this version does not know are left out and listed in ``unknown``."""
+    older file still loads: a preset-specific field the file lacks takes the value of the file's own mode
+    (a paper-mode session written before a mechanism existed stays the paper mode), any other the
+    recommended default. Fields this version does not know are left out and listed in ``unknown``."""
     known = {f.name for f in _STORED}
-    kw: dict[str, Any] = {}
+    present = [k for k in PRESET_FIELDS if k in d]
+    paper = bool(present) and all(d[k] == params_to_dict(_PAPER)[k] for k in present)
+    kw: dict[str, Any] = {k: v for k, v in preset_fields("paper").items() if k not in d} if paper else {}
     for k, v in d.items():
         if k not in known:
             if unknown is not None:
