@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 import warnings
 from collections.abc import Callable
@@ -24,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from agof_viz import quaternion as qt
 from agof_viz.bench import dfjimu
 from agof_viz.filters import peers
 from agof_viz.joints import track_pair
@@ -93,16 +91,6 @@ def methods() -> dict[str, Method]:
     return out
 
 
-def relative_errors(trial: JointTrial, q1: FloatArray, q2: FloatArray) -> FloatArray:
-    """Angle (degrees) between the estimated and the reference relative orientation, NaN before 5 s."""
-    s1, s2 = trial.sensors
-    rel = qt.multiply(qt.conjugate(q1), q2)
-    ref = qt.multiply(qt.conjugate(s1.truth), s2.truth)  # type: ignore[arg-type]
-    err = np.degrees(qt.angle_between(rel, ref))
-    err[s1.t < dfjimu.ALIGN_AT] = np.nan
-    return err
-
-
 def run(args: argparse.Namespace) -> int:
     folder = args.data or dfjimu.default_dfjimu()
     files = dfjimu.joint_files(folder)
@@ -123,19 +111,13 @@ def run(args: argparse.Namespace) -> int:
             start = time.perf_counter()
             q1, q2 = method(trial)
             seconds[name] += time.perf_counter() - start
-            err = relative_errors(trial, q1, q2)
-            ok = np.isfinite(err)
-            results[name][trial.name] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
+            err = dfjimu.relative_errors(trial, q1, q2, align=False)  # the aligned methods align themselves
+            results[name][trial.name] = dfjimu.rmse(err)
             if trial.name == args.plot_file:
                 traces[name], plot_t = err, trial.sensors[0].t
-    names = list(chosen)
-    print(f"\nRelative orientation of sensor 2 in sensor 1, RMSE after {dfjimu.ALIGN_AT:g} s (degrees), "
-          f"{folder}")
-    print(f"  {'recording':14s}" + "".join(f"{n[:26]:>28s}" for n in names))
-    for trial_name in results[names[0]]:
-        print(f"  {trial_name:14s}" + "".join(f"{results[n][trial_name]:28.2f}" for n in names))
-    print(f"  {'mean':14s}" + "".join(f"{np.mean(list(results[n].values())):28.2f}" for n in names))
-    print(f"  {'µs/sample pair':14s}" + "".join(f"{seconds[n] / samples * 1e6:28.2f}" for n in names))
+    speed = "".join(f"{seconds[n] / samples * 1e6:28.2f}" for n in chosen)
+    dfjimu.print_table(f"\nRelative orientation of sensor 2 in sensor 1, RMSE after {dfjimu.ALIGN_AT:g} s "
+                       f"(degrees), {folder}", results, 28, {"µs/sample pair": speed})
     print("  (aligned: each sensor's heading set to the reference at 5 s; track_pair and MEKF-acc get no "
           "alignment, MEKF-acc starts both sensors at the same orientation, as the rig does)")
     if args.json:
