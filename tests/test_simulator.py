@@ -389,3 +389,32 @@ def test_scaled_speed_paces_sample_time():
     took = time.monotonic() - wall
     assert len(got) == 400 and src.stats.state in ("finished", "closed")
     assert 0.45 < took < 20.0, took
+
+
+def test_a_board_without_a_magnetometer_sends_no_field():
+    from agof_viz.sources import simulator_from_url
+
+    sim, _ = simulator_from_url("sim://arm?magnetometer=false&seed=1")
+    rec = sim.generate(2.0)
+    assert np.isnan(rec.mag).all() and np.isfinite(rec.gyr).all()
+    assert all(s.mag is None for s in rec.samples())
+    with_mag = simulator_from_url("sim://arm?seed=1")[0].generate(2.0)
+    assert np.array_equal(rec.gyr, with_mag.gyr) and np.array_equal(rec.acc, with_mag.acc)
+
+
+def test_soft_tissue_wobble_turns_the_sensor_on_its_segment_and_the_gyro_feels_it():
+    from agof_viz import quaternion as qt
+    from agof_viz.synthetic import body_rate
+
+    calm = Simulator(seed=1).generate(40.0)
+    wob = Simulator(seed=1, wobble=math.radians(3.0)).generate(40.0)
+    off = np.degrees(qt.angle_between(calm.sensor_quat[1], wob.sensor_quat[1]))
+    assert 0.5 < off.max() <= 3.0 * math.sqrt(3) + 1e-6  # a few degrees, bounded by the amplitude
+    assert np.array_equal(calm.segment_quat, wob.segment_quat)  # the segments (and angles) are the truth's
+    rate = body_rate(wob.t, wob.sensor_quat[1])[5:]
+    err = wob.gyr[1][5:] - wob.gyr_bias[1][5:] - rate
+    assert np.sqrt(np.mean(err**2)) < 0.05  # the gyro reads the wobbling sensor (noise and scale aside)
+    streamed = Simulator(seed=1, wobble=math.radians(3.0))
+    chunks = [s for _, s in zip(range(2 * 100 * 10), streamed.stream(chunk=0.7), strict=False)]
+    q = np.array([s.truth for s in chunks if s.sensor == 1])
+    assert np.allclose(q, wob.sensor_quat[1][:q.shape[0]], atol=1e-12)  # any window, the same wobble

@@ -458,6 +458,14 @@ class SimConfig:
     script: Script = field(default_factory=arm_script)
     accel_step: float = 1e-3
     """Step h (s) of the central second difference giving the linear acceleration."""
+    magnetometer: bool = True
+    """False: a 6D board, whose samples carry no magnetometer reading (``sim://arm?magnetometer=false``)."""
+    wobble: float = 0.0
+    """Soft-tissue wobble (rad): each sensor turns on its segment by up to this much, a few hertz, as
+    skin and muscle carry it when the segment accelerates (scaled by the sensor's linear acceleration,
+    full at 5 m/s²); the truth (``sensor_quat``) includes it, the segments and joint angles do not."""
+    wobble_hz: float = 6.0
+    """Centre frequency (Hz) of the wobble (three components at 0.7, 1 and 1.3 times it)."""
     seconds: float | None = None
     """Length (s of sample time) of :meth:`Simulator.stream`, which then ends (a source reports
     "finished"); None = endless. ``sim://arm?seconds=30&speed=0`` is a finite stream delivered flat out."""
@@ -521,7 +529,8 @@ class SimRecording:
         t = self.t.tolist()
         gyr, acc, mag, quat = (a.tolist() for a in (self.gyr, self.acc, self.mag, self.sensor_quat))
         return [
-            MargSample(s, t[k], tuple(gyr[s][k]), tuple(acc[s][k]), tuple(mag[s][k]), tuple(quat[s][k]))
+            MargSample(s, t[k], tuple(gyr[s][k]), tuple(acc[s][k]),
+                       None if mag[s][k][0] != mag[s][k][0] else tuple(mag[s][k]), tuple(quat[s][k]))
             for k in range(len(t))
             for s in (0, 1)
         ]
@@ -602,6 +611,10 @@ class Simulator:
         self.bias0 = self.errors.gyr_bias * const.standard_normal((2, 3))
         scales = self.errors.scale_error * const.standard_normal((3, 2, 3))
         self.scale_error = {"gyr": scales[0], "acc": scales[1], "mag": scales[2]}
+        # the wobble's components: per sensor, axis and component a weight and a phase (fixed per seed)
+        wob = np.random.default_rng([cfg.seed, 3])
+        self._wobble_weight = wob.uniform(0.3, 1.0, (2, 3, 3)) / 3.0
+        self._wobble_phase = wob.uniform(0.0, 2.0 * math.pi, (2, 3, 3))
         self._drift_prefix: list[FloatArray] = [np.zeros((2, 3))]
         """W at the start of knot block b (grown on demand; a cache, not state that changes data)."""
 
@@ -727,6 +740,20 @@ class Simulator:
             jit[sel], gyr[:, sel], acc[:, sel], mag[:, sel] = u[pos], g[:, pos], a[:, pos], m[:, pos]
         return jit, gyr, acc, mag
 
+    def _wobble(self, t: FloatArray, lin: FloatArray, s: int) -> FloatArray:
+        """Sensor ← its place on the segment (N, 4): a few-hertz turn that grows with the linear
+        acceleration, a function of time alone (any window of the timeline gives the same values)."""
+        amp = self.config.wobble
+        if amp == 0.0:
+            out = np.zeros((t.shape[0], 4))
+            out[:, 0] = 1.0
+            return out
+        freq = self.config.wobble_hz * np.array([0.7, 1.0, 1.3])
+        waves = np.sin(2.0 * math.pi * freq[None, None, :] * t[:, None, None] + self._wobble_phase[s][None])
+        turn = np.sum(self._wobble_weight[s][None] * waves, axis=2)  # (N, 3), |·| ≤ 1 per axis
+        drive = np.minimum(1.0, np.linalg.norm(lin, axis=1) / 5.0)
+        return qt.from_rotvec(amp * drive[:, None] * turn)
+
     def _knot_increments(self, b: int) -> FloatArray:
         """Unit random-walk increments of knot block b (KB, 2, 3); W_0 = 0 (the bias starts at bias0)."""
         inc = np.random.default_rng([self.config.seed, 2, b]).standard_normal((_KNOT_BLOCK, 2, 3))
@@ -809,11 +836,12 @@ class Simulator:
         if k0 == 0:
             t[1] = max(t[1], 0.0)  # the first instant is not before the clock starts
         ang, seg, pos = self.kinematics(t)
-        sensor = np.stack([qt.multiply(seg[s], self.mounting[s]) for s in (0, 1)])
         # linear acceleration: central second difference of the continuous script, not of the grid
         h = cfg.accel_step
         here = np.stack([pos["upper_arm_sensor"], pos["forearm_sensor"]])
         lin = (self._sensor_positions(t + h) - 2.0 * here + self._sensor_positions(t - h)) / (h * h)
+        sensor = np.stack([qt.multiply(qt.multiply(seg[s], self.mounting[s]), self._wobble(t, lin[s], s))
+                           for s in (0, 1)])
         t_loop = np.mod(t, self.script.period)
         dist = np.zeros((2, t.shape[0], 3))
         for ev in self.events:
@@ -833,6 +861,8 @@ class Simulator:
         gyr = gyr * (1.0 + sc["gyr"][:, None, :]) + bias + err.gyr_noise * n_gyr[:, 1:]
         acc = acc * (1.0 + sc["acc"][:, None, :]) + err.acc_noise * n_acc[:, 1:]
         mag = mag * (1.0 + sc["mag"][:, None, :]) + err.mag_noise * n_mag[:, 1:]
+        if not cfg.magnetometer:
+            mag = np.full_like(mag, np.nan)  # a 6D board: no reading (a NaN row, as the kernel reads it)
         return SimRecording(
             t=t[1:],
             gyr=gyr,
