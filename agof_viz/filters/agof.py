@@ -866,7 +866,7 @@ def _rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
 
 
 @njit(**_KERNEL)
-def _lowpass_acc(s, p, dt, wx, wy, wz, ax, ay, az, acc_ok, tau):
+def _lowpass_acc(s, dt, wx, wy, wz, ax, ay, az, acc_ok, tau):
     """Carry the low-passed accelerometer along with the gyro rotation of this sample (so it stays fixed
     in an almost inertial frame), then blend in the new reading."""
     if s[S_HAS_ALP] > 0:
@@ -1126,8 +1126,7 @@ def _acc_selection(s, p, dt_i, q0, qx, qy, qz, gx, gy, gz, ax, ay, az, an, acc_o
     Returns (used, A, predicted up pa)."""
     if p[P_ACC_LOWPASS] > 0:
         tau = min(p[P_ACC_LOWPASS], RECOVERY_ACC_TAU) if recovering else p[P_ACC_LOWPASS]
-        _lowpass_acc(s, p, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok,
-                     tau)
+        _lowpass_acc(s, dt_i, gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], ax, ay, az, acc_ok, tau)
         if acc_ok:
             ax, ay, az = s[S_ALP], s[S_ALP + 1], s[S_ALP + 2]
             an = math.sqrt(ax * ax + ay * ay + az * az)

@@ -255,6 +255,9 @@ def params_to_dict(params: AgofParams) -> dict[str, Any]:
     return out
 
 
+_PAPER_STORED = params_to_dict(_PAPER)  # the paper preset as a file stores it ("inf" for infinity)
+
+
 def params_from_dict(d: Mapping[str, Any], unknown: list[str] | None = None) -> AgofParams:
     """:func:`params_to_dict` reversed (validated by AgofParams). Missing fields take their defaults, so an
     older file still loads: a preset-specific field the file lacks takes the value of the file's own mode
@@ -262,7 +265,7 @@ def params_from_dict(d: Mapping[str, Any], unknown: list[str] | None = None) -> 
     recommended default. Fields this version does not know are left out and listed in ``unknown``."""
     known = {f.name for f in _STORED}
     present = [k for k in PRESET_FIELDS if k in d]
-    paper = bool(present) and all(d[k] == params_to_dict(_PAPER)[k] for k in present)
+    paper = bool(present) and all(d[k] == _PAPER_STORED[k] for k in present)
     kw: dict[str, Any] = {k: v for k, v in preset_fields("paper").items() if k not in d} if paper else {}
     for k, v in d.items():
         if k not in known:
