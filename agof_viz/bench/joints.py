@@ -59,22 +59,17 @@ def _track_pair(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
 def _mekf(given_levers: bool) -> Method:
     def method(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
         import dfjimu as mekf
-        from scipy.io import loadmat
 
         s1, s2 = trial.sensors
         r1 = r2 = None
-        if given_levers:  # dfjimu's lever arms point from the joint centre to the sensor
-            d = loadmat(trial_path[trial.name], squeeze_me=True, struct_as_record=False)["data"]
-            r1, r2 = -np.asarray(d.r_12, float), -np.asarray(d.r_21, float)
+        if given_levers and trial.levers is not None:  # dfjimu's point from the joint centre to the sensor
+            r1, r2 = -trial.levers[0], -trial.levers[1]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             q1, q2 = mekf.mekf_acc(s1.gyr, s2.gyr, s1.acc, s2.acc, r1=r1, r2=r2, Fs=trial.rate,
                                    q_init=np.array([1.0, 0.0, 0.0, 0.0]))
         return np.asarray(q1, float), np.asarray(q2, float)
     return method
-
-
-trial_path: dict[str, Path] = {}
 
 
 def methods() -> dict[str, Method]:
@@ -105,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     plot_t: FloatArray | None = None
     for path in files:
         trial = read_joint_trial(path)
-        trial_path[trial.name] = path
         samples += trial.sensors[0].t.shape[0]
         for name, method in chosen.items():
             start = time.perf_counter()

@@ -23,6 +23,7 @@ from typing import TextIO
 
 import numpy as np
 
+from agof_viz import quaternion as qt
 from agof_viz.core import STANDARD_GRAVITY
 from agof_viz.sources.base import MargSample
 
@@ -326,6 +327,9 @@ class JointTrial:
     NaN rows where the reference flips 180° for a single sample."""
     dof: int
     """Degrees of freedom of the joint (from the file name, ``data_2D_07`` → 2; 0 when not named)."""
+    levers: tuple[np.ndarray, np.ndarray] | None = None
+    """The rig's measured lever arms (m), each sensor → the joint centre in its own frame, for peers that
+    need them (a tracker here must not: real users do not know them); None when the file has none."""
 
 
 def read_joint_trial(path: str | Path) -> JointTrial:
@@ -338,6 +342,8 @@ def read_joint_trial(path: str | Path) -> JointTrial:
     try:
         d = loadmat(p, squeeze_me=True, struct_as_record=False)["data"]
         data, ref, rate = np.asarray(d.sensorData, float), np.asarray(d.ref, float), float(d.rate)
+        levers = ((np.asarray(d.r_12, float), np.asarray(d.r_21, float))
+                  if hasattr(d, "r_12") and hasattr(d, "r_21") else None)
     except (KeyError, AttributeError) as exc:
         raise ValueError(f"{p}: not a dfjimu recording (no data.sensorData/ref/rate)") from exc
     n = data.shape[0]
@@ -347,12 +353,12 @@ def read_joint_trial(path: str | Path) -> JointTrial:
         q = np.full((n, 4), np.nan)
         q[1:] = ref[:-1, 4 * k:4 * k + 4]  # estimate[i + 1] against reference[i]
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        step = np.full(n, 0.0)
-        step[1:] = 2 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0, 1))
+        step = np.zeros(n)
+        step[1:] = qt.angle_between(q[1:], q[:-1])
         jump_in, jump_out = step > np.radians(20), np.r_[step[1:], 0.0] > np.radians(20)
         q[jump_in & jump_out] = np.nan
         sensors.append(SensorArrays(t=t, acc=np.ascontiguousarray(data[:, 6 * k:6 * k + 3]),
                                     gyr=np.ascontiguousarray(data[:, 6 * k + 3:6 * k + 6]),
                                     mag=np.full((n, 3), np.nan), truth=q))
     digits = [c for c in p.stem.split("_")[1] if c.isdigit()] if "_" in p.stem else []
-    return JointTrial(p.stem, rate, (sensors[0], sensors[1]), int(digits[0]) if digits else 0)
+    return JointTrial(p.stem, rate, (sensors[0], sensors[1]), int(digits[0]) if digits else 0, levers)
