@@ -21,11 +21,16 @@ def wait_until(pred: Callable[[], object], timeout: float = 10.0, step: float = 
     return bool(pred())
 
 
+def _shared(env: str, name: str) -> Path:
+    """``$env``, else ``../shared/data/<name>`` next to this clone (absent in a fresh clone: the tests that
+    read it then skip)."""
+    value = os.environ.get(env)
+    return Path(value) if value else Path(__file__).resolve().parents[1].parent / "shared" / "data" / name
+
+
 def broad_dir() -> Path:
-    """The BROAD trials folder the ``broad`` tests read: ``$AGOF_BROAD``, else ``../shared/data/broad``
-    next to this clone (absent in a fresh clone: those tests then skip)."""
-    env = os.environ.get(BROAD_ENV)
-    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
+    """The BROAD trials folder the ``broad`` tests read (``$AGOF_BROAD``)."""
+    return _shared(BROAD_ENV, "broad")
 
 
 def broad_missing(folder: Path | None = None) -> str | None:
@@ -40,7 +45,5 @@ DFJIMU_ENV = "AGOF_DFJIMU"
 
 
 def dfjimu_dir() -> Path:
-    """The dfjimu recordings the ``broad``-marked joint tests read: ``$AGOF_DFJIMU``, else
-    ``../shared/data/dfjimu`` next to this clone."""
-    env = os.environ.get(DFJIMU_ENV)
-    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dfjimu"
+    """The dfjimu recordings the ``broad``-marked joint tests read (``$AGOF_DFJIMU``)."""
+    return _shared(DFJIMU_ENV, "dfjimu")

@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from agof_viz import offline
 from agof_viz import quaternion as qt
+from agof_viz.bench import shared_data
 from agof_viz.filters import peers
 from agof_viz.sources.files import SensorArrays
 
@@ -39,11 +40,7 @@ DEFAULT_FILTERS = ("agof-paper", "agof", "vqf", "vqf-offline", "imufusion", "mad
 
 
 def default_broad() -> Path:
-    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
-        candidate = base.parent / "shared" / "data" / "broad"
-        if candidate.is_dir():
-            return candidate
-    return Path("../shared/data/broad")
+    return shared_data("broad")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz.bench import shared_data
 from agof_viz.filters import peers
 from agof_viz.sources.files import JointTrial, read_joint_trial
 
@@ -27,12 +28,7 @@ ALIGN_AT = 5.0
 
 
 def default_dfjimu() -> Path:
-    """``shared/data/dfjimu`` beside the checkout (or the working directory)."""
-    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
-        candidate = base.parent / "shared" / "data" / "dfjimu"
-        if candidate.is_dir():
-            return candidate
-    return Path("../shared/data/dfjimu")
+    return shared_data("dfjimu")
 
 
 def joint_files(folder: Path) -> list[Path]:
