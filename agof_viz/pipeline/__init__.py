@@ -80,18 +80,24 @@ COMPARE_LABELS = {k: p.label for k, p in PEERS.items()}
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,99}$")
 
 
+def _check_stem(stem: str, name: str) -> None:
+    """The one rule for a file name the GUI gives: a safe stem (letters, digits, spaces, '-', '_', '.'; no
+    folders, no '..') that does not end like a session's own files; ValueError naming ``name`` if not."""
+    if not stem or "/" in stem or "\\" in stem or ".." in stem or not _SAFE_NAME.match(stem):
+        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.', "
+                         "no folders (recordings always go into the recordings folder)")
+    if stem.lower().endswith((".estimates", ".angles")):  # would read as another session's file
+        raise ValueError(f"file name {name!r} not allowed: it ends like a session's own files "
+                         "(.estimates, .angles)")
+
+
 def recording_path(folder: Path, name: str) -> Path:
     """Where a recording called ``name`` goes (its raw ``.csv``; the session's other files sit beside it):
     always inside ``folder`` (or ValueError saying why)."""
     base = name.strip()
     if base.lower().endswith(".csv"):
         base = base[:-4]
-    if not base or "/" in base or "\\" in base or ".." in base or not _SAFE_NAME.match(base):
-        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.', "
-                         "no folders (recordings always go into the recordings folder)")
-    if base.lower().endswith((".estimates", ".angles")):  # would read as another session's file
-        raise ValueError(f"file name {name!r} not allowed: it ends like a session's own files "
-                         "(.estimates, .angles)")
+    _check_stem(base, name)
     path = (folder / f"{base}.csv").resolve()
     if path.parent != folder.resolve():
         raise ValueError(f"file name {name!r} would leave the recordings folder")
@@ -111,10 +117,7 @@ def upload_path(folder: Path, name: str) -> Path:
     stem, suffix = Path(base).stem, Path(base).suffix.lower()
     if suffix not in UPLOAD_SUFFIXES:
         raise ValueError(f"{name!r} is not a recording ({', '.join(UPLOAD_SUFFIXES)})")
-    if not stem or ".." in stem or not _SAFE_NAME.match(stem):
-        raise ValueError(f"file name {name!r} not allowed: use letters, digits, spaces, '-', '_' or '.'")
-    if stem.lower().endswith((".estimates", ".angles")):
-        raise ValueError(f"{name!r} is a session's own file, not a recording to replay")
+    _check_stem(stem, name)
     root = folder.resolve()
     path, k = root / f"{stem}{suffix}", 0
     while path.exists():
@@ -158,6 +161,7 @@ class Pipeline:
         self.facing = facing
         self.recordings = Path(recordings)
         self._uploaded: str | None = None
+        self._upload_lock = threading.Lock()
         self.calibrations_dir = Path(calibrations)
         self._calibrations: dict[str, SensorCalibration] = {}
         if self.calibrations_dir.is_dir():  # saved calibrations are loaded at start
@@ -563,22 +567,25 @@ class Pipeline:
     def upload_recording(self, name: str, content: bytes) -> None:
         """Save a recording uploaded from the browser into the recordings folder (the GUI writes nowhere
         else), so that it can be chosen and replayed; the answer ("source" feedback) names the file. Too
-        large, a bad name or a full disk is refused with the reason and leaves nothing behind."""
-        def apply() -> None:
+        large, a bad name or a full disk is refused with the reason and leaves nothing behind. Written
+        beside the pipeline thread, as an export is: up to ``UPLOAD_MAX`` bytes must not stall the samples;
+        one upload at a time, so two of one name never pick the same free name."""
+        def job() -> None:
             try:
                 if len(content) > UPLOAD_MAX:
                     raise ValueError(f"{len(content) / 1e6:.1f} MB is more than an upload takes "
                                      f"({UPLOAD_MAX / 1e6:.0f} MB): copy it into {self.recordings}")
                 if not content:
                     raise ValueError("the file is empty")
-                self.recordings.mkdir(parents=True, exist_ok=True)
-                path = upload_path(self.recordings, name)
-                part = path.with_name(path.name + ".part")
-                try:
-                    part.write_bytes(content)
-                    part.replace(path)
-                finally:
-                    part.unlink(missing_ok=True)
+                with self._upload_lock:
+                    self.recordings.mkdir(parents=True, exist_ok=True)
+                    path = upload_path(self.recordings, name)
+                    part = path.with_name(path.name + ".part")
+                    try:
+                        part.write_bytes(content)
+                        part.replace(path)
+                    finally:
+                        part.unlink(missing_ok=True)
             except (ValueError, OSError) as exc:
                 self._reply("source", f"Upload refused: {exc}")
                 return
@@ -587,7 +594,7 @@ class Pipeline:
             with self._lock:
                 self._uploaded = path.name
 
-        self._requests.put(apply)
+        threading.Thread(target=job, name="upload", daemon=True).start()
 
     def uploaded(self) -> str | None:
         """The file name of the last upload saved (None before one)."""
