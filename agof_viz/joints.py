@@ -256,7 +256,7 @@ def _fit_axes(t: FloatArray, q1: FloatArray, q2: FloatArray, w1: FloatArray, w2:
     turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
     rel = qt.multiply(qt.conjugate(q1), qt.multiply(turn, q2))
     wrel = qt.rotate(rel, w2) - w1
-    x = None
+    warm: FloatArray | None = None
     for at in np.arange(t[0] + 2 * AXIS_REFIT, t[-1], AXIS_REFIT):
         i = int(np.searchsorted(t, at))
         lo = int(np.searchsorted(t, t[i] - FIT_WINDOW))
@@ -275,14 +275,15 @@ def _fit_axes(t: FloatArray, q1: FloatArray, q2: FloatArray, w1: FloatArray, w2:
             nrm = np.cross(_sph(p[:2]), a)
             return np.sum(nrm * wrel[rows], axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
 
-        starts = [x] if x is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
-                                             for b in (0.0, 1.5, 3.0, -1.5)]
+        # the first fit searches from several starts; later ones start from the last answer, used or not
+        starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
+                                                   for b in (0.0, 1.5, 3.0, -1.5)]
         best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
                    key=lambda sol: sol.cost)
+        warm = best.x
         rms = math.sqrt(2.0 * best.cost / rows.size)
         if rms < AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel[rows] ** 2, axis=1)))):
-            x = best.x
-            ax1[i:], ax2[i:] = _sph(x[:2]), _sph(x[2:])
+            ax1[i:], ax2[i:] = _sph(warm[:2]), _sph(warm[2:])
     return ax1, ax2
 
 
