@@ -289,10 +289,15 @@ def test_the_tune_tabs_labels_with_units_stay_on_one_line_at_1600_by_1000(viewer
         pg.set_viewport_size({"width": 800, "height": 500})
 
 
-def test_the_npose_overlay_counts_down_in_the_page(viewer):
+def test_the_npose_overlay_counts_down_in_the_page(viewer, monkeypatch):
     """The countdown, then the result for OVERLAY_AFTER (4 s), in a modal over the scene."""
     from playwright.sync_api import expect
 
+    from agof_viz.viewer.panels import calibration
+
+    # The countdown runs on the wall clock: a longer one than 3 s, so that a busy machine's slow page
+    # still sees it before the result replaces it.
+    monkeypatch.setattr(calibration, "NPOSE_COUNTDOWN", 12.0)
     _, _, pg, _ = viewer
     tab(pg, "Calibrate")
     pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)

@@ -24,6 +24,8 @@ from agof_viz.viewer.panels.base import (
 
 NOT_CALIBRATED = "not calibrated: calibrate first (N-pose)"
 OVERLAY_AFTER = 4.0  # s the N-pose overlay stays up with its result
+NPOSE_COUNTDOWN = 3.0  # s to get into the pose after the click
+NPOSE_HOLD = 2.0  # s held still
 _FIGURE = """```
       O
      /|\\       arms hanging at your sides,
@@ -89,7 +91,7 @@ class CalibrationPanel:
         if isinstance(facing, bool) or not isinstance(facing, int | float) or not math.isfinite(facing):
             self.feedback.note(f"**Not started:** facing must be a number of degrees, not {md(repr(facing))}")
             return
-        self.pipeline.calibrate_npose(countdown=3.0, duration=2.0, facing=float(facing) % 360.0)
+        self.pipeline.calibrate_npose(countdown=NPOSE_COUNTDOWN, duration=NPOSE_HOLD, facing=float(facing) % 360.0)
         self.feedback.note(f"N-pose requested, facing {float(facing) % 360.0:.0f}°: get into the pose.")
         self._watching, self._close_at = True, None
         self._show_overlay("## Get into the N-pose\n\n" + _FIGURE)
