@@ -91,7 +91,8 @@ class CalibrationPanel:
         if isinstance(facing, bool) or not isinstance(facing, int | float) or not math.isfinite(facing):
             self.feedback.note(f"**Not started:** facing must be a number of degrees, not {md(repr(facing))}")
             return
-        self.pipeline.calibrate_npose(countdown=NPOSE_COUNTDOWN, duration=NPOSE_HOLD, facing=float(facing) % 360.0)
+        self.pipeline.calibrate_npose(countdown=NPOSE_COUNTDOWN, duration=NPOSE_HOLD,
+                                      facing=float(facing) % 360.0)
         self.feedback.note(f"N-pose requested, facing {float(facing) % 360.0:.0f}°: get into the pose.")
         self._watching, self._close_at = True, None
         self._show_overlay("## Get into the N-pose\n\n" + _FIGURE)
