@@ -1,30 +1,27 @@
 """The joint as a sensor: two sensors on segments joined by a joint, each filtered by its own AGOF, and the
-heading between their earth frames estimated from the joint itself.
+orientation between them (the heading above all, which no accelerometer sees) estimated from the joint.
 
-For a hinge or an elbow the axes add a second, acceleration-free constraint: the relative rate of the two
-sensors lies along the hinge's axis, or in the plane of the elbow's two axes (flexion fixed in segment 1,
-pronation in segment 2), only for the right heading offset. The axes are fitted from the motion (a
-hinge's as the relative rate's principal direction; an elbow's by least squares) every ``AXIS_REFIT`` s,
-with the heading offset the acceleration gave so far, and each sample's residual, linearised in δ, is one
-more measurement of the same filter.
-
-Without a magnetometer each sensor's heading is its own, and drifts with its gyro bias; indoors the
-magnetometer may be no better. But the two segments meet at the joint centre, so both sensors feel the
-same acceleration there: measured by sensor k as a_k + ω_k × (ω_k × r_k) + ω̇_k × r_k, with r_k the
-sensor's lever arm to the centre (Seel, Schauer and Raisch 2012). Rotated into each sensor's earth frame,
-the two agree in their vertical part and differ in their horizontal part by exactly the heading offset δ
-between the frames. So:
+The two segments meet at the joint centre, so both sensors feel the same acceleration there: measured by
+sensor k as j_k = a_k + ω_k × (ω_k × r_k) + ω̇_k × r_k, with r_k the sensor's lever arm to the centre
+(Seel, Schauer and Raisch 2012). In sensor 1's frame, j₁ = R(rel) j₂ for the true relative orientation
+rel of sensor 2 in sensor 1 — whatever either sensor's heading or tilt error (Weygers and Kok 2020 build
+their MEKF-acc on the same fact). So:
 
 1. the lever arms r₁, r₂ are estimated from the data alone, by Gauss-Newton on the orientation-free
-   condition ‖a₁,joint‖ = ‖a₂,joint‖ over the recent motion (re-estimated every ``REFIT`` s, causal);
-2. the joint accelerations are high-passed in each earth frame (a tilt error's gravity leak varies
-   slowly); each sample with enough horizontal acceleration at the joint measures δ; a scalar Kalman
-   filter (random walk, its variance the certainty) follows it, wrapped on the circle;
-3. sensor 2's orientation is turned by δ about the vertical into sensor 1's earth frame.
+   condition ‖j₁‖ = ‖j₂‖ over the recent motion (refitted every ``REFIT`` s, causal);
+2. acquisition: each sensor's joint acceleration is rotated into its own earth frame and high-passed;
+   the angle between the two horizontal parts measures the heading offset δ between the frames; a scalar
+   Kalman filter on the circle finds it from any start (``_acquire``);
+3. once δ is known to ``ACQUIRED_SIGMA``, an error-state Kalman filter of rel takes over: the two gyros
+   predict it, j₁ = R(rel) j₂ corrects all three of its angles; for a hinge (1D) or an elbow (2D) the axes,
+   fitted from the motion every ``AXIS_REFIT`` s, add the joint's own constraints (the hinge axis is one
+   axis in both frames; the elbow's flexion and pronation axes keep their carrying angle; the relative
+   rate lies along the hinge or in the plane of the elbow's axes);
+4. sensor 2's orientation is sensor 1's ⊗ rel: one earth frame, sensor 1's.
 
-The same holds for a hinge (1D), the elbow (2D) or a ball joint (3D): no axes, no lever arms, no reference
-are given. :func:`track_pair` runs it over a recording, causally (every output uses only the samples up
-to it, so it is what the live path gets).
+No axes, no lever arms, no reference are given: only the joint's degrees of freedom. :class:`JointTracker`
+runs it sample by sample (the live path); :func:`track_pair` runs the same over a recording (the per-sensor
+filters, then the tracker), so every output uses only the samples up to it.
 """
 
 from __future__ import annotations
@@ -39,7 +36,7 @@ from numba import njit
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.quaternion import mul_s, rotate_s
+from agof_viz.quaternion import exp_s, mul_s
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -53,9 +50,55 @@ LEVER_STEADY = 0.005
 FIT_WINDOW = 60.0
 """Seconds of the most recent motion each fit uses."""
 FIT_RATE = 25.0
-"""Hz: the fit's samples are decimated to this (the lever arms change with the mounting, not the motion)."""
+"""Hz: the lever-arm fit's samples are decimated to this (the lever arms change with the mounting, not the
+motion)."""
 LEVER_MAX = 1.0
 """Metres: a lever arm longer than this is no segment's; the fit is refused."""
+FIT_MOTION = 2.0
+"""s of motion a lever-arm fit needs before its answer is used."""
+AXIS_REFIT = 5.0
+"""s between two fits of a hinge's or an elbow's axes."""
+AXIS_RATE = 12.5
+"""Hz: the axis fit's samples are decimated to this."""
+AXIS_PLANAR = 0.1
+"""A fit is used only when what the axes leave unexplained is below this share of the relative rate."""
+
+HEADING_DRIFT = math.radians(0.3)
+"""rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
+ACC_NOISE = 0.5
+"""m/s²: the noise of a horizontal joint-centre acceleration during acquisition."""
+MIN_HORIZONTAL = 0.5
+"""m/s²: a sample whose horizontal joint acceleration is weaker than this says nothing about δ."""
+HIGH_PASS = 1.0
+"""s: during acquisition the horizontal joint accelerations are high-passed with this time constant in each
+earth frame, so a tilt error's slowly varying gravity leak (g·ε, 0.34 m/s² per 2°) is not read as heading."""
+CORRELATION = 0.2
+"""s: successive samples' errors are far from independent (soft tissue, the filters' own errors); the
+filters count one independent measurement per this long."""
+MAG_PRIOR = math.radians(5.0)
+"""rad: how far apart two magnetometer-referenced headings are taken to start."""
+ACQUIRED_SIGMA = math.radians(20.0)
+"""rad: the relative-orientation filter takes over once acquisition knows δ this well (its linearisation
+holds from there)."""
+TILT_SIGMA = math.radians(3.0)
+"""rad: the relative tilt's uncertainty when it takes over (the two filters' tilt errors)."""
+REL_DRIFT = 0.02
+"""rad/√s: the relative orientation's random walk (both gyros' noise and the biases left to them)."""
+JOINT_NOISE = 0.3
+"""m/s²: the noise of j₁ − R(rel) j₂ (sensor noise, ω̇ from differences, soft tissue, lever-arm error)."""
+GATE = 3.0
+"""A joint-acceleration residual beyond this many standard deviations is shrunk to it (an impact)."""
+AXIS_NOISE = 0.06
+"""rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
+AXIS_RATE_NOISE = 0.3
+"""rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
+GAP_RATE = 1.0
+"""rad/s: how fast the relative orientation may change unseen while a sensor is missing."""
+OWN_TILT_NOISE = math.radians(3.0)
+"""rad: how far the two sensors' own verticals, seen through rel, may disagree (their tilt errors)."""
+OWN_HEADING_NOISE = math.radians(5.0)
+"""rad: the same for their norths, with both magnetometers (a field that differs between the sensors)."""
+CONVERGED_SIGMA = math.radians(3.0)
 
 
 @dataclass(frozen=True)
@@ -65,13 +108,14 @@ class PairResult:
     quat1: FloatArray
     """(N, 4) sensor 1 → the common earth frame (sensor 1's), scalar first."""
     quat2: FloatArray
-    """(N, 4) sensor 2 → the same frame."""
+    """(N, 4) sensor 2 → the same frame: sensor 1's ⊗ the relative orientation."""
     heading_offset: FloatArray
-    """(N,) δ (rad): how far sensor 2's own earth frame is turned about the vertical from sensor 1's."""
+    """(N,) δ (rad): how far the joint turns sensor 2's own filter about the vertical (its heading
+    correction)."""
     heading_sigma: FloatArray
-    """(N,) its standard deviation (rad): the certainty of the correction."""
+    """(N,) the standard deviation (rad) of the relative heading: the certainty of the correction."""
     converged: BoolArray
-    """(N,) δ is known to ``CONVERGED_SIGMA``."""
+    """(N,) the relative heading is known to ``CONVERGED_SIGMA``."""
     lever1: FloatArray
     """(N, 3) the lever arm of sensor 1 to the joint centre in use (m, sensor frame; NaN before a fit)."""
     lever2: FloatArray
@@ -80,36 +124,11 @@ class PairResult:
     """(N, 3) the joint axis in use in sensor 1's frame (a hinge's, or an elbow's flexion axis; sign
     arbitrary); NaN before a fit, for a ball joint, or where the motion did not fit the joint."""
     axis2: FloatArray
-    """(N, 3) sensor 2's: an elbow's second (pronation) axis; for a hinge the same axis, in frame 1."""
-
-
-AXIS_REFIT = 5.0
-"""s between two fits of a hinge's or an elbow's axes."""
-AXIS_PLANAR = 0.1
-"""A fit is used only when what the axes leave unexplained is below this share of the relative rate."""
-ROT_NOISE = 0.3
-"""rad/s: the noise of the axis constraint's residual (gyro noise, the joint's slack, axis error)."""
-CONVERGED_SIGMA = math.radians(3.0)
-HEADING_DRIFT = math.radians(0.3)
-"""rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
-ACC_NOISE = 0.5
-"""m/s²: the noise of a joint-centre acceleration (sensor noise, soft tissue, lever-arm error)."""
-MIN_HORIZONTAL = 0.5
-"""m/s²: a sample whose horizontal joint acceleration is weaker than this says nothing about δ."""
-HIGH_PASS = 1.0
-"""s: the horizontal joint accelerations are high-passed with this time constant in each earth frame, so a
-tilt error's slowly varying gravity leak (g·ε, 0.34 m/s² per 2°) does not read as heading."""
-CORRELATION = 0.2
-"""s: successive samples' errors are far from independent (soft tissue, the filters' own errors); the
-filter counts one independent measurement per this long."""
-FIT_MOTION = 2.0
-"""s of motion a lever-arm fit needs before its answer is used."""
-MAG_PRIOR = math.radians(5.0)
-"""rad: how far apart two magnetometer-referenced headings are taken to start."""
+    """(N, 3) the same axis in sensor 2's frame for a hinge; an elbow's pronation axis."""
 
 
 def angular_acceleration(t: FloatArray, gyr: FloatArray) -> FloatArray:
-    """ω̇ (rad/s²) by the backward difference, causal: row k from rows k − 1 and k."""
+    """ω̇ (rad/s²) by the backward difference, causal: row k from rows k − 1 and k (row 0: 0)."""
     dw = np.zeros_like(gyr)
     dt = np.diff(t)
     dw[1:] = np.diff(gyr, axis=0) / np.where(dt > 0, dt, np.inf)[:, None]
@@ -157,134 +176,378 @@ def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArra
     return x
 
 
-@njit(cache=True)
-def _high_pass(t, x, tau):
-    """x minus its first-order low-pass (time constant ``tau``), causal; a NaN row restarts it (0 out)."""
-    out = np.zeros_like(x)
-    lp = np.zeros(x.shape[1])
-    fresh = True
-    for i in range(t.shape[0]):
-        if not np.all(np.isfinite(x[i])):
-            fresh = True
-            continue
-        if fresh:
-            lp[:] = x[i]
-            fresh = False
-        else:
-            k = 1.0 - math.exp(-max(t[i] - t[i - 1], 0.0) / tau)
-            lp += k * (x[i] - lp)
-        out[i] = x[i] - lp
-    return out
-
-
-@njit(cache=True)
-def _axis_residual(q1, q2, w1, w2, j1, j2, dof, delta):
-    """The axis constraint's residual with the heading offset ``delta``: for a hinge (dof 1) the relative
-    rate's part across the axis j1 (frame 1), for an elbow (dof 2) the relative rate's part across the
-    plane of j1 and j2 (frame 2's axis seen in frame 1); both 0 for a perfect joint and the right δ."""
-    c, sn = math.cos(0.5 * delta), math.sin(0.5 * delta)
-    r2 = mul_s(c, 0.0, 0.0, sn, q2[0], q2[1], q2[2], q2[3])  # sensor 2 in frame 1's earth frame
-    rel = mul_s(q1[0], -q1[1], -q1[2], -q1[3], r2[0], r2[1], r2[2], r2[3])
-    v = rotate_s(rel[0], rel[1], rel[2], rel[3], w2[0], w2[1], w2[2])
-    wx, wy, wz = v[0] - w1[0], v[1] - w1[1], v[2] - w1[2]
-    if dof == 1:
-        return (j1[1] * wz - j1[2] * wy, j1[2] * wx - j1[0] * wz, j1[0] * wy - j1[1] * wx)
-    a = rotate_s(rel[0], rel[1], rel[2], rel[3], j2[0], j2[1], j2[2])
-    nx, ny, nz = j1[1] * a[2] - j1[2] * a[1], j1[2] * a[0] - j1[0] * a[2], j1[0] * a[1] - j1[1] * a[0]
-    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nn < 1e-6:
-        return (0.0, 0.0, 0.0)
-    return ((nx * wx + ny * wy + nz * wz) / nn, 0.0, 0.0)
-
-
-@njit(cache=True)
-def _heading_filter(t, h1, h2, ok, delta0, var0, drift, noise, correlation, out_delta, out_var,
-                    q1, q2, w1, w2, j1, j2, dof, rot_noise):
-    """The scalar Kalman filter of δ: a random walk of density ``drift``², measured by the angle from the
-    horizontal joint acceleration h2 (sensor 2's earth frame) to h1 (sensor 1's), with the variance
-    (noise/‖h‖)² of an angle read off a vector of that length."""
-    delta, var = delta0, var0
-    for i in range(t.shape[0]):
-        if i > 0:
-            var += drift * drift * max(t[i] - t[i - 1], 0.0)
-        if ok[i]:
-            c = h2[i, 0] * h1[i, 0] + h2[i, 1] * h1[i, 1]
-            s = h2[i, 0] * h1[i, 1] - h2[i, 1] * h1[i, 0]
-            meas = math.atan2(s, c)
-            dt = t[i] - t[i - 1] if i > 0 else correlation
-            r = noise * noise / max(math.sqrt(h1[i, 0] ** 2 + h1[i, 1] ** 2)
-                                    * math.sqrt(h2[i, 0] ** 2 + h2[i, 1] ** 2), 1e-12)
-            r *= max(1.0, correlation / max(dt, 1e-9))
-            innov = math.atan2(math.sin(meas - delta), math.cos(meas - delta))
-            k = var / (var + r)
-            delta = math.atan2(math.sin(delta + k * innov), math.cos(delta + k * innov))
-            var = (1.0 - k) * var
-        if dof > 0 and math.isfinite(j1[i, 0]) and math.isfinite(w1[i, 0]) and math.isfinite(w2[i, 0]):
-            # the axis constraint, linearised in δ: one Gauss-Newton step as the measurement
-            e0 = _axis_residual(q1[i], q2[i], w1[i], w2[i], j1[i], j2[i], dof, delta)
-            e1 = _axis_residual(q1[i], q2[i], w1[i], w2[i], j1[i], j2[i], dof, delta + 1e-4)
-            gg, ge = 0.0, 0.0
-            for k3 in range(3):
-                g = (e1[k3] - e0[k3]) / 1e-4
-                gg += g * g
-                ge += g * e0[k3]
-            if gg > 1e-6:
-                dt = t[i] - t[i - 1] if i > 0 else correlation
-                r = rot_noise * rot_noise / gg * max(1.0, correlation / max(dt, 1e-9))
-                k = var / (var + r)
-                delta = delta - k * ge / gg
-                delta = math.atan2(math.sin(delta), math.cos(delta))
-                var = (1.0 - k) * var
-        out_delta[i] = delta
-        out_var[i] = var
-
-
 def _sph(x: FloatArray) -> FloatArray:
     return np.array([math.cos(x[0]) * math.cos(x[1]), math.cos(x[0]) * math.sin(x[1]), math.sin(x[0])])
 
 
-def _fit_axes(t: FloatArray, q1: FloatArray, q2: FloatArray, w1: FloatArray, w2: FloatArray,
-              delta: FloatArray, dof: int) -> tuple[FloatArray, FloatArray]:
-    """The joint's axes over time, causal: refitted every ``AXIS_REFIT`` s on the last ``FIT_WINDOW`` s
-    with the heading offset estimated so far; a hinge's j1 (frame 1) as the relative rate's principal
-    direction, an elbow's j1 (frame 1) and j2 (frame 2) as the axes whose plane holds the relative rate
-    (least squares, Huber). NaN rows until the motion determines them."""
+AxisFit = tuple[FloatArray, FloatArray, float, FloatArray | None]
+
+
+def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
+             warm: FloatArray | None = None) -> AxisFit | None:
+    """A hinge's axis (dof 1) or an elbow's flexion axis j₁ (frame 1) and pronation axis j₂ (frame 2)
+    (dof 2) from the relative rate R(rel) ω₂ − ω₁ over the rows given, with rel the relative orientation in
+    use: the hinge's as the rate's principal direction, the elbow's as the axes whose plane holds the rate
+    (least squares, Huber; ``warm`` is the last fit's answer to start from). Returns (j₁, j₂, c, warm):
+    for a hinge j₂ is its axis in frame 2 and c = 1, for an elbow c is cos of the angle between the two
+    axes (the carrying angle's complement), held by the joint; None when the rows do not fit the joint
+    (``AXIS_PLANAR``), with the warm start still returned through the last element when there was one."""
     from scipy.optimize import least_squares
 
-    n = t.shape[0]
-    ax1, ax2 = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
-    turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
-    rel = qt.multiply(qt.conjugate(q1), qt.multiply(turn, q2))
     wrel = qt.rotate(rel, w2) - w1
-    warm: FloatArray | None = None
-    for at in np.arange(t[0] + 2 * AXIS_REFIT, t[-1], AXIS_REFIT):
-        i = int(np.searchsorted(t, at))
-        lo = int(np.searchsorted(t, t[i] - FIT_WINDOW))
-        rows = np.arange(lo, i, 4)
-        rows = rows[np.isfinite(wrel[rows, 0]) & (np.linalg.norm(wrel[rows], axis=1) > 0.2)]
-        if rows.size < 100:
-            continue
-        if dof == 1:
-            _, sv, vt = np.linalg.svd(wrel[rows], full_matrices=False)
-            if sv[1] < AXIS_PLANAR * sv[0]:
-                ax1[i:], ax2[i:] = vt[0], vt[0]
-            continue
+    moving = np.linalg.norm(wrel, axis=1) > 0.2
+    rel, wrel = rel[moving], wrel[moving]
+    if rel.shape[0] < 100:
+        return None
+    if dof == 1:
+        _, sv, vt = np.linalg.svd(wrel, full_matrices=False)
+        if sv[1] >= AXIS_PLANAR * sv[0]:
+            return None
+        a1 = vt[0]
+        in2 = qt.rotate_inverse(rel, np.tile(a1, (rel.shape[0], 1)))
+        a2 = in2.mean(axis=0)
+        return a1, a2 / np.linalg.norm(a2), 1.0, None
 
-        def residual(p: FloatArray, rows: npt.NDArray[np.int64] = rows) -> FloatArray:
-            a = qt.rotate(rel[rows], np.tile(_sph(p[2:]), (rows.size, 1)))
-            nrm = np.cross(_sph(p[:2]), a)
-            return np.sum(nrm * wrel[rows], axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+    def residual(p: FloatArray) -> FloatArray:
+        a = qt.rotate(rel, np.tile(_sph(p[2:]), (rel.shape[0], 1)))
+        nrm = np.cross(_sph(p[:2]), a)
+        return np.sum(nrm * wrel, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
 
-        # the first fit searches from several starts; later ones start from the last answer, used or not
-        starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
-                                                   for b in (0.0, 1.5, 3.0, -1.5)]
-        best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
-                   key=lambda sol: sol.cost)
-        warm = best.x
-        rms = math.sqrt(2.0 * best.cost / rows.size)
-        if rms < AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel[rows] ** 2, axis=1)))):
-            ax1[i:], ax2[i:] = _sph(warm[:2]), _sph(warm[2:])
-    return ax1, ax2
+    # the first fit searches from several starts; later ones start from the last answer, used or not
+    starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
+                                               for b in (0.0, 1.5, 3.0, -1.5)]
+    best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
+               key=lambda sol: sol.cost)
+    rms = math.sqrt(2.0 * best.cost / rel.shape[0])
+    a1, a2 = _sph(best.x[:2]), _sph(best.x[2:])
+    if rms >= AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel**2, axis=1)))):
+        return np.full(3, np.nan), np.full(3, np.nan), math.nan, best.x
+    c = float(np.median(qt.rotate(rel, np.tile(a2, (rel.shape[0], 1))) @ a1))
+    return a1, a2, c, best.x
+
+
+# --- the per-sample kernel (numba) ----------------------------------------------------------------------
+# The state of one pair, in one float array (indices below) so that the live and the batch path carry it
+# between calls alike.
+_T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
+_HAVE_PREV, _FRESH, _STARTED = 26, 27, 28
+STATE_SIZE = 29
+
+
+def new_state(magnetometers: bool) -> FloatArray:
+    """A pair's state before its first sample: δ = 0 ± ``MAG_PRIOR`` when both sensors are referenced to
+    magnetic north, unknown (± π) otherwise."""
+    s = np.zeros(STATE_SIZE)
+    s[_VAR] = MAG_PRIOR**2 if magnetometers else math.pi**2
+    s[_REL] = 1.0
+    s[_FRESH] = 1.0
+    s[_T] = math.nan
+    return s
+
+
+@njit(cache=True)
+def _mat(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@njit(cache=True)
+def _qmul(a, b):
+    return np.array(mul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]))
+
+
+@njit(cache=True)
+def _qexp(v):
+    return np.array(exp_s(v[0], v[1], v[2]))
+
+
+@njit(cache=True)
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=True)
+def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
+    """The joint's constraints on rel (0 for a perfect joint): a hinge's axis is one axis in both frames
+    (j₁ × R j₂), its relative rate along it; an elbow keeps the angle between its axes (j₁·R j₂ − c) and its
+    relative rate in their plane."""
+    r = _mat(rel)
+    b = r @ a2
+    if dof == 1:
+        return _cross(r @ w2 - w1, a1) if rate else _cross(a1, b)
+    if rate:
+        nrm = _cross(a1, b)
+        nn = math.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2)
+        return np.array([np.sum(nrm * (r @ w2 - w1)) / max(nn, 1e-6), 0.0, 0.0])
+    return np.array([np.sum(a1 * b) - c, 0.0, 0.0])
+
+
+@njit(cache=True)
+def _correct(s, y, h, var):
+    """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ, noise var."""
+    p = s[_P:_P + 9].reshape(3, 3)
+    m = y.shape[0]
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + np.eye(m) * var)
+    dx = k @ y
+    rel = _qmul(_qexp(dx), s[_REL:_REL + 4])
+    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+    p = (np.eye(3) - k @ h) @ p
+    s[_P:_P + 9] = (0.5 * (p + p.T)).ravel()
+
+
+@njit(cache=True)
+def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
+    rel = s[_REL:_REL + 4].copy()
+    e0 = _axis_residual(rel, w1, w2, a1, a2, c, dof, rate)
+    h = np.zeros((3, 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = 1e-5
+        h[:, k] = (_axis_residual(_qmul(_qexp(d), rel), w1, w2, a1, a2, c, dof, rate) - e0) / 1e-5
+    m = 3 if dof == 1 else 1
+    _correct(s, -e0[:m], h[:m].copy(), var)
+
+
+@njit(cache=True)
+def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s, out_rel, out_var, out_dw):
+    """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
+    not known yet). Writes per sample the relative orientation in use (N, 4), the relative heading's
+    variance and ω̇ of both sensors (N, 6, for the fits). A sample with a NaN leaves the estimate where
+    it was (its uncertainty grows)."""
+    have_lever = np.isfinite(lever[0])
+    have_axes = dof > 0 and np.isfinite(ax1[0])
+    vert = np.zeros(3)
+    for i in range(t.shape[0]):
+        gyro_ok = np.all(np.isfinite(w1[i])) and np.all(np.isfinite(w2[i])) and np.isfinite(t[i])
+        meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
+                   and np.all(np.isfinite(q2[i])))
+        out_dw[i] = np.nan
+        if not gyro_ok:  # rel cannot be predicted: it stays, and ω̇ restarts after the gap
+            s[_HAVE_PREV] = 0.0
+            s[_FRESH] = 1.0
+        else:
+            dt = max(t[i] - s[_T], 0.0) if np.isfinite(s[_T]) else 0.0
+            if s[_HAVE_PREV] == 0:  # after a gap (or at the start): what happened unseen is uncertain
+                s[_VAR] += (GAP_RATE * dt) ** 2
+                s[_P:_P + 9] += (np.eye(3) * (GAP_RATE * dt) ** 2).ravel()
+            else:
+                s[_VAR] += HEADING_DRIFT**2 * dt
+                if s[_STARTED] > 0 and dt > 0:  # both gyros predict rel: rel ← Δq₁* ⊗ rel ⊗ Δq₂
+                    d1 = _qexp(s[_W1:_W1 + 3] * dt)
+                    d2 = _qexp(s[_W2:_W2 + 3] * dt)
+                    rel = _qmul(_qmul(np.array([d1[0], -d1[1], -d1[2], -d1[3]]), s[_REL:_REL + 4]), d2)
+                    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+                    a = _mat(d1).T
+                    p = s[_P:_P + 9].reshape(3, 3)
+                    s[_P:_P + 9] = (a @ p @ a.T + np.eye(3) * (REL_DRIFT**2 * dt)).ravel()
+            fresh = s[_HAVE_PREV] == 0 or dt <= 0
+            dw1 = np.zeros(3) if fresh else (w1[i] - s[_W1:_W1 + 3]) / dt
+            dw2 = np.zeros(3) if fresh else (w2[i] - s[_W2:_W2 + 3]) / dt
+            if not fresh:
+                out_dw[i, :3], out_dw[i, 3:] = dw1, dw2
+            counted = max(1.0, CORRELATION / max(dt, 1e-9))  # one independent measurement per CORRELATION
+            if not meas_ok:
+                s[_FRESH] = 1.0
+            elif have_lever and not fresh:
+                j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
+                j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
+                # acquisition: the heading between the earth frames from the horizontal joint accelerations
+                e1 = _mat(q1[i]) @ j1
+                e2 = _mat(q2[i]) @ j2
+                if s[_FRESH] > 0:
+                    s[_LP1:_LP1 + 2] = e1[:2]
+                    s[_LP2:_LP2 + 2] = e2[:2]
+                    s[_FRESH] = 0.0
+                else:
+                    k = 1.0 - math.exp(-dt / HIGH_PASS)
+                    s[_LP1:_LP1 + 2] += k * (e1[:2] - s[_LP1:_LP1 + 2])
+                    s[_LP2:_LP2 + 2] += k * (e2[:2] - s[_LP2:_LP2 + 2])
+                h1 = e1[:2] - s[_LP1:_LP1 + 2]
+                h2 = e2[:2] - s[_LP2:_LP2 + 2]
+                n1, n2 = math.sqrt(h1[0] ** 2 + h1[1] ** 2), math.sqrt(h2[0] ** 2 + h2[1] ** 2)
+                if n1 > MIN_HORIZONTAL and n2 > MIN_HORIZONTAL:
+                    meas = math.atan2(h2[0] * h1[1] - h2[1] * h1[0], h2[0] * h1[0] + h2[1] * h1[1])
+                    r = ACC_NOISE**2 / (n1 * n2) * counted
+                    innov = math.atan2(math.sin(meas - s[_DELTA]), math.cos(meas - s[_DELTA]))
+                    g = s[_VAR] / (s[_VAR] + r)
+                    d = s[_DELTA] + g * innov
+                    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
+                    s[_VAR] *= 1.0 - g
+                if s[_STARTED] == 0 and s[_VAR] < ACQUIRED_SIGMA**2:  # the relative filter takes over
+                    hd = 0.5 * s[_DELTA]
+                    turn = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
+                    c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
+                    rel = _qmul(_qmul(c1, turn), q2[i])
+                    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+                    vert[:] = _mat(q1[i])[2]  # the vertical in sensor 1's frame
+                    s[_P:_P + 9] = (np.eye(3) * TILT_SIGMA**2
+                                    + (s[_VAR] - TILT_SIGMA**2) * np.outer(vert, vert)).ravel()
+                    s[_STARTED] = 1.0
+                if s[_STARTED] > 0:  # j₁ = R(rel) j₂
+                    v = _mat(s[_REL:_REL + 4]) @ j2
+                    y = j1 - v
+                    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])  # −[v]×
+                    var = JOINT_NOISE**2 * counted
+                    p = s[_P:_P + 9].reshape(3, 3)
+                    m2 = y @ np.linalg.inv(h @ p @ h.T + np.eye(3) * var) @ y
+                    if m2 > GATE**2:
+                        y = y * (GATE / math.sqrt(m2))
+                    _correct(s, y, h, var)
+            if s[_STARTED] > 0 and meas_ok:  # the sensors' own filters: their verticals (and norths) agree
+                r1, r2 = _mat(q1[i]), _mat(q2[i])
+                for axis in range(2 if magnetometers else 1):
+                    row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
+                    v = _mat(s[_REL:_REL + 4]) @ r2[row]
+                    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
+                    noise = OWN_TILT_NOISE if row == 2 else OWN_HEADING_NOISE
+                    _correct(s, r1[row] - v, h, noise**2 * counted)
+            if s[_STARTED] > 0 and have_axes:
+                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
+                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, AXIS_RATE_NOISE**2 * counted)
+            s[_W1:_W1 + 3] = w1[i]
+            s[_W2:_W2 + 3] = w2[i]
+            s[_T] = t[i]
+            s[_HAVE_PREV] = 1.0
+        if s[_STARTED] > 0:
+            out_rel[i] = s[_REL:_REL + 4]
+            if np.all(np.isfinite(q1[i])):
+                vert[:] = _mat(q1[i])[2]
+            p = s[_P:_P + 9].reshape(3, 3)
+            out_var[i] = vert @ p @ vert
+        else:  # acquiring: sensor 2's filter turned by δ
+            hd = 0.5 * s[_DELTA]
+            c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
+            out_rel[i] = _qmul(_qmul(c1, np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])), q2[i])
+            out_var[i] = s[_VAR]
+
+
+class _Window:
+    """The last ``FIT_WINDOW`` s of a pair's samples, for the fits (t, w1, w2, a1, a2, ω̇1, ω̇2, rel per row),
+    in a buffer that grows by doubling and drops its old rows only when full (appending a chunk copies the
+    chunk, not the window)."""
+
+    WIDTH = 23
+
+    def __init__(self) -> None:
+        self._buf = np.empty((1024, self.WIDTH))
+        self._size = 0
+
+    @property
+    def rows(self) -> FloatArray:
+        """The rows of the last ``FIT_WINDOW`` s."""
+        data = self._buf[: self._size]
+        if self._size == 0:
+            return data
+        return data[int(np.searchsorted(data[:, 0], data[-1, 0] - FIT_WINDOW)):]
+
+    def append(self, rows: FloatArray) -> None:
+        n = rows.shape[0]
+        if self._size + n > self._buf.shape[0]:
+            kept = self.rows
+            capacity = max(self._buf.shape[0], 2 * (kept.shape[0] + n))
+            buf = np.empty((capacity, self.WIDTH))
+            buf[: kept.shape[0]] = kept
+            self._buf, self._size = buf, kept.shape[0]
+        self._buf[self._size:self._size + n] = rows
+        self._size += n
+
+
+class JointTracker:
+    """The pair's tracker, fed sample by sample or in chunks (the same answer either way): the outputs of
+    both sensors' own filters in, the relative orientation and its certainty out. It owns the lever arms,
+    the axes and the filters' state; :func:`track_pair` is it run over a whole recording."""
+
+    def __init__(self, joint: Joint = "2d", magnetometers: bool = False) -> None:
+        if joint not in ("1d", "2d", "3d"):
+            raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
+        self.joint: Joint = joint
+        self.dof = {"1d": 1, "2d": 2}.get(joint, 0)
+        self.magnetometers = magnetometers
+        self.state = new_state(magnetometers)
+        self.lever = np.full(6, np.nan)
+        self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
+        self._warm: FloatArray | None = None
+        self._window = _Window()
+        self._gap = REFIT
+        self._next_lever = math.nan
+        self._next_axes = math.nan
+
+    def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
+               a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Take N samples of both sensors at common times ``t``: their rates with the filters' bias
+        removed (rad/s), accelerations (m/s²) and orientations (each sensor → its own earth frame; NaN
+        where the filter has none yet). Returns, per sample: the relative orientation rel of sensor 2 in
+        sensor 1 (N, 4), the relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes
+        (N, 6) in use."""
+        n = t.shape[0]
+        rel, var = np.empty((n, 4)), np.empty(n)
+        dw = np.empty((n, 6))
+        levers, axes = np.empty((n, 6)), np.empty((n, 6))
+        if n == 0:
+            return rel, var, levers, axes
+        if math.isnan(self._next_lever):
+            self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
+        i = 0
+        while i < n:
+            due = min(self._next_lever, self._next_axes if self.dof else math.inf)
+            j = i + int(np.searchsorted(t[i:], due))
+            if j > i:
+                seg = slice(i, j)
+                _track(t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
+                       self.axis2, self.carrying, self.dof, self.magnetometers, self.state, rel[seg],
+                       var[seg], dw[seg])
+                levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
+                self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
+                                                     rel[seg]]))
+            if j < n:  # a fit is due at sample j: on the samples before it
+                if t[j] >= self._next_lever:
+                    self._fit_levers()
+                    self._next_lever = t[j] + self._gap
+                if self.dof and t[j] >= self._next_axes:
+                    self._fit_axes()
+                    self._next_axes = t[j] + AXIS_REFIT
+            i = j
+        return rel, var, levers, axes
+
+    def _rows(self, rate: float) -> FloatArray:
+        """The window's rows decimated to about ``rate`` Hz."""
+        rows = self._window.rows
+        if rows.shape[0] < 2:
+            return rows
+        period = float(np.median(np.diff(rows[:, 0])))
+        return rows[:: max(1, round(1.0 / (rate * period))) if period > 0 else 1]
+
+    def _fit_levers(self) -> None:
+        rows = self._rows(FIT_RATE)
+        rows = rows[np.all(np.isfinite(rows[:, 1:17]), axis=1)]
+        if rows.shape[0] < 2:
+            return
+        w1, w2, a1, a2 = rows[:, 1:4], rows[:, 4:7], rows[:, 7:10], rows[:, 10:13]
+        k1, k2 = _gamma(w1, rows[:, 13:16]), _gamma(w2, rows[:, 16:19])
+        moving = np.linalg.norm(w1, axis=1) + np.linalg.norm(w2, axis=1) > 0.3
+        period = float(np.median(np.diff(rows[:, 0])))
+        if moving.sum() * period < FIT_MOTION:
+            return
+        x = None if not np.all(np.isfinite(self.lever)) else self.lever
+        fit = fit_levers(a1[moving], k1[moving], a2[moving], k2[moving], x)
+        if fit is not None:
+            steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
+            self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
+            self.lever = fit
+
+    def _fit_axes(self) -> None:
+        rows = self._rows(AXIS_RATE)
+        rows = rows[np.all(np.isfinite(rows), axis=1)]
+        if rows.shape[0] < 100:
+            return
+        fit = fit_axes(qt.normalize(rows[:, 19:23]), rows[:, 1:4], rows[:, 4:7], self.dof, self._warm)
+        if fit is None:
+            return
+        a1, a2, c, self._warm = fit
+        if np.all(np.isfinite(a1)):
+            self.axis1, self.axis2, self.carrying = a1, a2, c
 
 
 def track_pair(
@@ -298,14 +561,12 @@ def track_pair(
     joint: Joint = "2d",
     params: AgofParams | None = None,
 ) -> PairResult:
-    """Both sensors' orientations in one earth frame, the heading between them carried by the joint.
+    """Both sensors' orientations in one earth frame, the orientation between them carried by the joint.
 
     ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT or None (6D). ``joint``
     is the joint's degrees of freedom: every joint has a centre (the acceleration constraint); a hinge
-    (``"1d"``) and an elbow (``"2d"``) also have axes, fitted from the motion, whose rate constraint is
-    added where the fit holds (``AXIS_PLANAR``).
-    Causal: the lever arms at a sample come from the samples before it; the heading filter runs forward.
-    The high-passed joint accelerations (``HIGH_PASS``) and the time constants are the module's."""
+    (``"1d"``) and an elbow (``"2d"``) also have axes, fitted from the motion. Causal: AGOF per sensor, then
+    :class:`JointTracker` over the samples in order."""
     if joint not in ("1d", "2d", "3d"):
         raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
     times = np.asarray(t, dtype=np.float64).reshape(-1)
@@ -313,60 +574,23 @@ def track_pair(
     p = params or AgofParams()
     r1 = agof_batch(times, g1, a1, mag1, p)
     r2 = agof_batch(times, g2, a2, mag2, p)
-    w1, w2 = g1 - r1.bias, g2 - r2.bias
-    k1 = _gamma(w1, angular_acceleration(times, w1))
-    k2 = _gamma(w2, angular_acceleration(times, w2))
-    n = times.shape[0]
-    lever = np.full((n, 6), np.nan)
-    x = None
-    period = float(np.median(np.diff(times))) if n > 1 else 1.0
-    step = max(1, round(1.0 / (FIT_RATE * period)))
-    # refit on the recent motion from the samples before the fit only (causal), every REFIT s and less
-    # often (up to REFIT_MAX) while the answer stays put; each answer holds until the next fit
-    gap, at = REFIT, times[0] + REFIT if n else math.inf
-    while n and at < times[-1]:
-        i = int(np.searchsorted(times, at))
-        lo = int(np.searchsorted(times, times[i] - FIT_WINDOW))
-        rows = np.arange(lo, i, step)
-        rows = rows[np.linalg.norm(w1[rows], axis=1) + np.linalg.norm(w2[rows], axis=1) > 0.3]
-        if rows.size * step * period >= FIT_MOTION:
-            fit = fit_levers(a1[rows], k1[rows], a2[rows], k2[rows], x)
-            if fit is not None:
-                steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
-                gap = min(2.0 * gap, REFIT_MAX) if steady else REFIT
-                x = fit
-        if x is not None:
-            lever[i:] = x
-        at = times[i] + gap
-    have = np.all(np.isfinite(lever), axis=1)
-    j1 = np.full((n, 3), np.nan)
-    j2 = np.full((n, 3), np.nan)
-    j1[have] = a1[have] + np.einsum("nij,nj->ni", k1[have], lever[have, :3])
-    j2[have] = a2[have] + np.einsum("nij,nj->ni", k2[have], lever[have, 3:])
-    e1 = np.full((n, 3), np.nan)
-    e2 = np.full((n, 3), np.nan)
-    e1[have] = qt.rotate(r1.quat[have], j1[have])
-    e2[have] = qt.rotate(r2.quat[have], j2[have])
-    h1, h2 = _high_pass(times, e1[:, :2], HIGH_PASS), _high_pass(times, e2[:, :2], HIGH_PASS)
-    ok = (have & (np.linalg.norm(h1, axis=1) > MIN_HORIZONTAL) & (np.linalg.norm(h2, axis=1) > MIN_HORIZONTAL)
-          & r1.initialised & r2.initialised)
-    delta = np.empty(n)
-    var = np.empty(n)
-    # with both magnetometers the frames share magnetic north: δ starts at 0 ± MAG_PRIOR; without, unknown
-    var0 = MAG_PRIOR**2 if mag1 is not None and mag2 is not None else math.pi**2
-    hc1, hc2 = np.ascontiguousarray(h1), np.ascontiguousarray(h2)
-    nan3 = np.full((n, 3), np.nan)
-    _heading_filter(times, hc1, hc2, ok, 0.0, var0, HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var,
-                    r1.quat, r2.quat, w1, w2, nan3, nan3, 0, ROT_NOISE)
-    dof = {"1d": 1, "2d": 2}.get(joint, 0)
-    ax1, ax2 = nan3, nan3
-    if dof:  # the axes, fitted on what the joint did so far with that δ; then both constraints together
-        ax1, ax2 = _fit_axes(times, r1.quat, r2.quat, w1, w2, delta, dof)
-        _heading_filter(times, hc1, hc2, ok, 0.0, var0, HEADING_DRIFT, ACC_NOISE, CORRELATION, delta, var,
-                        r1.quat, r2.quat, w1, w2, ax1, ax2, dof, ROT_NOISE)
-    turn = qt.from_rotvec(np.outer(delta, [0.0, 0.0, 1.0]))
-    q2 = qt.canonical(qt.multiply(turn, r2.quat))
+    q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
+    q2 = np.where(r2.initialised[:, None], r2.quat, np.nan)
+    tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
+    rel, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
+    return pair_result(r1.quat, r2.quat, rel, var, levers, axes)
+
+
+def pair_result(q1: FloatArray, q2: FloatArray, rel: FloatArray, var: FloatArray, levers: FloatArray,
+                axes: FloatArray) -> PairResult:
+    """The :class:`PairResult` of the tracker's outputs and both sensors' own orientations."""
+    own = qt.multiply(qt.conjugate(q1), q2)  # before either filter has an orientation: no correction
+    rel = np.where(np.isfinite(rel[:, :1]), rel, own)
+    quat2 = qt.canonical(qt.multiply(q1, rel))
+    turn = qt.multiply(quat2, qt.conjugate(q2))  # what the joint did to sensor 2's own filter
+    offset = 2.0 * np.arctan2(turn[:, 3], turn[:, 0])
+    offset = np.arctan2(np.sin(offset), np.cos(offset))
     sigma = np.sqrt(var)
-    return PairResult(quat1=r1.quat, quat2=q2, heading_offset=delta, heading_sigma=sigma,
-                      converged=sigma < CONVERGED_SIGMA, lever1=lever[:, :3], lever2=lever[:, 3:],
-                      axis1=ax1, axis2=ax2)
+    return PairResult(quat1=q1, quat2=quat2, heading_offset=offset, heading_sigma=sigma,
+                      converged=sigma < CONVERGED_SIGMA, lever1=levers[:, :3], lever2=levers[:, 3:],
+                      axis1=axes[:, :3], axis2=axes[:, 3:])

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from agof_viz import quaternion as qt
+from agof_viz.filters.agof import agof_batch
 from agof_viz.joints import fit_levers, track_pair
 from agof_viz.synthetic import marg_from_motion
 
@@ -72,16 +73,20 @@ def test_a_still_pair_learns_nothing_and_says_so():
     t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(20.0, moving=False)
     r = track_pair(t, g1, a1, None, g2, a2, None)
     assert not r.converged.any()
-    assert np.all(r.heading_offset == 0.0) and np.all(r.heading_sigma > math.radians(90.0))
+    assert np.abs(r.heading_offset).max() < 1e-9 and np.all(r.heading_sigma > math.radians(90.0))
     assert np.all(np.isfinite(r.quat2))
 
 
 def test_a_correct_heading_is_not_moved():
-    """9D with a clean field: both headings are right from the start, and the joint keeps them so."""
+    """9D with a clean field: both headings are right from the start, and the joint keeps them so (it
+    costs about a degree on this already-right pair: its own noise)."""
     t, q1, q2, ((g1, a1, m1), (g2, a2, m2)) = pair(heading2=70.0)
     r = track_pair(t, g1, a1, m1, g2, a2, m2)
-    assert np.degrees(np.abs(r.heading_offset)).max() < 3.0
-    assert np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[t > 5.0] ** 2)) < 2.0
+    own = agof_batch(t, g2, a2, m2).quat  # sensor 2's own filter, already right
+    assert np.degrees(np.abs(r.heading_offset)).max() < 4.0  # what the joint changes in it
+    joint = np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[t > 5.0] ** 2))
+    alone = np.sqrt(np.mean(relative_error_deg(r.quat1, own, q1, q2)[t > 5.0] ** 2))
+    assert joint < 1.5, (joint, alone)
 
 
 def test_bad_samples_leave_the_estimate_finite():
@@ -126,3 +131,21 @@ def test_a_hinge_gives_its_axis_and_the_heading():
     assert np.all(np.isfinite(r.axis1[late]))
     assert np.degrees(np.arccos(np.abs(r.axis1[-1] @ [0.0, 1.0, 0.0]))) < 5.0
     assert np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[late] ** 2)) < 3.0
+
+
+def test_the_tracker_fed_in_chunks_equals_the_batch():
+    """Live equals batch: the tracker gives the same answer whether it gets the recording at once or in
+    the uneven chunks a serial port delivers (fits fall on the same samples)."""
+    from agof_viz.joints import JointTracker
+
+    t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(30.0)
+    r1, r2 = agof_batch(t, g1, a1, None), agof_batch(t, g2, a2, None)
+    inputs = (t, g1 - r1.bias, a1, r1.quat, g2 - r2.bias, a2, r2.quat)
+    whole = JointTracker("2d").update(*inputs)
+    live = JointTracker("2d")
+    cuts = np.cumsum(np.random.default_rng(2).integers(1, 40, size=t.size))
+    cuts = np.concatenate([[0], cuts[cuts < t.size], [t.size]])
+    parts = [live.update(*(x[a:b] for x in inputs)) for a, b in zip(cuts[:-1], cuts[1:])]
+    for k in range(4):
+        np.testing.assert_allclose(np.concatenate([p[k] for p in parts]), whole[k], atol=1e-12, rtol=0)
+    assert np.isfinite(live.lever).all()
