@@ -3,6 +3,7 @@ acceleration, on synthetic segments with ground truth."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -145,7 +146,7 @@ def test_the_tracker_fed_in_chunks_equals_the_batch():
     live = JointTracker("2d")
     cuts = np.cumsum(np.random.default_rng(2).integers(1, 40, size=t.size))
     cuts = np.concatenate([[0], cuts[cuts < t.size], [t.size]])
-    parts = [live.update(*(x[a:b] for x in inputs)) for a, b in zip(cuts[:-1], cuts[1:])]
+    parts = [live.update(*(x[a:b] for x in inputs)) for a, b in itertools.pairwise(cuts)]
     for k in range(4):
         np.testing.assert_allclose(np.concatenate([p[k] for p in parts]), whole[k], atol=1e-12, rtol=0)
     assert np.isfinite(live.lever).all()
