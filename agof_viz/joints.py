@@ -232,6 +232,8 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
 _T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
 _HAVE_PREV, _FRESH, _STARTED = 26, 27, 28
 STATE_SIZE = 29
+STARTED = _STARTED
+"""Index in :attr:`JointTracker.state`: > 0 once the relative-orientation filter has taken over."""
 
 
 def new_state(magnetometers: bool) -> FloatArray:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import errno
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import wait_until
 
+from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
 from agof_viz.pipeline import Pipeline, recording_path
 from agof_viz.sources import read_recording
@@ -373,5 +375,53 @@ def test_a_clipped_simulator_gyro_shows_in_the_saturation_band(tmp_path):
         flags = np.concatenate([hist[f"gyr_sat_{sid}"] for sid in (0, 1)])
         seen = flags[np.isfinite(flags)]
         assert set(np.unique(seen)) <= {0.0, 1.0} and seen.max() == 1.0
+    finally:
+        p.close()
+
+
+# --- the elbow constraint (agof_viz.joints) in the live path ----------------------------------------------
+def _relative_error(snap) -> tuple[float, float]:
+    """Degrees between the forearm sensor's orientation relative to the upper arm's and the truth's: through
+    the constraint, and the forearm filter's own."""
+    up, fore = snap.sensors[0], snap.sensors[1]
+    truth = qt.multiply(qt.conjugate(up.truth), fore.truth)
+    joint = qt.multiply(qt.conjugate(up.quat), snap.joint.quat)
+    own = qt.multiply(qt.conjugate(up.quat), fore.quat)
+    return (math.degrees(float(qt.angle_between(joint, truth))), math.degrees(float(qt.angle_between(own, truth))))
+
+
+def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(tmp_path):
+    """6D: the forearm filter's heading is its own; after four minutes of the script the constraint has the
+    relative orientation, says it has converged, and the panel's view says the heading drifts."""
+    p = Pipeline("sim://arm?seed=1&speed=0&seconds=240&magnetometer=false", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 240, 240.0)
+        snap = p.snapshot()
+        view = snap.joint
+        assert view is not None and view.joint == "2d" and not view.magnetometers
+        assert view.acquired and view.levers_found and view.axes_found
+        joint, own = _relative_error(snap)
+        assert joint < 6.0 and own > 20.0, (joint, own)
+        assert np.isfinite(snap.history["joint_sigma"][-10:]).all()
+    finally:
+        p.close()
+
+
+def test_the_elbow_constraint_can_be_turned_off_and_the_magnetometers_too(tmp_path):
+    p = Pipeline("sim://arm?seed=2&speed=0&seconds=20", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).joint is not None, 60.0)
+        assert p.snapshot(history=False).joint.magnetometers  # type: ignore[union-attr]
+        p.set_joint(None)
+        assert wait_until(lambda: p.joint is None and p.snapshot(history=False).joint is None, 10.0)
+        p.set_joint("2d")
+        p.set_use_magnetometer(False)
+        p.connect("sim://arm?seed=2&speed=0&seconds=20")
+        assert wait_until(lambda: (j := p.snapshot(history=False).joint) is not None and not j.magnetometers,
+                          60.0)
+        with pytest.raises(ValueError, match="joint"):
+            p.set_joint("4d")  # type: ignore[arg-type]
     finally:
         p.close()

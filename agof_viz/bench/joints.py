@@ -2,8 +2,9 @@
 
 Per file and mean, RMSE in degrees after 5 s (the data's README metric), every method in one run:
 
-* ``track_pair`` (:mod:`agof_viz.joints`, 6D): the heading between the sensors from the joint itself,
-  nothing given: no axes, no lever arms, no alignment;
+* ``track_pair`` (:mod:`agof_viz.joints`, 6D): the relative orientation from the joint itself (its
+  centre's acceleration, the fitted axes of a hinge or an elbow), nothing given: no axes, no lever arms,
+  no alignment;
 * AGOF and vqf per sensor, 6D, each heading aligned once to the reference at 5 s (an oracle the joint
   methods do not get);
 * MEKF-acc (Weygers & Kok 2020, the ``dfjimu`` package, optional) given the rig's lever arms, as its

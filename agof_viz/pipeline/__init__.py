@@ -40,6 +40,7 @@ from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
+from agof_viz.joints import STARTED, Joint, JointTracker, pair_result
 from agof_viz.limb import UpperLimb, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
@@ -49,6 +50,7 @@ from agof_viz.pipeline.views import (
     SERIES,
     Frame,
     History,
+    JointView,
     SensorView,
     Snapshot,
     frame_of_player,
@@ -150,6 +152,7 @@ class Pipeline:
                  calibrations: str | Path = "calibration",
                  auto_calibrate: bool | None = None, facing: float = 0.0, timeline: bool = True,
                  open_fn: Callable[..., ThreadedSource] = open_source, clock: Clock = time.monotonic,
+                 joint: Joint | None = "2d", use_magnetometer: bool = True,
                  **source_options: object) -> None:
         self._open = open_fn
         self._clock = clock
@@ -170,6 +173,8 @@ class Pipeline:
         self._auto = False  # this run calibrates itself (set per run)
         self._live_params: tuple[AgofParams, dict[int, AgofParams]] | None = None
         self._compare_mode: str | None = None  # the A/B comparison filter (a setting: kept across runs)
+        self._joint_mode: Joint | None = joint  # the elbow constraint (a setting); None: off
+        self._use_mag = use_magnetometer
         self.timeline = timeline  # recordings open on a timeline (else they stream like a board)
         self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._lock = threading.RLock()  # the pipeline thread holds it per batch; readers take it
@@ -193,6 +198,10 @@ class Pipeline:
         self._filters: dict[int, Agof] = {}
         self._compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self._latest: dict[int, MargSample] = {}
+        self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
+        self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
+        self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
+        self._joint_view: JointView | None = None
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -285,6 +294,43 @@ class Pipeline:
         """Parameters in force for ``sensor`` (or the shared ones)."""
         with self._lock:
             return self._base_params if sensor is None else self._params.get(sensor, self._base_params)
+
+    @property
+    def joint(self) -> Joint | None:
+        """The elbow constraint in use: '2d' (the elbow's flexion and pronation), '1d', '3d', or None."""
+        return self._joint_mode
+
+    @property
+    def use_magnetometer(self) -> bool:
+        return self._use_mag
+
+    def set_joint(self, joint: Joint | None) -> None:
+        """Track the upper-arm/forearm pair with this joint constraint from now on (None: each sensor
+        alone); the constraint starts afresh."""
+        if joint not in (None, "1d", "2d", "3d"):
+            raise ValueError(f"joint must be '1d', '2d', '3d' or None, not {joint!r}")
+
+        def apply() -> None:
+            self._joint_mode = joint
+            self._tracker, self._joint_q, self._joint_view = None, None, None
+            self._seq += 1
+            self._message("elbow constraint " + ("off" if joint is None else f"on ({joint})"))
+
+        self._requests.put(apply)
+
+    def set_use_magnetometer(self, use: bool) -> None:
+        """Use the magnetometers (9D) or not (6D: indoors, near iron); the filters and the constraint
+        restart, since the heading reference changes."""
+        def apply() -> None:
+            self._use_mag = bool(use)
+            for f in self._filters.values():
+                f.reset()
+            self._tracker, self._joint_q, self._joint_view = None, None, None
+            self._seq += 1
+            self._message("magnetometers " + ("on" if use else "off: the arm's heading drifts slowly; the "
+                                              "joint angles stay right with the elbow constraint"))
+
+        self._requests.put(apply)
 
     def reset_filters(self) -> None:
         def apply() -> None:
@@ -851,32 +897,66 @@ class Pipeline:
             f = self._filters.get(s.sensor)
             if f is None:
                 f = self._filters[s.sensor] = Agof(self._params.get(s.sensor, self._base_params))
-            f.update(s.t, s.gyr, s.acc, s.mag)
+            mag = s.mag if self._use_mag else None
+            if mag is not None:
+                self._mag_seen.add(s.sensor)
+            f.update(s.t, s.gyr, s.acc, mag)
             if self._compare_mode is not None:
                 c = self._compare.get(s.sensor)
                 if c is None:
                     c = self._compare[s.sensor] = COMPARE_MODES[self._compare_mode]()
-                c.update(s.t, s.gyr, s.acc, s.mag)
+                c.update(s.t, s.gyr, s.acc, mag)
             self._latest[s.sensor] = s
+            q_arm = self._joint_sample(s, f) if s.sensor == FORE else f.quat
             if rec.active:
                 rec.sample(s, f.quat, f.bias, f.acc_rejected, f.mag_rejected, self._params_in_force,
                            self._sensor_names)
             if self._auto and self._cal is None:
                 self._auto_calibration(s.t)
             if self._cal is not None and s.sensor in (UPPER, FORE):
-                self._npose_sample(s, f.quat, now)
+                self._npose_sample(s, q_arm, now)
             if self._sensor_cal is not None and s.sensor == self._sensor_cal.sensor:
                 self._sensor_calibration_sample(s, now)
             if s.sensor == FORE and rec.started and self.limb.calibration is not None \
                     and UPPER in self._filters:
-                rec.arm(s.t, self._filters[UPPER].quat, f.quat)
+                rec.arm(s.t, self._filters[UPPER].quat, q_arm)
             if self._hist.due(s.t) and s.sensor == max(self._latest):
-                self._hist.add(s.t, self._filters, self._latest)
+                jv, jq = self._joint_view, self._joint_q
+                row = None if jv is None or jq is None else (*jq.tolist(), math.radians(jv.sigma_deg),
+                                                                math.radians(jv.correction_deg))
+                self._hist.add(s.t, self._filters, self._latest, row)
         self._processed += len(batch)
         self._arrival_wall = wall
         rec.pose_arm()  # one angle row per forearm sample of the session, posed in one call per batch
         self._seq += 1
         self._frame = None  # built when the scene asks, ≤ 60 times a second
+
+    def _joint_sample(self, s: MargSample, fore: Agof) -> FloatArray:
+        """The forearm's orientation for the arm: through the elbow constraint from the upper arm's newest
+        sample and this forearm sample (the tracker of :mod:`agof_viz.joints`, as offline), or the forearm
+        filter's own while the constraint is off or either filter is still starting."""
+        up, su = self._filters.get(UPPER), self._latest.get(UPPER)
+        if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised):
+            self._joint_q = None
+            return fore.quat
+        if self._tracker is None:
+            both = self._use_mag and {UPPER, FORE} <= self._mag_seen
+            self._tracker = JointTracker(self._joint_mode, magnetometers=both)
+        tr = self._tracker
+        def row(v: npt.ArrayLike) -> FloatArray:
+            return np.asarray(v, dtype=np.float64).reshape(1, -1)
+
+        rel, var, levers, axes = tr.update(np.array([s.t]), row(np.asarray(su.gyr) - up.bias), row(su.acc),
+                                           row(up.quat), row(np.asarray(s.gyr) - fore.bias), row(s.acc),
+                                           row(fore.quat))
+        res = pair_result(row(up.quat), row(fore.quat), rel, var, levers, axes)
+        q = res.quat2[0]
+        self._joint_q = q
+        self._joint_view = JointView(
+            self._joint_mode, bool(tr.state[STARTED] > 0), bool(res.converged[0]),
+            math.degrees(float(res.heading_sigma[0])), math.degrees(float(res.heading_offset[0])),
+            bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()), tr.magnetometers, q.copy())
+        return q
 
     def _auto_calibration(self, t: float) -> None:
         """Start the automatic N-pose (simulator, recorder) as soon as both filters are initialised: per
@@ -933,8 +1013,10 @@ class Pipeline:
         seg: dict[str, FloatArray] = {}
         truth_pos = None
         compare_pos = compare_seg = None
+        joint = self._joint_view if self._joint_q is not None else None
         if UPPER in sensors and FORE in sensors:
-            q_up, q_fore = sensors[UPPER].quat, sensors[FORE].quat
+            q_up = sensors[UPPER].quat
+            q_fore = self._joint_q if joint is not None else sensors[FORE].quat
             c_up, c_fore = sensors[UPPER].compare, sensors[FORE].compare
             if self.limb.calibration is not None and c_up is not None and c_fore is not None:
                 _, _, compare_pos, compare_seg = pose_row(self.limb.pose(c_up, c_fore), 0)
@@ -949,7 +1031,8 @@ class Pipeline:
                      self._arrival_wall, sensors, self.limb.calibration is not None, pos, seg,
                      truth_pos, angles, unrel, compare_pos, compare_seg,
                      COMPARE_LABELS.get(self._compare_mode or "", ""),
-                     None if self.limb.calibration is None else facing_of(self.limb.calibration.body))
+                     None if self.limb.calibration is None else facing_of(self.limb.calibration.body),
+                     joint)
 
     def frame(self) -> Frame:
         """The newest frame (built once per batch; a replay's at its playhead)."""
@@ -996,6 +1079,7 @@ class Pipeline:
                 timeline=pl.timeline() if pl is not None else None, run=self._run_id,
                 base_params=self._base_params, applied_request=self._applied_request,
                 feedback=dict(self._feedback), source_url=_url_text(self._url), facing=fr.facing,
+                joint=fr.joint,
             )
 
 

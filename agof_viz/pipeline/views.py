@@ -52,6 +52,27 @@ class SensorView:
 
 
 @dataclass(frozen=True)
+class JointView:
+    """The elbow constraint's state (:class:`agof_viz.joints.JointTracker`) at the newest forearm sample."""
+
+    joint: str
+    """'1d', '2d' (the elbow) or '3d'."""
+    acquired: bool
+    """The relative orientation filter has taken over from the heading search."""
+    converged: bool
+    sigma_deg: float
+    """The relative heading's standard deviation (°): the certainty."""
+    correction_deg: float
+    """How far the constraint turns the forearm sensor's own estimate about the vertical (°)."""
+    levers_found: bool
+    axes_found: bool
+    magnetometers: bool
+    """Both sensors use their magnetometers; False: the arm's absolute heading drifts slowly."""
+    quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    """The forearm sensor's orientation through the constraint (→ the upper-arm sensor's earth frame)."""
+
+
+@dataclass(frozen=True)
 class Frame:
     """What the 3D scene needs at one instant (built once per batch of samples; cheap to read 60×/s)."""
 
@@ -76,6 +97,8 @@ class Frame:
     """What the comparison filter is, e.g. 'paper mode' ('' when none runs)."""
     facing: float | None = None
     """The compass bearing (°) the subject faced at the limb calibration (None before it)."""
+    joint: JointView | None = None
+    """The elbow constraint (None when off or before both sensors are tracked)."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +147,8 @@ class Snapshot:
     """What the run reads (a port, URL, recording, or two ports joined by ' + ')."""
     facing: float | None = None
     """As :attr:`Frame.facing`."""
+    joint: JointView | None = None
+    """As :attr:`Frame.joint`."""
 
 
 class History:
@@ -139,6 +164,8 @@ class History:
     def __init__(self) -> None:
         n = int(HISTORY_SECONDS * HISTORY_RATE)
         self.t: collections.deque[float] = collections.deque(maxlen=n)
+        self.joint: collections.deque[tuple[float, ...]] = collections.deque(maxlen=n)
+        """Per row: the forearm orientation the elbow constraint gives (4), its σ and correction (rad)."""
         self.sensors: dict[int, collections.deque[tuple[float, ...]]] = {}
         self._n = n
         self.last_t = -math.inf
@@ -146,9 +173,11 @@ class History:
     def due(self, t: float) -> bool:
         return t - self.last_t >= 1.0 / HISTORY_RATE
 
-    def add(self, t: float, filters: Mapping[int, Agof], latest: Mapping[int, MargSample]) -> None:
+    def add(self, t: float, filters: Mapping[int, Agof], latest: Mapping[int, MargSample],
+            joint: tuple[float, ...] | None = None) -> None:
         self.last_t = t
         self.t.append(t)
+        self.joint.append(joint if joint is not None else (math.nan,) * 6)
         nan3 = (math.nan,) * 3
         for sid, f in filters.items():
             rows = self.sensors.get(sid)
@@ -178,6 +207,13 @@ class History:
             c = {name: a[:, k] for k, name in enumerate(self.COLUMNS)}
             quats[sid] = a[:, 0:4]
             out.update(sensor_series(sid, a[:, 0:4], a[:, 4:7], c))
+        j = np.full((n, 6), math.nan)
+        m = min(n, len(self.joint))
+        if m:
+            j[n - m:] = np.array(self.joint)[-m:]
+        out["joint_sigma"], out["joint_correction"] = np.degrees(j[:, 4]), np.degrees(j[:, 5])
+        if FORE in quats:  # the arm is posed with the constraint's forearm where it has one
+            quats[FORE] = np.where(np.isfinite(j[:, :1]), j[:, :4], quats[FORE])
         for name in SERIES:
             out[name] = np.full(n, math.nan)
         if limb.calibration is None or calibrated_at is None or UPPER not in quats or FORE not in quats:

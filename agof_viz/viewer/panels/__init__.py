@@ -21,6 +21,7 @@ from agof_viz.viewer.panels.calibration import CalibrationPanel
 from agof_viz.viewer.panels.compare import ComparePanel
 from agof_viz.viewer.panels.disturbances import DisturbancesPanel
 from agof_viz.viewer.panels.filter import FieldControl, FilterPanel
+from agof_viz.viewer.panels.joint import JointPanel
 from agof_viz.viewer.panels.messages import MessagesPanel
 from agof_viz.viewer.panels.plots import PlotsPanel
 from agof_viz.viewer.panels.readouts import ReadoutsPanel
@@ -62,6 +63,8 @@ class ControlPanel:
                 self.source = SourcePanel(gui, pipeline, snap, Path(recordings or pipeline.recordings))
             with gui.add_folder("Readouts"):
                 self.readouts = ReadoutsPanel(gui)
+            with gui.add_folder("Elbow constraint"):
+                self.joint = JointPanel(gui, pipeline, snap)
             with gui.add_folder("Simulator disturbances", expand_by_default=False):
                 self.disturbances = DisturbancesPanel(gui, pipeline, snap)
             with gui.add_folder("Messages"):
@@ -85,7 +88,7 @@ class ControlPanel:
         self.label_style = gui.add_html(LABEL_WIDTH_CSS)  # outside the tabs: in force whichever is open
         self.sections: tuple[Section, ...] = (self.source, self.timeline, self.filter, self.calibration,
                                               self.recording, self.readouts, self.disturbances, self.compare,
-                                              self.plots, self.messages)
+                                              self.plots, self.messages, self.joint)
 
     def refresh(self, snap: Snapshot) -> None:
         """Show ``snap`` (taken without history: the plots read theirs at ≤ 4 Hz)."""
