@@ -387,7 +387,8 @@ def _relative_error(snap) -> tuple[float, float]:
     truth = qt.multiply(qt.conjugate(up.truth), fore.truth)
     joint = qt.multiply(qt.conjugate(up.quat), snap.joint.quat)
     own = qt.multiply(qt.conjugate(up.quat), fore.quat)
-    return (math.degrees(float(qt.angle_between(joint, truth))), math.degrees(float(qt.angle_between(own, truth))))
+    return (math.degrees(float(qt.angle_between(joint, truth))),
+            math.degrees(float(qt.angle_between(own, truth))))
 
 
 def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(tmp_path):
