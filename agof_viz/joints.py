@@ -446,14 +446,28 @@ class _Window:
 
     def append(self, rows: FloatArray) -> None:
         n = rows.shape[0]
+        self._reserve(n)
+        self._buf[self._size:self._size + n] = rows
+        self._size += n
+
+    def push(self, t: float, *parts: FloatArray) -> None:
+        """One row, written in place: t, then the parts' values in the row's order."""
+        self._reserve(1)
+        row = self._buf[self._size]
+        row[0] = t
+        k = 1
+        for v in parts:
+            row[k:k + v.shape[0]] = v
+            k += v.shape[0]
+        self._size += 1
+
+    def _reserve(self, n: int) -> None:
         if self._size + n > self._buf.shape[0]:
             kept = self.rows
             capacity = max(self._buf.shape[0], 2 * (kept.shape[0] + n))
             buf = np.empty((capacity, self.WIDTH))
             buf[: kept.shape[0]] = kept
             self._buf, self._size = buf, kept.shape[0]
-        self._buf[self._size:self._size + n] = rows
-        self._size += n
 
 
 class JointTracker:
@@ -472,6 +486,9 @@ class JointTracker:
         self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
         self._warm: FloatArray | None = None
         self._window = _Window()
+        # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
+        self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
+        self._rel1, self._var1, self._dw1 = np.zeros((1, 4)), np.zeros(1), np.zeros((1, 6))
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
@@ -512,6 +529,24 @@ class JointTracker:
                     self._next_axes = t[j] + AXIS_REFIT
             i = j
         return rel, var, levers, axes
+
+    def step(self, t: float, w1: npt.ArrayLike, a1: npt.ArrayLike, q1: npt.ArrayLike, w2: npt.ArrayLike,
+             a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
+        """One sample (the live path, per forearm sample): :meth:`update` of one row; returns rel (4,) and
+        the relative heading's variance."""
+        due = min(self._next_lever, self._next_axes if self.dof else math.inf)
+        if not t < due:  # a fit is due (or the first sample): the general path
+            rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
+            rel, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
+            return rel[0], float(var[0])
+        one = self._one
+        one[0][0] = t
+        for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
+            one[k][0] = v
+        _track(*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers,
+               self.state, self._rel1, self._var1, self._dw1)
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._rel1[0])
+        return self._rel1[0].copy(), float(self._var1[0])
 
     def _rows(self, rate: float) -> FloatArray:
         """The window's rows decimated to about ``rate`` Hz."""
@@ -581,6 +616,22 @@ def track_pair(
     tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
     rel, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
     return pair_result(r1.quat, r2.quat, rel, var, levers, axes)
+
+
+@njit(cache=True)
+def _joint_quat(q1, q2, rel):
+    if not np.isfinite(rel[0]):  # before either filter has an orientation: no correction
+        return q2.copy()
+    w, x, y, z = mul_s(q1[0], q1[1], q1[2], q1[3], rel[0], rel[1], rel[2], rel[3])
+    sign = -1.0 if w < 0 else 1.0
+    return np.array([sign * w, sign * x, sign * y, sign * z])
+
+
+def joint_quat(q1: FloatArray, q2: FloatArray, rel: FloatArray) -> FloatArray:
+    """Sensor 2's orientation through the joint, q₁ ⊗ rel (its own q₂ where rel is not known yet); one
+    sample, for the live path (:func:`pair_result` is the same over arrays)."""
+    return _joint_quat(np.asarray(q1, dtype=np.float64), np.asarray(q2, dtype=np.float64),
+                       np.asarray(rel, dtype=np.float64))
 
 
 def pair_result(q1: FloatArray, q2: FloatArray, rel: FloatArray, var: FloatArray, levers: FloatArray,

@@ -150,3 +150,7 @@ def test_the_tracker_fed_in_chunks_equals_the_batch():
     for k in range(4):
         np.testing.assert_allclose(np.concatenate([p[k] for p in parts]), whole[k], atol=1e-12, rtol=0)
     assert np.isfinite(live.lever).all()
+    stepped = JointTracker("2d")  # the pipeline's path: one forearm sample at a time
+    steps = [stepped.step(*(x[i] for x in inputs)) for i in range(t.size)]
+    np.testing.assert_allclose(np.array([rel for rel, _ in steps]), whole[0], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(np.array([var for _, var in steps]), whole[1], atol=1e-12, rtol=0)

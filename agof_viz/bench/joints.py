@@ -8,7 +8,9 @@ Per file and mean, RMSE in degrees after 5 s (the data's README metric), every m
 * AGOF and vqf per sensor, 6D, each heading aligned once to the reference at 5 s (an oracle the joint
   methods do not get);
 * MEKF-acc (Weygers & Kok 2020, the ``dfjimu`` package, optional) given the rig's lever arms, as its
-  authors run it, and with its own lever-arm estimate.
+  authors run it, and with its own lever-arm estimate;
+* qmt's ``headingCorrection`` (Laidig, Lehmann, Bégin and Seel; the ``qmt`` package, optional) on vqf 6D
+  per sensor, given the joint's true axes (fitted on the reference), for the hinge and the elbow.
 
 Speed: µs per sample pair of each method's whole run, same run."""
 
@@ -73,6 +75,42 @@ def _mekf(given_levers: bool) -> Method:
     return method
 
 
+def true_axes(trial: JointTrial) -> FloatArray | None:
+    """The joint's axes from the reference, as qmt's heading correction takes them: a hinge's (3,) in
+    sensor 1, an elbow's rows j₁ (sensor 1) and j₂ (sensor 2); a ball joint's the identity (its default
+    Euler convention, 'xyz' over ± π)."""
+    from agof_viz import quaternion as qt
+    from agof_viz.joints import fit_axes
+
+    dof = trial.dof
+    if dof not in (1, 2):
+        return np.eye(3)
+    s1, s2 = trial.sensors
+    ok = np.all(np.isfinite(s1.truth), axis=1) & np.all(np.isfinite(s2.truth), axis=1)  # type: ignore[arg-type]
+    rel = qt.multiply(qt.conjugate(s1.truth[ok]), s2.truth[ok])  # type: ignore[index]
+    fit = fit_axes(rel[::2], s1.gyr[ok][::2], s2.gyr[ok][::2], dof)
+    if fit is None or not np.all(np.isfinite(fit[0])):
+        return None
+    return fit[0] if dof == 1 else np.vstack([fit[0], fit[1]])
+
+
+def _qmt(trial: JointTrial) -> tuple[FloatArray, FloatArray]:
+    """qmt's ``headingCorrection`` (Laidig et al.) on vqf 6D per sensor, given the true axes (its default
+    settings, causal: a backward window); NaN where the axes could not be fitted on the reference."""
+    import qmt
+
+    s1, s2 = trial.sensors
+    q1, q2 = (peers.run_vqf(s.t, s.gyr, s.acc, None) for s in trial.sensors)
+    axes = true_axes(trial)
+    if axes is None:
+        return q1, np.full_like(q2, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        info = {"convention": "xyz", "angle_ranges": np.tile([-np.pi, np.pi], (3, 1))}  # its defaults
+        out = qmt.headingCorrection(s1.gyr, s2.gyr, q1, q2, s1.t, axes, info)
+    return q1, np.asarray(out[0], float)
+
+
 def methods() -> dict[str, Method]:
     """The methods compared, by name; peers only where installed."""
     import importlib.util
@@ -81,6 +119,8 @@ def methods() -> dict[str, Method]:
                               "agof aligned": _aligned(peers.RUNNERS["agof"][1])}
     if peers.available("vqf"):
         out["vqf aligned"] = _aligned(peers.run_vqf)
+    if peers.available("vqf") and importlib.util.find_spec("qmt") is not None:
+        out["qmt heading corr. (axes given)"] = _qmt
     if importlib.util.find_spec("dfjimu") is not None:
         out["MEKF-acc (levers given)"] = _mekf(True)
         out["MEKF-acc (levers estimated)"] = _mekf(False)

@@ -7,7 +7,8 @@ while a headless Chromium page shows the viewer. Reported: the pipeline thread's
 process's, samples processed vs produced (a backlog means the pipeline fell behind), and the latency
 from a sample's arrival at the pipeline to the browser applying the scene update that carries it (p50,
 p95), read from the page's latency probe. Targets: no browser ≤ 25 % of a core at 2 × 100 Hz and ≤ 40 %
-at 2 × 1000 Hz; no backlog at 2 × 1000 Hz; p95 latency ≤ 100 ms on this machine."""
+at 2 × 1000 Hz; no backlog at 2 × 1000 Hz; p95 latency ≤ 100 ms on this machine. Each rate runs with the
+elbow constraint on (the default, ``--joints``) and off, in the same run."""
 
 from __future__ import annotations
 
@@ -27,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--idle-seconds", type=float, default=20.0,
                         help="seconds per rate with no browser attached (default 20; 0 skips)")
     parser.add_argument("--json", metavar="FILE", help="write the figures per rate as JSON")
+    parser.add_argument("--joints", default="2d,off",
+                        help="elbow constraint settings to run, each at every rate (default 2d,off: the "
+                             "default and each sensor alone, same run)")
 
 
 def free_port() -> int:
@@ -35,12 +39,14 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def measure(rate: float, seconds: float, idle_seconds: float = 20.0) -> dict[str, float]:
-    """Run one rate; figures as the module docstring describes."""
+def measure(rate: float, seconds: float, idle_seconds: float = 20.0, joint: str = "2d") -> dict[str, float]:
+    """Run one rate with the elbow constraint ``joint`` ('off': each sensor alone); figures as the module
+    docstring describes."""
     from agof_viz.pipeline import Pipeline
     from agof_viz.viewer.app import ViewerApp
 
-    pipeline = Pipeline(f"sim://arm?rate={rate:g}").start()
+    setting = None if joint == "off" else joint
+    pipeline = Pipeline(f"sim://arm?rate={rate:g}", joint=setting).start()  # type: ignore[arg-type]
     app = ViewerApp(pipeline, port=free_port())
     idle = {"idle_process_cpu_share": float("nan"), "idle_pipeline_cpu_share": float("nan")}
     try:
@@ -71,6 +77,7 @@ def measure(rate: float, seconds: float, idle_seconds: float = 20.0) -> dict[str
     produced = snap.stats.received if snap.stats else 0
     return {
         **idle,
+        "joint": joint,  # type: ignore[dict-item]
         "rate_hz": rate,
         "seconds": wall,
         "pipeline_cpu_share": cpu / wall,
@@ -90,14 +97,16 @@ def run(args: argparse.Namespace) -> int:
     if not browser.available():
         print("live bench: needs Debian's chromium (/usr/bin/chromium) and the playwright package")
         return 1
-    results = [measure(float(r), args.seconds, args.idle_seconds) for r in args.rates.split(",")]
+    results = [measure(float(r), args.seconds, args.idle_seconds, j) for r in args.rates.split(",")
+               for j in args.joints.split(",")]
     print(f"Live viewer app, 2 sensors: no browser for {args.idle_seconds:g} s, then a headless browser for "
           f"{args.seconds:g} s, per rate")
-    print(f"  {'rate':>9s} {'no browser: process':>20s} {'pipeline':>9s} | {'browser: pipeline':>18s} "
+    print(f"  {'joint':>5s} {'rate':>9s} {'no browser: process':>20s} {'pipeline':>9s} | "
+          f"{'browser: pipeline':>18s} "
           f"{'process':>8s} {'produced':>9s} {'processed':>10s} {'backlog':>8s} {'latency p50':>12s} "
           f"{'p95':>8s} {'updates':>8s}")
     for r in results:
-        print(f"  {2:d}×{r['rate_hz']:<6.0f}{100 * r['idle_process_cpu_share']:19.1f}% "
+        print(f"  {r['joint']:>5s} {2:d}×{r['rate_hz']:<6.0f}{100 * r['idle_process_cpu_share']:19.1f}% "
               f"{100 * r['idle_pipeline_cpu_share']:8.1f}% | {100 * r['pipeline_cpu_share']:17.1f}% "
               f"{100 * r['process_cpu_share']:7.1f}% {r['produced']:9.0f} {r['processed']:10.0f} "
               f"{r['backlog']:8.0f} {r['latency_p50_ms']:10.1f}ms {r['latency_p95_ms']:6.1f}ms "

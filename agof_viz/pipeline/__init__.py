@@ -40,7 +40,7 @@ from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
-from agof_viz.joints import STARTED, Joint, JointTracker, pair_result
+from agof_viz.joints import CONVERGED_SIGMA, STARTED, Joint, JointTracker, joint_quat
 from agof_viz.limb import UpperLimb, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
@@ -201,7 +201,9 @@ class Pipeline:
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
-        self._joint_view: JointView | None = None
+        self._joint_view: JointView | None = None  # built from the three below when read
+        self._joint_var = math.inf
+        self._joint_own: FloatArray | None = None
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -921,7 +923,7 @@ class Pipeline:
                     and UPPER in self._filters:
                 rec.arm(s.t, self._filters[UPPER].quat, q_arm)
             if self._hist.due(s.t) and s.sensor == max(self._latest):
-                jv, jq = self._joint_view, self._joint_q
+                jv, jq = self._joint_state(), self._joint_q
                 row = None if jv is None or jq is None else (*jq.tolist(), math.radians(jv.sigma_deg),
                                                                 math.radians(jv.correction_deg))
                 self._hist.add(s.t, self._filters, self._latest, row)
@@ -937,26 +939,35 @@ class Pipeline:
         filter's own while the constraint is off or either filter is still starting."""
         up, su = self._filters.get(UPPER), self._latest.get(UPPER)
         if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised):
-            self._joint_q = None
+            self._joint_q = self._joint_view = None
             return fore.quat
         if self._tracker is None:
             both = self._use_mag and {UPPER, FORE} <= self._mag_seen
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
-        tr = self._tracker
-        def row(v: npt.ArrayLike) -> FloatArray:
-            return np.asarray(v, dtype=np.float64).reshape(1, -1)
-
-        rel, var, levers, axes = tr.update(np.array([s.t]), row(np.asarray(su.gyr) - up.bias), row(su.acc),
-                                           row(up.quat), row(np.asarray(s.gyr) - fore.bias), row(s.acc),
-                                           row(fore.quat))
-        res = pair_result(row(up.quat), row(fore.quat), rel, var, levers, axes)
-        q = res.quat2[0]
+        rel, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
+                                      np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
+        q = joint_quat(up.quat, fore.quat, rel)
         self._joint_q = q
-        self._joint_view = JointView(
-            self._joint_mode, bool(tr.state[STARTED] > 0), bool(res.converged[0]),
-            math.degrees(float(res.heading_sigma[0])), math.degrees(float(res.heading_offset[0])),
-            bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()), tr.magnetometers, q.copy())
+        self._joint_view = None  # built when read (frame, history), not per sample
+        self._joint_var = var
+        self._joint_own = fore.quat
         return q
+
+    def _joint_state(self) -> JointView | None:
+        """The constraint's view at the newest forearm sample (None: off or not started)."""
+        tr, q = self._tracker, self._joint_q
+        if tr is None or q is None:
+            return None
+        if self._joint_view is None:
+            turn = qt.multiply(q, qt.conjugate(self._joint_own))
+            correction = math.degrees(2.0 * math.atan2(float(turn[3]), float(turn[0])))
+            correction = (correction + 180.0) % 360.0 - 180.0
+            sigma = math.sqrt(max(self._joint_var, 0.0))
+            self._joint_view = JointView(
+                tr.joint, bool(tr.state[STARTED] > 0), sigma < CONVERGED_SIGMA, math.degrees(sigma),
+                correction, bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()),
+                tr.magnetometers, q.copy())
+        return self._joint_view
 
     def _auto_calibration(self, t: float) -> None:
         """Start the automatic N-pose (simulator, recorder) as soon as both filters are initialised: per
@@ -1013,7 +1024,7 @@ class Pipeline:
         seg: dict[str, FloatArray] = {}
         truth_pos = None
         compare_pos = compare_seg = None
-        joint = self._joint_view if self._joint_q is not None else None
+        joint = self._joint_state()
         if UPPER in sensors and FORE in sensors:
             q_up = sensors[UPPER].quat
             q_fore = self._joint_q if joint is not None else sensors[FORE].quat
