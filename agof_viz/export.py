@@ -567,7 +567,10 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     if dest.is_dir():
         dest = dest / (trial.name + OUTPUT_SUFFIX[fmt])
     refilter = refilter or params is not None
-    res = offline.process(trial, params, refilter=refilter, facing=0.0, pose=fmt != "sto")
+    # .sto carries each sensor's own estimates (OpenSense's IMU placer puts them on the model itself); the
+    # angle exports rest on the elbow constraint's forearm, as the viewer's arm does
+    res = offline.process(trial, params, refilter=refilter, facing=0.0, pose=fmt != "sto",
+                          joint=None if fmt == "sto" else "2d")
     where = _where_from(res)
     say(f"{trial.name}: orientations {where}")
     for note in res.notes:

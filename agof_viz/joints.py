@@ -313,10 +313,12 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s, out_rel, out_var, out_dw):
+def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s, out_turn, out_rel, out_var,
+           out_dw):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
-    not known yet). Writes per sample the relative orientation in use (N, 4), the relative heading's
-    variance and ω̇ of both sensors (N, 6, for the fits). A sample with a NaN leaves the estimate where
+    not known yet). Writes per sample the turn it applies to sensor 2's own orientation (N, 4), the
+    relative orientation in use (N, 4), the relative heading's variance and ω̇ of both sensors (N, 6, for
+    the fits). A sample with a NaN leaves the estimate where
     it was (its uncertainty grows)."""
     have_lever = np.isfinite(lever[0])
     have_axes = dof > 0 and np.isfinite(ax1[0])
@@ -412,16 +414,19 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s,
             s[_W2:_W2 + 3] = w2[i]
             s[_T] = t[i]
             s[_HAVE_PREV] = 1.0
-        if s[_STARTED] > 0:
+        c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
+        if s[_STARTED] > 0:  # the turn: what rel does to sensor 2's own orientation, q₁ ⊗ rel ⊗ q₂*
             out_rel[i] = s[_REL:_REL + 4]
+            c2 = np.array([q2[i, 0], -q2[i, 1], -q2[i, 2], -q2[i, 3]])
+            out_turn[i] = _qmul(_qmul(q1[i], out_rel[i]), c2)
             if np.all(np.isfinite(q1[i])):
                 vert[:] = _mat(q1[i])[2]
             p = s[_P:_P + 9].reshape(3, 3)
             out_var[i] = vert @ p @ vert
         else:  # acquiring: sensor 2's filter turned by δ
             hd = 0.5 * s[_DELTA]
-            c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
-            out_rel[i] = _qmul(_qmul(c1, np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])), q2[i])
+            out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
+            out_rel[i] = _qmul(_qmul(c1, out_turn[i]), q2[i])
             out_var[i] = s[_VAR]
 
 
@@ -488,7 +493,8 @@ class JointTracker:
         self._window = _Window()
         # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
         self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
-        self._rel1, self._var1, self._dw1 = np.zeros((1, 4)), np.zeros(1), np.zeros((1, 6))
+        self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
+        self._var1, self._dw1 = np.zeros(1), np.zeros((1, 6))
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
@@ -497,15 +503,15 @@ class JointTracker:
                a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Take N samples of both sensors at common times ``t``: their rates with the filters' bias
         removed (rad/s), accelerations (m/s²) and orientations (each sensor → its own earth frame; NaN
-        where the filter has none yet). Returns, per sample: the relative orientation rel of sensor 2 in
-        sensor 1 (N, 4), the relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes
-        (N, 6) in use."""
+        where the filter has none yet). Returns, per sample: the turn the joint applies to sensor 2's own
+        orientation (N, 4; sensor 2 through the joint is turn ⊗ q₂, in sensor 1's earth frame), the
+        relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes (N, 6) in use."""
         n = t.shape[0]
-        rel, var = np.empty((n, 4)), np.empty(n)
+        turn, rel, var = np.empty((n, 4)), np.empty((n, 4)), np.empty(n)
         dw = np.empty((n, 6))
         levers, axes = np.empty((n, 6)), np.empty((n, 6))
         if n == 0:
-            return rel, var, levers, axes
+            return turn, var, levers, axes
         if math.isnan(self._next_lever):
             self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
         i = 0
@@ -515,8 +521,8 @@ class JointTracker:
             if j > i:
                 seg = slice(i, j)
                 _track(t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
-                       self.axis2, self.carrying, self.dof, self.magnetometers, self.state, rel[seg],
-                       var[seg], dw[seg])
+                       self.axis2, self.carrying, self.dof, self.magnetometers, self.state, turn[seg],
+                       rel[seg], var[seg], dw[seg])
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
                                                      rel[seg]]))
@@ -528,25 +534,25 @@ class JointTracker:
                     self._fit_axes()
                     self._next_axes = t[j] + AXIS_REFIT
             i = j
-        return rel, var, levers, axes
+        return turn, var, levers, axes
 
     def step(self, t: float, w1: npt.ArrayLike, a1: npt.ArrayLike, q1: npt.ArrayLike, w2: npt.ArrayLike,
              a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
-        """One sample (the live path, per forearm sample): :meth:`update` of one row; returns rel (4,) and
-        the relative heading's variance."""
+        """One sample (the live path, per forearm sample): :meth:`update` of one row; returns the turn
+        (4,) and the relative heading's variance."""
         due = min(self._next_lever, self._next_axes if self.dof else math.inf)
         if not t < due:  # a fit is due (or the first sample): the general path
             rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
-            rel, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
-            return rel[0], float(var[0])
+            turn, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
+            return turn[0], float(var[0])
         one = self._one
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
         _track(*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers,
-               self.state, self._rel1, self._var1, self._dw1)
+               self.state, self._turn1, self._rel1, self._var1, self._dw1)
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._rel1[0])
-        return self._rel1[0].copy(), float(self._var1[0])
+        return self._turn1[0].copy(), float(self._var1[0])
 
     def _rows(self, rate: float) -> FloatArray:
         """The window's rows decimated to about ``rate`` Hz."""
@@ -614,33 +620,22 @@ def track_pair(
     q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
     q2 = np.where(r2.initialised[:, None], r2.quat, np.nan)
     tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
-    rel, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
-    return pair_result(r1.quat, r2.quat, rel, var, levers, axes)
+    turn, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
+    return pair_result(r1.quat, r2.quat, turn, var, levers, axes)
 
 
-@njit(cache=True)
-def _joint_quat(q1, q2, rel):
-    if not np.isfinite(rel[0]):  # before either filter has an orientation: no correction
-        return q2.copy()
-    w, x, y, z = mul_s(q1[0], q1[1], q1[2], q1[3], rel[0], rel[1], rel[2], rel[3])
-    sign = -1.0 if w < 0 else 1.0
-    return np.array([sign * w, sign * x, sign * y, sign * z])
+def joint_quat(q2: FloatArray, turn: FloatArray) -> FloatArray:
+    """Sensor 2's orientation through the joint: the tracker's turn ⊗ its own q₂; one sample, for the live
+    path (:func:`pair_result` is the same over arrays)."""
+    return np.array(mul_s(float(turn[0]), float(turn[1]), float(turn[2]), float(turn[3]),
+                          float(q2[0]), float(q2[1]), float(q2[2]), float(q2[3])))
 
 
-def joint_quat(q1: FloatArray, q2: FloatArray, rel: FloatArray) -> FloatArray:
-    """Sensor 2's orientation through the joint, q₁ ⊗ rel (its own q₂ where rel is not known yet); one
-    sample, for the live path (:func:`pair_result` is the same over arrays)."""
-    return _joint_quat(np.asarray(q1, dtype=np.float64), np.asarray(q2, dtype=np.float64),
-                       np.asarray(rel, dtype=np.float64))
-
-
-def pair_result(q1: FloatArray, q2: FloatArray, rel: FloatArray, var: FloatArray, levers: FloatArray,
+def pair_result(q1: FloatArray, q2: FloatArray, turn: FloatArray, var: FloatArray, levers: FloatArray,
                 axes: FloatArray) -> PairResult:
-    """The :class:`PairResult` of the tracker's outputs and both sensors' own orientations."""
-    own = qt.multiply(qt.conjugate(q1), q2)  # before either filter has an orientation: no correction
-    rel = np.where(np.isfinite(rel[:, :1]), rel, own)
-    quat2 = qt.canonical(qt.multiply(q1, rel))
-    turn = qt.multiply(quat2, qt.conjugate(q2))  # what the joint did to sensor 2's own filter
+    """The :class:`PairResult` of the tracker's outputs (:meth:`JointTracker.update`) and both sensors' own
+    orientations."""
+    quat2 = qt.multiply(turn, q2)  # no sign change: an identity turn leaves q₂ exactly as it was
     offset = 2.0 * np.arctan2(turn[:, 3], turn[:, 0])
     offset = np.arctan2(np.sin(offset), np.cos(offset))
     sigma = np.sqrt(var)

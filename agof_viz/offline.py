@@ -44,6 +44,7 @@ from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
+from agof_viz.joints import Joint, JointTracker, PairResult, pair_result
 from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, facing_of, first_still_window
 from agof_viz.recording import EstimateSeries, ParamsChange, load_session
 from agof_viz.sources.files import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
@@ -494,6 +495,8 @@ class Offline:
     filter initialised (None: never)."""
     start_why: str
     notes: tuple[str, ...]
+    joint: PairResult | None = None
+    """The joint constraint's result on the aligned rows (None: off or not two arm sensors)."""
 
     def rows(self) -> BoolArray:
         """The aligned rows worth exporting: every filter initialised, from ``start`` on."""
@@ -512,12 +515,38 @@ def _limb(trial: Trial, limb: UpperLimb | None) -> UpperLimb:
     return UpperLimb(base.side, base.upper_arm_length, base.forearm_length, base.hand_length)
 
 
+def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Aligned,
+                joint: Joint) -> PairResult | None:
+    """The upper-arm/forearm pair through the joint constraint (:class:`agof_viz.joints.JointTracker`) on
+    the aligned rows: each forearm sample with the upper arm's last sample at or before it, on the rows
+    where both filters are initialised, as the live pipeline pairs them (elsewhere the forearm's own
+    estimate); None without both sensors' raw samples."""
+    if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
+        return None
+    ready = np.flatnonzero(aligned.ready)
+    cols = {}
+    for sid in (UPPER, FORE):
+        rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], estimates[sid]
+        cols[sid] = (raw.gyr[rows] - e.bias[rows], raw.acc[rows], e.quat[rows])
+    mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
+    n = aligned.t.size
+    turn, var = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full(n, math.inf)
+    levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
+    tracker = JointTracker(joint, magnetometers=mags)
+    turn[ready], var[ready], levers[ready], axes[ready] = tracker.update(aligned.t[ready], *cols[UPPER],
+                                                                         *cols[FORE])
+    return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes)
+
+
 def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: UpperLimb | None = None,
-             facing: float = 0.0, pose: bool = True) -> Offline:
-    """From estimates on: align, then (``pose``, with both arm sensors) the N-pose and the arm on every
-    aligned row."""
+             facing: float = 0.0, pose: bool = True, joint: Joint | None = "2d") -> Offline:
+    """From estimates on: align, the forearm through the ``joint`` constraint (None: each sensor alone),
+    then (``pose``, with both arm sensors) the N-pose and the arm on every aligned row."""
     est = dict(estimates)
     aligned = align(est)
+    pair = track_joint(trial, est, aligned, joint) if joint is not None else None
+    if pair is not None:  # the arm rests on the constraint's forearm, as live
+        aligned = dataclasses.replace(aligned, quat={**aligned.quat, FORE: pair.quat2})
     arm = _limb(trial, limb)
     notes: list[str] = []
     cal = None
@@ -532,11 +561,13 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
         start, why = float(aligned.t[np.argmax(aligned.ready)]), "every filter initialised"
     else:
         start, why = None, ""
-    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes))
+    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes), pair)
 
 
 def process(source: str | Path | Recording | Trial, params: ParamsArg = None, *, refilter: bool = False,
-            limb: UpperLimb | None = None, facing: float = 0.0, pose: bool = True) -> Offline:
+            limb: UpperLimb | None = None, facing: float = 0.0, pose: bool = True,
+            joint: Joint | None = "2d") -> Offline:
     """The whole path: :func:`load` (unless given a :class:`Trial`), :func:`estimate`, :func:`assemble`."""
     trial = source if isinstance(source, Trial) else load(source)
-    return assemble(trial, estimate(trial, params, refilter=refilter), limb=limb, facing=facing, pose=pose)
+    return assemble(trial, estimate(trial, params, refilter=refilter), limb=limb, facing=facing, pose=pose,
+                    joint=joint)

@@ -24,6 +24,7 @@ import numpy.typing as npt
 from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
+from agof_viz.joints import Joint
 from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb
 from agof_viz.sources.files import Recording
 
@@ -125,15 +126,18 @@ class SessionPlayer:
     ``view_at`` the current time. Not thread-safe by itself: the pipeline thread owns it.
 
     ``params``: what a recording without recorded estimates is filtered with (default: the recommended
-    mode); ``limb`` and ``facing``: the arm and heading for a recording that does not record its own."""
+    mode); ``limb`` and ``facing``: the arm and heading for a recording that does not record its own;
+    ``joint``: the elbow constraint (None: each sensor alone)."""
 
     def __init__(self, path: str | Path | Recording, params: AgofParams | None = None,
-                 limb: UpperLimb | None = None, facing: float = 0.0) -> None:
+                 limb: UpperLimb | None = None, facing: float = 0.0, joint: Joint | None = "2d") -> None:
         start = time.perf_counter()
         self.trial = offline.load(path)
         self.path = self.trial.path
         self._limb_in = limb
         self.facing = facing
+        self.joint = joint
+        """The elbow constraint the arm rests on, as live (:func:`agof_viz.offline.track_joint`)."""
         estimates = offline.estimate(self.trial, params)
         self.params: dict[int, AgofParams] = {sid: e.params or params or AgofParams()
                                               for sid, e in estimates.items()}
@@ -191,7 +195,7 @@ class SessionPlayer:
             if score is not None:
                 self.rmse[sid] = score
         self.offline = offline.assemble(self.trial, {sid: tr.estimates for sid, tr in self.tracks.items()},
-                                        limb=self._limb_in, facing=self.facing)
+                                        limb=self._limb_in, facing=self.facing, joint=self.joint)
         self.limb = self.offline.limb
         for note in self.offline.notes:
             self._note(f"replay: {note}")

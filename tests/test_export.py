@@ -440,10 +440,14 @@ def _live_session(folder: Path, name: str = "paper", calibrate: bool = False) ->
     """A session recorded as the live pipeline records one, in paper mode with β = 0: the live filter
     sample by sample, one parameter change of the forearm's half-way (what a user who never touched the
     defaults could not re-create by filtering again with them); with ``calibrate``, the automatic N-pose
-    on the first second with both filters initialised and a joint-angle row per forearm sample after it."""
+    on the first second with both filters initialised and a joint-angle row per forearm sample after it,
+    the forearm through the elbow constraint as the pipeline tracks it (``Pipeline._joint_sample``)."""
     from agof_viz.filters.agof import Agof
+    from agof_viz.joints import JointTracker, joint_quat
     from agof_viz.recording import SessionWriter
 
+    tracker = JointTracker("2d", magnetometers=True)
+    latest = {}
     rec = Simulator(SimConfig(rate=100.0, seed=6)).generate(12.0)
     params = AgofParams.paper(beta=0.0)
     filters = {0: Agof(params), 1: Agof(params)}
@@ -465,14 +469,19 @@ def _live_session(folder: Path, name: str = "paper", calibrate: bool = False) ->
             f.update(smp.t, smp.gyr, smp.acc, smp.mag)
             w.write_estimate(smp.sensor, smp.t, f.quat, f.bias, f.acc_rejected, f.mag_rejected)
             prev = smp.t
-            if not calibrate or smp.sensor != 1:
+            latest[smp.sensor] = smp
+            if not calibrate or smp.sensor != 1 or not (filters[0].initialised and filters[1].initialised):
                 continue
+            up, fore = filters[0], filters[1]
+            turn, _ = tracker.step(smp.t, latest[0].gyr - up.bias, latest[0].acc, up.quat,
+                                   smp.gyr - fore.bias, smp.acc, fore.quat)
+            q_fore = joint_quat(fore.quat, turn)
             if limb.calibration is not None:
-                w.write_angles(smp.t, limb.pose(filters[0].quat, filters[1].quat))
-            elif filters[0].initialised and filters[1].initialised:
+                w.write_angles(smp.t, limb.pose(up.quat, q_fore))
+            else:
                 t_cal = smp.t if t_cal is None else t_cal
-                for sid in (0, 1):
-                    window[sid].append(filters[sid].quat)
+                window[0].append(up.quat)
+                window[1].append(q_fore)
                 if smp.t - t_cal >= 1.0:
                     limb.calibrate_static(np.array(window[0]), np.array(window[1]), facing=FACING)
                     w.update_sidecar(limb=limb)

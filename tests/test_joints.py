@@ -152,5 +152,5 @@ def test_the_tracker_fed_in_chunks_equals_the_batch():
     assert np.isfinite(live.lever).all()
     stepped = JointTracker("2d")  # the pipeline's path: one forearm sample at a time
     steps = [stepped.step(*(x[i] for x in inputs)) for i in range(t.size)]
-    np.testing.assert_allclose(np.array([rel for rel, _ in steps]), whole[0], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(np.array([turn for turn, _ in steps]), whole[0], atol=1e-12, rtol=0)
     np.testing.assert_allclose(np.array([var for _, var in steps]), whole[1], atol=1e-12, rtol=0)

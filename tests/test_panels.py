@@ -443,7 +443,7 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
     assert wait_until(lambda: rig.snap().timeline.rmse != before, 5.0)
     now = rig.snap().timeline
     assert now.rmse == pytest.approx(now.paper_rmse)
-    assert any("re-filtered the whole recording" in m for m in rig.snap().messages)
+    assert any("re-filtered the whole recording" in m for m in rig.snap().messages), rig.snap().messages
 
     rec = panel.recording
     rec.export_format.value = "sto"

@@ -285,10 +285,10 @@ class Pipeline:
             self._reply("filter", f"Applied to {what}" + (f": {describe(changes)}" if changes else "")
                         + (f" (set from {origin})" if origin else ""))
             if self._player is not None:
-                with self._lock:
+                with self._lock:  # the message with the new estimates: a reader never sees one alone
                     seconds = self._player.refilter(new, sensor)
                     self._seq += 1
-                self._message(f"re-filtered the whole recording in {seconds:.2f} s")
+                    self._message(f"re-filtered the whole recording in {seconds:.2f} s")
         finally:
             self._applied_request = max(self._applied_request, rid)
 
@@ -819,7 +819,7 @@ class Pipeline:
         try:
             limb = UpperLimb(self.limb.side, self.limb.upper_arm_length, self.limb.forearm_length,
                              self.limb.hand_length)
-            pl = SessionPlayer(url, self._base_params, limb, self.facing)
+            pl = SessionPlayer(url, self._base_params, limb, self.facing, self._joint_mode)
         except (ValueError, OSError) as exc:
             line = f"cannot open {url}: {exc}"
             self._message(line)
@@ -944,9 +944,9 @@ class Pipeline:
         if self._tracker is None:
             both = self._use_mag and {UPPER, FORE} <= self._mag_seen
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
-        rel, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
-                                      np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
-        q = joint_quat(up.quat, fore.quat, rel)
+        turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
+                                       np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
+        q = joint_quat(fore.quat, turn)
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
         self._joint_var = var
