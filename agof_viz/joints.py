@@ -27,6 +27,7 @@ filters, then the tracker), so every output uses only the samples up to it.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Literal
 
@@ -287,11 +288,29 @@ def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
 
 
 @njit(cache=True)
+def _inv(a):
+    """The inverse of a 1×1 or 3×3 matrix in closed form (numba's LAPACK path compiles slowly)."""
+    if a.shape[0] == 1:
+        return 1.0 / a
+    out = np.empty((3, 3))
+    out[0, 0] = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    out[0, 1] = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
+    out[0, 2] = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    out[1, 0] = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    out[1, 1] = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
+    out[1, 2] = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
+    out[2, 0] = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    out[2, 1] = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
+    out[2, 2] = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return out / (a[0, 0] * out[0, 0] + a[0, 1] * out[1, 0] + a[0, 2] * out[2, 0])
+
+
+@njit(cache=True)
 def _correct(s, y, h, var):
     """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ, noise var."""
     p = s[_P:_P + 9].reshape(3, 3)
     m = y.shape[0]
-    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + np.eye(m) * var)
+    k = p @ h.T @ _inv(h @ p @ h.T + np.eye(m) * var)
     dx = k @ y
     rel = _qmul(_qexp(dx), s[_REL:_REL + 4])
     s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
@@ -395,7 +414,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s,
                     h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])  # −[v]×
                     var = JOINT_NOISE**2 * counted
                     p = s[_P:_P + 9].reshape(3, 3)
-                    m2 = y @ np.linalg.inv(h @ p @ h.T + np.eye(3) * var) @ y
+                    m2 = y @ _inv(h @ p @ h.T + np.eye(3) * var) @ y
                     if m2 > GATE**2:
                         y = y * (GATE / math.sqrt(m2))
                     _correct(s, y, h, var)
@@ -430,12 +449,98 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s,
             out_var[i] = s[_VAR]
 
 
-class _Window:
-    """The last ``FIT_WINDOW`` s of a pair's samples, for the fits (t, w1, w2, a1, a2, ω̇1, ω̇2, rel per row),
-    in a buffer that grows by doubling and drops its old rows only when full (appending a chunk copies the
-    chunk, not the window)."""
+HEADING_SEARCH = 10
+"""Degrees between the trial headings of the axes' heading search (while acquiring)."""
+SEARCH_SHARP = 4.0
+"""The search's best heading counts only when its residual is this many times below any other local
+minimum's."""
+SEARCH_SIGMA = math.radians(10.0)
+"""rad: the uncertainty of a heading the search found."""
 
-    WIDTH = 23
+
+def _hinge_cost(rel: FloatArray, w1: FloatArray, w2: FloatArray) -> float:
+    """The share of the relative rate off its principal axis with these relative orientations (0 for a
+    perfect hinge)."""
+    wrel = qt.rotate(rel, w2) - w1
+    wrel = wrel[np.linalg.norm(wrel, axis=1) > 0.2]
+    if wrel.shape[0] < 100:
+        return math.inf
+    sv = np.linalg.svd(wrel, compute_uv=False)
+    return float(math.sqrt((sv[1] ** 2 + sv[2] ** 2) / max(float(np.sum(sv**2)), 1e-12)))
+
+
+def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArray,
+                   dof: int) -> tuple[float, float] | None:
+    """While acquiring: the turn about the vertical (rad) of the relative orientations ``rel`` that makes
+    the relative rate best fit a hinge (dof 1) or an elbow (dof 2), by trying headings every
+    ``HEADING_SEARCH`` degrees (q1: sensor 1's own orientations, whose vertical the turn is about), with
+    its variance; None when no heading stands out (``SEARCH_SHARP``): a hinge's plane or an elbow's
+    axes that fit several headings say nothing."""
+    from scipy.optimize import least_squares
+
+    turns = np.radians(np.arange(0.0, 360.0, HEADING_SEARCH))
+    c1 = qt.conjugate(q1)
+
+    def turned(a: float) -> FloatArray:
+        return qt.multiply(qt.multiply(c1, qt.from_rotvec([0.0, 0.0, a])), qt.multiply(q1, rel))
+
+    if dof == 1:
+        costs = np.array([_hinge_cost(turned(a), w1, w2) for a in turns])
+    else:
+        wrel_rows = np.linalg.norm(w2, axis=1) + np.linalg.norm(w1, axis=1) > 0.2
+        rel, q1, c1, w1, w2 = rel[wrel_rows], q1[wrel_rows], c1[wrel_rows], w1[wrel_rows], w2[wrel_rows]
+        if rel.shape[0] < 100:
+            return None
+        warm = None
+        costs = np.empty(turns.size)
+        for k, a in enumerate(turns):  # each trial heading's best axes, from the last trial's
+            r = turned(float(a))
+
+            def residual(p: FloatArray, r: FloatArray = r) -> FloatArray:
+                b = qt.rotate(r, np.tile(_sph(p[2:]), (r.shape[0], 1)))
+                nrm = np.cross(_sph(p[:2]), b)
+                wr = qt.rotate(r, w2) - w1
+                return np.sum(nrm * wr, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+
+            starts = [warm] if warm is not None else [np.array([x, y, -x, y + 1.0]) for x in (0.3, -0.3)
+                                                       for y in (0.0, 1.5, 3.0, -1.5)]
+            sol = min((least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=40) for s0 in starts),
+                      key=lambda z: z.cost)
+            warm = sol.x
+            costs[k] = sol.cost
+    best = int(np.argmin(costs))
+    if not np.isfinite(costs[best]):
+        return None
+    # the best heading must beat every other local minimum clearly: a joint's rate constraint also fits the
+    # heading half a turn away in part (an axis taken the other way round), and a weak motion fits many
+    n = costs.size
+    minima = [k for k in range(n) if costs[k] <= costs[k - 1] and costs[k] <= costs[(k + 1) % n] and k != best
+              and min(abs(k - best), n - abs(k - best)) > 2]
+    if minima and costs[best] * SEARCH_SHARP > min(costs[k] for k in minima):
+        return None
+    # the minimum's neighbourhood: a parabola through the three trials around it
+    lo, hi = costs[best - 1], costs[(best + 1) % costs.size]
+    curv = lo + hi - 2.0 * costs[best]
+    shift = 0.5 * (lo - hi) / curv if curv > 0 else 0.0
+    turn = float(turns[best]) + math.radians(HEADING_SEARCH) * float(np.clip(shift, -0.5, 0.5))
+    return math.atan2(math.sin(turn), math.cos(turn)), SEARCH_SIGMA**2
+
+
+def _heading_measurement(s: FloatArray, turn: float, var: float) -> None:
+    """The acquisition filter measures δ turned by ``turn`` with variance ``var`` (a Kalman update on the
+    circle)."""
+    g = s[_VAR] / (s[_VAR] + var)
+    d = s[_DELTA] + g * turn
+    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
+    s[_VAR] *= 1.0 - g
+
+
+class _Window:
+    """The last ``FIT_WINDOW`` s of a pair's samples for the fits (per row t, w1, w2, a1, a2, ω̇1, ω̇2,
+    rel, q1), in a buffer that grows by doubling and drops its old rows only when full (appending a
+    chunk copies the chunk, not the window)."""
+
+    WIDTH = 27
 
     def __init__(self) -> None:
         self._buf = np.empty((1024, self.WIDTH))
@@ -498,6 +603,7 @@ class JointTracker:
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
+        self._started_at = math.nan  # about when the relative filter took over (the first fit after)
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
                a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -525,7 +631,7 @@ class JointTracker:
                        rel[seg], var[seg], dw[seg])
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
-                                                     rel[seg]]))
+                                                     rel[seg], q1[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
                 if t[j] >= self._next_lever:
                     self._fit_levers()
@@ -551,7 +657,8 @@ class JointTracker:
             one[k][0] = v
         _track(*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers,
                self.state, self._turn1, self._rel1, self._var1, self._dw1)
-        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._rel1[0])
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._rel1[0],
+                          one[3][0])
         return self._turn1[0].copy(), float(self._var1[0])
 
     def _rows(self, rate: float) -> FloatArray:
@@ -585,7 +692,23 @@ class JointTracker:
         rows = rows[np.all(np.isfinite(rows), axis=1)]
         if rows.shape[0] < 100:
             return
-        fit = fit_axes(qt.normalize(rows[:, 19:23]), rows[:, 1:4], rows[:, 4:7], self.dof, self._warm)
+        if self.state[_STARTED] > 0:
+            if math.isnan(self._started_at):
+                self._started_at = float(rows[-1, 0])
+            # the axes from the relative filter's own rows only: rows from the acquisition carry its
+            # heading error, which axes fitted on them would hand back to the filter
+            rows = rows[rows[:, 0] >= self._started_at]
+            if rows.shape[0] < 100:
+                return
+        rel = qt.normalize(rows[:, 19:23])
+        if self.state[_STARTED] == 0:  # acquiring: the axes may tell the heading the accelerations do not
+            found = search_heading(rel, qt.normalize(rows[:, 23:27]), rows[:, 1:4], rows[:, 4:7], self.dof)
+            if found is not None:
+                turn, var = found
+                _heading_measurement(self.state, turn, var)
+                rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
+                                  qt.multiply(rows[:, 23:27], rel))
+        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm)
         if fit is None:
             return
         a1, a2, c, self._warm = fit
@@ -642,3 +765,31 @@ def pair_result(q1: FloatArray, q2: FloatArray, turn: FloatArray, var: FloatArra
     return PairResult(quat1=q1, quat2=quat2, heading_offset=offset, heading_sigma=sigma,
                       converged=sigma < CONVERGED_SIGMA, lever1=levers[:, :3], lever2=levers[:, 3:],
                       axis1=axes[:, :3], axis2=axes[:, 3:])
+
+
+_compiled = threading.Event()
+_compiling: threading.Thread | None = None
+_compile_lock = threading.Lock()
+
+
+def _compile() -> None:
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    g = np.array([0.0, 0.0, 9.81])
+    tracker = JointTracker("2d")
+    for k in range(3):
+        tracker.step(0.01 * k, np.zeros(3), g, q, np.zeros(3), g, q)
+    joint_quat(q, q)
+    _compiled.set()
+
+
+def compiled() -> threading.Event:
+    """Set once the tracker's compiled kernel is loaded; the first call starts loading it in a background
+    thread (on a fresh install numba compiles it, which takes tens of seconds; afterwards it loads from
+    its cache in about a second). The live path tracks the pair only once it is set, so the app never
+    waits for it."""
+    global _compiling
+    with _compile_lock:
+        if _compiling is None:
+            _compiling = threading.Thread(target=_compile, name="joints-compile", daemon=True)
+            _compiling.start()
+    return _compiled

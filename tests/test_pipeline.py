@@ -394,6 +394,9 @@ def _relative_error(snap) -> tuple[float, float]:
 def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(tmp_path):
     """6D: the forearm filter's heading is its own; after four minutes of the script the constraint has the
     relative orientation, says it has converged, and the panel's view says the heading drifts."""
+    from agof_viz.joints import compiled
+
+    assert compiled().wait(180.0)  # the tracker's kernel (the app tracks the pair once it has loaded)
     p = Pipeline("sim://arm?seed=1&speed=0&seconds=240&magnetometer=false", recordings=tmp_path / "rec",
                  calibrations=tmp_path / "cal").start()
     try:
@@ -410,6 +413,9 @@ def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(
 
 
 def test_the_elbow_constraint_can_be_turned_off_and_the_magnetometers_too(tmp_path):
+    from agof_viz.joints import compiled
+
+    assert compiled().wait(180.0)
     p = Pipeline("sim://arm?seed=2&speed=0&seconds=20", recordings=tmp_path / "rec",
                  calibrations=tmp_path / "cal").start()
     try:

@@ -41,6 +41,7 @@ from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
 from agof_viz.joints import CONVERGED_SIGMA, STARTED, Joint, JointTracker, joint_quat
+from agof_viz.joints import compiled as joints_compiled
 from agof_viz.limb import UpperLimb, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
@@ -174,6 +175,7 @@ class Pipeline:
         self._live_params: tuple[AgofParams, dict[int, AgofParams]] | None = None
         self._compare_mode: str | None = None  # the A/B comparison filter (a setting: kept across runs)
         self._joint_mode: Joint | None = joint  # the elbow constraint (a setting); None: off
+        self._joint_ready = joints_compiled()  # its kernel loads beside the app, never in the way
         self._use_mag = use_magnetometer
         self.timeline = timeline  # recordings open on a timeline (else they stream like a board)
         self._requests: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
@@ -305,6 +307,11 @@ class Pipeline:
     @property
     def use_magnetometer(self) -> bool:
         return self._use_mag
+
+    @property
+    def joint_ready(self) -> bool:
+        """The elbow constraint's compiled kernel is loaded (see :func:`agof_viz.joints.compiled`)."""
+        return self._joint_ready.is_set()
 
     def set_joint(self, joint: Joint | None) -> None:
         """Track the upper-arm/forearm pair with this joint constraint from now on (None: each sensor
@@ -938,7 +945,8 @@ class Pipeline:
         sample and this forearm sample (the tracker of :mod:`agof_viz.joints`, as offline), or the forearm
         filter's own while the constraint is off or either filter is still starting."""
         up, su = self._filters.get(UPPER), self._latest.get(UPPER)
-        if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised):
+        if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised) \
+                or not self._joint_ready.is_set():
             self._joint_q = self._joint_view = None
             return fore.quat
         if self._tracker is None:

@@ -18,12 +18,14 @@ NO_MAG_DRIFT = ("No magnetometer: the arm's heading (which way it points in the 
                 "joint angles stay right while the elbow constraint holds.")
 
 
-def describe(view: JointView | None, joint: Joint | None, use_mag: bool) -> str:
+def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: bool = True) -> str:
     """The folder's status line (markdown)."""
     if joint is None:
         return ("Off: each sensor is filtered alone" + ("." if use_mag else
                 "; without magnetometers the forearm's heading drifts away from the upper arm's, and the "
                 "elbow angles with it."))
+    if not ready:
+        return "Starting: the constraint's compiled code is loading (the first run compiles it, ~30 s)."
     if view is None:
         return "Waiting for both sensors' filters to start."
     if not view.levers_found:
@@ -58,4 +60,5 @@ class JointPanel:
         on_change(self.use_mag, lambda: pipeline.set_use_magnetometer(bool(self.use_mag.value)))
 
     def refresh(self, snap: Snapshot) -> None:
-        show(self.text, describe(snap.joint, self.pipeline.joint, self.pipeline.use_magnetometer))
+        p = self.pipeline
+        show(self.text, describe(snap.joint, p.joint, p.use_magnetometer, p.joint_ready))
