@@ -184,6 +184,21 @@ def _sph(x: FloatArray) -> FloatArray:
 AxisFit = tuple[FloatArray, FloatArray, float, FloatArray | None]
 
 
+def _elbow_residual(p: FloatArray, rel: FloatArray, wrel: FloatArray, scale: float) -> FloatArray:
+    """An elbow's residuals for axes p (j₁, j₂ in spherical angles): per row the relative rate off the
+    plane of j₁ and R(rel) j₂, then (weighted by ``scale``, rad/s) how far the angle between the axes
+    strays from its mean. The rate alone also fits other pairs of axes on some motions (the two long axes
+    of an arm that flexes and turns in phases); only the true pair keeps its angle."""
+    b = qt.rotate(rel, np.tile(_sph(p[2:]), (rel.shape[0], 1)))
+    a1 = _sph(p[:2])
+    nrm = np.cross(a1, b)
+    rate = np.sum(nrm * wrel, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+    if scale == 0.0:
+        return rate
+    dots = b @ a1
+    return np.concatenate([rate, scale * (dots - dots.mean())])
+
+
 def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
              warm: FloatArray | None = None) -> AxisFit | None:
     """A hinge's axis (dof 1) or an elbow's flexion axis j₁ (frame 1) and pronation axis j₂ (frame 2)
@@ -209,17 +224,17 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
         a2 = in2.mean(axis=0)
         return a1, a2 / np.linalg.norm(a2), 1.0, None
 
+    scale = float(np.sqrt(np.mean(np.sum(wrel**2, axis=1))))
+
     def residual(p: FloatArray) -> FloatArray:
-        a = qt.rotate(rel, np.tile(_sph(p[2:]), (rel.shape[0], 1)))
-        nrm = np.cross(_sph(p[:2]), a)
-        return np.sum(nrm * wrel, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+        return _elbow_residual(p, rel, wrel, scale)
 
     # the first fit searches from several starts; later ones start from the last answer, used or not
     starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
                                                for b in (0.0, 1.5, 3.0, -1.5)]
     best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
                key=lambda sol: sol.cost)
-    rms = math.sqrt(2.0 * best.cost / rel.shape[0])
+    rms = float(np.sqrt(np.mean(_elbow_residual(best.x, rel, wrel, 0.0)[: rel.shape[0]] ** 2)))
     a1, a2 = _sph(best.x[:2]), _sph(best.x[2:])
     if rms >= AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel**2, axis=1)))):
         return np.full(3, np.nan), np.full(3, np.nan), math.nan, best.x
@@ -496,11 +511,12 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
         for k, a in enumerate(turns):  # each trial heading's best axes, from the last trial's
             r = turned(float(a))
 
-            def residual(p: FloatArray, r: FloatArray = r) -> FloatArray:
-                b = qt.rotate(r, np.tile(_sph(p[2:]), (r.shape[0], 1)))
-                nrm = np.cross(_sph(p[:2]), b)
-                wr = qt.rotate(r, w2) - w1
-                return np.sum(nrm * wr, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
+            wr = qt.rotate(r, w2) - w1
+            scale = float(np.sqrt(np.mean(np.sum(wr**2, axis=1))))
+
+            def residual(p: FloatArray, r: FloatArray = r, wr: FloatArray = wr,
+                         scale: float = scale) -> FloatArray:
+                return _elbow_residual(p, r, wr, scale)
 
             starts = [warm] if warm is not None else [np.array([x, y, -x, y + 1.0]) for x in (0.3, -0.3)
                                                        for y in (0.0, 1.5, 3.0, -1.5)]
