@@ -199,15 +199,30 @@ def _elbow_residual(p: FloatArray, rel: FloatArray, wrel: FloatArray, scale: flo
     return np.concatenate([rate, scale * (dots - dots.mean())])
 
 
+def _sph_of(v: FloatArray) -> FloatArray:
+    """The spherical angles of :func:`_sph` for the unit vector ``v``."""
+    return np.array([math.asin(float(np.clip(v[2], -1.0, 1.0))), math.atan2(float(v[1]), float(v[0]))])
+
+
+HINT_TIE = 2.0
+"""Elbow fits within this factor of the best cost count as equally good: the axis hint chooses."""
+
+
 def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
-             warm: FloatArray | None = None) -> AxisFit | None:
+             warm: FloatArray | None = None, hint2: FloatArray | None = None) -> AxisFit | None:
     """A hinge's axis (dof 1) or an elbow's flexion axis j₁ (frame 1) and pronation axis j₂ (frame 2)
     (dof 2) from the relative rate R(rel) ω₂ − ω₁ over the rows given, with rel the relative orientation in
     use: the hinge's as the rate's principal direction, the elbow's as the axes whose plane holds the rate
     (least squares, Huber; ``warm`` is the last fit's answer to start from). Returns (j₁, j₂, c, warm):
     for a hinge j₂ is its axis in frame 2 and c = 1, for an elbow c is cos of the angle between the two
     axes (the carrying angle's complement), held by the joint; None when the rows do not fit the joint
-    (``AXIS_PLANAR``), with the warm start still returned through the last element when there was one."""
+    (``AXIS_PLANAR``), with the warm start still returned through the last element when there was one.
+
+    ``hint2`` (an elbow's): roughly where j₂ lies in frame 2 (the forearm's long axis from the N-pose). A
+    motion that moves one degree of freedom at a time (flexion at one pronation, pronation at one
+    flexion, as exercises do) fits the swapped pair as well — the pronation axis fixed in the upper arm,
+    the flexion axis in the forearm —; among fits as good (``HINT_TIE``) the one whose j₂ is nearest the
+    hint is taken. Without a warm start the fit tries several starts (and the hint's)."""
     from scipy.optimize import least_squares
 
     wrel = qt.rotate(rel, w2) - w1
@@ -232,8 +247,14 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     # the first fit searches from several starts; later ones start from the last answer, used or not
     starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
                                                for b in (0.0, 1.5, 3.0, -1.5)]
-    best = min((least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts),
-               key=lambda sol: sol.cost)
+    if warm is None and hint2 is not None:
+        h = _sph_of(hint2 / np.linalg.norm(hint2))
+        starts += [np.array([a, b, h[0], h[1]]) for a in (0.3, -0.3) for b in (0.0, 1.5, 3.0, -1.5)]
+    sols = [least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts]
+    best = min(sols, key=lambda sol: sol.cost)
+    if hint2 is not None:
+        tied = [sol for sol in sols if sol.cost <= HINT_TIE * best.cost]
+        best = max(tied, key=lambda sol: abs(float(_sph(sol.x[2:]) @ hint2)))
     rms = float(np.sqrt(np.mean(_elbow_residual(best.x, rel, wrel, 0.0)[: rel.shape[0]] ** 2)))
     a1, a2 = _sph(best.x[:2]), _sph(best.x[2:])
     if rms >= AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel**2, axis=1)))):
@@ -620,6 +641,7 @@ class JointTracker:
         self._next_lever = math.nan
         self._next_axes = math.nan
         self._started_at = math.nan  # about when the relative filter took over (the first fit after)
+        self._hint2: FloatArray | None = None
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
                a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -657,6 +679,12 @@ class JointTracker:
                     self._next_axes = t[j] + AXIS_REFIT
             i = j
         return turn, var, levers, axes
+
+    def set_axis_hint(self, axis2: npt.ArrayLike) -> None:
+        """Where an elbow's pronation axis roughly lies in sensor 2's frame (the forearm's long axis, from
+        the N-pose); the next axis fit starts afresh with it (see :func:`fit_axes`)."""
+        self._hint2 = np.asarray(axis2, dtype=np.float64) / float(np.linalg.norm(axis2))
+        self._warm = None
 
     def step(self, t: float, w1: npt.ArrayLike, a1: npt.ArrayLike, q1: npt.ArrayLike, w2: npt.ArrayLike,
              a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
@@ -724,7 +752,7 @@ class JointTracker:
                 _heading_measurement(self.state, turn, var)
                 rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
                                   qt.multiply(rows[:, 23:27], rel))
-        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm)
+        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)
         if fit is None:
             return
         a1, a2, c, self._warm = fit

@@ -135,6 +135,10 @@ class SegmentCalibration:
     method: str = "static"
     notes: tuple[str, ...] = ()
 
+    def forearm_axis(self) -> FloatArray:
+        """The forearm's long axis (its Y: pronation turns about it) in the forearm sensor's frame."""
+        return qt.rotate(self.forearm_offset, np.array([0.0, 1.0, 0.0]))
+
 
 @dataclass(frozen=True)
 class LimbPose:

@@ -533,6 +533,9 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     turn, var = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full(n, math.inf)
     levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
     tracker = JointTracker(joint, magnetometers=mags)
+    recorded = trial.limb.calibration if trial.limb is not None else None
+    if recorded is not None and joint == "2d":  # the elbow's pronation axis, roughly: see fit_axes
+        tracker.set_axis_hint(recorded.forearm_axis())
     turn[ready], var[ready], levers[ready], axes[ready] = tracker.update(aligned.t[ready], *cols[UPPER],
                                                                          *cols[FORE])
     return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes)

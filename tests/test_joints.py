@@ -154,3 +154,26 @@ def test_the_tracker_fed_in_chunks_equals_the_batch():
     steps = [stepped.step(*(x[i] for x in inputs)) for i in range(t.size)]
     np.testing.assert_allclose(np.array([turn for turn, _ in steps]), whole[0], atol=1e-12, rtol=0)
     np.testing.assert_allclose(np.array([var for _, var in steps]), whole[1], atol=1e-12, rtol=0)
+
+
+def test_the_forearm_axis_hint_tells_flexion_from_pronation():
+    """The simulator's script flexes the elbow at one pronation and turns the forearm at one flexion, so the
+    relative rate alone fits the swapped pair of axes as well; the forearm's long axis (from the N-pose)
+    picks the true pair: flexion about the humerus's Z, pronation about the forearm's Y."""
+    from agof_viz.joints import fit_axes
+    from agof_viz.sources.simulator import Simulator
+
+    rec = Simulator(seed=1).generate(120.0)
+    rel = qt.multiply(qt.conjugate(rec.sensor_quat[0]), rec.sensor_quat[1])
+    flexion = qt.rotate(qt.conjugate(rec.mounting[0]), [0.0, 0.0, 1.0])  # humerus Z, upper-arm sensor frame
+    long_axis = qt.rotate(qt.conjugate(rec.mounting[1]), [0.0, 1.0, 0.0])  # forearm Y, forearm sensor frame
+    still = rec.t < 1.0  # the N-pose: the forearm hangs, its long axis vertical
+    hint = qt.rotate_inverse(qt.mean(rec.sensor_quat[1][still]), [0.0, 0.0, 1.0])
+    assert abs(float(hint @ long_axis)) > 0.99
+    for lo in (0.0, 60.0):  # two loops of the script: without the hint the second fits the swapped pair
+        rows = np.flatnonzero((rec.t >= lo) & (rec.t < lo + 60.0))[::8]
+        fit = fit_axes(rel[rows], rec.gyr[0][rows], rec.gyr[1][rows], 2, hint2=hint)
+        assert fit is not None
+        a1, a2, c, _ = fit
+        assert abs(float(a1 @ flexion)) > 0.99 and abs(float(a2 @ long_axis)) > 0.99, (lo, a1, a2)
+        assert abs(c) < 0.05  # the script's carrying angle is 0: the axes are perpendicular

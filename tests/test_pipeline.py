@@ -406,7 +406,7 @@ def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(
         assert view is not None and view.joint == "2d" and not view.magnetometers
         assert view.acquired and view.levers_found and view.axes_found
         joint, own = _relative_error(snap)
-        assert joint < 10.0 and own > 20.0, (joint, own)  # one instant; the simulator's RMS is 3–4°
+        assert joint < 6.0 and own > 20.0, (joint, own)  # one instant; the simulator's RMS is 2–3°
         assert np.isfinite(snap.history["joint_sigma"][-10:]).all()
     finally:
         p.close()

@@ -952,6 +952,7 @@ class Pipeline:
         if self._tracker is None:
             both = self._use_mag and {UPPER, FORE} <= self._mag_seen
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
+            self._axis_hint()
         turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
                                        np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
         q = joint_quat(fore.quat, turn)
@@ -960,6 +961,13 @@ class Pipeline:
         self._joint_var = var
         self._joint_own = fore.quat
         return q
+
+    def _axis_hint(self) -> None:
+        """Give the elbow's tracker the forearm's long axis from the limb calibration (see
+        :func:`agof_viz.joints.fit_axes`: it tells flexion and pronation apart)."""
+        cal = self.limb.calibration
+        if self._tracker is not None and cal is not None and self._tracker.joint == "2d":
+            self._tracker.set_axis_hint(cal.forearm_axis())
 
     def _joint_state(self) -> JointView | None:
         """The constraint's view at the newest forearm sample (None: off or not started)."""
@@ -996,6 +1004,7 @@ class Pipeline:
         try:
             self._cal_state = job.finish(self.limb)  # type: ignore[union-attr]
             self._calibrated_at = s.t
+            self._axis_hint()
             self._recorder.sidecar(sensors={**self._recorder_sensors(), **self._names},
                                    calibrations=self._calibrations, limb=self.limb)
         except CalibrationError as exc:
