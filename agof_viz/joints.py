@@ -68,7 +68,7 @@ HEADING_DRIFT = math.radians(0.3)
 """rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
 ACC_NOISE = 0.5
 """m/s²: the noise of a horizontal joint-centre acceleration during acquisition."""
-MIN_HORIZONTAL = 0.5
+MIN_HORIZONTAL = 0.2
 """m/s²: a sample whose horizontal joint acceleration is weaker than this says nothing about δ."""
 HIGH_PASS = 1.0
 """s: during acquisition the horizontal joint accelerations are high-passed with this time constant in each
@@ -679,6 +679,15 @@ class JointTracker:
                     self._next_axes = t[j] + AXIS_REFIT
             i = j
         return turn, var, levers, axes
+
+    def window_rows(self, rate: float = AXIS_RATE) -> tuple[FloatArray, FloatArray]:
+        """The recent motion as the tracker has it: sensor 1's orientation and sensor 2's through the
+        joint, (M, 4) each, the last ``FIT_WINDOW`` s at about ``rate`` Hz (for a calibration to check
+        itself against)."""
+        rows = self._rows(rate)
+        rows = rows[np.all(np.isfinite(rows[:, 19:27]), axis=1)]
+        q1 = qt.normalize(rows[:, 23:27])
+        return q1, qt.multiply(q1, qt.normalize(rows[:, 19:23]))
 
     def set_axis_hint(self, axis2: npt.ArrayLike) -> None:
         """Where an elbow's pronation axis roughly lies in sensor 2's frame (the forearm's long axis, from

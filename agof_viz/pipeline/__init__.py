@@ -42,7 +42,7 @@ from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
 from agof_viz.joints import CONVERGED_SIGMA, STARTED, Joint, JointTracker, joint_quat
 from agof_viz.joints import compiled as joints_compiled
-from agof_viz.limb import UpperLimb, facing_of
+from agof_viz.limb import UpperLimb, facing_from_flexion_axis, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.views import (
@@ -206,6 +206,13 @@ class Pipeline:
         self._joint_view: JointView | None = None  # built from the three below when read
         self._joint_var = math.inf
         self._joint_own: FloatArray | None = None
+        self._joint_turn: FloatArray | None = None
+        self._npose_basis: tuple[FloatArray, FloatArray, float] | None = None
+        """The last N-pose: both sensors' own mean orientations and the facing given."""
+        self._npose_joint = False
+        """The limb calibration rests on the constraint's forearm (re-derived from the N-pose with it)."""
+        self._npose_sigma = math.inf
+        """The relative heading's σ (rad) when it was last re-derived."""
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -923,16 +930,16 @@ class Pipeline:
             if self._auto and self._cal is None:
                 self._auto_calibration(s.t)
             if self._cal is not None and s.sensor in (UPPER, FORE):
-                self._npose_sample(s, q_arm, now)
+                self._npose_sample(s, f.quat, now)
             if self._sensor_cal is not None and s.sensor == self._sensor_cal.sensor:
                 self._sensor_calibration_sample(s, now)
             if s.sensor == FORE and rec.started and self.limb.calibration is not None \
                     and UPPER in self._filters:
                 rec.arm(s.t, self._filters[UPPER].quat, q_arm)
             if self._hist.due(s.t) and s.sensor == max(self._latest):
-                jv, jq = self._joint_state(), self._joint_q
-                row = None if jv is None or jq is None else (*jq.tolist(), math.radians(jv.sigma_deg),
-                                                                math.radians(jv.correction_deg))
+                jv = self._joint_state()
+                row = None if jv is None else (*q_arm.tolist(), math.radians(jv.sigma_deg),
+                                               math.radians(jv.correction_deg))
                 self._hist.add(s.t, self._filters, self._latest, row)
         self._processed += len(batch)
         self._arrival_wall = wall
@@ -952,15 +959,44 @@ class Pipeline:
         if self._tracker is None:
             both = self._use_mag and {UPPER, FORE} <= self._mag_seen
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
+            self._npose_joint, self._npose_sigma = False, math.inf  # a new tracker: derive the N-pose again
             self._axis_hint()
         turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
                                        np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
         q = joint_quat(fore.quat, turn)
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
-        self._joint_var = var
-        self._joint_own = fore.quat
-        return q
+        self._joint_var, self._joint_own, self._joint_turn = var, fore.quat, turn
+        if self._npose_basis is not None and (not self._npose_joint or var < (0.5 * self._npose_sigma) ** 2):
+            self._rederive_npose()  # once the constraint has it, and again each time it is twice as sure
+        # the arm rests on the constraint's forearm once the limb calibration does too
+        return q if self._npose_joint or self.limb.calibration is None else fore.quat
+
+    def _rederive_npose(self) -> None:
+        """The last N-pose again, with the forearm as the elbow constraint now has it: its own orientation
+        then, turned as the constraint turns it now (the two sensors' relative heading drifts slowly), and,
+        without magnetometers, the facing from the elbow's flexion axis (a 6D filter's heading is its own,
+        so the compass bearing given means nothing in it). Waits until the constraint has taken over (and,
+        in 6D, has the axes)."""
+        tr, basis = self._tracker, self._npose_basis
+        if tr is None or basis is None or self._joint_turn is None or tr.state[STARTED] == 0:
+            return
+        q_u, q_f, facing = basis
+        q_f = joint_quat(q_f, self._joint_turn)
+        how = "heading from the elbow constraint"
+        if not tr.magnetometers:
+            if tr.dof != 2 or not np.isfinite(tr.axis1).all():
+                return
+            facing = facing_from_flexion_axis(self.limb, q_u, q_f, tr.axis1, tr.window_rows())
+            how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
+        try:
+            self.limb.calibrate_static(q_u, q_f, facing=facing)
+        except CalibrationError as exc:
+            self._message(f"N-pose not re-derived: {exc}")
+            return
+        self._npose_joint = True
+        self._npose_sigma = math.sqrt(max(self._joint_var, 0.0))
+        self._message(f"N-pose re-derived: {how} (± {math.degrees(self._npose_sigma):.1f}°)")
 
     def _axis_hint(self) -> None:
         """Give the elbow's tracker the forearm's long axis from the limb calibration (see
@@ -1004,7 +1040,10 @@ class Pipeline:
         try:
             self._cal_state = job.finish(self.limb)  # type: ignore[union-attr]
             self._calibrated_at = s.t
+            self._npose_basis = job.means()  # type: ignore[union-attr]
+            self._npose_joint, self._npose_sigma = False, math.inf
             self._axis_hint()
+            self._rederive_npose()
             self._recorder.sidecar(sensors={**self._recorder_sensors(), **self._names},
                                    calibrations=self._calibrations, limb=self.limb)
         except CalibrationError as exc:

@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from agof_viz import quaternion as qt
 from agof_viz.calibration import (
     CalibrationError,
     GyroBiasEstimator,
@@ -50,6 +51,10 @@ class NPoseJob:
         self.q[s.sensor].append(quat)
         self.g[s.sensor].append(np.asarray(s.gyr))
         return "N-pose: hold still…", t - self.start >= self.duration
+
+    def means(self) -> tuple[FloatArray, FloatArray, float]:
+        """Both sensors' mean orientations over the window, and the facing given."""
+        return qt.mean(np.array(self.q[UPPER])), qt.mean(np.array(self.q[FORE])), self.facing
 
     def finish(self, limb: UpperLimb) -> str:
         """Calibrate ``limb`` on the collected window (CalibrationError says why it cannot)."""

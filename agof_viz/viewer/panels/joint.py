@@ -38,7 +38,12 @@ def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: 
         state = f"tracking, not converged (± {view.sigma_deg:.1f}°): move the elbow"
     axes = "" if joint == "3d" else (" · axes fitted" if view.axes_found else " · axes not fitted yet")
     line = f"{state}{axes} · heading correction {view.correction_deg:+.1f}°"
-    return line if view.magnetometers else f"{line}\n\n*{NO_MAG_DRIFT}*"
+    if view.magnetometers:
+        return line
+    if not view.converged:
+        return (f"{line}\n\n**The joint angles are not right yet:** without magnetometers they rest on the "
+                "constraint (and the N-pose is derived again with it once it has converged).")
+    return f"{line}\n\n*{NO_MAG_DRIFT}*"
 
 
 class JointPanel:
