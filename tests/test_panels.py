@@ -580,3 +580,26 @@ def test_a_peer_filter_chosen_in_the_folder_runs_beside_agof(rig: Rig) -> None:
     assert wait_until(lambda: rig.pipeline.frame().compare_label == "vqf", 5.0)
     assert rig.shows(lambda p: "Angle between the two estimates" in p.compare.text.content
                      and "A/B comparison: vqf" in p.compare.feedback.content, 10.0)
+
+
+def test_the_elbow_constraint_line_says_what_the_arm_rests_on():
+    from agof_viz.pipeline.views import JointView
+    from agof_viz.viewer.panels.joint import NO_MAG_DRIFT, describe
+
+    def view(**kw: object) -> JointView:
+        base: dict[str, object] = dict(joint="2d", acquired=True, converged=True, sigma_deg=1.2,
+                                       correction_deg=12.34, levers_found=True, axes_found=True,
+                                       magnetometers=True, npose_joint=True)
+        return JointView(**{**base, **kw})  # type: ignore[arg-type]
+
+    assert "Off: each sensor is filtered alone." == describe(None, None, True)
+    assert "forearm's heading drifts away" in describe(None, None, False)
+    assert "compiled code is loading" in describe(None, "2d", True, ready=False)
+    assert "lever arms" in describe(view(levers_found=False), "2d", True)
+    assert "searching the heading" in describe(view(acquired=False, sigma_deg=40.0), "2d", True)
+    line = describe(view(), "2d", True)
+    assert "**converged** (± 1.2°)" in line and "heading correction +12.3°" in line and "axes fitted" in line
+    assert NO_MAG_DRIFT not in line
+    assert "not right yet" in describe(view(magnetometers=False, npose_joint=False), "2d", False)
+    assert NO_MAG_DRIFT in describe(view(magnetometers=False), "2d", False)
+    assert "axes" not in describe(view(), "3d", True)

@@ -461,3 +461,25 @@ def test_a_broad_trial_shows_its_one_sensor_and_says_why_there_are_no_joint_angl
     shows(pg, "No joint angles: this source has one sensor")
     pg.wait_for_function("() => window.__viserMutable.nodeRefFromName['/solo'].visible", timeout=PAGE)
     assert not pg.evaluate("() => window.__viserMutable.nodeRefFromName['/arm/forearm'].visible")
+
+
+def test_the_elbow_constraint_folder_shows_its_state_and_turns_it_off(viewer):
+    """Live → Elbow constraint: the joint, the magnetometer switch, and what the constraint is doing; choosing
+    'off' reaches the pipeline and the folder says each sensor is filtered alone."""
+    from agof_viz.joints import compiled
+
+    _, pipeline, pg, _ = viewer
+    assert compiled().wait(180.0)
+    tab(pg, "Live")
+    shows(pg, "Elbow constraint")
+    labelled(pg, "Joint")
+    labelled(pg, "Use magnetometers")
+    shows(pg, re.compile(r"converged|tracking, not converged|searching"))  # the simulator moves the arm
+    try:
+        labelled(pg, "Joint").locator("input").first.click(timeout=PAGE)
+        pg.get_by_role("option", name="off", exact=True).click(timeout=PAGE)
+        assert wait_until(lambda: pipeline.joint is None, PY)
+        shows(pg, "Off: each sensor is filtered alone")
+    finally:
+        pipeline.set_joint("2d")
+        assert wait_until(lambda: pipeline.joint == "2d", PY)

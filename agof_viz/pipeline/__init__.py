@@ -1018,7 +1018,7 @@ class Pipeline:
             self._joint_view = JointView(
                 tr.joint, bool(tr.state[STARTED] > 0), sigma < CONVERGED_SIGMA, math.degrees(sigma),
                 correction, bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()),
-                tr.magnetometers, q.copy())
+                tr.magnetometers, q.copy(), self._npose_joint)
         return self._joint_view
 
     def _auto_calibration(self, t: float) -> None:

@@ -70,6 +70,8 @@ class JointView:
     """Both sensors use their magnetometers; False: the arm's absolute heading drifts slowly."""
     quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     """The forearm sensor's orientation through the constraint (→ the upper-arm sensor's earth frame)."""
+    npose_joint: bool = False
+    """The limb calibration has been derived with the constraint (the arm rests on it)."""
 
 
 @dataclass(frozen=True)
