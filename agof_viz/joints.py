@@ -368,13 +368,13 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s, out_turn, out_rel, out_var,
-           out_dw):
+def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, s, out_turn, out_rel,
+           out_var, out_dw):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
     not known yet). Writes per sample the turn it applies to sensor 2's own orientation (N, 4), the
     relative orientation in use (N, 4), the relative heading's variance and ω̇ of both sensors (N, 6, for
-    the fits). A sample with a NaN leaves the estimate where
-    it was (its uncertainty grows)."""
+    the fits). A sample with a NaN leaves the estimate where it was (its uncertainty grows). ``orient``:
+    apply the axes' angle constraint (the shadow filter, whose rows the axes are fitted on, does not)."""
     have_lever = np.isfinite(lever[0])
     have_axes = dof > 0 and np.isfinite(ax1[0])
     vert = np.zeros(3)
@@ -463,7 +463,8 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, s,
                     noise = OWN_TILT_NOISE if row == 2 else OWN_HEADING_NOISE
                     _correct(s, r1[row] - v, h, noise**2 * counted)
             if s[_STARTED] > 0 and have_axes:
-                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
+                if orient:
+                    _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
                 _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, AXIS_RATE_NOISE**2 * counted)
             s[_W1:_W1 + 3] = w1[i]
             s[_W2:_W2 + 3] = w2[i]
@@ -629,6 +630,10 @@ class JointTracker:
         self.dof = {"1d": 1, "2d": 2}.get(joint, 0)
         self.magnetometers = magnetometers
         self.state = new_state(magnetometers)
+        self.shadow = new_state(magnetometers)
+        """The same filter without the elbow's angle constraint: the axes are fitted on its rows. Fitted on
+        the constrained filter's own rows, axes and estimate can hold each other a few degrees off (seen on
+        the simulator: 7° where the shadow-fitted axes give 0.5°)."""
         self.lever = np.full(6, np.nan)
         self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
         self._warm: FloatArray | None = None
@@ -636,6 +641,7 @@ class JointTracker:
         # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
         self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
         self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
+        self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1)
         self._var1, self._dw1 = np.zeros(1), np.zeros((1, 6))
         self._gap = REFIT
         self._next_lever = math.nan
@@ -664,12 +670,14 @@ class JointTracker:
             j = i + int(np.searchsorted(t[i:], due))
             if j > i:
                 seg = slice(i, j)
-                _track(t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
-                       self.axis2, self.carrying, self.dof, self.magnetometers, self.state, turn[seg],
-                       rel[seg], var[seg], dw[seg])
+                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
+                        self.axis2, self.carrying, self.dof, self.magnetometers)
+                shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i)
+                _track(*args, False, self.shadow, *shadow, dw[seg])
+                _track(*args, True, self.state, turn[seg], rel[seg], var[seg], dw[seg])
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
-                                                     rel[seg], q1[seg]]))
+                                                     shadow[1], q1[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
                 if t[j] >= self._next_lever:
                     self._fit_levers()
@@ -708,9 +716,10 @@ class JointTracker:
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
-        _track(*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers,
-               self.state, self._turn1, self._rel1, self._var1, self._dw1)
-        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._rel1[0],
+        args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers)
+        _track(*args, False, self.shadow, self._shadow1[0], self._shadow1[1], self._shadow1[2], self._dw1)
+        _track(*args, True, self.state, self._turn1, self._rel1, self._var1, self._dw1)
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
                           one[3][0])
         return self._turn1[0].copy(), float(self._var1[0])
 
@@ -759,6 +768,7 @@ class JointTracker:
             if found is not None:
                 turn, var = found
                 _heading_measurement(self.state, turn, var)
+                _heading_measurement(self.shadow, turn, var)
                 rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
                                   qt.multiply(rows[:, 23:27], rel))
         fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)

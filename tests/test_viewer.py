@@ -470,6 +470,8 @@ def test_the_elbow_constraint_folder_shows_its_state_and_turns_it_off(viewer):
 
     _, pipeline, pg, _ = viewer
     assert compiled().wait(180.0)
+    pipeline.connect("sim://arm")  # an earlier test may have left a one-sensor replay on
+    assert wait_until(lambda: pipeline.snapshot(history=False).joint is not None, PY)
     tab(pg, "Live")
     shows(pg, "Elbow constraint")
     labelled(pg, "Joint")
