@@ -76,6 +76,8 @@ Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
+NPOSE_REDERIVE = 30.0
+"""s of sample time between two re-derivations of the N-pose with the elbow constraint while converged."""
 COMPARE_MODES: dict[str, Callable[[], StreamingFilter]] = {k: p.make for k, p in PEERS.items()}
 """Filters the A/B comparison can run beside the one being tuned (installed or not: see
 :func:`compare_choices`): AGOF's paper mode, vqf and Madgwick (``agof_viz.filters.streaming``)."""
@@ -212,7 +214,9 @@ class Pipeline:
         self._npose_joint = False
         """The limb calibration rests on the constraint's forearm (re-derived from the N-pose with it)."""
         self._npose_sigma = math.inf
-        """The relative heading's σ (rad) when it was last re-derived."""
+        """The relative heading's σ (rad) when it was last re-derived …"""
+        self._npose_at = math.nan
+        """… and the sample time."""
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -967,12 +971,16 @@ class Pipeline:
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
         self._joint_var, self._joint_own, self._joint_turn = var, fore.quat, turn
-        if self._npose_basis is not None and (not self._npose_joint or var < (0.5 * self._npose_sigma) ** 2):
-            self._rederive_npose()  # once the constraint has it, and again each time it is twice as sure
+        if self._npose_basis is not None and (not self._npose_joint or var < (0.5 * self._npose_sigma) ** 2
+                                              or (s.t - self._npose_at > NPOSE_REDERIVE
+                                                  and var < CONVERGED_SIGMA**2)):
+            # once the constraint has it, again each time it is twice as sure, and every NPOSE_REDERIVE s
+            # while it is converged (its estimate still improves, and the N-pose should follow it)
+            self._rederive_npose(s.t)
         # the arm rests on the constraint's forearm once the limb calibration does too
         return q if self._npose_joint or self.limb.calibration is None else fore.quat
 
-    def _rederive_npose(self) -> None:
+    def _rederive_npose(self, t: float = math.nan) -> None:
         """The last N-pose again, with the forearm as the elbow constraint now has it: its own orientation
         then, turned as the constraint turns it now (the two sensors' relative heading drifts slowly), and,
         without magnetometers, the facing from the elbow's flexion axis (a 6D filter's heading is its own,
@@ -996,6 +1004,7 @@ class Pipeline:
             return
         self._npose_joint = True
         self._npose_sigma = math.sqrt(max(self._joint_var, 0.0))
+        self._npose_at = t
         self._message(f"N-pose re-derived: {how} (± {math.degrees(self._npose_sigma):.1f}°)")
 
     def _axis_hint(self) -> None:
