@@ -60,7 +60,11 @@ FIT_MOTION = 2.0
 AXIS_REFIT = 5.0
 """s between two fits of a hinge's or an elbow's axes."""
 AXIS_RATE = 12.5
-"""Hz: the axis fit's samples are decimated to this."""
+"""Hz: the axis fit's samples are decimated to this …"""
+AXIS_ROWS = 400
+"""… and to at most this many (evenly spread over the window): the fit's cost is in its rows."""
+AXIS_EVALS = 20
+"""Residual evaluations a warm-started axis fit may take."""
 AXIS_PLANAR = 0.1
 """A fit is used only when what the axes leave unexplained is below this share of the relative rate."""
 
@@ -250,7 +254,9 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     if warm is None and hint2 is not None:
         h = _sph_of(hint2 / np.linalg.norm(hint2))
         starts += [np.array([a, b, h[0], h[1]]) for a in (0.3, -0.3) for b in (0.0, 1.5, 3.0, -1.5)]
-    sols = [least_squares(residual, s0, loss="huber", f_scale=0.1) for s0 in starts]
+    # a warm start is near its answer: a few evaluations do (the fit runs in the pipeline thread)
+    sols = [least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=AXIS_EVALS if warm is not None
+                          else None) for s0 in starts]
     best = min(sols, key=lambda sol: sol.cost)
     if hint2 is not None:
         tied = [sol for sol in sols if sol.cost <= HINT_TIE * best.cost]
@@ -752,6 +758,8 @@ class JointTracker:
     def _fit_axes(self) -> None:
         rows = self._rows(AXIS_RATE)
         rows = rows[np.all(np.isfinite(rows), axis=1)]
+        if rows.shape[0] > AXIS_ROWS:
+            rows = rows[np.linspace(0, rows.shape[0] - 1, AXIS_ROWS).astype(int)]
         if rows.shape[0] < 100:
             return
         if self.state[_STARTED] > 0:
