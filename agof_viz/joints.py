@@ -97,6 +97,8 @@ AXIS_NOISE = 0.06
 """rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
 AXIS_RATE_NOISE = 0.3
 """rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
+MEASURE_PERIOD = 0.008
+"""s: the shortest time between two measurement updates (every sample up to 125 Hz)."""
 GAP_RATE = 1.0
 """rad/s: how fast the relative orientation may change unseen while a sensor is missing."""
 OWN_TILT_NOISE = math.radians(3.0)
@@ -273,8 +275,8 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
 # The state of one pair, in one float array (indices below) so that the live and the batch path carry it
 # between calls alike.
 _T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
-_HAVE_PREV, _FRESH, _STARTED = 26, 27, 28
-STATE_SIZE = 29
+_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2 = 26, 27, 28, 29, 30, 33
+STATE_SIZE = 36
 STARTED = _STARTED
 """Index in :attr:`JointTracker.state`: > 0 once the relative-orientation filter has taken over."""
 
@@ -287,6 +289,7 @@ def new_state(magnetometers: bool) -> FloatArray:
     s[_REL] = 1.0
     s[_FRESH] = 1.0
     s[_T] = math.nan
+    s[_TM] = math.nan
     return s
 
 
@@ -412,9 +415,24 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             dw2 = np.zeros(3) if fresh else (w2[i] - s[_W2:_W2 + 3]) / dt
             if not fresh:
                 out_dw[i, :3], out_dw[i, 3:] = dw1, dw2
-            counted = max(1.0, CORRELATION / max(dt, 1e-9))  # one independent measurement per CORRELATION
+            # measured at most every MEASURE_PERIOD: at 1 kHz successive samples say the same (their errors
+            # are correlated over CORRELATION anyway), and the corrections are most of the cost
+            dtm = t[i] - s[_TM] if np.isfinite(s[_TM]) else dt
+            measure = not np.isfinite(s[_TM]) or dtm >= MEASURE_PERIOD
+            counted = max(1.0, CORRELATION / max(dtm, 1e-9))  # one independent measurement per CORRELATION
+            if measure and not fresh and np.isfinite(s[_TM]) and dtm > dt:
+                # ω̇ over the whole interval since the last measurement: at 1 kHz a one-sample difference of
+                # the gyro is mostly its noise
+                dw1 = (w1[i] - s[_WM1:_WM1 + 3]) / dtm
+                dw2 = (w2[i] - s[_WM2:_WM2 + 3]) / dtm
+            if measure or fresh:  # the next interval starts here (after a gap: afresh)
+                s[_TM] = t[i]
+                s[_WM1:_WM1 + 3] = w1[i]
+                s[_WM2:_WM2 + 3] = w2[i]
             if not meas_ok:
                 s[_FRESH] = 1.0
+            elif not measure:
+                pass
             elif have_lever and not fresh:
                 j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
                 j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
@@ -426,7 +444,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     s[_LP2:_LP2 + 2] = e2[:2]
                     s[_FRESH] = 0.0
                 else:
-                    k = 1.0 - math.exp(-dt / HIGH_PASS)
+                    k = 1.0 - math.exp(-dtm / HIGH_PASS)
                     s[_LP1:_LP1 + 2] += k * (e1[:2] - s[_LP1:_LP1 + 2])
                     s[_LP2:_LP2 + 2] += k * (e2[:2] - s[_LP2:_LP2 + 2])
                 h1 = e1[:2] - s[_LP1:_LP1 + 2]
@@ -460,7 +478,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     if m2 > GATE**2:
                         y = y * (GATE / math.sqrt(m2))
                     _correct(s, y, h, var)
-            if s[_STARTED] > 0 and meas_ok:  # the sensors' own filters: their verticals (and norths) agree
+            if s[_STARTED] > 0 and meas_ok and measure:  # the own filters: their verticals (and norths) agree
                 r1, r2 = _mat(q1[i]), _mat(q2[i])
                 for axis in range(2 if magnetometers else 1):
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
@@ -468,7 +486,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
                     noise = OWN_TILT_NOISE if row == 2 else OWN_HEADING_NOISE
                     _correct(s, r1[row] - v, h, noise**2 * counted)
-            if s[_STARTED] > 0 and have_axes:
+            if s[_STARTED] > 0 and have_axes and measure:
                 if orient:
                     _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
                 _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, AXIS_RATE_NOISE**2 * counted)
