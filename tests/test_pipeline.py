@@ -406,8 +406,7 @@ def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(
         assert view is not None and view.joint == "2d" and not view.magnetometers
         assert view.acquired and view.levers_found and view.axes_found
         joint, own = _relative_error(snap)
-        # one instant; this seed ends 7–9° off (a bias the note on the issue describes), others ≈ 1°
-        assert joint < 10.0 and own > 20.0, (joint, own)
+        assert joint < 4.0 and own > 20.0, (joint, own)  # one instant (0.7° RMS over the last minute)
         assert np.isfinite(snap.history["joint_sigma"][-10:]).all()
     finally:
         p.close()
