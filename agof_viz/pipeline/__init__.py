@@ -1005,6 +1005,7 @@ class Pipeline:
         self._npose_joint = True
         self._npose_sigma = math.sqrt(max(self._joint_var, 0.0))
         self._npose_at = t
+        self._recorder.sidecar(limb=self.limb)  # a replay calibrates with the latest, the best one
         self._message(f"N-pose re-derived: {how} (± {math.degrees(self._npose_sigma):.1f}°)")
 
     def _axis_hint(self) -> None:
