@@ -460,3 +460,34 @@ def test_without_magnetometers_the_elbow_angles_come_right_once_the_constraint_h
     for name, limit in (("elbow_flexion", 2.0), ("elbow_pronation", 3.0), ("elbow_carrying", 2.0)):
         err = angles.angles[name][late] - truth[name][late]
         assert np.sqrt(np.nanmean(err**2)) < limit, (name, np.sqrt(np.nanmean(err**2)))
+
+
+def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint(tmp_path):
+    from agof_viz.joints import compiled
+
+    assert compiled().wait(180.0)
+    p = Pipeline("sim://arm?seed=2&speed=0&seconds=6&magnetometer=false", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:  # six seconds: calibrated (the simulator's N-pose), but the elbow has not moved yet
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 6, 60.0)
+        fr = p.frame()
+        assert fr.calibrated and fr.joint is not None and not fr.joint.npose_joint
+        assert fr.angles and all(fr.unreliable.get(name) for name in fr.angles)
+    finally:
+        p.close()
+
+
+def test_the_readouts_say_why_6d_angles_wait(tmp_path):
+    from agof_viz.joints import compiled
+    from agof_viz.viewer.panels.readouts import readout_text
+
+    assert compiled().wait(180.0)
+    p = Pipeline("sim://arm?seed=2&speed=0&seconds=6&magnetometer=false", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 6, 60.0)
+        text = readout_text(p.snapshot(history=False))
+    finally:
+        p.close()
+    assert "without magnetometers the angles wait for the elbow constraint" in text
+    assert "gimbal lock" not in text

@@ -1101,6 +1101,10 @@ class Pipeline:
                 pos, seg = uncalibrated_arm(self.limb, q_up, q_fore)
             else:
                 angles, unrel, pos, seg = pose_row(self.limb.pose(q_up, q_fore), 0)
+                if self._tracker is not None and not self._tracker.magnetometers and not self._npose_joint:
+                    # 6D before the N-pose rests on the constraint: two own headings and a facing that a
+                    # 6D filter cannot know; the readouts mark every angle so
+                    unrel = dict.fromkeys(angles, True)
                 t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
                 if t_up is not None and t_fore is not None:
                     truth_pos = {k: v[0].copy() for k, v in self.limb.pose(t_up, t_fore).positions.items()}

@@ -43,12 +43,16 @@ def readout_text(snap: Snapshot) -> str:
                      "ready**" if snap.timeline is not None else
                      "**Calibrate first:** stand in the N-pose (Calibrate tab)")
     else:
+        j = snap.joint
+        waiting = j is not None and not j.magnetometers and not j.npose_joint
+        why = ("not right yet: without magnetometers the angles wait for the elbow constraint" if waiting
+               else "unreliable near the gimbal lock")
         for key, label in READOUTS:
             if key not in snap.angles:
                 continue
             value = deg(snap.angles[key])
             if snap.unreliable.get(key, False):
-                lines.append(f"- **{label}** _{value}: unreliable near the gimbal lock_")
+                lines.append(f"- **{label}** _{value}: {why}_")
             else:
                 lines.append(f"- **{label}** {value}")
         lines.append("\nElevation is negative with the arm raised (ISB); pronation 0 = palm forward.")
