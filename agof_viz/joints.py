@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -208,6 +208,24 @@ def _elbow_residual(p: FloatArray, rel: FloatArray, wrel: FloatArray, scale: flo
     return np.concatenate([rate, scale * (dots - dots.mean())])
 
 
+ELBOW_STARTS = tuple(np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3) for b in (0.0, 1.5, 3.0, -1.5))
+"""Cold starts of an elbow fit (spherical angles of j₁, j₂): the axes are not known in either frame."""
+
+
+def _fit_elbow(rel: FloatArray, wrel: FloatArray, starts: list[FloatArray] | tuple[FloatArray, ...],
+               max_nfev: int | None = None) -> list[Any]:
+    """Least-squares fits of an elbow's axes to these relative orientations and rates (Huber, residuals
+    of :func:`_elbow_residual`), one per start."""
+    from scipy.optimize import least_squares
+
+    scale = float(np.sqrt(np.mean(np.sum(wrel**2, axis=1))))
+
+    def residual(p: FloatArray) -> FloatArray:
+        return _elbow_residual(p, rel, wrel, scale)
+
+    return [least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=max_nfev) for s0 in starts]
+
+
 def _sph_of(v: FloatArray) -> FloatArray:
     """The spherical angles of :func:`_sph` for the unit vector ``v``."""
     return np.array([math.asin(float(np.clip(v[2], -1.0, 1.0))), math.atan2(float(v[1]), float(v[0]))])
@@ -232,8 +250,6 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     flexion, as exercises do) fits the swapped pair as well — the pronation axis fixed in the upper arm,
     the flexion axis in the forearm —; among fits as good (``HINT_TIE``) the one whose j₂ is nearest the
     hint is taken. Without a warm start the fit tries several starts (and the hint's)."""
-    from scipy.optimize import least_squares
-
     wrel = qt.rotate(rel, w2) - w1
     moving = np.linalg.norm(wrel, axis=1) > 0.2
     rel, wrel = rel[moving], wrel[moving]
@@ -248,20 +264,13 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
         a2 = in2.mean(axis=0)
         return a1, a2 / np.linalg.norm(a2), 1.0, None
 
-    scale = float(np.sqrt(np.mean(np.sum(wrel**2, axis=1))))
-
-    def residual(p: FloatArray) -> FloatArray:
-        return _elbow_residual(p, rel, wrel, scale)
-
     # the first fit searches from several starts; later ones start from the last answer, used or not
-    starts = [warm] if warm is not None else [np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3)
-                                               for b in (0.0, 1.5, 3.0, -1.5)]
+    starts = [warm] if warm is not None else list(ELBOW_STARTS)
     if warm is None and hint2 is not None:
         h = _sph_of(hint2 / np.linalg.norm(hint2))
-        starts += [np.array([a, b, h[0], h[1]]) for a in (0.3, -0.3) for b in (0.0, 1.5, 3.0, -1.5)]
+        starts += [np.array([x[0], x[1], h[0], h[1]]) for x in ELBOW_STARTS]
     # a warm start is near its answer: a few evaluations do (the fit runs in the pipeline thread)
-    sols = [least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=AXIS_EVALS if warm is not None
-                          else None) for s0 in starts]
+    sols = _fit_elbow(rel, wrel, starts, AXIS_EVALS if warm is not None else None)
     best = min(sols, key=lambda sol: sol.cost)
     if hint2 is not None:
         tied = [sol for sol in sols if sol.cost <= HINT_TIE * best.cost]
@@ -540,8 +549,6 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
     ``HEADING_SEARCH`` degrees (q1: sensor 1's own orientations, whose vertical the turn is about), with
     its variance; None when no heading stands out (``SEARCH_SHARP``): a hinge's plane or an elbow's
     axes that fit several headings say nothing."""
-    from scipy.optimize import least_squares
-
     turns = np.radians(np.arange(0.0, 360.0, HEADING_SEARCH))
     c1 = qt.conjugate(q1)
 
@@ -559,18 +566,8 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
         costs = np.empty(turns.size)
         for k, a in enumerate(turns):  # each trial heading's best axes, from the last trial's
             r = turned(float(a))
-
-            wr = qt.rotate(r, w2) - w1
-            scale = float(np.sqrt(np.mean(np.sum(wr**2, axis=1))))
-
-            def residual(p: FloatArray, r: FloatArray = r, wr: FloatArray = wr,
-                         scale: float = scale) -> FloatArray:
-                return _elbow_residual(p, r, wr, scale)
-
-            starts = [warm] if warm is not None else [np.array([x, y, -x, y + 1.0]) for x in (0.3, -0.3)
-                                                       for y in (0.0, 1.5, 3.0, -1.5)]
-            sol = min((least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=40) for s0 in starts),
-                      key=lambda z: z.cost)
+            starts = [warm] if warm is not None else list(ELBOW_STARTS)
+            sol = min(_fit_elbow(r, qt.rotate(r, w2) - w1, starts, 40), key=lambda z: z.cost)
             warm = sol.x
             costs[k] = sol.cost
     best = int(np.argmin(costs))
@@ -851,8 +848,7 @@ def pair_result(q1: FloatArray, q2: FloatArray, turn: FloatArray, var: FloatArra
     """The :class:`PairResult` of the tracker's outputs (:meth:`JointTracker.update`) and both sensors' own
     orientations."""
     quat2 = qt.multiply(turn, q2)  # no sign change: an identity turn leaves q₂ exactly as it was
-    offset = 2.0 * np.arctan2(turn[:, 3], turn[:, 0])
-    offset = np.arctan2(np.sin(offset), np.cos(offset))
+    offset = qt.twist_z(turn)
     sigma = np.sqrt(var)
     return PairResult(quat1=q1, quat2=quat2, heading_offset=offset, heading_sigma=sigma,
                       converged=sigma < CONVERGED_SIGMA, lever1=levers[:, :3], lever2=levers[:, 3:],

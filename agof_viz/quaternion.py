@@ -242,6 +242,15 @@ def angle_between(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def twist_z(q: npt.ArrayLike) -> FloatArray:
+    """The angle (rad, in (−π, π]) of the part of q that turns about the vertical z (its twist in the
+    swing-twist split): the heading a rotation applies, whatever it also tilts."""
+    qq, single = _rows(q, 4)
+    a = 2.0 * np.arctan2(qq[:, 3], qq[:, 0])
+    out = np.arctan2(np.sin(a), np.cos(a))
+    return out[0] if single else out
+
+
 def from_euler_zyx(yaw: npt.ArrayLike, pitch: npt.ArrayLike, roll: npt.ArrayLike) -> FloatArray:
     """q = Rz(yaw) ⊗ Ry(pitch) ⊗ Rx(roll), angles in rad (intrinsic z-y′-x″, aerospace order)."""
     yaw, pitch, roll = np.broadcast_arrays(

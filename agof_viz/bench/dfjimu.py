@@ -39,7 +39,7 @@ def joint_files(folder: Path) -> list[Path]:
 def heading_aligned(est: FloatArray, ref: FloatArray, index: int) -> FloatArray:
     """``est`` turned about the vertical so that its heading equals ``ref``'s at sample ``index``."""
     offset = qt.multiply(est[index], qt.conjugate(ref[index]))  # est = offset ⊗ ref
-    yaw = 2.0 * math.atan2(float(offset[3]), float(offset[0]))
+    yaw = float(qt.twist_z(offset))
     return qt.multiply(qt.from_rotvec(np.array([0.0, 0.0, -yaw])), est)
 
 
