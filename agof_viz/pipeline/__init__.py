@@ -205,10 +205,9 @@ class Pipeline:
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
-        self._joint_view: JointView | None = None  # built from the three below when read
+        self._joint_view: JointView | None = None  # built from the two below when read
         self._joint_var = math.inf
-        self._joint_own: FloatArray | None = None
-        self._joint_turn: FloatArray | None = None
+        self._joint_turn: FloatArray | None = None  # what the constraint does to the forearm's own filter
         self._npose_basis: tuple[FloatArray, FloatArray, float] | None = None
         """The last N-pose: both sensors' own mean orientations and the facing given."""
         self._npose_joint = False
@@ -970,7 +969,7 @@ class Pipeline:
         q = joint_quat(fore.quat, turn)
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
-        self._joint_var, self._joint_own, self._joint_turn = var, fore.quat, turn
+        self._joint_var, self._joint_turn = var, turn
         if self._npose_basis is not None and (not self._npose_joint or var < (0.5 * self._npose_sigma) ** 2
                                               or (s.t - self._npose_at > NPOSE_REDERIVE
                                                   and var < CONVERGED_SIGMA**2)):
@@ -980,12 +979,12 @@ class Pipeline:
         # the arm rests on the constraint's forearm once the limb calibration does too
         return q if self._npose_joint or self.limb.calibration is None else fore.quat
 
-    def _rederive_npose(self, t: float = math.nan) -> None:
+    def _rederive_npose(self, t: float) -> None:
         """The last N-pose again, with the forearm as the elbow constraint now has it: its own orientation
         then, turned as the constraint turns it now (the two sensors' relative heading drifts slowly), and,
         without magnetometers, the facing from the elbow's flexion axis (a 6D filter's heading is its own,
         so the compass bearing given means nothing in it). Waits until the constraint has taken over (and,
-        in 6D, has the axes)."""
+        in 6D, has the axes). ``t``: the sample time, for the next periodic re-derivation."""
         tr, basis = self._tracker, self._npose_basis
         if tr is None or basis is None or self._joint_turn is None or tr.state[STARTED] == 0:
             return
@@ -999,7 +998,8 @@ class Pipeline:
             how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
         try:
             self.limb.calibrate_static(q_u, q_f, facing=facing)
-        except CalibrationError as exc:
+        except CalibrationError as exc:  # once: this N-pose is not tried again (a new one is)
+            self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
         self._npose_joint = True
@@ -1021,9 +1021,7 @@ class Pipeline:
         if tr is None or q is None:
             return None
         if self._joint_view is None:
-            turn = qt.multiply(q, qt.conjugate(self._joint_own))
-            correction = math.degrees(2.0 * math.atan2(float(turn[3]), float(turn[0])))
-            correction = (correction + 180.0) % 360.0 - 180.0
+            correction = math.degrees(float(qt.twist_z(self._joint_turn)))
             sigma = math.sqrt(max(self._joint_var, 0.0))
             self._joint_view = JointView(
                 tr.joint, bool(tr.state[STARTED] > 0), sigma < CONVERGED_SIGMA, math.degrees(sigma),
@@ -1053,7 +1051,7 @@ class Pipeline:
             self._npose_basis = job.means()  # type: ignore[union-attr]
             self._npose_joint, self._npose_sigma = False, math.inf
             self._axis_hint()
-            self._rederive_npose()
+            self._rederive_npose(s.t)
             self._recorder.sidecar(sensors={**self._recorder_sensors(), **self._names},
                                    calibrations=self._calibrations, limb=self.limb)
         except CalibrationError as exc:
