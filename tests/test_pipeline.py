@@ -391,16 +391,28 @@ def _relative_error(snap) -> tuple[float, float]:
             math.degrees(float(qt.angle_between(own, truth))))
 
 
+def _joint_pipeline(tmp_path: Path, url: str, record: str | None = None) -> tuple[Pipeline, Path | None]:
+    """A started pipeline on ``url`` once the tracker's kernel has loaded (the app tracks the pair only then)
+    and, with ``record``, the raw path of the session it records; the caller closes it."""
+    from agof_viz.joints import compiled
+
+    assert compiled().wait(180.0)
+    p = Pipeline(url, recordings=tmp_path / "rec", calibrations=tmp_path / "cal")
+    path = p.record_to(tmp_path / record) if record is not None else None
+    return p.start(), path
+
+
+def _to_the_end(p: Pipeline, seconds: float) -> None:
+    """Wait until both sensors' ``seconds`` of a flat-out simulator are processed."""
+    assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * seconds, max(60.0, seconds))
+
+
 def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(tmp_path):
     """6D: the forearm filter's heading is its own; after four minutes of the script the constraint has the
     relative orientation, says it has converged, and the panel's view says the heading drifts."""
-    from agof_viz.joints import compiled
-
-    assert compiled().wait(180.0)  # the tracker's kernel (the app tracks the pair once it has loaded)
-    p = Pipeline("sim://arm?seed=1&speed=0&seconds=240&magnetometer=false", recordings=tmp_path / "rec",
-                 calibrations=tmp_path / "cal").start()
+    p, _ = _joint_pipeline(tmp_path, "sim://arm?seed=1&speed=0&seconds=240&magnetometer=false")
     try:
-        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 240, 240.0)
+        _to_the_end(p, 240)
         snap = p.snapshot()
         view = snap.joint
         assert view is not None and view.joint == "2d" and not view.magnetometers
@@ -413,11 +425,7 @@ def test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading(
 
 
 def test_the_elbow_constraint_can_be_turned_off_and_the_magnetometers_too(tmp_path):
-    from agof_viz.joints import compiled
-
-    assert compiled().wait(180.0)
-    p = Pipeline("sim://arm?seed=2&speed=0&seconds=20", recordings=tmp_path / "rec",
-                 calibrations=tmp_path / "cal").start()
+    p, _ = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=20")
     try:
         assert wait_until(lambda: p.snapshot(history=False).joint is not None, 60.0)
         assert p.snapshot(history=False).joint.magnetometers  # type: ignore[union-attr]
@@ -437,24 +445,20 @@ def test_the_elbow_constraint_can_be_turned_off_and_the_magnetometers_too(tmp_pa
 def test_without_magnetometers_the_elbow_angles_come_right_once_the_constraint_has_them(tmp_path):
     """6D on the simulator, through the live path and a recording: the N-pose is derived again with the
     constraint (the forearm's heading, the facing from the elbow's axis), and from the second minute the
-    recorded elbow angles follow the script (measured: flexion 0.5–1.4°, pronation 1.0–3.7° over seeds
-    1–3; the first minute is wrong while the constraint searches — see the issue note)."""
-    from agof_viz.joints import compiled
+    recorded elbow angles follow the script (measured: flexion 0.1–1.5°, pronation 0.2–2.3° over seeds
+    1–3, seed 1's settling from 4.7°; the first minute is wrong while the constraint searches — see the
+    issue note)."""
     from agof_viz.recording import load_session
     from agof_viz.sources.simulator import arm_script
 
-    assert compiled().wait(180.0)
-    p = Pipeline("sim://arm?seed=2&speed=0&seconds=150&magnetometer=false", recordings=tmp_path / "rec",
-                 calibrations=tmp_path / "cal")
-    path = p.record_to(tmp_path / "rec6d")
-    p.start()
+    p, path = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=150&magnetometer=false", "rec6d")
     try:
-        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 150, 240.0)
+        _to_the_end(p, 150)
         messages = p.snapshot(history=False).messages
     finally:
         p.close()
     assert any("N-pose re-derived" in m and "from the elbow's axis" in m for m in messages), messages
-    angles = load_session(path).angles
+    angles = load_session(path).angles  # type: ignore[arg-type]
     truth = arm_script().angles(angles.t)
     late = angles.t > 90.0
     for name, limit in (("elbow_flexion", 2.0), ("elbow_pronation", 3.0), ("elbow_carrying", 2.0)):
@@ -463,31 +467,18 @@ def test_without_magnetometers_the_elbow_angles_come_right_once_the_constraint_h
 
 
 def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint(tmp_path):
-    from agof_viz.joints import compiled
-
-    assert compiled().wait(180.0)
-    p = Pipeline("sim://arm?seed=2&speed=0&seconds=6&magnetometer=false", recordings=tmp_path / "rec",
-                 calibrations=tmp_path / "cal").start()
-    try:  # six seconds: calibrated (the simulator's N-pose), but the elbow has not moved yet
-        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 6, 60.0)
-        fr = p.frame()
-        assert fr.calibrated and fr.joint is not None and not fr.joint.npose_joint
-        assert fr.angles and all(fr.unreliable.get(name) for name in fr.angles)
-    finally:
-        p.close()
-
-
-def test_the_readouts_say_why_6d_angles_wait(tmp_path):
-    from agof_viz.joints import compiled
+    """Six seconds: calibrated (the simulator's N-pose), but the elbow has not moved yet, so the constraint
+    has no axes to take the facing from: every angle is marked, and the readouts say why."""
     from agof_viz.viewer.panels.readouts import readout_text
 
-    assert compiled().wait(180.0)
-    p = Pipeline("sim://arm?seed=2&speed=0&seconds=6&magnetometer=false", recordings=tmp_path / "rec",
-                 calibrations=tmp_path / "cal").start()
+    p, _ = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=6&magnetometer=false")
     try:
-        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 6, 60.0)
+        _to_the_end(p, 6)
+        fr = p.frame()
         text = readout_text(p.snapshot(history=False))
     finally:
         p.close()
+    assert fr.calibrated and fr.joint is not None and not fr.joint.npose_joint
+    assert fr.angles and all(fr.unreliable.get(name) for name in fr.angles)
     assert "without magnetometers the angles wait for the elbow constraint" in text
     assert "gimbal lock" not in text
