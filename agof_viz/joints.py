@@ -520,6 +520,8 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
             out_rel[i] = _qmul(_qmul(c1, out_turn[i]), q2[i])
             out_var[i] = s[_VAR]
+        if not gyro_ok and np.isfinite(s[_T]) and np.isfinite(t[i]):  # a gap: what may have happened unseen
+            out_var[i] += (GAP_RATE * max(t[i] - s[_T], 0.0)) ** 2
 
 
 HEADING_SEARCH = 10

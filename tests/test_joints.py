@@ -97,6 +97,9 @@ def test_bad_samples_leave_the_estimate_finite():
     a2[1000:1100] = np.nan  # an accelerometer that drops out
     g1[2000:2010] = np.nan  # and a gyro
     r = track_pair(t, g1, a1, None, g2, a2, None)
+    # while a gyro is missing the uncertainty grows (GAP_RATE): flagged within three samples …
+    assert r.converged[1999] and not r.converged[2003:2010].any()
+    assert np.abs(np.diff(r.quat2[1999:2010], axis=0)).max() < 1e-9  # … and the estimate stays put
     assert np.all(np.isfinite(r.quat1)) and np.all(np.isfinite(r.quat2))
     assert np.all(np.isfinite(r.heading_offset))
     err = relative_error_deg(r.quat1, r.quat2, q1, q2)
