@@ -523,6 +523,11 @@ def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
     cal = rig.panel.calibration
     click(cal.npose)
     assert cal._overlay is not None  # up at once: a person 2 m away sees it
+    # a refresh before the pipeline has taken the request reads the last N-pose's result: not this one's
+    import dataclasses
+
+    cal._refresh_overlay(dataclasses.replace(rig.snap(), calibration_state="N-pose calibration done"))
+    assert "done" not in cal._overlay_text.content and cal._watching
     assert rig.shows(lambda p: "N-pose in" in p.calibration._overlay_text.content, 3.0)
 
     def result(p: ControlPanel) -> bool:

@@ -43,7 +43,8 @@ class CalibrationPanel:
         self._gui = gui
         self._overlay: viser.GuiModalHandle | None = None
         self._overlay_text: viser.GuiMarkdownHandle | None = None
-        self._watching = False  # an N-pose asked from this panel is under way
+        self._watching = False  # an N-pose asked from this panel is under way …
+        self._started = False  # … and the pipeline has begun it (its countdown was seen)
         self._close_at: float | None = None
         folder = pipeline.calibrations_dir
         self.facing = gui.add_number("Facing (° compass)", float(pipeline.facing), min=0.0, max=360.0,
@@ -94,7 +95,7 @@ class CalibrationPanel:
         self.pipeline.calibrate_npose(countdown=NPOSE_COUNTDOWN, duration=NPOSE_HOLD,
                                       facing=float(facing) % 360.0)
         self.feedback.note(f"N-pose requested, facing {float(facing) % 360.0:.0f}°: get into the pose.")
-        self._watching, self._close_at = True, None
+        self._watching, self._started, self._close_at = True, False, None
         self._show_overlay("## Get into the N-pose\n\n" + _FIGURE)
 
     def _show_overlay(self, text: str) -> None:
@@ -110,11 +111,14 @@ class CalibrationPanel:
         now = time.monotonic()
         state = snap.calibration_state
         if self._watching and state:
+            if state.startswith("N-pose in") or "hold still" in state:
+                self._started = True
             if state.startswith("N-pose in"):
                 self._show_overlay(f"# {md(state.split(':')[0])}\n\n" + _FIGURE)
             elif "hold still" in state:
                 self._show_overlay("# Hold still…\n\n" + _FIGURE)
-            elif "done" in state or "failed" in state:
+            elif self._started and ("done" in state or "failed" in state):
+                # (a result read before the countdown is the last N-pose's: the request is still queued)
                 result = f"# {md(state)}"
                 if "done" in state and "elbow_flexion" in snap.angles:
                     result += (f"\n\nNow: elbow flexion {snap.angles['elbow_flexion']:.1f}°, shoulder "
