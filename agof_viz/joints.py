@@ -70,6 +70,15 @@ AXIS_EVALS = 20
 """Residual evaluations a warm-started axis fit may take."""
 AXIS_PLANAR = 0.1
 """A fit is used only when what the axes leave unexplained is below this share of the relative rate."""
+QUICK_PERIOD = 0.25
+"""s between two updates of an elbow's quick flexion axis (until the axes are fitted)."""
+QUICK_RATE = 0.5
+"""rad/s: the relative rate off the pronation axis that counts as flexing …"""
+QUICK_MOTION = 0.2
+"""… for this many seconds before the quick flexion axis is used …"""
+QUICK_PLANAR = 0.05
+"""… and only while the rate's energy off its main axis stays below this share (a flexion, not a
+pronation or a shoulder motion leaking through an error of the relative orientation)."""
 
 HEADING_DRIFT = math.radians(0.3)
 """rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
@@ -96,6 +105,14 @@ JOINT_NOISE = 0.3
 """m/s²: the noise of j₁ − R(rel) j₂ (sensor noise, ω̇ from differences, soft tissue, lever-arm error)."""
 GATE = 3.0
 """A joint-acceleration residual beyond this many standard deviations is shrunk to it (an impact)."""
+RIGID_TOL = 0.05
+"""rad/s: while the joint does not move, both rates' magnitudes and vertical parts agree to within this …"""
+RIGID_SHARE = 0.05
+"""… plus this share of the rate (the filters' tilt errors tip the vertical part: 3° ≈ 5 %)."""
+RIGID_RATE = 0.5
+"""rad/s: the horizontal rate a rigid sample needs to tell the heading between the frames."""
+RIGID_NOISE = 0.05
+"""rad/s: the noise of ω₁ − R(rel) ω₂ while the joint does not move (gyro noise, soft tissue)."""
 AXIS_NOISE = 0.06
 """rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
 AXIS_RATE_NOISE = 0.3
@@ -287,17 +304,31 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
 # The state of one pair, in one float array (indices below) so that the live and the batch path carry it
 # between calls alike.
 _T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
-_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2 = 26, 27, 28, 29, 30, 33
-STATE_SIZE = 36
+_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2, _DIFFUSE, _GRID = 26, 27, 28, 29, 30, 33, 36, 37
+GRID_BINS = 120
+"""The acquisition's grid over δ: log-probabilities of this many headings (3° apart) …"""
+GRID_FLOOR = -30.0
+"""… none less likely than e^this times the most likely (the heading can be found again from anywhere)."""
+OUTLIER = 0.05
+"""The share of heading measurements taken to be another motion's (the joint moved unseen, an impact):
+each measurement's likelihood is this much uniform, so that no single sample can decide."""
+OUTSIDE_VAR = 0.3
+"""rad²: what the probability of δ outside ±45° of its most likely heading adds to δ's variance."""
+STATE_SIZE = _GRID + GRID_BINS
 STARTED = _STARTED
 """Index in :attr:`JointTracker.state`: > 0 once the relative-orientation filter has taken over."""
 
 
 def new_state(magnetometers: bool) -> FloatArray:
     """A pair's state before its first sample: δ = 0 ± ``MAG_PRIOR`` when both sensors are referenced to
-    magnetic north, unknown (± π) otherwise."""
+    magnetic north, unknown (uniform) otherwise."""
     s = np.zeros(STATE_SIZE)
-    s[_VAR] = MAG_PRIOR**2 if magnetometers else math.pi**2
+    if magnetometers:
+        c = _grid_centres()
+        s[_GRID:] = np.maximum(-0.5 * c**2 / MAG_PRIOR**2, GRID_FLOOR)
+        _grid_summary(s)
+    else:  # no heading is more likely than another (the turn starts as none)
+        s[_DELTA], s[_VAR] = 0.0, math.pi**2
     s[_REL] = 1.0
     s[_FRESH] = 1.0
     s[_T] = math.nan
@@ -389,6 +420,124 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
 
 
 @njit(cache=True)
+def _rigid(w1, w2, r1, r2):
+    """The two segments turn as one (the joint does not move), by what does not depend on the orientation
+    between them: both rates are as fast, with the same vertical part in their own earth frames."""
+    n1 = math.sqrt(np.sum(w1 * w1))
+    n2 = math.sqrt(np.sum(w2 * w2))
+    tol = RIGID_TOL + RIGID_SHARE * max(n1, n2)
+    return abs(n1 - n2) < tol and abs(np.sum(r1[2] * w1) - np.sum(r2[2] * w2)) < tol
+
+
+@njit(cache=True)
+def _grid_centres():
+    return (np.arange(GRID_BINS) + 0.5) * (2.0 * math.pi / GRID_BINS) - math.pi
+
+
+@njit(cache=True)
+def _grid_summary(s):
+    """δ and its variance from the grid: the mean and spread around its most likely heading (±45°), the
+    variance widened by the probability outside (a second candidate is not a known heading)."""
+    g = s[_GRID:_GRID + GRID_BINS]
+    k = int(np.argmax(g))
+    width = 2.0 * math.pi / GRID_BINS
+    near = GRID_BINS // 8
+    total = np.sum(np.exp(g))
+    mass = m1 = m2 = 0.0
+    for j in range(-near, near + 1):
+        p = math.exp(g[(k + j) % GRID_BINS])
+        mass += p
+        m1 += p * j * width
+        m2 += p * (j * width) ** 2
+    mean = m1 / mass
+    d = (k + 0.5) * width - math.pi + mean
+    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
+    s[_VAR] = m2 / mass - mean**2 + width**2 / 12.0 + (1.0 - mass / total) * OUTSIDE_VAR
+
+
+@njit(cache=True)
+def _grid_diffuse(s):
+    """Spread the grid by the heading's drift since the last measurement (``_DIFFUSE``, rad²), in passes
+    of a three-point blur (each adds half a bin's width squared)."""
+    width = 2.0 * math.pi / GRID_BINS
+    step = 0.5 * width**2
+    passes = min(int(s[_DIFFUSE] / step), GRID_BINS)
+    if passes == 0:
+        return
+    s[_DIFFUSE] -= passes * step
+    p = np.exp(s[_GRID:_GRID + GRID_BINS])
+    for _ in range(passes):
+        p = 0.5 * p + 0.25 * (np.roll(p, 1) + np.roll(p, -1))
+    g = np.log(np.maximum(p, 1e-300))
+    s[_GRID:_GRID + GRID_BINS] = np.maximum(g - np.max(g), GRID_FLOOR)
+
+
+@njit(cache=True)
+def _grid_measure(s, meas, var, counted):
+    """The acquisition measures δ = ``meas`` (rad) with variance ``var``, one of ``counted`` correlated
+    samples: its likelihood, a Gaussian mixed with ``OUTLIER`` of uniform, tempered by ``counted``."""
+    _grid_diffuse(s)
+    c = _grid_centres()
+    v = var + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
+    g = s[_GRID:_GRID + GRID_BINS]
+    for k in range(GRID_BINS):
+        e = math.atan2(math.sin(meas - c[k]), math.cos(meas - c[k]))
+        like = (1.0 - OUTLIER) * math.exp(-0.5 * e * e / v) / math.sqrt(2.0 * math.pi * v) \
+            + OUTLIER / (2.0 * math.pi)
+        g[k] += math.log(like) / counted
+    s[_GRID:_GRID + GRID_BINS] = np.maximum(g - np.max(g), GRID_FLOOR)
+    _grid_summary(s)
+
+
+@njit(cache=True)
+def _heading(s, h1, h2, noise, counted):
+    """The acquisition's measurement of the angle that turns h₂ onto h₁ (the horizontal parts of one
+    vector in the two earth frames), of standard deviation ``noise``/‖h‖ (per axis)."""
+    n1, n2 = math.sqrt(h1[0] ** 2 + h1[1] ** 2), math.sqrt(h2[0] ** 2 + h2[1] ** 2)
+    meas = math.atan2(h2[0] * h1[1] - h2[1] * h1[0], h2[0] * h1[0] + h2[1] * h1[1])
+    _grid_measure(s, meas, noise**2 / (n1 * n2), counted)
+
+
+@njit(cache=True)
+def _acquire_rigid(s, e1, e2, counted):
+    """Acquisition from both rates in their own earth frames while the joint does not move."""
+    if e1[0] ** 2 + e1[1] ** 2 > RIGID_RATE**2 and e2[0] ** 2 + e2[1] ** 2 > RIGID_RATE**2:
+        _heading(s, e1[:2], e2[:2], RIGID_NOISE, counted)
+
+
+@njit(cache=True)
+def _acquire_joint(s, e1, e2, dtm, counted):
+    """Acquisition from the joint-centre accelerations in their own earth frames, high-passed (a tilt
+    error's gravity leak varies slowly)."""
+    if s[_FRESH] > 0:
+        s[_LP1:_LP1 + 2] = e1[:2]
+        s[_LP2:_LP2 + 2] = e2[:2]
+        s[_FRESH] = 0.0
+    else:
+        k = 1.0 - math.exp(-dtm / HIGH_PASS)
+        s[_LP1:_LP1 + 2] += k * (e1[:2] - s[_LP1:_LP1 + 2])
+        s[_LP2:_LP2 + 2] += k * (e2[:2] - s[_LP2:_LP2 + 2])
+    h1 = e1[:2] - s[_LP1:_LP1 + 2]
+    h2 = e2[:2] - s[_LP2:_LP2 + 2]
+    if h1[0] ** 2 + h1[1] ** 2 > MIN_HORIZONTAL**2 and h2[0] ** 2 + h2[1] ** 2 > MIN_HORIZONTAL**2:
+        _heading(s, h1, h2, ACC_NOISE, counted)
+
+
+@njit(cache=True)
+def _match(s, v1, v2, var):
+    """The relative filter's correction by one vector seen by both sensors: v₁ = R(rel) v₂ (Huber-gated at
+    ``GATE`` standard deviations)."""
+    v = _mat(s[_REL:_REL + 4]) @ v2
+    y = v1 - v
+    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])  # −[v]×
+    p = s[_P:_P + 9].reshape(3, 3)
+    m2 = y @ _inv(h @ p @ h.T + np.eye(3) * var) @ y
+    if m2 > GATE**2:
+        y = y * (GATE / math.sqrt(m2))
+    _correct(s, y, h, var)
+
+
+@njit(cache=True)
 def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, s, out_turn, out_rel,
            out_var, out_dw):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
@@ -411,9 +560,11 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             dt = max(t[i] - s[_T], 0.0) if np.isfinite(s[_T]) else 0.0
             if s[_HAVE_PREV] == 0:  # after a gap (or at the start): what happened unseen is uncertain
                 s[_VAR] += (GAP_RATE * dt) ** 2
+                s[_DIFFUSE] += (GAP_RATE * dt) ** 2
                 s[_P:_P + 9] += (np.eye(3) * (GAP_RATE * dt) ** 2).ravel()
             else:
                 s[_VAR] += HEADING_DRIFT**2 * dt
+                s[_DIFFUSE] += HEADING_DRIFT**2 * dt
                 if s[_STARTED] > 0 and dt > 0:  # both gyros predict rel: rel ← Δq₁* ⊗ rel ⊗ Δq₂
                     d1 = _qexp(s[_W1:_W1 + 3] * dt)
                     d2 = _qexp(s[_W2:_W2 + 3] * dt)
@@ -443,53 +594,32 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 s[_WM2:_WM2 + 3] = w2[i]
             if not meas_ok:
                 s[_FRESH] = 1.0
-            elif not measure:
-                pass
-            elif have_lever and not fresh:
-                j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
-                j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
-                # acquisition: the heading between the earth frames from the horizontal joint accelerations
-                e1 = _mat(q1[i]) @ j1
-                e2 = _mat(q2[i]) @ j2
-                if s[_FRESH] > 0:
-                    s[_LP1:_LP1 + 2] = e1[:2]
-                    s[_LP2:_LP2 + 2] = e2[:2]
-                    s[_FRESH] = 0.0
-                else:
-                    k = 1.0 - math.exp(-dtm / HIGH_PASS)
-                    s[_LP1:_LP1 + 2] += k * (e1[:2] - s[_LP1:_LP1 + 2])
-                    s[_LP2:_LP2 + 2] += k * (e2[:2] - s[_LP2:_LP2 + 2])
-                h1 = e1[:2] - s[_LP1:_LP1 + 2]
-                h2 = e2[:2] - s[_LP2:_LP2 + 2]
-                n1, n2 = math.sqrt(h1[0] ** 2 + h1[1] ** 2), math.sqrt(h2[0] ** 2 + h2[1] ** 2)
-                if n1 > MIN_HORIZONTAL and n2 > MIN_HORIZONTAL:
-                    meas = math.atan2(h2[0] * h1[1] - h2[1] * h1[0], h2[0] * h1[0] + h2[1] * h1[1])
-                    r = ACC_NOISE**2 / (n1 * n2) * counted
-                    innov = math.atan2(math.sin(meas - s[_DELTA]), math.cos(meas - s[_DELTA]))
-                    g = s[_VAR] / (s[_VAR] + r)
-                    d = s[_DELTA] + g * innov
-                    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
-                    s[_VAR] *= 1.0 - g
+            elif measure and not fresh:
+                r1, r2 = _mat(q1[i]), _mat(q2[i])
+                # the joint does not move: both gyros see one rotation (its heading between the frames)
+                rigid = _rigid(w1[i], w2[i], r1, r2)
+                if rigid and s[_STARTED] == 0:
+                    _acquire_rigid(s, r1 @ w1[i], r2 @ w2[i], counted)
+                j1, j2 = a1[i], a2[i]
+                if have_lever:
+                    j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
+                    j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
+                    if s[_STARTED] == 0:
+                        _acquire_joint(s, r1 @ j1, r2 @ j2, dtm, counted)
                 if s[_STARTED] == 0 and s[_VAR] < ACQUIRED_SIGMA**2:  # the relative filter takes over
                     hd = 0.5 * s[_DELTA]
                     turn = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
                     c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
                     rel = _qmul(_qmul(c1, turn), q2[i])
                     s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
-                    vert[:] = _mat(q1[i])[2]  # the vertical in sensor 1's frame
+                    vert[:] = r1[2]  # the vertical in sensor 1's frame
                     s[_P:_P + 9] = (np.eye(3) * TILT_SIGMA**2
                                     + (s[_VAR] - TILT_SIGMA**2) * np.outer(vert, vert)).ravel()
                     s[_STARTED] = 1.0
-                if s[_STARTED] > 0:  # j₁ = R(rel) j₂
-                    v = _mat(s[_REL:_REL + 4]) @ j2
-                    y = j1 - v
-                    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])  # −[v]×
-                    var = JOINT_NOISE**2 * counted
-                    p = s[_P:_P + 9].reshape(3, 3)
-                    m2 = y @ _inv(h @ p @ h.T + np.eye(3) * var) @ y
-                    if m2 > GATE**2:
-                        y = y * (GATE / math.sqrt(m2))
-                    _correct(s, y, h, var)
+                if s[_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
+                    _match(s, j1, j2, JOINT_NOISE**2 * counted)
+                if s[_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
+                    _match(s, w1[i], w2[i], RIGID_NOISE**2 * counted)
             if s[_STARTED] > 0 and meas_ok and measure:  # the own filters: their verticals (and norths) agree
                 r1, r2 = _mat(q1[i]), _mat(q2[i])
                 for axis in range(2 if magnetometers else 1):
@@ -591,12 +721,8 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
 
 
 def _heading_measurement(s: FloatArray, turn: float, var: float) -> None:
-    """The acquisition filter measures δ turned by ``turn`` with variance ``var`` (a Kalman update on the
-    circle)."""
-    g = s[_VAR] / (s[_VAR] + var)
-    d = s[_DELTA] + g * turn
-    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
-    s[_VAR] *= 1.0 - g
+    """The acquisition measures δ turned by ``turn`` with variance ``var``."""
+    _grid_measure(s, float(s[_DELTA]) + turn, var, 1.0)
 
 
 class _Window:
@@ -674,6 +800,14 @@ class JointTracker:
         self._next_axes = math.nan
         self._started_at = math.nan  # about when the relative filter took over (the first fit after)
         self._hint2: FloatArray | None = None
+        self._next_quick = -math.inf
+        self._quick_from = -math.inf  # window rows after this time are not in the quick axis's sums yet
+        self._quick = np.zeros((3, 3))  # Σ w⊥ w⊥ᵀ dt of the flexing rows (rad²/s)
+        self._quick_time = 0.0  # s of flexing rows in it
+        self.quick_axis = np.full(3, np.nan)
+        """An elbow's flexion axis in sensor 1's frame from its first flexions, before the axes are fitted:
+        the main direction of the relative rate once the pronation axis (the hint) is taken out of it.
+        Only a calibration's facing uses it (:meth:`flexion_axis`), not the filter."""
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
                a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -692,7 +826,7 @@ class JointTracker:
             self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
         i = 0
         while i < n:
-            due = min(self._next_lever, self._next_axes if self.dof else math.inf)
+            due = self._due()
             j = i + int(np.searchsorted(t[i:], due))
             if j > i:
                 seg = slice(i, j)
@@ -711,6 +845,9 @@ class JointTracker:
                 if self.dof and t[j] >= self._next_axes:
                     self._fit_axes()
                     self._next_axes = t[j] + AXIS_REFIT
+                if self._quick_due() <= t[j]:
+                    self._update_quick_axis()
+                    self._next_quick = t[j] + QUICK_PERIOD
             i = j
         return turn, var, levers, axes
 
@@ -733,8 +870,7 @@ class JointTracker:
              a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
         """One sample (the live path, per forearm sample): :meth:`update` of one row; returns the turn
         (4,) and the relative heading's variance."""
-        due = min(self._next_lever, self._next_axes if self.dof else math.inf)
-        if not t < due:  # a fit is due (or the first sample): the general path
+        if not t < self._due():  # a fit is due (or the first sample): the general path
             rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
             turn, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
             return turn[0], float(var[0])
@@ -748,6 +884,52 @@ class JointTracker:
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
                           one[3][0])
         return self._turn1[0].copy(), float(self._var1[0])
+
+    def flexion_axis(self) -> FloatArray | None:
+        """An elbow's flexion axis in sensor 1's frame as best known (sign arbitrary): the fitted one, else
+        the quick one from the first flexions; None before either (or for another joint)."""
+        if self.dof != 2:
+            return None
+        for axis in (self.axis1, self.quick_axis):
+            if np.isfinite(axis).all():
+                return axis
+        return None
+
+    def _quick_due(self) -> float:
+        """When the quick flexion axis updates next (never once the axes are fitted, or for another joint)."""
+        return self._next_quick if self.dof == 2 and not np.isfinite(self.axis1).all() else math.inf
+
+    def _due(self) -> float:
+        """The sample time of the next fit or update that runs between samples."""
+        return min(self._next_lever, self._next_axes if self.dof else math.inf, self._quick_due())
+
+    def _update_quick_axis(self) -> None:
+        """Add the flexing rows since the last update to the quick axis's sums (rows of the relative filter
+        only: the acquisition's relative orientation is too rough), then take their main direction if it
+        is a single axis."""
+        rows = self._window.rows
+        rows = rows[rows[:, 0] > self._quick_from]
+        if rows.shape[0] < 2:
+            return
+        self._quick_from = float(rows[-1, 0])
+        if self.state[_STARTED] == 0:
+            return
+        rows = rows[np.all(np.isfinite(rows[:, 1:7]), axis=1) & np.all(np.isfinite(rows[:, 19:23]), axis=1)]
+        rel = qt.normalize(rows[:, 19:23])
+        wrel = qt.rotate(rel, rows[:, 4:7]) - rows[:, 1:4]
+        if self._hint2 is not None:  # pronation turns about the forearm's long axis: not flexion
+            b = qt.rotate(rel, np.tile(self._hint2, (rel.shape[0], 1)))
+            wrel = wrel - np.sum(wrel * b, axis=1)[:, None] * b
+        flexing = np.linalg.norm(wrel, axis=1) > QUICK_RATE
+        if rows.shape[0] > 1:
+            dt = float(np.median(np.diff(rows[:, 0])))
+            self._quick += dt * wrel[flexing].T @ wrel[flexing]
+            self._quick_time += dt * int(flexing.sum())
+        if self._quick_time < QUICK_MOTION:
+            return
+        vals, vecs = np.linalg.eigh(self._quick)
+        if vals[1] < QUICK_PLANAR * vals[2]:
+            self.quick_axis = vecs[:, 2].copy()
 
     def _rows(self, rate: float) -> FloatArray:
         """The window's rows decimated to about ``rate`` Hz."""

@@ -215,13 +215,18 @@ def principal_axis(rates: npt.ArrayLike) -> tuple[FloatArray, float]:
     return vt[0], float(energy[0] / max(energy.sum(), 1e-300))
 
 
+BENT = 5.0
+"""Degrees of elbow flexion either way beyond which a row tells forward from backward."""
+
+
 def facing_from_flexion_axis(limb: UpperLimb, q_upper: FloatArray, q_forearm: FloatArray,
                              flexion_axis: FloatArray, recent: tuple[FloatArray, FloatArray]) -> float:
     """The bearing (°) the subject faced in an N-pose, in the upper-arm sensor's own earth frame — what a
     filter without magnetometer needs, its heading being its own: the elbow's flexion axis (in the
     upper-arm sensor's frame, e.g. fitted by :mod:`agof_viz.joints`) is the body's medio-lateral axis in
     that pose. Of the axis's two directions, the one under which the ``recent`` motion (upper-arm and
-    forearm sensor orientations, (M, 4) each) flexes the elbow forward, not backward, is taken."""
+    forearm sensor orientations, (M, 4) each) flexes the elbow forward, not backward, is taken: the one
+    whose clearly bent rows (``BENT``) add up to more flexion, as an elbow hardly extends past straight."""
     lateral = qt.rotate(q_upper, np.asarray(flexion_axis, dtype=np.float64))
     base = math.degrees(math.atan2(-float(lateral[1]), float(lateral[0])))  # forward = up × lateral
     scores = []
@@ -229,8 +234,8 @@ def facing_from_flexion_axis(limb: UpperLimb, q_upper: FloatArray, q_forearm: Fl
         trial = UpperLimb(limb.side, limb.upper_arm_length, limb.forearm_length, limb.hand_length)
         trial.calibrate_static(q_upper, q_forearm, facing=facing)
         flexion = trial.pose(recent[0], recent[1]).angles["elbow_flexion"]
-        scores.append((float(np.mean(flexion < -15.0)) if flexion.size else 0.0, facing))
-    return min(scores)[1]
+        scores.append((float(np.sum(flexion[np.abs(flexion) > BENT])), facing))
+    return max(scores)[1]
 
 
 @dataclass

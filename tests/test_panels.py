@@ -594,7 +594,7 @@ def test_the_elbow_constraint_line_says_what_the_arm_rests_on():
     def view(**kw: object) -> JointView:
         base: dict[str, object] = dict(joint="2d", acquired=True, converged=True, sigma_deg=1.2,
                                        correction_deg=12.34, levers_found=True, axes_found=True,
-                                       magnetometers=True, npose_joint=True)
+                                       magnetometers=True, calibration_ready=True)
         return JointView(**{**base, **kw})  # type: ignore[arg-type]
 
     assert "Off: each sensor is filtered alone." == describe(None, None, True)
@@ -605,6 +605,6 @@ def test_the_elbow_constraint_line_says_what_the_arm_rests_on():
     line = describe(view(), "2d", True)
     assert "**converged** (± 1.2°)" in line and "heading correction +12.3°" in line and "axes fitted" in line
     assert NO_MAG_DRIFT not in line
-    assert "not right yet" in describe(view(magnetometers=False, npose_joint=False), "2d", False)
+    assert "not right yet" in describe(view(magnetometers=False, calibration_ready=False), "2d", False)
     assert NO_MAG_DRIFT in describe(view(magnetometers=False), "2d", False)
     assert "axes" not in describe(view(), "3d", True)

@@ -478,7 +478,7 @@ def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint
         text = readout_text(p.snapshot(history=False))
     finally:
         p.close()
-    assert fr.calibrated and fr.joint is not None and not fr.joint.npose_joint
+    assert fr.calibrated and fr.joint is not None and not fr.joint.calibration_ready
     assert fr.angles and all(fr.unreliable.get(name) for name in fr.angles)
     assert "without magnetometers the angles wait for the elbow constraint" in text
     assert "gimbal lock" not in text

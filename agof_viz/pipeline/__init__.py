@@ -40,7 +40,15 @@ from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
-from agof_viz.joints import CONVERGED_SIGMA, STARTED, Joint, JointTracker, joint_quat
+from agof_viz.joints import (
+    ACQUIRED_SIGMA,
+    CONVERGED_SIGMA,
+    HEADING_DRIFT,
+    STARTED,
+    Joint,
+    JointTracker,
+    joint_quat,
+)
 from agof_viz.joints import compiled as joints_compiled
 from agof_viz.limb import UpperLimb, facing_from_flexion_axis, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
@@ -76,8 +84,14 @@ Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
-NPOSE_REDERIVE = 30.0
-"""s of sample time between two re-derivations of the N-pose with the elbow constraint while converged."""
+NPOSE_BETTER = 0.8
+"""The N-pose is derived again with the elbow constraint's turn whenever it knows the relative heading
+of the N-pose's instant this much better (a factor on the standard deviation) …"""
+NPOSE_AXIS_MOVED = math.radians(1.0)
+"""… and, without magnetometers, whenever the elbow's flexion axis (the facing) moved this far …"""
+NPOSE_FACING_AGAIN = 30.0
+"""… or this many seconds after the last time (which way the elbow flexes, forward or backward, is told
+again on the motion since)."""
 COMPARE_MODES: dict[str, Callable[[], StreamingFilter]] = {k: p.make for k, p in PEERS.items()}
 """Filters the A/B comparison can run beside the one being tuned (installed or not: see
 :func:`compare_choices`): AGOF's paper mode, vqf and Madgwick (``agof_viz.filters.streaming``)."""
@@ -208,14 +222,16 @@ class Pipeline:
         self._joint_view: JointView | None = None  # built from the two below when read
         self._joint_var = math.inf
         self._joint_turn: FloatArray | None = None  # what the constraint does to the forearm's own filter
-        self._npose_basis: tuple[FloatArray, FloatArray, float] | None = None
-        """The last N-pose: both sensors' own mean orientations and the facing given."""
-        self._npose_joint = False
-        """The limb calibration rests on the constraint's forearm (re-derived from the N-pose with it)."""
-        self._npose_sigma = math.inf
-        """The relative heading's σ (rad) when it was last re-derived …"""
-        self._npose_at = math.nan
-        """… and the sample time."""
+        self._npose_basis: tuple[FloatArray, FloatArray, float, float] | None = None
+        """The last N-pose: both sensors' own mean orientations, the facing given and its sample time."""
+        self._npose_turn: FloatArray | None = None
+        """The constraint's turn the limb calibration was derived with (None: not yet) …"""
+        self._npose_var = math.inf
+        """… what it told of the N-pose's relative heading (rad²) …"""
+        self._npose_axis: FloatArray | None = None
+        """… and, without magnetometers, the elbow's flexion axis its facing came from …"""
+        self._npose_at = -math.inf
+        """… at this sample time."""
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -962,7 +978,7 @@ class Pipeline:
         if self._tracker is None:
             both = self._use_mag and {UPPER, FORE} <= self._mag_seen
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
-            self._npose_joint, self._npose_sigma = False, math.inf  # a new tracker: derive the N-pose again
+            self._npose_turn, self._npose_var, self._npose_axis = None, math.inf, None  # derive it again
             self._axis_hint()
         turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
                                        np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
@@ -970,31 +986,50 @@ class Pipeline:
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
         self._joint_var, self._joint_turn = var, turn
-        if self._npose_basis is not None and (not self._npose_joint or var < (0.5 * self._npose_sigma) ** 2
-                                              or (s.t - self._npose_at > NPOSE_REDERIVE
-                                                  and var < CONVERGED_SIGMA**2)):
-            # once the constraint has it, again each time it is twice as sure, and every NPOSE_REDERIVE s
-            # while it is converged (its estimate still improves, and the N-pose should follow it)
-            self._rederive_npose(s.t)
+        if self._npose_basis is not None:
+            self._follow_npose(s.t)
         # the arm rests on the constraint's forearm once the limb calibration does too
-        return q if self._npose_joint or self.limb.calibration is None else fore.quat
+        return q if self._npose_turn is not None or self.limb.calibration is None else fore.quat
 
-    def _rederive_npose(self, t: float) -> None:
-        """The last N-pose again, with the forearm as the elbow constraint now has it: its own orientation
-        then, turned as the constraint turns it now (the two sensors' relative heading drifts slowly), and,
-        without magnetometers, the facing from the elbow's flexion axis (a 6D filter's heading is its own,
-        so the compass bearing given means nothing in it). Waits until the constraint has taken over (and,
-        in 6D, has the axes). ``t``: the sample time, for the next periodic re-derivation."""
+    def _npose_heading_var(self, t: float) -> float:
+        """What the constraint now tells of the relative heading at the N-pose's instant (rad²): its own
+        variance, plus the drift of the two filters' headings since (unseen: the N-pose is past)."""
+        t_npose = self._npose_basis[3]  # type: ignore[index]
+        return self._joint_var + HEADING_DRIFT**2 * max(t - t_npose, 0.0)
+
+    def _follow_npose(self, t: float) -> None:
+        """Derive the last N-pose again when the constraint knows more of it: its relative heading then
+        (:data:`NPOSE_BETTER`), or, without magnetometers, the elbow's flexion axis the facing comes from
+        (:data:`NPOSE_AXIS_MOVED`)."""
+        tr = self._tracker
+        var = self._npose_heading_var(t)
+        better = self._npose_turn is None or var < NPOSE_BETTER**2 * self._npose_var
+        moved = False
+        if tr is not None and not tr.magnetometers:
+            axis = tr.flexion_axis()
+            moved = axis is not None and (self._npose_axis is None or t - self._npose_at > NPOSE_FACING_AGAIN
+                                          or abs(float(axis @ self._npose_axis)) < math.cos(NPOSE_AXIS_MOVED))
+        if better or moved:
+            self._rederive_npose(var if better else None)
+            self._npose_at = t
+
+    def _rederive_npose(self, var: float | None) -> None:
+        """The last N-pose again, with the forearm as the elbow constraint has it: its own orientation then,
+        turned as the constraint turns it (with ``var``, the variance :meth:`_npose_heading_var` gave:
+        as it turns it now; None: as when last derived), and, without magnetometers, the facing from the
+        elbow's flexion axis (a 6D filter's heading is its own, so the compass bearing given means nothing
+        in it; until the elbow has flexed the angles are marked)."""
         tr, basis = self._tracker, self._npose_basis
-        if tr is None or basis is None or self._joint_turn is None or tr.state[STARTED] == 0:
+        if tr is None or basis is None or self._joint_turn is None:
             return
-        q_u, q_f, facing = basis
-        q_f = joint_quat(q_f, self._joint_turn)
+        q_u, q_f, facing, _ = basis
+        if var is not None or self._npose_turn is None:
+            self._npose_turn, self._npose_var = self._joint_turn.copy(), math.inf if var is None else var
+        q_f = joint_quat(q_f, self._npose_turn)
         how = "heading from the elbow constraint"
-        if not tr.magnetometers:
-            if tr.dof != 2 or not np.isfinite(tr.axis1).all():
-                return
-            facing = facing_from_flexion_axis(self.limb, q_u, q_f, tr.axis1, tr.window_rows())
+        axis = None if tr.magnetometers else tr.flexion_axis()
+        if axis is not None:
+            facing = facing_from_flexion_axis(self.limb, q_u, q_f, axis, tr.window_rows())
             how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
         try:
             self.limb.calibrate_static(q_u, q_f, facing=facing)
@@ -1002,11 +1037,18 @@ class Pipeline:
             self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
-        self._npose_joint = True
-        self._npose_sigma = math.sqrt(max(self._joint_var, 0.0))
-        self._npose_at = t
+        if axis is not None:
+            self._npose_axis = axis.copy()
         self._recorder.sidecar(limb=self.limb)  # a replay calibrates with the latest, the best one
-        self._message(f"N-pose re-derived: {how} (± {math.degrees(self._npose_sigma):.1f}°)")
+        if self._calibration_ready():
+            self._message(f"N-pose re-derived: {how} (± {math.degrees(math.sqrt(self._npose_var)):.1f}°)")
+
+    def _calibration_ready(self) -> bool:
+        """The limb calibration is as good as the constraint makes it: derived with its turn once it has
+        taken over and, without magnetometers, with the facing from the elbow's flexion axis."""
+        tr = self._tracker
+        return (tr is not None and self._npose_turn is not None and self._npose_var < ACQUIRED_SIGMA**2
+                and (tr.magnetometers or self._npose_axis is not None))
 
     def _axis_hint(self) -> None:
         """Give the elbow's tracker the forearm's long axis from the limb calibration (see
@@ -1026,7 +1068,7 @@ class Pipeline:
             self._joint_view = JointView(
                 tr.joint, bool(tr.state[STARTED] > 0), sigma < CONVERGED_SIGMA, math.degrees(sigma),
                 correction, bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()),
-                tr.magnetometers, q.copy(), self._npose_joint)
+                tr.magnetometers, q.copy(), self._calibration_ready())
         return self._joint_view
 
     def _auto_calibration(self, t: float) -> None:
@@ -1048,10 +1090,9 @@ class Pipeline:
         try:
             self._cal_state = job.finish(self.limb)  # type: ignore[union-attr]
             self._calibrated_at = s.t
-            self._npose_basis = job.means()  # type: ignore[union-attr]
-            self._npose_joint, self._npose_sigma = False, math.inf
+            self._npose_basis = (*job.means(), s.t)  # type: ignore[union-attr]
+            self._npose_turn, self._npose_var, self._npose_axis = None, math.inf, None
             self._axis_hint()
-            self._rederive_npose(s.t)
             self._recorder.sidecar(sensors={**self._recorder_sensors(), **self._names},
                                    calibrations=self._calibrations, limb=self.limb)
         except CalibrationError as exc:
@@ -1099,9 +1140,11 @@ class Pipeline:
                 pos, seg = uncalibrated_arm(self.limb, q_up, q_fore)
             else:
                 angles, unrel, pos, seg = pose_row(self.limb.pose(q_up, q_fore), 0)
-                if self._tracker is not None and not self._tracker.magnetometers and not self._npose_joint:
-                    # 6D before the N-pose rests on the constraint: two own headings and a facing that a
-                    # 6D filter cannot know; the readouts mark every angle so
+                if self._tracker is not None and not self._tracker.magnetometers \
+                        and not self._calibration_ready():
+                    # 6D before the N-pose rests on the constraint (its turn, and the facing from the
+                    # elbow's axis): two own headings and a facing a 6D filter cannot know; every angle
+                    # is marked so
                     unrel = dict.fromkeys(angles, True)
                 t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
                 if t_up is not None and t_fore is not None:

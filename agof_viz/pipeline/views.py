@@ -70,8 +70,9 @@ class JointView:
     """Both sensors use their magnetometers; False: the arm's absolute heading drifts slowly."""
     quat: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     """The forearm sensor's orientation through the constraint (→ the upper-arm sensor's earth frame)."""
-    npose_joint: bool = False
-    """The limb calibration has been derived with the constraint (the arm rests on it)."""
+    calibration_ready: bool = False
+    """The limb calibration has been derived with the constraint once it took over and, without
+    magnetometers, with the facing from the elbow's flexion axis (before, 6D angles are not right yet)."""
 
 
 @dataclass(frozen=True)

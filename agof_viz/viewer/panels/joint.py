@@ -40,9 +40,10 @@ def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: 
     line = f"{state}{axes} · heading correction {view.correction_deg:+.1f}°"
     if view.magnetometers:
         return line
-    if not view.npose_joint:
-        return (f"{line}\n\n**The joint angles are not right yet:** without magnetometers they rest on the "
-                "constraint, and the N-pose is derived again with it once it has taken over.")
+    if not view.calibration_ready:
+        return (f"{line}\n\n**The joint angles are not right yet:** without magnetometers the N-pose is "
+                "derived again with the constraint once it has taken over and the elbow has flexed (its "
+                "axis gives the facing).")
     return f"{line}\n\n*{NO_MAG_DRIFT}*"
 
 

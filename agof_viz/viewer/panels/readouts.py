@@ -44,7 +44,7 @@ def readout_text(snap: Snapshot) -> str:
                      "**Calibrate first:** stand in the N-pose (Calibrate tab)")
     else:
         j = snap.joint
-        waiting = j is not None and not j.magnetometers and not j.npose_joint
+        waiting = j is not None and not j.magnetometers and not j.calibration_ready
         why = ("not right yet: without magnetometers the angles wait for the elbow constraint" if waiting
                else "unreliable near the gimbal lock")
         for key, label in READOUTS:
