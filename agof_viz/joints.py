@@ -9,17 +9,22 @@ their MEKF-acc on the same fact). So:
 
 1. the lever arms r₁, r₂ are estimated from the data alone, by Gauss-Newton on the orientation-free
    condition ‖j₁‖ = ‖j₂‖ over the recent motion (refitted every ``REFIT`` s, causal);
-2. acquisition: each sensor's joint acceleration is rotated into its own earth frame and high-passed;
-   the angle between the two horizontal parts measures the heading offset δ between the frames; a scalar
-   Kalman filter on the circle finds it from any start; for a hinge or an elbow the axes that best fit
-   the relative rate over trial headings may find it sooner (:func:`search_heading`);
+2. acquisition: the heading offset δ between the two filters' earth frames, from any start, on a grid
+   of headings (a Bayesian filter whose measurements each carry an ``OUTLIER`` share, so no single one
+   decides). It is measured by the angle between the horizontal parts of one vector seen in both earth
+   frames: the joint-centre acceleration (high-passed), and, while the joint does not move (both rates as
+   fast, with the same vertical part), the rotation rate itself — the shoulder's swings with the elbow
+   held give the forearm's heading within a second, before any lever arm is known; for a hinge or an
+   elbow the axes that best fit the relative rate over trial headings may find it too
+   (:func:`search_heading`);
 3. once δ is known to ``ACQUIRED_SIGMA``, an error-state Kalman filter of rel takes over: the two gyros
-   predict it, j₁ = R(rel) j₂ corrects all three of its angles, both filters' verticals (and norths) add
-   weak priors; for a hinge (1D) or an elbow (2D) the axes, fitted from the motion every ``AXIS_REFIT`` s
-   (on a shadow of the filter without the angle constraint, so that axes and estimate cannot hold each
-   other off), add the joint's own constraints (the hinge axis is one axis in both frames; the elbow's
-   flexion and pronation axes keep their carrying angle; the relative rate lies along the hinge or in
-   the plane of the elbow's axes). Corrections run at most every ``MEASURE_PERIOD``;
+   predict it, j₁ = R(rel) j₂ (and ω₁ = R(rel) ω₂ while the joint does not move) corrects all three of
+   its angles, both filters' verticals (and norths) add weak priors; for a hinge (1D) or an elbow (2D)
+   the axes, fitted from the motion every ``AXIS_REFIT`` s (on a shadow of the filter without the angle
+   constraint, so that axes and estimate cannot hold each other off), add the joint's own constraints
+   (the hinge axis is one axis in both frames; the elbow's flexion and pronation axes keep their
+   carrying angle; the relative rate lies along the hinge or in the plane of the elbow's axes).
+   Corrections run at most every ``MEASURE_PERIOD``;
 4. sensor 2's orientation is sensor 1's ⊗ rel: one earth frame, sensor 1's.
 
 No axes, no lever arms, no reference are given: only the joint's degrees of freedom. :class:`JointTracker`

@@ -180,3 +180,35 @@ def test_the_forearm_axis_hint_tells_flexion_from_pronation():
         a1, a2, c, _ = fit
         assert abs(float(a1 @ flexion)) > 0.99 and abs(float(a2 @ long_axis)) > 0.99, (lo, a1, a2)
         assert abs(c) < 0.05  # the script's carrying angle is 0: the axes are perpendicular
+
+
+def test_a_rigid_swing_gives_the_heading_before_any_lever_arm():
+    """The joint held still while segment 1 swings: both gyros see one rotation, so the heading between the
+    sensors is known within a second and a half of motion (no lever arm is fitted by then)."""
+    t = np.arange(0.0, 8.0, 1.0 / RATE)
+    on = np.clip((t - 2.0) / 0.5, 0.0, 1.0)
+    q1 = qt.from_euler_zyx(on * 0.8 * np.sin(2 * np.pi * t / 3.0), on * 0.6 * np.sin(2 * np.pi * t / 2.1),
+                           on * 0.4 * np.sin(2 * np.pi * t / 2.7))
+    q2 = qt.multiply(q1, qt.from_euler_zyx(math.radians(110.0), 0.3, -0.2))  # a bent joint, held
+    rng = np.random.default_rng(3)
+    (g1, a1, _), (g2, a2, _) = (marg_from_motion(t, q, rng=rng, gyr_noise=0.003, acc_noise=0.03)
+                                for q in (q1, q2))
+    r = track_pair(t, g1, a1, None, g2, a2, None, joint="3d")
+    err = relative_error_deg(r.quat1, r.quat2, q1, q2)
+    soon = (t > 3.5) & (t < 4.0)
+    assert np.median(err[t < 2.0]) > 60.0
+    assert np.isnan(r.lever1[soon]).all()
+    assert err[soon].max() < 2.0 and r.converged[soon].all(), err[soon].max()
+
+
+def test_one_wild_heading_measurement_does_not_decide():
+    """The acquisition's grid: a first sample far off (another motion's, read as rigid) and sure of itself,
+    then thirty that agree: the thirty win, where a Kalman filter would settle halfway."""
+    from agof_viz.joints import _DELTA, _grid_measure, new_state
+
+    s = new_state(magnetometers=False)
+    _grid_measure(s, 2.0, math.radians(1.0) ** 2, 1.0)
+    assert abs(s[_DELTA] - 2.0) < 0.02
+    for _ in range(30):
+        _grid_measure(s, 0.3, math.radians(5.0) ** 2, 1.0)
+    assert abs(math.degrees(s[_DELTA] - 0.3)) < 2.0, math.degrees(s[_DELTA])

@@ -442,33 +442,36 @@ def test_the_elbow_constraint_can_be_turned_off_and_the_magnetometers_too(tmp_pa
         p.close()
 
 
-def test_without_magnetometers_the_elbow_angles_come_right_once_the_constraint_has_them(tmp_path):
-    """6D on the simulator, through the live path and a recording: the N-pose is derived again with the
-    constraint (the forearm's heading, the facing from the elbow's axis), and from the second minute the
-    recorded elbow angles follow the script (measured: flexion 0.1–1.5°, pronation 0.2–2.3° over seeds
-    1–3, seed 1's settling from 4.7°; the first minute is wrong while the constraint searches — see the
-    issue note)."""
+def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_session(tmp_path):
+    """The issue's criterion, 6D on the simulator through the live path and a recording: elbow flexion and
+    pronation RMSE ≤ 2° over five minutes after the first 10 s of movement (the script moves from 4 s).
+    The shoulder's first swings, the elbow still, give the relative heading (both gyros see one
+    rotation); the elbow's first flexion gives the facing; the N-pose follows both. Every recorded row
+    counts: none is blank. Measured over seeds 1–3: flexion 0.2–0.4°, pronation 0.4–1.1°."""
     from agof_viz.recording import load_session
     from agof_viz.sources.simulator import arm_script
 
-    p, path = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=150&magnetometer=false", "rec6d")
+    p, path = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=310&magnetometer=false", "rec6d")
     try:
-        _to_the_end(p, 150)
+        _to_the_end(p, 310)
         messages = p.snapshot(history=False).messages
     finally:
         p.close()
     assert any("N-pose re-derived" in m and "from the elbow's axis" in m for m in messages), messages
     angles = load_session(path).angles  # type: ignore[arg-type]
     truth = arm_script().angles(angles.t)
-    late = angles.t > 90.0
-    for name, limit in (("elbow_flexion", 2.0), ("elbow_pronation", 3.0), ("elbow_carrying", 2.0)):
-        err = angles.angles[name][late] - truth[name][late]
-        assert np.sqrt(np.nanmean(err**2)) < limit, (name, np.sqrt(np.nanmean(err**2)))
+    scored = angles.t > 14.0
+    assert angles.t[-1] > 305.0
+    for name, limit in (("elbow_flexion", 2.0), ("elbow_pronation", 2.0), ("elbow_carrying", 2.0)):
+        err = angles.angles[name][scored] - truth[name][scored]
+        assert np.isfinite(err).all(), name
+        assert np.sqrt(np.mean(err**2)) < limit, (name, np.sqrt(np.mean(err**2)))
 
 
 def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint(tmp_path):
-    """Six seconds: calibrated (the simulator's N-pose), but the elbow has not moved yet, so the constraint
-    has no axes to take the facing from: every angle is marked, and the readouts say why."""
+    """Six seconds: calibrated (the simulator's N-pose) and the constraint has the heading from the
+    shoulder's swing, but the elbow has not flexed yet, so nothing gives the facing: every angle is
+    marked, and the readouts say why."""
     from agof_viz.viewer.panels.readouts import readout_text
 
     p, _ = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=6&magnetometer=false")
