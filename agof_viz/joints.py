@@ -19,8 +19,9 @@ their MEKF-acc on the same fact). So:
    (:func:`search_heading`);
 3. once δ is known to ``ACQUIRED_SIGMA``, an error-state Kalman filter of rel takes over: the two gyros
    predict it, j₁ = R(rel) j₂ (and ω₁ = R(rel) ω₂ while the joint does not move) corrects all three of
-   its angles, both filters' verticals (and norths) add weak priors; for a hinge (1D) or an elbow (2D)
-   the axes, fitted from the motion every ``AXIS_REFIT`` s (on a shadow of the filter without the angle
+   its angles, both filters' verticals add a weak prior, and so do their norths as far as they have
+   lately agreed with the joint alone (``NORTH_TRUST``); for a hinge (1D) or an elbow (2D) the axes,
+   fitted from the motion every ``AXIS_REFIT`` s (on a shadow of the filter without the angle
    constraint, so that axes and estimate cannot hold each other off), add the joint's own constraints
    (the hinge axis is one axis in both frames; the elbow's flexion and pronation axes keep their
    carrying angle; the relative rate lies along the hinge or in the plane of the elbow's axes).
@@ -34,6 +35,7 @@ filters, then the tracker), so every output uses only the samples up to it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass
@@ -97,8 +99,9 @@ earth frame, so a tilt error's slowly varying gravity leak (g·ε, 0.34 m/s² pe
 CORRELATION = 0.2
 """s: successive samples' errors are far from independent (soft tissue, the filters' own errors); the
 filters count one independent measurement per this long."""
-MAG_PRIOR = math.radians(5.0)
-"""rad: how far apart two magnetometer-referenced headings are taken to start."""
+MAG_PRIOR = math.radians(10.0)
+"""rad: how far apart two magnetometer-referenced headings are taken to start (indoors the field differs
+between the sensors by this much)."""
 ACQUIRED_SIGMA = math.radians(20.0)
 """rad: the relative-orientation filter takes over once acquisition knows δ this well (its linearisation
 holds from there)."""
@@ -129,7 +132,14 @@ GAP_RATE = 1.0
 OWN_TILT_NOISE = math.radians(3.0)
 """rad: how far the two sensors' own verticals, seen through rel, may disagree (their tilt errors)."""
 OWN_HEADING_NOISE = math.radians(5.0)
-"""rad: the same for their norths, with both magnetometers (a field that differs between the sensors)."""
+"""rad: how far the two sensors' norths, seen through rel, may disagree with both magnetometers, at least …"""
+NORTH_TRUST = 8.0
+"""… and at least this many times their recent RMS disagreement with the joint alone (the shadow filter,
+which does not use them) beyond the joint's own uncertainty: where the field differs between the two
+sensors (near iron, a magnet) the joint carries the relative heading, where it is the same the norths
+hold it (the arm still)."""
+NORTH_WINDOW = 2.0
+"""s: the time constant of that recent disagreement."""
 CONVERGED_SIGMA = math.radians(3.0)
 
 
@@ -309,7 +319,7 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
 # The state of one pair, in one float array (indices below) so that the live and the batch path carry it
 # between calls alike.
 _T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
-_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2, _DIFFUSE, _GRID = 26, 27, 28, 29, 30, 33, 36, 37
+_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2, _DIFFUSE, _NORTH, _GRID = 26, 27, 28, 29, 30, 33, 36, 37, 38
 GRID_BINS = 120
 """The acquisition's grid over δ: log-probabilities of this many headings (3° apart) …"""
 GRID_FLOOR = -30.0
@@ -544,7 +554,7 @@ def _match(s, v1, v2, var):
 
 @njit(cache=True)
 def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, s, out_turn, out_rel,
-           out_var, out_dw):
+           out_var, out_dw, north):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
     not known yet). Writes per sample the turn it applies to sensor 2's own orientation (N, 4), the
     relative orientation in use (N, 4), the relative heading's variance and ω̇ of both sensors (N, 6, for
@@ -631,8 +641,17 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
                     v = _mat(s[_REL:_REL + 4]) @ r2[row]
                     h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
-                    noise = OWN_TILT_NOISE if row == 2 else OWN_HEADING_NOISE
-                    _correct(s, r1[row] - v, h, noise**2 * counted)
+                    y = r1[row] - v
+                    if row == 2:
+                        _correct(s, y, h, OWN_TILT_NOISE**2 * counted)
+                    elif not orient:  # the shadow (the joint alone): how far the norths disagree with it,
+                        # beyond what its own uncertainty explains
+                        s[_NORTH] += (1.0 - math.exp(-dtm / NORTH_WINDOW)) * (np.sum(y * y) - s[_NORTH])
+                        p = s[_P:_P + 9].reshape(3, 3)
+                        north[i] = max(s[_NORTH] - r1[2] @ p @ r1[2], 0.0)
+                    elif np.isfinite(north[i]):  # the norths, as far as they have agreed with the joint
+                        var = max(OWN_HEADING_NOISE**2, NORTH_TRUST**2 * north[i])
+                        _correct(s, y, h, var * counted)
             if s[_STARTED] > 0 and have_axes and measure:
                 if orient:
                     _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
@@ -799,7 +818,7 @@ class JointTracker:
         self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
         self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
         self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1)
-        self._var1, self._dw1 = np.zeros(1), np.zeros((1, 6))
+        self._var1, self._dw1, self._north1 = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
@@ -838,8 +857,9 @@ class JointTracker:
                 args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
                         self.axis2, self.carrying, self.dof, self.magnetometers)
                 shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i)
-                _track(*args, False, self.shadow, *shadow, dw[seg])
-                _track(*args, True, self.state, turn[seg], rel[seg], var[seg], dw[seg])
+                north = np.full(j - i, np.nan)
+                _track(*args, False, self.shadow, *shadow, dw[seg], north)
+                _track(*args, True, self.state, turn[seg], rel[seg], var[seg], dw[seg], north)
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
                                                      shadow[1], q1[seg]]))
@@ -884,8 +904,10 @@ class JointTracker:
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
         args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers)
-        _track(*args, False, self.shadow, self._shadow1[0], self._shadow1[1], self._shadow1[2], self._dw1)
-        _track(*args, True, self.state, self._turn1, self._rel1, self._var1, self._dw1)
+        self._north1[0] = math.nan
+        _track(*args, False, self.shadow, self._shadow1[0], self._shadow1[1], self._shadow1[2], self._dw1,
+               self._north1)
+        _track(*args, True, self.state, self._turn1, self._rel1, self._var1, self._dw1, self._north1)
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
                           one[3][0])
         return self._turn1[0].copy(), float(self._var1[0])
@@ -1007,7 +1029,8 @@ def track_pair(
 ) -> PairResult:
     """Both sensors' orientations in one earth frame, the orientation between them carried by the joint.
 
-    ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT or None (6D). ``joint``
+    ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` in any unit or None (6D:
+    without ``params``, the filters test the field's magnitude as a share, :func:`unit_free`). ``joint``
     is the joint's degrees of freedom: every joint has a centre (the acceleration constraint); a hinge
     (``"1d"``) and an elbow (``"2d"``) also have axes, fitted from the motion. Causal: AGOF per sensor, then
     :class:`JointTracker` over the samples in order."""
@@ -1016,6 +1039,8 @@ def track_pair(
     times = np.asarray(t, dtype=np.float64).reshape(-1)
     g1, a1, g2, a2 = (np.asarray(v, dtype=np.float64) for v in (gyr1, acc1, gyr2, acc2))
     p = params or AgofParams()
+    if params is None and mag1 is not None and mag2 is not None:
+        p = unit_free(p)
     r1 = agof_batch(times, g1, a1, mag1, p)
     r2 = agof_batch(times, g2, a2, mag2, p)
     q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
@@ -1023,6 +1048,19 @@ def track_pair(
     tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
     turn, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
     return pair_result(r1.quat, r2.quat, turn, var, levers, axes)
+
+
+EARTH_FIELD = 50.0
+"""µT: a typical field strength, against which ``eps_mag`` is made a share (:func:`unit_free`)."""
+
+
+def unit_free(params: AgofParams) -> AgofParams:
+    """``params`` with the magnetometer's magnitude test as a share of the field at start (``eps_mag`` of
+    a typical ``EARTH_FIELD``: 4 % for 2 µT) unless it already is one: a board's magnetometer in
+    arbitrary units is then tested as one in µT."""
+    if params.eps_mag_rel is not None:
+        return params
+    return dataclasses.replace(params, eps_mag_rel=params.eps_mag / EARTH_FIELD)
 
 
 def joint_quat(q2: FloatArray, turn: FloatArray) -> FloatArray:

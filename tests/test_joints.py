@@ -212,3 +212,30 @@ def test_one_wild_heading_measurement_does_not_decide():
     for _ in range(30):
         _grid_measure(s, 0.3, math.radians(5.0) ** 2, 1.0)
     assert abs(math.degrees(s[_DELTA] - 0.3)) < 2.0, math.degrees(s[_DELTA])
+
+
+def test_with_magnetometers_in_a_field_that_differs_between_the_sensors_the_joint_carries_the_heading():
+    """A magnet near the forearm (the simulator's dipole: the field differs between the sensors and with
+    the arm's pose), magnetometers in arbitrary units (×1000): track_pair with them beats both sensors'
+    own 9D filters with their headings aligned to the truth at 5 s (an oracle it does not get): the norths
+    disagree with the joint there, and it trusts them the less."""
+    from agof_viz.bench.dfjimu import heading_aligned
+    from agof_viz.filters.agof import AgofParams
+    from agof_viz.joints import unit_free
+    from agof_viz.sources.simulator import Simulator
+
+    rec = Simulator(seed=1, magnet=200.0, magnet_distance=0.15).generate(60.0)
+    t, (t1, t2), mag = rec.t, rec.sensor_quat, rec.mag * 1000.0
+    late = t > 5.0
+    r9 = track_pair(t, rec.gyr[0], rec.acc[0], mag[0], rec.gyr[1], rec.acc[1], mag[1])
+    r6 = track_pair(t, rec.gyr[0], rec.acc[0], None, rec.gyr[1], rec.acc[1], None)
+    i0 = int(np.searchsorted(t, 5.0))
+    params = unit_free(AgofParams())  # the own filters test the field as track_pair's do
+    own = [heading_aligned(agof_batch(t, rec.gyr[k], rec.acc[k], mag[k], params).quat, rec.sensor_quat[k], i0)
+           for k in (0, 1)]
+
+    def rmse(q1, q2):
+        return float(np.sqrt(np.mean(relative_error_deg(q1, q2, t1, t2)[late] ** 2)))
+
+    joint, alone, six = rmse(r9.quat1, r9.quat2), rmse(*own), rmse(r6.quat1, r6.quat2)
+    assert joint < 0.6 * alone and joint < 2.0, (joint, alone, six)
