@@ -187,6 +187,11 @@ class SessionPlayer:
         self.refilter_seconds = time.perf_counter() - start
         return self.refilter_seconds
 
+    def set_joint(self, joint: Joint | None) -> None:
+        """Rest the arm on this elbow constraint (None: each sensor alone) over the whole recording."""
+        self.joint = joint
+        self._rebuild()
+
     def _rebuild(self) -> None:
         """The offline path from the current estimates on: one timeline, the N-pose (the recorded one,
         else its window, else the first still second), angles and positions on every row."""

@@ -132,3 +132,17 @@ def test_a_recorded_session_replays_with_its_calibration_moment_and_arm(tmp_path
     moving = (p.pose_t > 5.0) & (p.pose_t < 30.0)
     err = p.pose.angles["elbow_flexion"][moving] - truth["elbow_flexion"][moving]
     assert np.sqrt(np.mean(err**2)) < 3.0
+
+
+def test_the_elbow_constraint_can_be_turned_off_and_on_over_the_recording(player):
+    """The arm rests on the constraint's forearm (the default, as live), or on the forearm's own filter."""
+    assert player.joint == "2d" and player.offline.joint is not None
+    with_joint = player.pose.forearm.copy()
+    try:
+        player.set_joint(None)
+        assert player.offline.joint is None
+        own = player.pose.forearm
+        assert not np.allclose(own, with_joint)  # the constraint's turn is gone from the forearm
+    finally:
+        player.set_joint("2d")
+    assert np.allclose(player.pose.forearm, with_joint)

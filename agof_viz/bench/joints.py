@@ -12,7 +12,13 @@ Per file and mean, RMSE in degrees after 5 s (the data's README metric), every m
 * qmt's ``headingCorrection`` (Laidig, Lehmann, Bégin and Seel; the ``qmt`` package, optional) on vqf 6D
   per sensor, given the joint's true axes (fitted on the reference), for the hinge and the elbow.
 
-Speed: µs per sample pair of each method's whole run, same run."""
+Speed: µs per sample pair of each method's whole run, same run.
+
+The dfjimu rig has no magnetometers, so a second table compares the methods with them on the simulator's
+arm (``sim://arm``, 120 s; the truth is the simulator's): in a clean field, and with a magnet lying near
+the forearm (a dipole: the field differs between the two sensors and changes with the arm's pose), the
+magnetometers in arbitrary units (×1000): ``track_pair`` 9D and 6D, AGOF and vqf 9D per sensor, aligned
+at 5 s."""
 
 from __future__ import annotations
 
@@ -26,9 +32,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from agof_viz import quaternion as qt
 from agof_viz.bench import dfjimu
 from agof_viz.filters import peers
-from agof_viz.joints import track_pair
+from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.joints import PairResult, track_pair, unit_free
 from agof_viz.sources.files import JointTrial, read_joint_trial
 
 FloatArray = npt.NDArray[np.float64]
@@ -127,6 +135,54 @@ def methods() -> dict[str, Method]:
     return out
 
 
+MAG_CASES = {"clean field, seed 1": (1, 0.0), "magnet, seed 1": (1, 200.0), "magnet, seed 2": (2, 200.0)}
+"""Simulator cases: the seed and the field (µT) the magnet adds at the forearm sensor 15 cm from it."""
+MAG_SECONDS = 120.0
+MAG_UNITS = 1000.0
+"""The magnetometers' readings are scaled by this (arbitrary units)."""
+
+
+def magnetometer_table() -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+    """The simulator cases of :data:`MAG_CASES`: per method and case the relative-orientation RMSE after
+    5 s (degrees), and per method the µs per sample pair."""
+    from agof_viz.sources.simulator import Simulator
+
+    def aligned(run: Callable[..., FloatArray]) -> Callable[..., tuple[FloatArray, FloatArray]]:
+        def method(t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray,
+                   truth: FloatArray) -> tuple[FloatArray, FloatArray]:
+            i0 = int(np.searchsorted(t, dfjimu.ALIGN_AT))
+            q1, q2 = (dfjimu.heading_aligned(run(t, gyr[k], acc[k], mag[k]), truth[k], i0) for k in (0, 1))
+            return q1, q2
+        return method
+
+    params = unit_free(AgofParams())
+    chosen: dict[str, Callable[..., tuple[FloatArray, FloatArray]]] = {
+        "track_pair 9D": lambda t, g, a, m, _: _quats(track_pair(t, g[0], a[0], m[0], g[1], a[1], m[1])),
+        "track_pair 6D": lambda t, g, a, m, _: _quats(track_pair(t, g[0], a[0], None, g[1], a[1], None)),
+        "agof 9D aligned": aligned(lambda t, g, a, m: agof_batch(t, g, a, m, params).quat),
+    }
+    if peers.available("vqf"):
+        chosen["vqf 9D aligned"] = aligned(peers.run_vqf)
+    results: dict[str, dict[str, float]] = {n: {} for n in chosen}
+    seconds = dict.fromkeys(chosen, 0.0)
+    samples = 0
+    for case, (seed, magnet) in MAG_CASES.items():
+        rec = Simulator(seed=seed, magnet=magnet, magnet_distance=0.15).generate(MAG_SECONDS)
+        samples += rec.t.size
+        rel = qt.multiply(qt.conjugate(rec.sensor_quat[0]), rec.sensor_quat[1])
+        for name, method in chosen.items():
+            start = time.perf_counter()
+            q1, q2 = method(rec.t, rec.gyr, rec.acc, rec.mag * MAG_UNITS, rec.sensor_quat)
+            seconds[name] += time.perf_counter() - start
+            err = np.degrees(qt.angle_between(qt.multiply(qt.conjugate(q1), q2), rel))
+            results[name][case] = dfjimu.rmse(err[rec.t > dfjimu.ALIGN_AT])
+    return results, {n: seconds[n] / samples * 1e6 for n in chosen}
+
+
+def _quats(r: PairResult) -> tuple[FloatArray, FloatArray]:
+    return r.quat1, r.quat2
+
+
 def run(args: argparse.Namespace) -> int:
     folder = args.data or dfjimu.default_dfjimu()
     files = dfjimu.joint_files(folder)
@@ -155,8 +211,13 @@ def run(args: argparse.Namespace) -> int:
                        f"(degrees), {folder}", results, 28, {"µs/sample pair": speed})
     print("  (aligned: each sensor's heading set to the reference at 5 s; track_pair and MEKF-acc get no "
           "alignment, MEKF-acc starts both sensors at the same orientation, as the rig does)")
+    mag, mag_speed = magnetometer_table()
+    dfjimu.print_table(f"\nWith magnetometers (×{MAG_UNITS:g}, arbitrary units), the simulator's arm, "
+                       f"{MAG_SECONDS:g} s, RMSE after {dfjimu.ALIGN_AT:g} s (degrees)", mag, 28,
+                       {"µs/sample pair": "".join(f"{v:28.2f}" for v in mag_speed.values())})
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        Path(args.json).write_text(json.dumps({**results, **{f"{k} (simulator)": v for k, v in mag.items()}},
+                                              indent=2))
     if args.plot and plot_t is not None:
         from agof_viz.bench.accuracy import new_figure
 

@@ -348,6 +348,14 @@ class Pipeline:
         def apply() -> None:
             self._joint_mode = joint
             self._tracker, self._joint_q, self._joint_view = None, None, None
+            if self._player is not None:
+                self._player.set_joint(joint)
+            elif joint is None and self._npose_basis is not None and self._npose_turn is not None:
+                # the arm goes back to the forearm's own filter: the N-pose as it was taken, unturned
+                q_u, q_f, facing, _ = self._npose_basis
+                self.limb.calibrate_static(q_u, q_f, facing=facing)
+                self._recorder.sidecar(limb=self.limb)
+            self._npose_turn, self._npose_var, self._npose_axis = None, math.inf, None
             self._seq += 1
             self._message("elbow constraint " + ("off" if joint is None else f"on ({joint})"))
 
