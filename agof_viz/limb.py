@@ -325,7 +325,30 @@ class UpperLimb:
             if share < 0.8:
                 raise CalibrationError(f"the {name} repetitions were not clean enough ({100 * share:.0f} % "
                                        "of the motion about one axis): keep the rest of the arm still")
-        # signs from the static estimate; then rebuild orthonormal segment frames in each sensor frame
+        return self._refine(axis_u, axis_f, long_f, "static+functional",
+                            f"axis shares: flexion {share_u:.2f}/{share_f:.2f}, pronation {share_p:.2f}")
+
+    def refine_with_axes(self, flexion_axis: npt.ArrayLike, pronation_axis: npt.ArrayLike,
+                         q_upper: npt.ArrayLike, q_forearm: npt.ArrayLike) -> SegmentCalibration:
+        """Refine a static calibration with the elbow's axes fitted from ordinary motion (the joint tracker
+        of :mod:`agof_viz.joints`), no repetitions asked: the humerus Z is the flexion axis (upper-arm
+        sensor frame), the forearm Y the pronation axis (forearm sensor frame), the forearm Z the flexion
+        axis as the forearm saw it in the static pose (``q_upper``, ``q_forearm``: the sensors' mean
+        orientations then, both in one earth frame). The body frame and the upper-arm Y stay as the pose
+        gave them, so the pose's angles stay zero but for the carrying angle the axes show."""
+        if self.calibration is None:
+            raise CalibrationError("do the static pose first: the axes refine it")
+        j1 = np.asarray(flexion_axis, dtype=np.float64)
+        j1_f = qt.rotate_inverse(np.asarray(q_forearm, float), qt.rotate(np.asarray(q_upper, float), j1))
+        return self._refine(j1, j1_f, np.asarray(pronation_axis, dtype=np.float64), "static+axes",
+                            "axes fitted from the motion")
+
+    def _refine(self, axis_u: FloatArray, axis_f: FloatArray, long_f: FloatArray, method: str,
+                note: str) -> SegmentCalibration:
+        """The static calibration with the humerus Z ``axis_u`` (upper-arm sensor), the forearm Z ``axis_f``
+        and Y ``long_f`` (forearm sensor), each signed as the static estimate has it."""
+        cal = self.calibration
+        assert cal is not None
         z_u_static = qt.rotate(cal.humerus_offset, [0.0, 0.0, 1.0])
         y_u_static = qt.rotate(cal.humerus_offset, [0.0, 1.0, 0.0])
         z_f_static = qt.rotate(cal.forearm_offset, [0.0, 0.0, 1.0])
@@ -335,9 +358,7 @@ class UpperLimb:
         long_f = long_f * np.sign(long_f @ y_f_static)
         hum = _frame_from_yz(y_u_static, axis_u)
         fore = _frame_from_yz(long_f, axis_f)
-        refined = SegmentCalibration(cal.body, hum, fore, cal.pose, "static+functional",
-                                     (*cal.notes, f"axis shares: flexion {share_u:.2f}/{share_f:.2f}, "
-                                      f"pronation {share_p:.2f}"))
+        refined = SegmentCalibration(cal.body, hum, fore, cal.pose, method, (*cal.notes, note))
         self.calibration = refined
         return refined
 

@@ -44,8 +44,16 @@ from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
-from agof_viz.joints import Joint, JointTracker, PairResult, pair_result
-from agof_viz.limb import STILL_WINDOW, LimbPose, SegmentCalibration, UpperLimb, facing_of, first_still_window
+from agof_viz.joints import HEADING_DRIFT, Joint, JointTracker, PairResult, joint_quat, pair_result
+from agof_viz.limb import (
+    STILL_WINDOW,
+    LimbPose,
+    SegmentCalibration,
+    UpperLimb,
+    facing_from_flexion_axis,
+    facing_of,
+    first_still_window,
+)
 from agof_viz.recording import EstimateSeries, ParamsChange, load_session
 from agof_viz.sources.files import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
 
@@ -426,7 +434,8 @@ class NPose:
     """When it was held (the end of its window), if known."""
     how: str
     """'recorded' (the sidecar's, as it is), 'recorded window' (again, on the recorded N-pose's window),
-    or 'first still window'."""
+    or 'first still window'; either of the last two followed by ' through the joint' when derived again
+    with the joint constraint (:func:`npose_through_joint`)."""
     rows: IntArray | None = None
     """The aligned rows it was computed on."""
 
@@ -474,6 +483,45 @@ def npose(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Align
     notes.append(f"{trial.name}: {what} as an N-pose (arm hanging, elbow extended, palm forward) on the "
                  f"first still second, t = {t[sel[0]]:.2f}–{t[sel[-1]]:.2f} s, facing {facing:.0f}° ({why})")
     return NPose(cal, float(t[sel[-1]]), "first still window", sel)
+
+
+def npose_through_joint(limb: UpperLimb, cal: NPose, own: Aligned, pair: PairResult, elbow: bool, mags: bool,
+                        notes: list[str]) -> NPose:
+    """The N-pose again with the joint constraint, as the live pipeline derives it, from the whole
+    recording (offline): the forearm turned as the constraint turned it when it knew the N-pose's relative
+    heading best (its variance plus the filters' drift since), then, for an elbow, the facing from its
+    flexion axis (without magnetometers) and the segment axes from its axes, as fitted at the end."""
+    rows = cal.rows
+    assert rows is not None
+    t_npose = float(own.t[rows[-1]])
+    after = np.flatnonzero((own.t >= t_npose) & np.isfinite(pair.heading_sigma))
+    if after.size == 0:
+        return cal
+    u = pair.heading_sigma[after] ** 2 + HEADING_DRIFT**2 * (own.t[after] - t_npose)
+    k = int(after[np.argmin(u)])
+    turn = qt.multiply(pair.quat2[k], qt.conjugate(own.quat[FORE][k]))
+    q_u = qt.mean(own.quat[UPPER][rows])
+    q_f = joint_quat(qt.mean(own.quat[FORE][rows]), turn)
+    facing = facing_of(cal.calibration.body)
+    how = f"the elbow constraint's heading (at {own.t[k]:.1f} s, ± {math.degrees(math.sqrt(u.min())):.1f}°)"
+    axis1, axis2 = pair.axis1[-1], pair.axis2[-1]
+    axes = elbow and bool(np.isfinite(axis1).all())
+    if axes and not mags:
+        recent = np.flatnonzero(own.t > own.t[-1] - 60.0)[::8]
+        facing = facing_from_flexion_axis(limb, q_u, q_f, axis1,
+                                          (own.quat[UPPER][recent], pair.quat2[recent]))
+        how += f", facing {facing:.0f}° from the elbow's axis"
+    try:
+        new = limb.calibrate_static(q_u, q_f, facing=facing)
+        if axes:
+            new = limb.refine_with_axes(axis1, axis2, q_u, q_f)
+            how += ", the segment axes from the elbow's axes"
+    except CalibrationError as exc:
+        notes.append(f"the N-pose was not derived again with the elbow constraint: {exc}")
+        limb.calibration = cal.calibration
+        return cal
+    notes.append(f"N-pose derived again with {how} (offline: the elbow's axes as fitted at the end)")
+    return NPose(new, cal.t, cal.how + " through the joint", rows)
 
 
 # --- the whole path ----------------------------------------------------------------------------------------
@@ -546,7 +594,7 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
     """From estimates on: align, the forearm through the ``joint`` constraint (None: each sensor alone),
     then (``pose``, with both arm sensors) the N-pose and the arm on every aligned row."""
     est = dict(estimates)
-    aligned = align(est)
+    aligned = own = align(est)
     pair = track_joint(trial, est, aligned, joint) if joint is not None else None
     if pair is not None:  # the arm rests on the constraint's forearm, as live
         aligned = dataclasses.replace(aligned, quat={**aligned.quat, FORE: pair.quat2})
@@ -556,6 +604,9 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
     poses = None
     if pose and UPPER in est and FORE in est:
         cal = npose(trial, est, aligned, arm, facing, notes)
+        if cal is not None and pair is not None and cal.how != "recorded" and cal.rows is not None:
+            mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
+            cal = npose_through_joint(arm, cal, own, pair, joint == "2d", mags, notes)
         if cal is not None:
             poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
     if trial.calibrated_at is not None:

@@ -566,6 +566,6 @@ def test_replay_and_export_show_the_same_angles(tmp_path):
         np.testing.assert_allclose(angles[name], live, atol=1e-9, err_msg=name)
     # re-filtered (a slider moved): calibrated again on the recorded N-pose's window, facing as it did
     player.refilter(AgofParams.recommended())
-    assert player.offline.npose.how == "recorded window"
+    assert player.offline.npose.how == "recorded window through the joint"  # as live, with the constraint
     assert player.offline.npose.t <= session.angles.t[0]
     assert abs(qt.angle_between(player.limb.calibration.body, session.limb.calibration.body)) < 1e-9

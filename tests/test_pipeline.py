@@ -468,6 +468,35 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
         assert np.sqrt(np.mean(err**2)) < limit, (name, np.sqrt(np.mean(err**2)))
 
 
+def test_the_elbows_fitted_axes_set_the_segment_axes_so_a_wrong_facing_does_not_skew_the_elbow(tmp_path):
+    """9D, the subject facing 15° off the bearing given for the N-pose: the static pose alone turns the
+    elbow's flexion axis 15° (pronation and carrying 8° off, measured); once the tracker has fitted the
+    elbow's axes they refine the calibration (no flexion/pronation trials asked) and the elbow angles
+    are right again."""
+    from agof_viz.joints import compiled
+    from agof_viz.recording import load_session
+    from agof_viz.sources.simulator import arm_script
+
+    assert compiled().wait(180.0)
+    p = Pipeline("sim://arm?seed=2&speed=0&seconds=120", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal", facing=15.0)
+    path = p.record_to(tmp_path / "facing")
+    p.start()
+    try:
+        _to_the_end(p, 120)
+        messages = p.snapshot(history=False).messages
+        method = p.limb.calibration.method  # type: ignore[union-attr]
+    finally:
+        p.close()
+    assert method == "static+axes" and any("segment axes from the elbow's axes" in m for m in messages)
+    angles = load_session(path).angles
+    truth = arm_script().angles(angles.t)
+    late = angles.t > 60.0
+    for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
+        err = angles.angles[name][late] - truth[name][late]
+        assert np.sqrt(np.mean(err**2)) < 2.0, (name, np.sqrt(np.mean(err**2)))
+
+
 def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint(tmp_path):
     """Six seconds: calibrated (the simulator's N-pose) and the constraint has the heading from the
     shoulder's swing, but the elbow has not flexed yet, so nothing gives the facing: every angle is

@@ -146,3 +146,19 @@ def test_the_elbow_constraint_can_be_turned_off_and_on_over_the_recording(player
     finally:
         player.set_joint("2d")
     assert np.allclose(player.pose.forearm, with_joint)
+
+
+def test_a_6d_recording_without_a_calibration_is_derived_through_the_joint_offline():
+    """A raw 6D recording (no sidecar): the offline N-pose is derived again as live does, with the
+    constraint's heading where it knew the N-pose best, the facing and segment axes from the elbow's
+    fitted axes; the elbow angles follow the simulated arm from the first 10 s of movement on (measured:
+    flexion 0.29°, pronation 0.95°)."""
+    simulator = Simulator(seed=2, magnetometer=False)
+    rec = simulator.generate(120.0)
+    pl = SessionPlayer(Recording(list(rec.samples()), "sim6d"))
+    assert pl.offline.npose is not None and pl.offline.npose.how == "first still window through the joint"
+    truth, _, _ = simulator.kinematics(pl.pose_t)
+    scored = pl.pose_t > 14.0
+    for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
+        err = pl.pose.angles[name][scored] - truth[name][scored]
+        assert np.sqrt(np.mean(err**2)) < 2.0, name

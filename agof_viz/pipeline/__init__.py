@@ -231,7 +231,8 @@ class Pipeline:
         self._npose_axis: FloatArray | None = None
         """… and, without magnetometers, the elbow's flexion axis its facing came from …"""
         self._npose_at = -math.inf
-        """… at this sample time."""
+        """… at this sample time, with this facing (°)."""
+        self._npose_facing = math.nan
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -1013,8 +1014,8 @@ class Pipeline:
         var = self._npose_heading_var(t)
         better = self._npose_turn is None or var < NPOSE_BETTER**2 * self._npose_var
         moved = False
-        if tr is not None and not tr.magnetometers:
-            axis = tr.flexion_axis()
+        if tr is not None and tr.dof == 2:  # with magnetometers only the fitted axes refine the segments
+            axis = tr.flexion_axis() if not tr.magnetometers or np.isfinite(tr.axis1).all() else None
             moved = axis is not None and (self._npose_axis is None or t - self._npose_at > NPOSE_FACING_AGAIN
                                           or abs(float(axis @ self._npose_axis)) < math.cos(NPOSE_AXIS_MOVED))
         if better or moved:
@@ -1035,20 +1036,30 @@ class Pipeline:
             self._npose_turn, self._npose_var = self._joint_turn.copy(), math.inf if var is None else var
         q_f = joint_quat(q_f, self._npose_turn)
         how = "heading from the elbow constraint"
-        axis = None if tr.magnetometers else tr.flexion_axis()
-        if axis is not None:
+        axis = tr.flexion_axis()
+        if axis is not None and not tr.magnetometers:
             facing = facing_from_flexion_axis(self.limb, q_u, q_f, axis, tr.window_rows())
             how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
+        method = None if self.limb.calibration is None else self.limb.calibration.method
         try:
             self.limb.calibrate_static(q_u, q_f, facing=facing)
+            if tr.dof == 2 and np.isfinite(tr.axis1).all():  # the elbow's fitted axes: no trials asked
+                self.limb.refine_with_axes(tr.axis1, tr.axis2, q_u, q_f)
+                how += ", segment axes from the elbow's axes"
         except CalibrationError as exc:  # once: this N-pose is not tried again (a new one is)
             self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
+        was_ready = self._calibration_ready()
         if axis is not None:
             self._npose_axis = axis.copy()
         self._recorder.sidecar(limb=self.limb)  # a replay calibrates with the latest, the best one
-        if self._calibration_ready():
+        # said when it becomes ready, then when the heading improves, the facing turns or the axes first
+        # refine it (not per re-check)
+        facing_moved = not abs((facing - self._npose_facing + 180.0) % 360.0 - 180.0) <= 2.0
+        self._npose_facing = facing
+        news = not was_ready or var is not None or facing_moved or self.limb.calibration.method != method
+        if self._calibration_ready() and news:
             self._message(f"N-pose re-derived: {how} (± {math.degrees(math.sqrt(self._npose_var)):.1f}°)")
 
     def _calibration_ready(self) -> bool:
