@@ -120,7 +120,9 @@ RIGID_SHARE = 0.05
 RIGID_RATE = 0.5
 """rad/s: the horizontal rate a rigid sample needs to tell the heading between the frames."""
 RIGID_NOISE = 0.05
-"""rad/s: the noise of ω₁ − R(rel) ω₂ while the joint does not move (gyro noise, soft tissue)."""
+"""rad/s: the noise of ω₁ − R(rel) ω₂ while the joint does not move (gyro noise, soft tissue) …"""
+RIGID_LAG = 0.01
+"""… plus ω̇ times this (s): the two sensors' samples, or their gyros' filters, a little apart in time."""
 AXIS_NOISE = 0.06
 """rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
 AXIS_RATE_NOISE = 0.3
@@ -514,10 +516,10 @@ def _heading(s, h1, h2, noise, counted):
 
 
 @njit(cache=True)
-def _acquire_rigid(s, e1, e2, counted):
+def _acquire_rigid(s, e1, e2, noise, counted):
     """Acquisition from both rates in their own earth frames while the joint does not move."""
     if e1[0] ** 2 + e1[1] ** 2 > RIGID_RATE**2 and e2[0] ** 2 + e2[1] ** 2 > RIGID_RATE**2:
-        _heading(s, e1[:2], e2[:2], RIGID_NOISE, counted)
+        _heading(s, e1[:2], e2[:2], noise, counted)
 
 
 @njit(cache=True)
@@ -613,8 +615,11 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 r1, r2 = _mat(q1[i]), _mat(q2[i])
                 # the joint does not move: both gyros see one rotation (its heading between the frames)
                 rigid = _rigid(w1[i], w2[i], r1, r2)
+                # while the rate changes fast, samples a little apart in time differ by ω̇·RIGID_LAG
+                lag = RIGID_LAG * max(math.sqrt(np.sum(dw1 * dw1)), math.sqrt(np.sum(dw2 * dw2)))
+                rigid_noise = math.sqrt(RIGID_NOISE**2 + lag**2)
                 if rigid and s[_STARTED] == 0:
-                    _acquire_rigid(s, r1 @ w1[i], r2 @ w2[i], counted)
+                    _acquire_rigid(s, r1 @ w1[i], r2 @ w2[i], rigid_noise, counted)
                 j1, j2 = a1[i], a2[i]
                 if have_lever:
                     j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
@@ -634,7 +639,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 if s[_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
                     _match(s, j1, j2, JOINT_NOISE**2 * counted)
                 if s[_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
-                    _match(s, w1[i], w2[i], RIGID_NOISE**2 * counted)
+                    _match(s, w1[i], w2[i], rigid_noise**2 * counted)
             if s[_STARTED] > 0 and meas_ok and measure:  # the own filters: their verticals (and norths) agree
                 r1, r2 = _mat(q1[i]), _mat(q2[i])
                 for axis in range(2 if magnetometers else 1):

@@ -215,6 +215,11 @@ def principal_axis(rates: npt.ArrayLike) -> tuple[FloatArray, float]:
     return vt[0], float(energy[0] / max(energy.sum(), 1e-300))
 
 
+AXES_AGREE_FLEXION = 45.0
+"""Degrees: fitted flexion and pronation axes refine a static pose only within this of its own axes (the
+facing given may be that far off) …"""
+AXES_AGREE_PRONATION = 30.0
+"""… and this (the forearm hangs within its carrying angle of the vertical); else they are another pair."""
 BENT = 5.0
 """Degrees of elbow flexion either way beyond which a row tells forward from backward."""
 
@@ -336,12 +341,20 @@ class UpperLimb:
         axis as the forearm saw it in the static pose (``q_upper``, ``q_forearm``: the sensors' mean
         orientations then, both in one earth frame). The body frame and the upper-arm Y stay as the pose
         gave them, so the pose's angles stay zero but for the carrying angle the axes show."""
-        if self.calibration is None:
+        cal = self.calibration
+        if cal is None:
             raise CalibrationError("do the static pose first: the axes refine it")
         j1 = np.asarray(flexion_axis, dtype=np.float64)
+        j2 = np.asarray(pronation_axis, dtype=np.float64)
+        for name, axis, static, limit in (
+                ("flexion", j1, qt.rotate(cal.humerus_offset, [0.0, 0.0, 1.0]), AXES_AGREE_FLEXION),
+                ("pronation", j2, qt.rotate(cal.forearm_offset, [0.0, 1.0, 0.0]), AXES_AGREE_PRONATION)):
+            off = math.degrees(math.acos(min(1.0, abs(float(axis @ static)) / float(np.linalg.norm(axis)))))
+            if off > limit:
+                raise CalibrationError(f"the {name} axis is {off:.0f}° from the pose's (more than "
+                                       f"{limit:.0f}°): the axes are not this elbow's")
         j1_f = qt.rotate_inverse(np.asarray(q_forearm, float), qt.rotate(np.asarray(q_upper, float), j1))
-        return self._refine(j1, j1_f, np.asarray(pronation_axis, dtype=np.float64), "static+axes",
-                            "axes fitted from the motion")
+        return self._refine(j1, j1_f, j2, "static+axes", "axes fitted from the motion")
 
     def _refine(self, axis_u: FloatArray, axis_f: FloatArray, long_f: FloatArray, method: str,
                 note: str) -> SegmentCalibration:

@@ -564,11 +564,12 @@ def _limb(trial: Trial, limb: UpperLimb | None) -> UpperLimb:
 
 
 def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned: Aligned,
-                joint: Joint) -> PairResult | None:
+                joint: Joint, hint: FloatArray | None = None) -> PairResult | None:
     """The upper-arm/forearm pair through the joint constraint (:class:`agof_viz.joints.JointTracker`) on
     the aligned rows: each forearm sample with the upper arm's last sample at or before it, on the rows
     where both filters are initialised, as the live pipeline pairs them (elsewhere the forearm's own
-    estimate); None without both sensors' raw samples."""
+    estimate); None without both sensors' raw samples. ``hint``: the forearm's long axis in its sensor
+    (an elbow's, from the N-pose; default: the recorded calibration's)."""
     if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
         return None
     ready = np.flatnonzero(aligned.ready)
@@ -582,8 +583,10 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
     tracker = JointTracker(joint, magnetometers=mags)
     recorded = trial.limb.calibration if trial.limb is not None else None
-    if recorded is not None and joint == "2d":  # the elbow's pronation axis, roughly: see fit_axes
-        tracker.set_axis_hint(recorded.forearm_axis())
+    if hint is None and recorded is not None:
+        hint = recorded.forearm_axis()
+    if hint is not None and joint == "2d":  # the elbow's pronation axis, roughly: see fit_axes
+        tracker.set_axis_hint(hint)
     turn[ready], var[ready], levers[ready], axes[ready] = tracker.update(aligned.t[ready], *cols[UPPER],
                                                                          *cols[FORE])
     return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes)
@@ -595,7 +598,13 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
     then (``pose``, with both arm sensors) the N-pose and the arm on every aligned row."""
     est = dict(estimates)
     aligned = own = align(est)
-    pair = track_joint(trial, est, aligned, joint) if joint is not None else None
+    hint = None
+    if joint == "2d" and pose and UPPER in est and FORE in est and (trial.limb is None
+                                                                    or trial.limb.calibration is None):
+        # as live: the N-pose on the filters' own orientations tells the tracker the forearm's long axis
+        first = npose(trial, est, own, UpperLimb(_limb(trial, limb).side), facing, [])
+        hint = None if first is None else first.calibration.forearm_axis()
+    pair = track_joint(trial, est, aligned, joint, hint) if joint is not None else None
     if pair is not None:  # the arm rests on the constraint's forearm, as live
         aligned = dataclasses.replace(aligned, quat={**aligned.quat, FORE: pair.quat2})
     arm = _limb(trial, limb)

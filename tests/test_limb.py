@@ -176,6 +176,32 @@ def test_functional_step_fixes_a_pronation_offset_of_the_pose():
     assert np.max(np.abs(after.angles["elbow_flexion"] - rec.angles["elbow_flexion"])) < 0.5
 
 
+def test_the_elbows_axes_fix_a_facing_error_of_the_pose_and_a_swapped_pair_is_refused():
+    """The N-pose taken facing 15° off the bearing given: a static calibration turns the flexion axis with
+    it; the elbow's true axes (as the joint tracker fits them, in the sensors' frames) put it back. The
+    swapped pair (the flexion axis along the forearm) is refused, and the calibration stays."""
+    sim = Simulator(noise=False, disturbances=False)
+    rec = sim.generate(40.0)
+    limb = UpperLimb(upper_arm_length=rec.lengths["upper_arm"], forearm_length=rec.lengths["forearm"])
+    w = rec.t < 3.0
+    q_u, q_f = qt.mean(rec.sensor_quat[0][w]), qt.mean(rec.sensor_quat[1][w])
+    limb.calibrate_static(q_u, q_f, facing=sim.config.heading + 15.0)
+    flexing = rec.t > 20.0
+    before = limb.pose(rec.sensor_quat[0], rec.sensor_quat[1]).angles["elbow_carrying"][flexing]
+    hum = qt.multiply(qt.conjugate(rec.sensor_quat[0][0]), rec.segment_quat[0][0])  # the truth's offsets
+    fore = qt.multiply(qt.conjugate(rec.sensor_quat[1][0]), rec.segment_quat[1][0])
+    j1, j2 = qt.rotate(hum, [0.0, 0.0, 1.0]), qt.rotate(fore, [0.0, 1.0, 0.0])
+    static = limb.calibration
+    with pytest.raises(CalibrationError, match="not this elbow's"):
+        limb.refine_with_axes(j2, j1, q_u, q_f)
+    assert limb.calibration is static
+    limb.refine_with_axes(-j1, j2, q_u, q_f)  # a fitted axis's sign is arbitrary
+    after = limb.pose(rec.sensor_quat[0], rec.sensor_quat[1]).angles
+    assert np.max(np.abs(before)) > 10.0
+    for name in ("elbow_flexion", "elbow_carrying", "elbow_pronation"):
+        assert np.max(np.abs(after[name] - rec.angles[name])) < 0.5, name
+
+
 def test_unclean_functional_movement_is_refused():
     limb, mounts, body = mounted_limb()
     n = 300

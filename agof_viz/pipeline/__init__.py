@@ -1043,13 +1043,16 @@ class Pipeline:
         method = None if self.limb.calibration is None else self.limb.calibration.method
         try:
             self.limb.calibrate_static(q_u, q_f, facing=facing)
-            if tr.dof == 2 and np.isfinite(tr.axis1).all():  # the elbow's fitted axes: no trials asked
-                self.limb.refine_with_axes(tr.axis1, tr.axis2, q_u, q_f)
-                how += ", segment axes from the elbow's axes"
         except CalibrationError as exc:  # once: this N-pose is not tried again (a new one is)
             self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
+        if tr.dof == 2 and np.isfinite(tr.axis1).all():  # the elbow's fitted axes: no trials asked
+            try:
+                self.limb.refine_with_axes(tr.axis1, tr.axis2, q_u, q_f)
+                how += ", segment axes from the elbow's axes"
+            except CalibrationError as exc:  # the static pose stands
+                how += f" (not refined: {exc})"
         was_ready = self._calibration_ready()
         if axis is not None:
             self._npose_axis = axis.copy()
