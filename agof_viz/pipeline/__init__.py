@@ -233,6 +233,7 @@ class Pipeline:
         self._npose_at = -math.inf
         """… at this sample time, with this facing (°)."""
         self._npose_facing = math.nan
+        self._npose_refined = ""  # how the elbow's axes refined it (said when it changes)
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -1014,8 +1015,8 @@ class Pipeline:
         var = self._npose_heading_var(t)
         better = self._npose_turn is None or var < NPOSE_BETTER**2 * self._npose_var
         moved = False
-        if tr is not None and tr.dof == 2:  # with magnetometers only the fitted axes refine the segments
-            axis = tr.flexion_axis() if not tr.magnetometers or np.isfinite(tr.axis1).all() else None
+        if tr is not None and tr.dof == 2:
+            axis = tr.flexion_axis()
             moved = axis is not None and (self._npose_axis is None or t - self._npose_at > NPOSE_FACING_AGAIN
                                           or abs(float(axis @ self._npose_axis)) < math.cos(NPOSE_AXIS_MOVED))
         if better or moved:
@@ -1027,7 +1028,8 @@ class Pipeline:
         turned as the constraint turns it (with ``var``, the variance :meth:`_npose_heading_var` gave:
         as it turns it now; None: as when last derived), and, without magnetometers, the facing from the
         elbow's flexion axis (a 6D filter's heading is its own, so the compass bearing given means nothing
-        in it; until the elbow has flexed the angles are marked)."""
+        in it; until the elbow has flexed the angles are marked); the elbow's axes then refine the
+        segments (:meth:`UpperLimb.refine_with_axes`), so a facing a little off does not skew the elbow."""
         tr, basis = self._tracker, self._npose_basis
         if tr is None or basis is None or self._joint_turn is None:
             return
@@ -1040,17 +1042,21 @@ class Pipeline:
         if axis is not None and not tr.magnetometers:
             facing = facing_from_flexion_axis(self.limb, q_u, q_f, axis, tr.window_rows())
             how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
-        method = None if self.limb.calibration is None else self.limb.calibration.method
+        refined = ""
         try:
             self.limb.calibrate_static(q_u, q_f, facing=facing)
         except CalibrationError as exc:  # once: this N-pose is not tried again (a new one is)
             self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
-        if tr.dof == 2 and np.isfinite(tr.axis1).all():  # the elbow's fitted axes: no trials asked
+        if axis is not None:  # the elbow's axes, no trials asked (before the fit: the first flexions')
+            fitted = bool(np.isfinite(tr.axis1).all())
+            pronation = tr.axis2 if fitted else self.limb.calibration.forearm_axis()  # type: ignore[union-attr]
             try:
-                self.limb.refine_with_axes(tr.axis1, tr.axis2, q_u, q_f)
-                how += ", segment axes from the elbow's axes"
+                self.limb.refine_with_axes(axis, pronation, q_u, q_f)
+                refined = ", segment axes from the elbow's axes" if fitted else \
+                    ", flexion axis from the elbow's first flexions"
+                how += refined
             except CalibrationError as exc:  # the static pose stands
                 how += f" (not refined: {exc})"
         was_ready = self._calibration_ready()
@@ -1061,7 +1067,8 @@ class Pipeline:
         # refine it (not per re-check)
         facing_moved = not abs((facing - self._npose_facing + 180.0) % 360.0 - 180.0) <= 2.0
         self._npose_facing = facing
-        news = not was_ready or var is not None or facing_moved or self.limb.calibration.method != method
+        news = not was_ready or var is not None or facing_moved or refined != self._npose_refined
+        self._npose_refined = refined
         if self._calibration_ready() and news:
             self._message(f"N-pose re-derived: {how} (± {math.degrees(math.sqrt(self._npose_var)):.1f}°)")
 
