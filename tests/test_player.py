@@ -162,3 +162,32 @@ def test_a_6d_recording_without_a_calibration_is_derived_through_the_joint_offli
     for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
         err = pl.pose.angles[name][scored] - truth[name][scored]
         assert np.sqrt(np.mean(err**2)) < 2.0, name
+
+
+def test_the_elbows_axes_show_a_carrying_angle_the_n_pose_cannot():
+    """An elbow with a 10° carrying angle, held through the N-pose (which calls every angle 0): the static
+    calibration reads it as 0; the fitted axes (the forearm's pronation axis) show it. 9D, offline."""
+    import dataclasses
+
+    from agof_viz.sources.simulator import Move, arm_script
+
+    base = arm_script()
+    script = dataclasses.replace(base, moves=(Move("elbow_carrying", 0.0, 0.5, 10.0), *base.moves,
+                                              Move("elbow_carrying", 59.0, 59.9, 0.0)))
+    simulator = Simulator(seed=2, script=script)
+    rec = simulator.generate(60.0)
+    pl = SessionPlayer(Recording(list(rec.samples()), "carrying"))
+    truth, _, _ = simulator.kinematics(pl.pose_t)
+    late = pl.pose_t > 40.0
+
+    def carrying_rmse() -> float:
+        err = pl.pose.angles["elbow_carrying"][late] - truth["elbow_carrying"][late]
+        return float(np.sqrt(np.mean(err**2)))
+
+    assert pl.limb.calibration.method == "static+axes"
+    assert carrying_rmse() < 1.0
+    for name in ("elbow_flexion", "elbow_pronation"):
+        err = pl.pose.angles[name][late] - truth[name][late]
+        assert np.sqrt(np.mean(err**2)) < 1.5, name
+    pl.set_joint(None)  # each sensor alone: the static pose stands
+    assert pl.limb.calibration.method == "static" and carrying_rmse() > 8.0
