@@ -541,12 +541,19 @@ def _acquire_joint(s, e1, e2, dtm, counted):
 
 
 @njit(cache=True)
+def _neg_skew(v):
+    """−[u]×, the Jacobian of every vector measurement of the relative filter: with u = R(rel) v, a small
+    turn δθ of rel moves it to R(exp(δθ) rel) v ≈ u + δθ × u = u − [u]× δθ."""
+    return np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
+
+
+@njit(cache=True)
 def _match(s, v1, v2, var):
     """The relative filter's correction by one vector seen by both sensors: v₁ = R(rel) v₂ (Huber-gated at
     ``GATE`` standard deviations)."""
     v = _mat(s[_REL:_REL + 4]) @ v2
     y = v1 - v
-    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])  # −[v]×
+    h = _neg_skew(v)
     p = s[_P:_P + 9].reshape(3, 3)
     m2 = y @ _inv(h @ p @ h.T + np.eye(3) * var) @ y
     if m2 > GATE**2:
@@ -565,6 +572,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
     have_lever = np.isfinite(lever[0])
     have_axes = dof > 0 and np.isfinite(ax1[0])
     vert = np.zeros(3)
+    r1, r2 = np.eye(3), np.eye(3)
     for i in range(t.shape[0]):
         gyro_ok = np.all(np.isfinite(w1[i])) and np.all(np.isfinite(w2[i])) and np.isfinite(t[i])
         meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
@@ -609,10 +617,12 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 s[_TM] = t[i]
                 s[_WM1:_WM1 + 3] = w1[i]
                 s[_WM2:_WM2 + 3] = w2[i]
+            if meas_ok and measure:  # both filters' orientations, for every measurement below
+                r1[:, :] = _mat(q1[i])
+                r2[:, :] = _mat(q2[i])
             if not meas_ok:
                 s[_FRESH] = 1.0
             elif measure and not fresh:
-                r1, r2 = _mat(q1[i]), _mat(q2[i])
                 # the joint does not move: both gyros see one rotation (its heading between the frames)
                 rigid = _rigid(w1[i], w2[i], r1, r2)
                 # while the rate changes fast, samples a little apart in time differ by ω̇·RIGID_LAG
@@ -641,11 +651,10 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 if s[_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
                     _match(s, w1[i], w2[i], rigid_noise**2 * counted)
             if s[_STARTED] > 0 and meas_ok and measure:  # the own filters: their verticals (and norths) agree
-                r1, r2 = _mat(q1[i]), _mat(q2[i])
                 for axis in range(2 if magnetometers else 1):
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
                     v = _mat(s[_REL:_REL + 4]) @ r2[row]
-                    h = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
+                    h = _neg_skew(v)
                     y = r1[row] - v
                     if row == 2:
                         _correct(s, y, h, OWN_TILT_NOISE**2 * counted)
@@ -836,7 +845,8 @@ class JointTracker:
         self.quick_axis = np.full(3, np.nan)
         """An elbow's flexion axis in sensor 1's frame from its first flexions, before the axes are fitted:
         the main direction of the relative rate once the pronation axis (the hint) is taken out of it.
-        Only a calibration's facing uses it (:meth:`flexion_axis`), not the filter."""
+        Only the limb calibration uses it (its facing and humerus axis, :meth:`flexion_axis`), not the
+        filter."""
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
                a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:

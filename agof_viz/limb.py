@@ -243,6 +243,34 @@ def facing_from_flexion_axis(limb: UpperLimb, q_upper: FloatArray, q_forearm: Fl
     return max(scores)[1]
 
 
+def calibrate_through_joint(limb: UpperLimb, q_upper: FloatArray, q_forearm: FloatArray, facing: float,
+                            flexion_axis: FloatArray | None, pronation_axis: FloatArray | None,
+                            recent: tuple[FloatArray, FloatArray] | None) -> list[str]:
+    """An N-pose with the forearm sensor's orientation as the joint constraint has it (``q_forearm``, in the
+    upper-arm sensor's earth frame), as the live pipeline and the offline path derive it: given the
+    ``recent`` motion (without magnetometers: a 6D filter's heading is its own) the facing from the
+    elbow's ``flexion_axis`` (:func:`facing_from_flexion_axis`) instead of ``facing``;
+    then that axis and the ``pronation_axis`` (None, before the axes are fitted: the pose's own forearm
+    axis) refine the segments (:meth:`UpperLimb.refine_with_axes`) unless they are another pair's. Returns
+    what it did, in words (the calibration's last note names the axes' source); CalibrationError when the
+    pose itself fails."""
+    done = []
+    if flexion_axis is not None and recent is not None:
+        facing = facing_from_flexion_axis(limb, q_upper, q_forearm, flexion_axis, recent)
+        done.append(f"facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis")
+    cal = limb.calibrate_static(q_upper, q_forearm, facing=facing)
+    if flexion_axis is not None:
+        source = ("segment axes from the elbow's axes" if pronation_axis is not None
+                  else "flexion axis from the elbow's first flexions")
+        try:
+            pronation = cal.forearm_axis() if pronation_axis is None else pronation_axis
+            limb.refine_with_axes(flexion_axis, pronation, q_upper, q_forearm, note=source)
+            done.append(source)
+        except CalibrationError as exc:  # the static pose stands
+            done.append(f"not refined: {exc}")
+    return done
+
+
 @dataclass
 class UpperLimb:
     """A two-segment arm (shoulder at the body-frame origin) driven by two sensor orientations."""
@@ -334,13 +362,15 @@ class UpperLimb:
                             f"axis shares: flexion {share_u:.2f}/{share_f:.2f}, pronation {share_p:.2f}")
 
     def refine_with_axes(self, flexion_axis: npt.ArrayLike, pronation_axis: npt.ArrayLike,
-                         q_upper: npt.ArrayLike, q_forearm: npt.ArrayLike) -> SegmentCalibration:
+                         q_upper: npt.ArrayLike, q_forearm: npt.ArrayLike,
+                         note: str = "axes fitted from the motion") -> SegmentCalibration:
         """Refine a static calibration with the elbow's axes fitted from ordinary motion (the joint tracker
         of :mod:`agof_viz.joints`), no repetitions asked: the humerus Z is the flexion axis (upper-arm
         sensor frame), the forearm Y the pronation axis (forearm sensor frame), the forearm Z the flexion
         axis as the forearm saw it in the static pose (``q_upper``, ``q_forearm``: the sensors' mean
         orientations then, both in one earth frame). The body frame and the upper-arm Y stay as the pose
-        gave them, so the pose's angles stay zero but for the carrying angle the axes show."""
+        gave them, so the pose's angles stay zero but for the carrying angle the axes show. ``note``: where
+        the axes came from (the calibration's last note)."""
         cal = self.calibration
         if cal is None:
             raise CalibrationError("do the static pose first: the axes refine it")
@@ -354,7 +384,7 @@ class UpperLimb:
                 raise CalibrationError(f"the {name} axis is {off:.0f}° from the pose's (more than "
                                        f"{limit:.0f}°): the axes are not this elbow's")
         j1_f = qt.rotate_inverse(np.asarray(q_forearm, float), qt.rotate(np.asarray(q_upper, float), j1))
-        return self._refine(j1, j1_f, j2, "static+axes", "axes fitted from the motion")
+        return self._refine(j1, j1_f, j2, "static+axes", note)
 
     def _refine(self, axis_u: FloatArray, axis_f: FloatArray, long_f: FloatArray, method: str,
                 note: str) -> SegmentCalibration:

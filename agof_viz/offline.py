@@ -50,7 +50,7 @@ from agof_viz.limb import (
     LimbPose,
     SegmentCalibration,
     UpperLimb,
-    facing_from_flexion_axis,
+    calibrate_through_joint,
     facing_of,
     first_still_window,
 )
@@ -502,25 +502,22 @@ def npose_through_joint(limb: UpperLimb, cal: NPose, own: Aligned, pair: PairRes
     turn = qt.multiply(pair.quat2[k], qt.conjugate(own.quat[FORE][k]))
     q_u = qt.mean(own.quat[UPPER][rows])
     q_f = joint_quat(qt.mean(own.quat[FORE][rows]), turn)
-    facing = facing_of(cal.calibration.body)
-    how = f"the elbow constraint's heading (at {own.t[k]:.1f} s, ± {math.degrees(math.sqrt(u.min())):.1f}°)"
-    axis1, axis2 = pair.axis1[-1], pair.axis2[-1]
-    axes = elbow and bool(np.isfinite(axis1).all())
-    if axes and not mags:
-        recent = np.flatnonzero(own.t > own.t[-1] - 60.0)[::8]
-        facing = facing_from_flexion_axis(limb, q_u, q_f, axis1,
-                                          (own.quat[UPPER][recent], pair.quat2[recent]))
-        how += f", facing {facing:.0f}° from the elbow's axis"
+    fitted = elbow and bool(np.isfinite(pair.axis1[-1]).all())
+    recent_rows = np.flatnonzero(own.t > own.t[-1] - 60.0)[::8]
+    recent = (own.quat[UPPER][recent_rows], pair.quat2[recent_rows]) if fitted and not mags else None
     try:
-        new = limb.calibrate_static(q_u, q_f, facing=facing)
-        if axes:
-            new = limb.refine_with_axes(axis1, axis2, q_u, q_f)
-            how += ", the segment axes from the elbow's axes"
+        done = calibrate_through_joint(limb, q_u, q_f, facing_of(cal.calibration.body),
+                                       pair.axis1[-1] if fitted else None, pair.axis2[-1] if fitted else None,
+                                       recent)
     except CalibrationError as exc:
         notes.append(f"the N-pose was not derived again with the elbow constraint: {exc}")
         limb.calibration = cal.calibration
         return cal
+    how = ", ".join([f"the elbow constraint's heading (at {own.t[k]:.1f} s, "
+                     f"± {math.degrees(math.sqrt(u.min())):.1f}°)", *done])
     notes.append(f"N-pose derived again with {how} (offline: the elbow's axes as fitted at the end)")
+    new = limb.calibration
+    assert new is not None
     return NPose(new, cal.t, cal.how + " through the joint", rows)
 
 
@@ -598,26 +595,21 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
     then (``pose``, with both arm sensors) the N-pose and the arm on every aligned row."""
     est = dict(estimates)
     aligned = own = align(est)
-    hint = None
-    if joint == "2d" and pose and UPPER in est and FORE in est and (trial.limb is None
-                                                                    or trial.limb.calibration is None):
-        # as live: the N-pose on the filters' own orientations tells the tracker the forearm's long axis
-        first = npose(trial, est, own, UpperLimb(_limb(trial, limb).side), facing, [])
-        hint = None if first is None else first.calibration.forearm_axis()
-    pair = track_joint(trial, est, aligned, joint, hint) if joint is not None else None
-    if pair is not None:  # the arm rests on the constraint's forearm, as live
-        aligned = dataclasses.replace(aligned, quat={**aligned.quat, FORE: pair.quat2})
     arm = _limb(trial, limb)
     notes: list[str] = []
     cal = None
     poses = None
-    if pose and UPPER in est and FORE in est:
-        cal = npose(trial, est, aligned, arm, facing, notes)
-        if cal is not None and pair is not None and cal.how != "recorded" and cal.rows is not None:
+    if pose and UPPER in est and FORE in est:  # the N-pose on the filters' own orientations, which (as
+        cal = npose(trial, est, own, arm, facing, notes)  # live) tells the tracker the forearm's long axis
+    hint = None if cal is None else cal.calibration.forearm_axis()
+    pair = track_joint(trial, est, aligned, joint, hint) if joint is not None else None
+    if pair is not None:  # the arm rests on the constraint's forearm, as live, and so does the N-pose
+        aligned = dataclasses.replace(aligned, quat={**aligned.quat, FORE: pair.quat2})
+        if cal is not None and cal.how != "recorded" and cal.rows is not None:
             mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
             cal = npose_through_joint(arm, cal, own, pair, joint == "2d", mags, notes)
-        if cal is not None:
-            poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
+    if cal is not None:
+        poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
     if trial.calibrated_at is not None:
         start, why = trial.calibrated_at, "the limb calibration (N-pose)"
     elif aligned.ready.any():

@@ -50,7 +50,7 @@ from agof_viz.joints import (
     joint_quat,
 )
 from agof_viz.joints import compiled as joints_compiled
-from agof_viz.limb import UpperLimb, facing_from_flexion_axis, facing_of
+from agof_viz.limb import UpperLimb, calibrate_through_joint, facing_of
 from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob, SensorCalibrationKind, compose
 from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.views import (
@@ -231,9 +231,7 @@ class Pipeline:
         self._npose_axis: FloatArray | None = None
         """… and, without magnetometers, the elbow's flexion axis its facing came from …"""
         self._npose_at = -math.inf
-        """… at this sample time, with this facing (°)."""
-        self._npose_facing = math.nan
-        self._npose_refined = ""  # how the elbow's axes refined it (said when it changes)
+        """… at this sample time."""
         self._names: dict[int, str] = {}
         self._names_read = -math.inf
         self._hist = History()
@@ -1037,39 +1035,28 @@ class Pipeline:
         if var is not None or self._npose_turn is None:
             self._npose_turn, self._npose_var = self._joint_turn.copy(), math.inf if var is None else var
         q_f = joint_quat(q_f, self._npose_turn)
-        how = "heading from the elbow constraint"
         axis = tr.flexion_axis()
-        if axis is not None and not tr.magnetometers:
-            facing = facing_from_flexion_axis(self.limb, q_u, q_f, axis, tr.window_rows())
-            how += f", facing {facing:.0f}° (in the upper-arm sensor's own heading) from the elbow's axis"
-        refined = ""
+        before = self.limb.calibration
+        was_ready = self._calibration_ready()
+        recent = tr.window_rows() if axis is not None and not tr.magnetometers else None  # for the facing
         try:
-            self.limb.calibrate_static(q_u, q_f, facing=facing)
+            done = calibrate_through_joint(self.limb, q_u, q_f, facing, axis,
+                                           tr.axis2 if np.isfinite(tr.axis1).all() else None, recent)
         except CalibrationError as exc:  # once: this N-pose is not tried again (a new one is)
             self._npose_basis = None
             self._message(f"N-pose not re-derived: {exc}")
             return
-        if axis is not None:  # the elbow's axes, no trials asked (before the fit: the first flexions')
-            fitted = bool(np.isfinite(tr.axis1).all())
-            pronation = tr.axis2 if fitted else self.limb.calibration.forearm_axis()  # type: ignore[union-attr]
-            try:
-                self.limb.refine_with_axes(axis, pronation, q_u, q_f)
-                refined = ", segment axes from the elbow's axes" if fitted else \
-                    ", flexion axis from the elbow's first flexions"
-                how += refined
-            except CalibrationError as exc:  # the static pose stands
-                how += f" (not refined: {exc})"
-        was_ready = self._calibration_ready()
         if axis is not None:
             self._npose_axis = axis.copy()
         self._recorder.sidecar(limb=self.limb)  # a replay calibrates with the latest, the best one
-        # said when it becomes ready, then when the heading improves, the facing turns or the axes first
-        # refine it (not per re-check)
-        facing_moved = not abs((facing - self._npose_facing + 180.0) % 360.0 - 180.0) <= 2.0
-        self._npose_facing = facing
-        news = not was_ready or var is not None or facing_moved or refined != self._npose_refined
-        self._npose_refined = refined
+        # said when it becomes ready, then when the heading improves, the facing turns or the axes' source
+        # changes (not per re-check)
+        cal = self.limb.calibration
+        assert cal is not None
+        news = not was_ready or var is not None or before is None or cal.notes[-1:] != before.notes[-1:] \
+            or not abs((facing_of(cal.body) - facing_of(before.body) + 180.0) % 360.0 - 180.0) <= 2.0
         if self._calibration_ready() and news:
+            how = ", ".join(["heading from the elbow constraint", *done])
             self._message(f"N-pose re-derived: {how} (± {math.degrees(math.sqrt(self._npose_var)):.1f}°)")
 
     def _calibration_ready(self) -> bool:
