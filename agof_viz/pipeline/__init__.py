@@ -1032,6 +1032,7 @@ class Pipeline:
         if tr is None or basis is None or self._joint_turn is None:
             return
         q_u, q_f, facing, _ = basis
+        self._recorder.pose_arm()  # the angle rows so far are the old calibration's
         if var is not None or self._npose_turn is None:
             self._npose_turn, self._npose_var = self._joint_turn.copy(), math.inf if var is None else var
         q_f = joint_quat(q_f, self._npose_turn)
@@ -1103,6 +1104,7 @@ class Pipeline:
         if not complete:
             return
         self._cal = None
+        self._recorder.pose_arm()  # the angle rows so far are the old calibration's
         try:
             self._cal_state = job.finish(self.limb)  # type: ignore[union-attr]
             self._calibrated_at = s.t
