@@ -447,7 +447,7 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
     pronation RMSE ≤ 2° over five minutes after the first 10 s of movement (the script moves from 4 s).
     The shoulder's first swings, the elbow still, give the relative heading (both gyros see one
     rotation); the elbow's first flexion gives the facing; the N-pose follows both. Every recorded row
-    counts: none is blank. Measured over seeds 1–3: flexion 0.2–0.4°, pronation 0.4–1.1°."""
+    counts: none is blank. Measured over seeds 1–3: flexion 0.25–0.42°, pronation 0.36–1.09°."""
     from agof_viz.recording import load_session
     from agof_viz.sources.simulator import arm_script
 
@@ -466,6 +466,28 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
         err = angles.angles[name][scored] - truth[name][scored]
         assert np.isfinite(err).all(), name
         assert np.sqrt(np.mean(err**2)) < limit, (name, np.sqrt(np.mean(err**2)))
+
+
+def test_a_flat_out_session_records_the_same_angles_whatever_its_batches(tmp_path):
+    """Sample time, not batches: the same 6D simulator session twice, flat out, records the same angle
+    rows, although the calibration changes three times on the way (the N-pose, the constraint's heading,
+    the elbow's axis) and the pipeline's batches differ from run to run: each row is posed with the
+    calibration in force when its sample came."""
+    from agof_viz.recording import load_session
+
+    rows = []
+    for k in range(2):
+        (tmp_path / str(k)).mkdir()
+        p, path = _joint_pipeline(tmp_path / str(k), "sim://arm?seed=2&speed=0&seconds=40&magnetometer=false",
+                                  "det")
+        try:
+            _to_the_end(p, 40)
+        finally:
+            p.close()
+        rows.append(load_session(path).angles)  # type: ignore[arg-type]
+    assert len(rows[0]) > 3000 and np.array_equal(rows[0].t, rows[1].t)
+    for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
+        np.testing.assert_array_equal(rows[0].angles[name], rows[1].angles[name], err_msg=name)
 
 
 def test_the_elbows_fitted_axes_set_the_segment_axes_so_a_wrong_facing_does_not_skew_the_elbow(tmp_path):
