@@ -49,7 +49,7 @@ def relative_error_deg(q1, q2, t1, t2) -> np.ndarray:
 
 def test_the_lever_arms_come_from_the_motion_alone():
     t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(30.0)
-    from agof_viz.joints import _gamma, angular_acceleration
+    from agof_viz.joints.levers import _gamma, angular_acceleration
 
     k1, k2 = _gamma(g1, angular_acceleration(t, g1)), _gamma(g2, angular_acceleration(t, g2))
     x = fit_levers(a1[300::4], k1[300::4], a2[300::4], k2[300::4])
@@ -204,7 +204,7 @@ def test_a_rigid_swing_gives_the_heading_before_any_lever_arm():
 def test_one_wild_heading_measurement_does_not_decide():
     """The acquisition's grid: a first sample far off (another motion's, read as rigid) and sure of itself,
     then thirty that agree: the thirty win, where a Kalman filter would settle halfway."""
-    from agof_viz.joints import _DELTA, _grid_measure, new_state
+    from agof_viz.joints.kernel import _DELTA, _grid_measure, new_state
 
     s = new_state(magnetometers=False)
     _grid_measure(s, 2.0, math.radians(1.0) ** 2, 1.0)

@@ -1,0 +1,429 @@
+"""The pair's tracker (:class:`JointTracker`, live and batch) and :func:`track_pair` over a recording."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz import quaternion as qt
+from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.joints.axes import fit_axes, search_heading
+from agof_viz.joints.kernel import _STARTED, _heading_measurement, _track, new_state
+from agof_viz.joints.levers import _gamma, fit_levers
+from agof_viz.joints.params import (
+    AXIS_RATE,
+    AXIS_REFIT,
+    AXIS_ROWS,
+    CONVERGED_SIGMA,
+    FIT_MOTION,
+    FIT_RATE,
+    FIT_WINDOW,
+    LEVER_STEADY,
+    QUICK_MOTION,
+    QUICK_PERIOD,
+    QUICK_PLANAR,
+    QUICK_RATE,
+    REFIT,
+    REFIT_MAX,
+)
+from agof_viz.quaternion import mul_s
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+Joint = Literal["1d", "2d", "3d"]
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """What :func:`track_pair` estimated, one row per sample."""
+
+    quat1: FloatArray
+    """(N, 4) sensor 1 → the common earth frame (sensor 1's), scalar first."""
+    quat2: FloatArray
+    """(N, 4) sensor 2 → the same frame: sensor 1's ⊗ the relative orientation."""
+    heading_offset: FloatArray
+    """(N,) δ (rad): how far the joint turns sensor 2's own filter about the vertical (its heading
+    correction)."""
+    heading_sigma: FloatArray
+    """(N,) the standard deviation (rad) of the relative heading: the certainty of the correction."""
+    converged: BoolArray
+    """(N,) the relative heading is known to ``CONVERGED_SIGMA``."""
+    lever1: FloatArray
+    """(N, 3) the lever arm of sensor 1 to the joint centre in use (m, sensor frame; NaN before a fit)."""
+    lever2: FloatArray
+    """(N, 3) the same for sensor 2."""
+    axis1: FloatArray
+    """(N, 3) the joint axis in use in sensor 1's frame (a hinge's, or an elbow's flexion axis; sign
+    arbitrary); NaN before a fit, for a ball joint, or where the motion did not fit the joint."""
+    axis2: FloatArray
+    """(N, 3) the same axis in sensor 2's frame for a hinge; an elbow's pronation axis."""
+
+
+
+class _Window:
+    """The last ``FIT_WINDOW`` s of a pair's samples for the fits (per row t, w1, w2, a1, a2, ω̇1, ω̇2,
+    rel, q1), in a buffer that grows by doubling and drops its old rows only when full (appending a
+    chunk copies the chunk, not the window)."""
+
+    WIDTH = 27
+
+    def __init__(self) -> None:
+        self._buf = np.empty((1024, self.WIDTH))
+        self._size = 0
+
+    @property
+    def rows(self) -> FloatArray:
+        """The rows of the last ``FIT_WINDOW`` s."""
+        data = self._buf[: self._size]
+        if self._size == 0:
+            return data
+        return data[int(np.searchsorted(data[:, 0], data[-1, 0] - FIT_WINDOW)):]
+
+    def append(self, rows: FloatArray) -> None:
+        n = rows.shape[0]
+        self._reserve(n)
+        self._buf[self._size:self._size + n] = rows
+        self._size += n
+
+    def push(self, t: float, *parts: FloatArray) -> None:
+        """One row, written in place: t, then the parts' values in the row's order."""
+        self._reserve(1)
+        row = self._buf[self._size]
+        row[0] = t
+        k = 1
+        for v in parts:
+            row[k:k + v.shape[0]] = v
+            k += v.shape[0]
+        self._size += 1
+
+    def _reserve(self, n: int) -> None:
+        if self._size + n > self._buf.shape[0]:
+            kept = self.rows
+            capacity = max(self._buf.shape[0], 2 * (kept.shape[0] + n))
+            buf = np.empty((capacity, self.WIDTH))
+            buf[: kept.shape[0]] = kept
+            self._buf, self._size = buf, kept.shape[0]
+
+
+class JointTracker:
+    """The pair's tracker, fed sample by sample or in chunks (the same answer either way): the outputs of
+    both sensors' own filters in, the relative orientation and its certainty out. It owns the lever arms,
+    the axes and the filters' state; :func:`track_pair` is it run over a whole recording."""
+
+    def __init__(self, joint: Joint = "2d", magnetometers: bool = False) -> None:
+        if joint not in ("1d", "2d", "3d"):
+            raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
+        self.joint: Joint = joint
+        self.dof = {"1d": 1, "2d": 2}.get(joint, 0)
+        self.magnetometers = magnetometers
+        self.state = new_state(magnetometers)
+        self.shadow = new_state(magnetometers)
+        """The same filter without the elbow's angle constraint: the axes are fitted on its rows. Fitted on
+        the constrained filter's own rows, axes and estimate can hold each other a few degrees off (seen on
+        the simulator: 7° where the shadow-fitted axes give 0.5°)."""
+        self.lever = np.full(6, np.nan)
+        self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
+        self._warm: FloatArray | None = None
+        self._window = _Window()
+        # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
+        self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
+        self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
+        self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1)
+        self._var1, self._dw1, self._north1 = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
+        self._gap = REFIT
+        self._next_lever = math.nan
+        self._next_axes = math.nan
+        self._started_at = math.nan  # about when the relative filter took over (the first fit after)
+        self._hint2: FloatArray | None = None
+        self._next_quick = -math.inf
+        self._quick_from = -math.inf  # window rows after this time are not in the quick axis's sums yet
+        self._quick = np.zeros((3, 3))  # Σ w⊥ w⊥ᵀ dt of the flexing rows (rad²/s)
+        self._quick_time = 0.0  # s of flexing rows in it
+        self.quick_axis = np.full(3, np.nan)
+        """An elbow's flexion axis in sensor 1's frame from its first flexions, before the axes are fitted:
+        the main direction of the relative rate once the pronation axis (the hint) is taken out of it.
+        Only the limb calibration uses it (its facing and humerus axis, :meth:`flexion_axis`), not the
+        filter."""
+
+    def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
+               a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Take N samples of both sensors at common times ``t``: their rates with the filters' bias
+        removed (rad/s), accelerations (m/s²) and orientations (each sensor → its own earth frame; NaN
+        where the filter has none yet). Returns, per sample: the turn the joint applies to sensor 2's own
+        orientation (N, 4; sensor 2 through the joint is turn ⊗ q₂, in sensor 1's earth frame), the
+        relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes (N, 6) in use."""
+        n = t.shape[0]
+        turn, rel, var = np.empty((n, 4)), np.empty((n, 4)), np.empty(n)
+        dw = np.empty((n, 6))
+        levers, axes = np.empty((n, 6)), np.empty((n, 6))
+        if n == 0:
+            return turn, var, levers, axes
+        if math.isnan(self._next_lever):
+            self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
+        i = 0
+        while i < n:
+            due = self._due()
+            j = i + int(np.searchsorted(t[i:], due))
+            if j > i:
+                seg = slice(i, j)
+                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
+                        self.axis2, self.carrying, self.dof, self.magnetometers)
+                shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i)
+                north = np.full(j - i, np.nan)
+                _track(*args, False, self.shadow, *shadow, dw[seg], north)
+                _track(*args, True, self.state, turn[seg], rel[seg], var[seg], dw[seg], north)
+                levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
+                self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
+                                                     shadow[1], q1[seg]]))
+            if j < n:  # a fit is due at sample j: on the samples before it
+                if t[j] >= self._next_lever:
+                    self._fit_levers()
+                    self._next_lever = t[j] + self._gap
+                if self.dof and t[j] >= self._next_axes:
+                    self._fit_axes()
+                    self._next_axes = t[j] + AXIS_REFIT
+                if self._quick_due() <= t[j]:
+                    self._update_quick_axis()
+                    self._next_quick = t[j] + QUICK_PERIOD
+            i = j
+        return turn, var, levers, axes
+
+    def window_rows(self, rate: float = AXIS_RATE) -> tuple[FloatArray, FloatArray]:
+        """The recent motion as the tracker has it: sensor 1's orientation and sensor 2's through the
+        joint, (M, 4) each, the last ``FIT_WINDOW`` s at about ``rate`` Hz (for a calibration to check
+        itself against)."""
+        rows = self._rows(rate)
+        rows = rows[np.all(np.isfinite(rows[:, 19:27]), axis=1)]
+        q1 = qt.normalize(rows[:, 23:27])
+        return q1, qt.multiply(q1, qt.normalize(rows[:, 19:23]))
+
+    def set_axis_hint(self, axis2: npt.ArrayLike) -> None:
+        """Where an elbow's pronation axis roughly lies in sensor 2's frame (the forearm's long axis, from
+        the N-pose); the next axis fit starts afresh with it (see :func:`fit_axes`)."""
+        self._hint2 = np.asarray(axis2, dtype=np.float64) / float(np.linalg.norm(axis2))
+        self._warm = None
+
+    def step(self, t: float, w1: npt.ArrayLike, a1: npt.ArrayLike, q1: npt.ArrayLike, w2: npt.ArrayLike,
+             a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
+        """One sample (the live path, per forearm sample): :meth:`update` of one row; returns the turn
+        (4,) and the relative heading's variance."""
+        if not t < self._due():  # a fit is due (or the first sample): the general path
+            rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
+            turn, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
+            return turn[0], float(var[0])
+        one = self._one
+        one[0][0] = t
+        for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
+            one[k][0] = v
+        args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers)
+        self._north1[0] = math.nan
+        _track(*args, False, self.shadow, self._shadow1[0], self._shadow1[1], self._shadow1[2], self._dw1,
+               self._north1)
+        _track(*args, True, self.state, self._turn1, self._rel1, self._var1, self._dw1, self._north1)
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
+                          one[3][0])
+        return self._turn1[0].copy(), float(self._var1[0])
+
+    def flexion_axis(self) -> FloatArray | None:
+        """An elbow's flexion axis in sensor 1's frame as best known (sign arbitrary): the fitted one, else
+        the quick one from the first flexions; None before either (or for another joint)."""
+        if self.dof != 2:
+            return None
+        for axis in (self.axis1, self.quick_axis):
+            if np.isfinite(axis).all():
+                return axis
+        return None
+
+    def _quick_due(self) -> float:
+        """When the quick flexion axis updates next (never once the axes are fitted, or for another joint)."""
+        return self._next_quick if self.dof == 2 and not np.isfinite(self.axis1).all() else math.inf
+
+    def _due(self) -> float:
+        """The sample time of the next fit or update that runs between samples."""
+        return min(self._next_lever, self._next_axes if self.dof else math.inf, self._quick_due())
+
+    def _update_quick_axis(self) -> None:
+        """Add the flexing rows since the last update to the quick axis's sums (rows of the relative filter
+        only: the acquisition's relative orientation is too rough), then take their main direction if it
+        is a single axis."""
+        rows = self._window.rows
+        rows = rows[rows[:, 0] > self._quick_from]
+        if rows.shape[0] < 2:
+            return
+        self._quick_from = float(rows[-1, 0])
+        if self.state[_STARTED] == 0:
+            return
+        rows = rows[np.all(np.isfinite(rows[:, 1:7]), axis=1) & np.all(np.isfinite(rows[:, 19:23]), axis=1)]
+        rel = qt.normalize(rows[:, 19:23])
+        wrel = qt.rotate(rel, rows[:, 4:7]) - rows[:, 1:4]
+        if self._hint2 is not None:  # pronation turns about the forearm's long axis: not flexion
+            b = qt.rotate(rel, np.tile(self._hint2, (rel.shape[0], 1)))
+            wrel = wrel - np.sum(wrel * b, axis=1)[:, None] * b
+        flexing = np.linalg.norm(wrel, axis=1) > QUICK_RATE
+        if rows.shape[0] > 1:
+            dt = float(np.median(np.diff(rows[:, 0])))
+            self._quick += dt * wrel[flexing].T @ wrel[flexing]
+            self._quick_time += dt * int(flexing.sum())
+        if self._quick_time < QUICK_MOTION:
+            return
+        vals, vecs = np.linalg.eigh(self._quick)
+        if vals[1] < QUICK_PLANAR * vals[2]:
+            self.quick_axis = vecs[:, 2].copy()
+
+    def _rows(self, rate: float) -> FloatArray:
+        """The window's rows decimated to about ``rate`` Hz."""
+        rows = self._window.rows
+        if rows.shape[0] < 2:
+            return rows
+        period = float(np.median(np.diff(rows[:, 0])))
+        return rows[:: max(1, round(1.0 / (rate * period))) if period > 0 else 1]
+
+    def _fit_levers(self) -> None:
+        rows = self._rows(FIT_RATE)
+        rows = rows[np.all(np.isfinite(rows[:, 1:17]), axis=1)]
+        if rows.shape[0] < 2:
+            return
+        w1, w2, a1, a2 = rows[:, 1:4], rows[:, 4:7], rows[:, 7:10], rows[:, 10:13]
+        k1, k2 = _gamma(w1, rows[:, 13:16]), _gamma(w2, rows[:, 16:19])
+        moving = np.linalg.norm(w1, axis=1) + np.linalg.norm(w2, axis=1) > 0.3
+        period = float(np.median(np.diff(rows[:, 0])))
+        if moving.sum() * period < FIT_MOTION:
+            return
+        x = None if not np.all(np.isfinite(self.lever)) else self.lever
+        fit = fit_levers(a1[moving], k1[moving], a2[moving], k2[moving], x)
+        if fit is not None:
+            steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
+            self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
+            self.lever = fit
+
+    def _fit_axes(self) -> None:
+        rows = self._rows(AXIS_RATE)
+        rows = rows[np.all(np.isfinite(rows), axis=1)]
+        if rows.shape[0] > AXIS_ROWS:
+            rows = rows[np.linspace(0, rows.shape[0] - 1, AXIS_ROWS).astype(int)]
+        if rows.shape[0] < 100:
+            return
+        if self.state[_STARTED] > 0:
+            if math.isnan(self._started_at):
+                self._started_at = float(rows[-1, 0])
+            # the axes from the relative filter's own rows only: rows from the acquisition carry its
+            # heading error, which axes fitted on them would hand back to the filter
+            rows = rows[rows[:, 0] >= self._started_at]
+            if rows.shape[0] < 100:
+                return
+        rel = qt.normalize(rows[:, 19:23])
+        if self.state[_STARTED] == 0:  # acquiring: the axes may tell the heading the accelerations do not
+            found = search_heading(rel, qt.normalize(rows[:, 23:27]), rows[:, 1:4], rows[:, 4:7], self.dof)
+            if found is not None:
+                turn, var = found
+                _heading_measurement(self.state, turn, var)
+                _heading_measurement(self.shadow, turn, var)
+                rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
+                                  qt.multiply(rows[:, 23:27], rel))
+        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)
+        if fit is None:
+            return
+        a1, a2, c, self._warm = fit
+        if np.all(np.isfinite(a1)):
+            self.axis1, self.axis2, self.carrying = a1, a2, c
+
+
+
+def track_pair(
+    t: npt.ArrayLike,
+    gyr1: npt.ArrayLike,
+    acc1: npt.ArrayLike,
+    mag1: npt.ArrayLike | None,
+    gyr2: npt.ArrayLike,
+    acc2: npt.ArrayLike,
+    mag2: npt.ArrayLike | None,
+    joint: Joint = "2d",
+    params: AgofParams | None = None,
+) -> PairResult:
+    """Both sensors' orientations in one earth frame, the orientation between them carried by the joint.
+
+    ``t`` (N,) s, common to both sensors; ``gyr`` rad/s, ``acc`` m/s², ``mag`` in any unit or None (6D:
+    without ``params``, the filters test the field's magnitude as a share, :func:`unit_free`). ``joint``
+    is the joint's degrees of freedom: every joint has a centre (the acceleration constraint); a hinge
+    (``"1d"``) and an elbow (``"2d"``) also have axes, fitted from the motion. Causal: AGOF per sensor, then
+    :class:`JointTracker` over the samples in order."""
+    if joint not in ("1d", "2d", "3d"):
+        raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
+    times = np.asarray(t, dtype=np.float64).reshape(-1)
+    g1, a1, g2, a2 = (np.asarray(v, dtype=np.float64) for v in (gyr1, acc1, gyr2, acc2))
+    p = params or AgofParams()
+    if params is None and mag1 is not None and mag2 is not None:
+        p = unit_free(p)
+    r1 = agof_batch(times, g1, a1, mag1, p)
+    r2 = agof_batch(times, g2, a2, mag2, p)
+    q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
+    q2 = np.where(r2.initialised[:, None], r2.quat, np.nan)
+    tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
+    turn, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
+    return pair_result(r1.quat, r2.quat, turn, var, levers, axes)
+
+
+EARTH_FIELD = 50.0
+"""µT: a typical field strength, against which ``eps_mag`` is made a share (:func:`unit_free`)."""
+
+
+def unit_free(params: AgofParams) -> AgofParams:
+    """``params`` with the magnetometer's magnitude test as a share of the field at start (``eps_mag`` of
+    a typical ``EARTH_FIELD``: 4 % for 2 µT) unless it already is one: a board's magnetometer in
+    arbitrary units is then tested as one in µT."""
+    if params.eps_mag_rel is not None:
+        return params
+    return dataclasses.replace(params, eps_mag_rel=params.eps_mag / EARTH_FIELD)
+
+
+def joint_quat(q2: FloatArray, turn: FloatArray) -> FloatArray:
+    """Sensor 2's orientation through the joint: the tracker's turn ⊗ its own q₂; one sample, for the live
+    path (:func:`pair_result` is the same over arrays)."""
+    return np.array(mul_s(float(turn[0]), float(turn[1]), float(turn[2]), float(turn[3]),
+                          float(q2[0]), float(q2[1]), float(q2[2]), float(q2[3])))
+
+
+def pair_result(q1: FloatArray, q2: FloatArray, turn: FloatArray, var: FloatArray, levers: FloatArray,
+                axes: FloatArray) -> PairResult:
+    """The :class:`PairResult` of the tracker's outputs (:meth:`JointTracker.update`) and both sensors' own
+    orientations."""
+    quat2 = qt.multiply(turn, q2)  # no sign change: an identity turn leaves q₂ exactly as it was
+    offset = qt.twist_z(turn)
+    sigma = np.sqrt(var)
+    return PairResult(quat1=q1, quat2=quat2, heading_offset=offset, heading_sigma=sigma,
+                      converged=sigma < CONVERGED_SIGMA, lever1=levers[:, :3], lever2=levers[:, 3:],
+                      axis1=axes[:, :3], axis2=axes[:, 3:])
+
+
+_compiled = threading.Event()
+_compiling: threading.Thread | None = None
+_compile_lock = threading.Lock()
+
+
+def _compile() -> None:
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    g = np.array([0.0, 0.0, 9.81])
+    tracker = JointTracker("2d")
+    for k in range(3):
+        tracker.step(0.01 * k, np.zeros(3), g, q, np.zeros(3), g, q)
+    joint_quat(q, q)
+    _compiled.set()
+
+
+def compiled() -> threading.Event:
+    """Set once the tracker's compiled kernel is loaded; the first call starts loading it in a background
+    thread (on a fresh install numba compiles it, which takes tens of seconds; afterwards it loads from
+    its cache in about a second). The live path tracks the pair only once it is set, so the app never
+    waits for it."""
+    global _compiling
+    with _compile_lock:
+        if _compiling is None:
+            _compiling = threading.Thread(target=_compile, name="joints-compile", daemon=True)
+            _compiling.start()
+    return _compiled
