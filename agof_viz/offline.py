@@ -45,6 +45,7 @@ from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
 from agof_viz.joints import HEADING_DRIFT, Joint, JointTracker, PairResult, joint_quat, pair_result
+from agof_viz.joints.kernel import SEARCHING
 from agof_viz.limb import (
     STILL_WINDOW,
     LimbPose,
@@ -578,15 +579,16 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     n = aligned.t.size
     turn, var = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full(n, math.inf)
     levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
+    status = np.full(n, SEARCHING, dtype=np.int8)
     tracker = JointTracker(joint, magnetometers=mags)
     recorded = trial.limb.calibration if trial.limb is not None else None
     if hint is None and recorded is not None:
         hint = recorded.forearm_axis()
     if hint is not None and joint == "2d":  # the elbow's pronation axis, roughly: see fit_axes
         tracker.set_axis_hint(hint)
-    turn[ready], var[ready], levers[ready], axes[ready] = tracker.update(aligned.t[ready], *cols[UPPER],
-                                                                         *cols[FORE])
-    return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes)
+    turn[ready], var[ready], levers[ready], axes[ready], status[ready] = tracker.update(
+        aligned.t[ready], *cols[UPPER], *cols[FORE])
+    return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes, status)
 
 
 def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: UpperLimb | None = None,

@@ -79,14 +79,17 @@ def test_a_still_pair_learns_nothing_and_says_so():
 
 
 def test_a_correct_heading_is_not_moved():
-    """9D with a clean field: both headings are right from the start, and the joint keeps them so (it
-    costs about a degree on this already-right pair: its own noise)."""
+    """9D with a clean field: both headings are right from the start, and once the joint alone has
+    confirmed its lock it keeps them so (it costs about a degree on this already-right pair: its own
+    noise). Before, the joint searches as in 6D (the norths are not trusted yet) and says so."""
     t, q1, q2, ((g1, a1, m1), (g2, a2, m2)) = pair(heading2=70.0)
     r = track_pair(t, g1, a1, m1, g2, a2, m2)
     own = agof_batch(t, g2, a2, m2).quat  # sensor 2's own filter, already right
-    assert np.degrees(np.abs(r.heading_offset)).max() < 4.0  # what the joint changes in it
-    joint = np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[t > 5.0] ** 2))
-    alone = np.sqrt(np.mean(relative_error_deg(r.quat1, own, q1, q2)[t > 5.0] ** 2))
+    assert r.converged[t > 20.0].all()
+    assert np.degrees(np.abs(r.heading_offset[r.converged])).max() < 4.0  # what the joint changes in it
+    valid = r.converged & (t > 5.0)
+    joint = np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[valid] ** 2))
+    alone = np.sqrt(np.mean(relative_error_deg(r.quat1, own, q1, q2)[valid] ** 2))
     assert joint < 1.5, (joint, alone)
 
 
@@ -198,20 +201,25 @@ def test_a_rigid_swing_gives_the_heading_before_any_lever_arm():
     soon = (t > 3.5) & (t < 4.0)
     assert np.median(err[t < 2.0]) > 60.0
     assert np.isnan(r.lever1[soon]).all()
-    assert err[soon].max() < 2.0 and r.converged[soon].all(), err[soon].max()
+    assert err[soon].max() < 2.0, err[soon].max()
+    # confirmed once confirm_evidence (2 s) of such motion has ruled out every other heading
+    confirmed = (t > 4.6) & (t < 5.0)
+    assert np.isnan(r.lever1[confirmed]).all() and r.converged[confirmed].all()
+    assert not r.converged[t < 3.5].any()
 
 
 def test_one_wild_heading_measurement_does_not_decide():
     """The acquisition's grid: a first sample far off (another motion's, read as rigid) and sure of itself,
     then thirty that agree: the thirty win, where a Kalman filter would settle halfway."""
-    from agof_viz.joints.kernel import _DELTA, _grid_measure, new_state
+    from agof_viz.joints import JointParams
+    from agof_viz.joints.kernel import S_DELTA, _grid_measure, new_state
 
-    s = new_state(magnetometers=False)
-    _grid_measure(s, 2.0, math.radians(1.0) ** 2, 1.0)
-    assert abs(s[_DELTA] - 2.0) < 0.02
+    s, p = new_state(), JointParams().pack()
+    _grid_measure(s, p, 2.0, math.radians(1.0) ** 2, 1.0)
+    assert abs(s[S_DELTA] - 2.0) < 0.02
     for _ in range(30):
-        _grid_measure(s, 0.3, math.radians(5.0) ** 2, 1.0)
-    assert abs(math.degrees(s[_DELTA] - 0.3)) < 2.0, math.degrees(s[_DELTA])
+        _grid_measure(s, p, 0.3, math.radians(5.0) ** 2, 1.0)
+    assert abs(math.degrees(s[S_DELTA] - 0.3)) < 2.0, math.degrees(s[S_DELTA])
 
 
 def test_with_magnetometers_in_a_field_that_differs_between_the_sensors_the_joint_carries_the_heading():

@@ -34,9 +34,9 @@ filters, then the tracker), so every output uses only the samples up to it.
 """
 
 from agof_viz.joints.axes import fit_axes, search_heading
-from agof_viz.joints.kernel import STARTED, new_state
+from agof_viz.joints.kernel import CONVERGED, LOST, SEARCHING, STARTED, TRACKING, new_state
 from agof_viz.joints.levers import angular_acceleration, fit_levers
-from agof_viz.joints.params import ACQUIRED_SIGMA, CONVERGED_SIGMA, HEADING_DRIFT
+from agof_viz.joints.params import ACQUIRED_SIGMA, CONVERGED_SIGMA, HEADING_DRIFT, JointParams
 from agof_viz.joints.tracker import (
     Joint,
     JointTracker,
@@ -49,7 +49,8 @@ from agof_viz.joints.tracker import (
 )
 
 __all__ = [
-    "ACQUIRED_SIGMA", "CONVERGED_SIGMA", "HEADING_DRIFT", "STARTED", "Joint", "JointTracker", "PairResult",
+    "ACQUIRED_SIGMA", "CONVERGED", "CONVERGED_SIGMA", "HEADING_DRIFT", "LOST", "SEARCHING", "STARTED",
+    "TRACKING", "Joint", "JointParams", "JointTracker", "PairResult",
     "angular_acceleration", "compiled", "fit_axes", "fit_levers", "joint_quat", "new_state", "pair_result",
     "search_heading", "track_pair", "unit_free",
 ]

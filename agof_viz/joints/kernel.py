@@ -1,6 +1,26 @@
-"""The per-sample kernel (numba) of a pair: the acquisition's grid over the relative heading and the
-error-state Kalman filter of the relative orientation, over one flat state array so that the live and the
-batch path carry it between calls alike."""
+"""The per-sample kernel (numba) of a pair, over one flat state array (slots declared once in :data:`STATE`)
+so that the live and the batch path carry it between calls alike.
+
+Two estimators run side by side:
+
+- **the grid**: log-probabilities of every relative heading δ between the two filters' earth frames (a
+  Bayesian filter of the hypotheses the data has not ruled out). Heading measurements — the horizontal
+  parts of one vector seen in both earth frames: the joint centre's acceleration (high-passed), and the
+  rotation rate while the joint does not move — each carry an ``outlier`` share, so no single sample
+  decides. It runs from the first sample to the last, also after the lock: it is what checks the lock.
+- **the relative filter**: an error-state Kalman filter of the relative orientation rel (sensor 2 in
+  sensor 1), which takes over from the grid once δ is known to ``acquired_sigma``: the gyros predict it,
+  the joint's constraints (the joint-centre acceleration, rigid rates, the hinge's or elbow's axes, both
+  verticals, and the norths once trusted) correct it.
+
+The lock (the relative filter's heading) has a status (:data:`SEARCHING`, :data:`TRACKING`,
+:data:`CONVERGED`, :data:`LOST`): it is *converged* only while its heading is certain
+(``converged_sigma``), the grid finds it ``confirm_ratio`` times likelier than any heading farther than
+``confirm_width`` from it, enough independent heading measurements have been seen since it was taken
+(``confirm_evidence`` s of motion that tells the heading), and the joint's recent normalised innovations agree with it (``nis_limit``). A
+lock the grid finds that much less likely than another heading, or whose innovations stop agreeing, is
+dropped (the reason in :data:`WHY_OTHER_HEADING`, :data:`WHY_RESIDUALS`); a sensor without data for
+``lost_after`` makes it lost, and it must be confirmed again."""
 
 from __future__ import annotations
 
@@ -10,66 +30,99 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from agof_viz.filters.layout import Layout
 from agof_viz.joints.params import (
-    ACC_NOISE,
-    ACQUIRED_SIGMA,
-    AXIS_NOISE,
-    AXIS_RATE_NOISE,
-    CORRELATION,
-    GAP_RATE,
-    GATE,
-    HEADING_DRIFT,
-    HIGH_PASS,
-    JOINT_NOISE,
-    MAG_PRIOR,
-    MEASURE_PERIOD,
-    MIN_HORIZONTAL,
-    NORTH_TRUST,
-    NORTH_WINDOW,
-    OWN_HEADING_NOISE,
-    OWN_TILT_NOISE,
-    REL_DRIFT,
-    RIGID_LAG,
-    RIGID_NOISE,
-    RIGID_RATE,
-    RIGID_SHARE,
-    RIGID_TOL,
-    TILT_SIGMA,
+    P_ACC_NOISE,
+    P_ACQUIRED_SIGMA,
+    P_AXIS_NOISE,
+    P_AXIS_RATE_NOISE,
+    P_CONFIRM_EVIDENCE,
+    P_CONFIRM_RATIO,
+    P_CONFIRM_WIDTH,
+    P_CONVERGED_SIGMA,
+    P_CORRELATION,
+    P_GAP_RATE,
+    P_GATE,
+    P_GRID_FLOOR,
+    P_HEADING_DRIFT,
+    P_HIGH_PASS,
+    P_JOINT_NOISE,
+    P_LOST_AFTER,
+    P_MAG_HEADING_DRIFT,
+    P_MEASURE_PERIOD,
+    P_MIN_HORIZONTAL,
+    P_NIS_CAP,
+    P_NIS_LIMIT,
+    P_NIS_WINDOW,
+    P_NORTH_TRUST,
+    P_NORTH_WINDOW,
+    P_OUTLIER,
+    P_OUTSIDE_VAR,
+    P_OWN_HEADING_NOISE,
+    P_OWN_TILT_NOISE,
+    P_REL_DRIFT,
+    P_RIGID_LAG,
+    P_RIGID_NOISE,
+    P_RIGID_RATE,
+    P_RIGID_SHARE,
+    P_RIGID_TOL,
+    P_TILT_SIGMA,
 )
 from agof_viz.quaternion import exp_s, mul_s
 
 FloatArray = npt.NDArray[np.float64]
 
-_T, _W1, _W2, _LP1, _LP2, _DELTA, _VAR, _REL, _P = 0, 1, 4, 7, 9, 11, 12, 13, 17
-_HAVE_PREV, _FRESH, _STARTED, _TM, _WM1, _WM2, _DIFFUSE, _NORTH, _GRID = 26, 27, 28, 29, 30, 33, 36, 37, 38
 GRID_BINS = 120
-"""The acquisition's grid over δ: log-probabilities of this many headings (3° apart) …"""
-GRID_FLOOR = -30.0
-"""… none less likely than e^this times the most likely (the heading can be found again from anywhere)."""
-OUTLIER = 0.05
-"""The share of heading measurements taken to be another motion's (the joint moved unseen, an impact):
-each measurement's likelihood is this much uniform, so that no single sample can decide."""
-OUTSIDE_VAR = 0.3
-"""rad²: what the probability of δ outside ±45° of its most likely heading adds to δ's variance."""
-STATE_SIZE = _GRID + GRID_BINS
-STARTED = _STARTED
-"""Index in :attr:`JointTracker.state`: > 0 once the relative-orientation filter has taken over."""
+"""The grid over δ: log-probabilities of this many headings (3° apart)."""
+
+STATE = Layout("joint state")
+S_T = STATE.add("t")  # the last sample's time
+S_W1 = STATE.add("w1", 3)  # both rates at the last sample (ω̇, prediction)
+S_W2 = STATE.add("w2", 3)
+S_LP1 = STATE.add("lp1", 2)  # the horizontal joint accelerations' low-pass (for the high-pass)
+S_LP2 = STATE.add("lp2", 2)
+S_DELTA = STATE.add("delta")  # the grid's δ and variance
+S_VAR = STATE.add("var")
+S_REL = STATE.add("rel", 4)  # the relative filter: rel and the covariance of its error
+S_P = STATE.add("p", 9)
+S_HAVE_PREV = STATE.add("have_prev")  # 1: the last sample had both gyros (rel could be predicted)
+S_FRESH = STATE.add("fresh")  # 1: the high-pass starts afresh
+S_STARTED = STATE.add("started")  # 1: the relative filter holds a lock
+S_TM = STATE.add("tm")  # the last measurement's time and rates (ω̇ over the interval)
+S_WM1 = STATE.add("wm1", 3)
+S_WM2 = STATE.add("wm2", 3)
+S_DIFFUSE = STATE.add("diffuse")  # rad² of heading drift not yet spread over the grid
+S_NORTH = STATE.add("north")  # the shadow's recent disagreement with the norths (rad²)
+S_STATUS = STATE.add("status")  # SEARCHING, TRACKING, CONVERGED or LOST
+S_WHY = STATE.add("why")  # why the last lock was dropped (WHY_*)
+S_NIS = STATE.add("nis")  # the recent normalised innovation per degree of freedom …
+S_NIS_TIME = STATE.add("nis_time")  # … and the seconds of measurements in it since the lock (or a gap)
+S_EVIDENCE = STATE.add("evidence")  # s of heading-informative motion since the lock (or a gap)
+S_RATIO = STATE.add("ratio")  # log of how much likelier the grid finds the lock than any other heading
+S_LAST = STATE.add("last")  # the last time both sensors had data
+S_GRID = STATE.add("grid", GRID_BINS)
+STATE_SIZE = STATE.size
+STARTED = S_STARTED
+"""Index in :attr:`JointTracker.state`: > 0 while the relative-orientation filter holds a lock."""
+
+SEARCHING, TRACKING, CONVERGED, LOST = 0, 1, 2, 3
+"""The lock's status per sample: no lock (the grid still looks); a lock not confirmed yet; a confirmed lock;
+a sensor without data for ``lost_after`` (the lock, if any, must be confirmed again)."""
+WHY_NONE, WHY_RESIDUALS, WHY_OTHER_HEADING, WHY_GAP = 0, 1, 2, 3
+"""Why the last lock was dropped or unconfirmed: never was; the joint's innovations stopped agreeing with it;
+another heading explained the data ``confirm_ratio`` times better; a sensor was lost."""
 
 
-def new_state(magnetometers: bool) -> FloatArray:
-    """A pair's state before its first sample: δ = 0 ± ``MAG_PRIOR`` when both sensors are referenced to
-    magnetic north, unknown (uniform) otherwise."""
+def new_state() -> FloatArray:
+    """A pair's state before its first sample: no heading more likely than another (with magnetometers too:
+    the two norths are trusted only once the joint alone has confirmed them)."""
     s = np.zeros(STATE_SIZE)
-    if magnetometers:
-        c = _grid_centres()
-        s[_GRID:] = np.maximum(-0.5 * c**2 / MAG_PRIOR**2, GRID_FLOOR)
-        _grid_summary(s)
-    else:  # no heading is more likely than another (the turn starts as none)
-        s[_DELTA], s[_VAR] = 0.0, math.pi**2
-    s[_REL] = 1.0
-    s[_FRESH] = 1.0
-    s[_T] = math.nan
-    s[_TM] = math.nan
+    s[S_DELTA], s[S_VAR] = 0.0, math.pi**2
+    s[S_REL] = 1.0
+    s[S_FRESH] = 1.0
+    s[S_T] = math.nan
+    s[S_TM] = math.nan
+    s[S_LAST] = math.nan
     return s
 
 
@@ -133,19 +186,19 @@ def _inv(a):
 @njit(cache=True)
 def _correct(s, y, h, var):
     """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ, noise var."""
-    p = s[_P:_P + 9].reshape(3, 3)
+    p = s[S_P:S_P + 9].reshape(3, 3)
     m = y.shape[0]
     k = p @ h.T @ _inv(h @ p @ h.T + np.eye(m) * var)
     dx = k @ y
-    rel = _qmul(_qexp(dx), s[_REL:_REL + 4])
-    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+    rel = _qmul(_qexp(dx), s[S_REL:S_REL + 4])
+    s[S_REL:S_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
     p = (np.eye(3) - k @ h) @ p
-    s[_P:_P + 9] = (0.5 * (p + p.T)).ravel()
+    s[S_P:S_P + 9] = (0.5 * (p + p.T)).ravel()
 
 
 @njit(cache=True)
 def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
-    rel = s[_REL:_REL + 4].copy()
+    rel = s[S_REL:S_REL + 4].copy()
     e0 = _axis_residual(rel, w1, w2, a1, a2, c, dof, rate)
     h = np.zeros((3, 3))
     for k in range(3):
@@ -157,12 +210,12 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
 
 
 @njit(cache=True)
-def _rigid(w1, w2, r1, r2):
+def _rigid(p, w1, w2, r1, r2):
     """The two segments turn as one (the joint does not move), by what does not depend on the orientation
     between them: both rates are as fast, with the same vertical part in their own earth frames."""
     n1 = math.sqrt(np.sum(w1 * w1))
     n2 = math.sqrt(np.sum(w2 * w2))
-    tol = RIGID_TOL + RIGID_SHARE * max(n1, n2)
+    tol = p[P_RIGID_TOL] + p[P_RIGID_SHARE] * max(n1, n2)
     return abs(n1 - n2) < tol and abs(np.sum(r1[2] * w1) - np.sum(r2[2] * w2)) < tol
 
 
@@ -172,92 +225,100 @@ def _grid_centres():
 
 
 @njit(cache=True)
-def _grid_summary(s):
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(cache=True)
+def _grid_summary(s, p):
     """δ and its variance from the grid: the mean and spread around its most likely heading (±45°), the
     variance widened by the probability outside (a second candidate is not a known heading)."""
-    g = s[_GRID:_GRID + GRID_BINS]
+    g = s[S_GRID:S_GRID + GRID_BINS]
     k = int(np.argmax(g))
     width = 2.0 * math.pi / GRID_BINS
     near = GRID_BINS // 8
     total = np.sum(np.exp(g))
     mass = m1 = m2 = 0.0
     for j in range(-near, near + 1):
-        p = math.exp(g[(k + j) % GRID_BINS])
-        mass += p
-        m1 += p * j * width
-        m2 += p * (j * width) ** 2
+        q = math.exp(g[(k + j) % GRID_BINS])
+        mass += q
+        m1 += q * j * width
+        m2 += q * (j * width) ** 2
     mean = m1 / mass
-    d = (k + 0.5) * width - math.pi + mean
-    s[_DELTA] = math.atan2(math.sin(d), math.cos(d))
-    s[_VAR] = m2 / mass - mean**2 + width**2 / 12.0 + (1.0 - mass / total) * OUTSIDE_VAR
+    s[S_DELTA] = _wrap((k + 0.5) * width - math.pi + mean)
+    s[S_VAR] = m2 / mass - mean**2 + width**2 / 12.0 + (1.0 - mass / total) * p[P_OUTSIDE_VAR]
 
 
 @njit(cache=True)
-def _grid_diffuse(s):
-    """Spread the grid by the heading's drift since the last measurement (``_DIFFUSE``, rad²), in passes
+def _grid_diffuse(s, p):
+    """Spread the grid by the heading's drift since the last measurement (``S_DIFFUSE``, rad²), in passes
     of a three-point blur (each adds half a bin's width squared)."""
     width = 2.0 * math.pi / GRID_BINS
     step = 0.5 * width**2
-    passes = min(int(s[_DIFFUSE] / step), GRID_BINS)
+    passes = min(int(s[S_DIFFUSE] / step), GRID_BINS)
     if passes == 0:
         return
-    s[_DIFFUSE] -= passes * step
-    p = np.exp(s[_GRID:_GRID + GRID_BINS])
+    s[S_DIFFUSE] -= passes * step
+    q = np.exp(s[S_GRID:S_GRID + GRID_BINS])
     for _ in range(passes):
-        p = 0.5 * p + 0.25 * (np.roll(p, 1) + np.roll(p, -1))
-    g = np.log(np.maximum(p, 1e-300))
-    s[_GRID:_GRID + GRID_BINS] = np.maximum(g - np.max(g), GRID_FLOOR)
+        q = 0.5 * q + 0.25 * (np.roll(q, 1) + np.roll(q, -1))
+    g = np.log(np.maximum(q, 1e-300))
+    s[S_GRID:S_GRID + GRID_BINS] = np.maximum(g - np.max(g), p[P_GRID_FLOOR])
 
 
 @njit(cache=True)
-def _grid_measure(s, meas, var, counted):
-    """The acquisition measures δ = ``meas`` (rad) with variance ``var``, one of ``counted`` correlated
-    samples: its likelihood, a Gaussian mixed with ``OUTLIER`` of uniform, tempered by ``counted``."""
-    _grid_diffuse(s)
+def _grid_measure(s, p, meas, var, counted):
+    """The grid measures δ = ``meas`` (rad) with variance ``var``, one of ``counted`` correlated samples:
+    its likelihood, a Gaussian mixed with ``outlier`` of uniform, tempered by ``counted``. An informative
+    measurement (σ below the confirmation width) adds the time it stands for to the lock's evidence."""
+    _grid_diffuse(s, p)
     c = _grid_centres()
     v = var + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
-    g = s[_GRID:_GRID + GRID_BINS]
+    g = s[S_GRID:S_GRID + GRID_BINS]
+    out = p[P_OUTLIER]
     for k in range(GRID_BINS):
-        e = math.atan2(math.sin(meas - c[k]), math.cos(meas - c[k]))
-        like = (1.0 - OUTLIER) * math.exp(-0.5 * e * e / v) / math.sqrt(2.0 * math.pi * v) \
-            + OUTLIER / (2.0 * math.pi)
+        e = _wrap(meas - c[k])
+        like = (1.0 - out) * math.exp(-0.5 * e * e / v) / math.sqrt(2.0 * math.pi * v) + out / (2.0 * math.pi)
         g[k] += math.log(like) / counted
-    s[_GRID:_GRID + GRID_BINS] = np.maximum(g - np.max(g), GRID_FLOOR)
-    _grid_summary(s)
+    s[S_GRID:S_GRID + GRID_BINS] = np.maximum(g - np.max(g), p[P_GRID_FLOOR])
+    _grid_summary(s, p)
+    if v < p[P_CONFIRM_WIDTH] ** 2:
+        s[S_EVIDENCE] += p[P_CORRELATION] / counted
 
 
 @njit(cache=True)
-def _heading(s, h1, h2, noise, counted):
-    """The acquisition's measurement of the angle that turns h₂ onto h₁ (the horizontal parts of one
-    vector in the two earth frames), of standard deviation ``noise``/‖h‖ (per axis)."""
+def _heading(s, p, h1, h2, noise, counted):
+    """The grid's measurement of the angle that turns h₂ onto h₁ (the horizontal parts of one vector in the
+    two earth frames), of standard deviation ``noise``/‖h‖ (per axis)."""
     n1, n2 = math.sqrt(h1[0] ** 2 + h1[1] ** 2), math.sqrt(h2[0] ** 2 + h2[1] ** 2)
     meas = math.atan2(h2[0] * h1[1] - h2[1] * h1[0], h2[0] * h1[0] + h2[1] * h1[1])
-    _grid_measure(s, meas, noise**2 / (n1 * n2), counted)
+    _grid_measure(s, p, meas, noise**2 / (n1 * n2), counted)
 
 
 @njit(cache=True)
-def _acquire_rigid(s, e1, e2, noise, counted):
-    """Acquisition from both rates in their own earth frames while the joint does not move."""
-    if e1[0] ** 2 + e1[1] ** 2 > RIGID_RATE**2 and e2[0] ** 2 + e2[1] ** 2 > RIGID_RATE**2:
-        _heading(s, e1[:2], e2[:2], noise, counted)
+def _grid_rigid(s, p, e1, e2, noise, counted):
+    """The grid's measurement from both rates in their own earth frames while the joint does not move."""
+    if e1[0] ** 2 + e1[1] ** 2 > p[P_RIGID_RATE] ** 2 and e2[0] ** 2 + e2[1] ** 2 > p[P_RIGID_RATE] ** 2:
+        _heading(s, p, e1[:2], e2[:2], noise, counted)
 
 
 @njit(cache=True)
-def _acquire_joint(s, e1, e2, dtm, counted):
-    """Acquisition from the joint-centre accelerations in their own earth frames, high-passed (a tilt
-    error's gravity leak varies slowly)."""
-    if s[_FRESH] > 0:
-        s[_LP1:_LP1 + 2] = e1[:2]
-        s[_LP2:_LP2 + 2] = e2[:2]
-        s[_FRESH] = 0.0
+def _grid_joint(s, p, e1, e2, dtm, counted):
+    """The grid's measurement from the joint-centre accelerations in their own earth frames, high-passed (a
+    tilt error's gravity leak varies slowly)."""
+    if s[S_FRESH] > 0:
+        s[S_LP1:S_LP1 + 2] = e1[:2]
+        s[S_LP2:S_LP2 + 2] = e2[:2]
+        s[S_FRESH] = 0.0
     else:
-        k = 1.0 - math.exp(-dtm / HIGH_PASS)
-        s[_LP1:_LP1 + 2] += k * (e1[:2] - s[_LP1:_LP1 + 2])
-        s[_LP2:_LP2 + 2] += k * (e2[:2] - s[_LP2:_LP2 + 2])
-    h1 = e1[:2] - s[_LP1:_LP1 + 2]
-    h2 = e2[:2] - s[_LP2:_LP2 + 2]
-    if h1[0] ** 2 + h1[1] ** 2 > MIN_HORIZONTAL**2 and h2[0] ** 2 + h2[1] ** 2 > MIN_HORIZONTAL**2:
-        _heading(s, h1, h2, ACC_NOISE, counted)
+        k = 1.0 - math.exp(-dtm / p[P_HIGH_PASS])
+        s[S_LP1:S_LP1 + 2] += k * (e1[:2] - s[S_LP1:S_LP1 + 2])
+        s[S_LP2:S_LP2 + 2] += k * (e2[:2] - s[S_LP2:S_LP2 + 2])
+    h1 = e1[:2] - s[S_LP1:S_LP1 + 2]
+    h2 = e2[:2] - s[S_LP2:S_LP2 + 2]
+    lim = p[P_MIN_HORIZONTAL] ** 2
+    if h1[0] ** 2 + h1[1] ** 2 > lim and h2[0] ** 2 + h2[1] ** 2 > lim:
+        _heading(s, p, h1, h2, p[P_ACC_NOISE], counted)
 
 
 @njit(cache=True)
@@ -268,29 +329,125 @@ def _neg_skew(v):
 
 
 @njit(cache=True)
-def _match(s, v1, v2, var):
-    """The relative filter's correction by one vector seen by both sensors: v₁ = R(rel) v₂ (Huber-gated at
-    ``GATE`` standard deviations)."""
-    v = _mat(s[_REL:_REL + 4]) @ v2
+def _match(s, p, v1, v2, var, counted, integrity):
+    """The relative filter's correction by one vector seen by both sensors: v₁ = R(rel) v₂, of noise
+    ``var`` per sample (× ``counted``: one independent per ``correlation``), Huber-gated at ``gate``
+    standard deviations. ``integrity``: its normalised innovation (per degree of freedom, against the
+    per-sample noise) joins the lock's recent average."""
+    v = _mat(s[S_REL:S_REL + 4]) @ v2
     y = v1 - v
     h = _neg_skew(v)
-    p = s[_P:_P + 9].reshape(3, 3)
-    m2 = y @ _inv(h @ p @ h.T + np.eye(3) * var) @ y
-    if m2 > GATE**2:
-        y = y * (GATE / math.sqrt(m2))
-    _correct(s, y, h, var)
+    cov = s[S_P:S_P + 9].reshape(3, 3)
+    hph = h @ cov @ h.T
+    m2 = y @ _inv(hph + np.eye(3) * (var * counted)) @ y
+    if integrity:
+        nis = min(y @ _inv(hph + np.eye(3) * var) @ y / 3.0, p[P_NIS_CAP])
+        dt = p[P_CORRELATION] / counted  # the time this measurement stands for
+        s[S_NIS] += (1.0 - math.exp(-dt / p[P_NIS_WINDOW])) * (nis - s[S_NIS])
+        s[S_NIS_TIME] += dt
+    gate = p[P_GATE]
+    if m2 > gate**2:
+        y = y * (gate / math.sqrt(m2))
+    _correct(s, y, h, var * counted)
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, s, out_turn, out_rel,
-           out_var, out_dw, north):
+def _turn_heading(q1, rel, q2):
+    """The heading δ (rad) that the relative orientation puts between the two filters' earth frames: the
+    twist about the vertical of q₁ ⊗ rel ⊗ q₂*."""
+    turn = _qmul(_qmul(q1, rel), np.array([q2[0], -q2[1], -q2[2], -q2[3]]))
+    return _wrap(2.0 * math.atan2(turn[3], turn[0]))
+
+
+@njit(cache=True)
+def _lock_ratio(s, p, delta):
+    """How much likelier (log) the grid finds the lock's heading ``delta`` than any heading farther than
+    ``confirm_width`` from it: the best bin within half the width, against the best beyond the width."""
+    c = _grid_centres()
+    g = s[S_GRID:S_GRID + GRID_BINS]
+    best_in = best_out = -1e300
+    w = p[P_CONFIRM_WIDTH]
+    for k in range(GRID_BINS):
+        e = abs(_wrap(c[k] - delta))
+        if e <= 0.5 * w:
+            best_in = max(best_in, g[k])
+        elif e > w:
+            best_out = max(best_out, g[k])
+    return best_in - best_out
+
+
+@njit(cache=True)
+def _take_lock(s, p, q1, q2, vert):
+    """The relative filter takes over at the grid's δ: rel from both filters' orientations, its tilt as
+    uncertain as theirs, its heading as uncertain as the grid's."""
+    hd = 0.5 * s[S_DELTA]
+    turn = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
+    c1 = np.array([q1[0], -q1[1], -q1[2], -q1[3]])
+    rel = _qmul(_qmul(c1, turn), q2)
+    s[S_REL:S_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+    ts = p[P_TILT_SIGMA] ** 2
+    s[S_P:S_P + 9] = (np.eye(3) * ts + (s[S_VAR] - ts) * np.outer(vert, vert)).ravel()
+    s[S_STARTED] = 1.0
+    s[S_STATUS] = TRACKING
+    s[S_EVIDENCE] = 0.0
+    s[S_NIS] = 0.0
+    s[S_NIS_TIME] = 0.0
+
+
+@njit(cache=True)
+def _drop_lock(s, why):
+    """The lock is dropped (``why``): the grid looks on, from what it has seen, but its confidence in the
+    heading it shared with the lock is cut (it has to be earned again)."""
+    s[S_STARTED] = 0.0
+    s[S_STATUS] = SEARCHING
+    s[S_WHY] = why
+    s[S_EVIDENCE] = 0.0
+    s[S_NIS] = 0.0
+    s[S_NIS_TIME] = 0.0
+    if why == WHY_RESIDUALS:  # the grid agreed with a lock the data refuted: temper what it believed
+        s[S_GRID:S_GRID + GRID_BINS] *= 0.1
+
+
+@njit(cache=True)
+def _check_lock(s, p, q1, q2, vert):
+    """After each measurement: confirm, keep, move or drop the lock (see the module's docstring)."""
+    delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
+    ratio = _lock_ratio(s, p, delta)
+    s[S_RATIO] = ratio
+    need = math.log(p[P_CONFIRM_RATIO])
+    nis_bad = s[S_NIS] > p[P_NIS_LIMIT] and s[S_NIS_TIME] >= p[P_NIS_WINDOW]
+    if nis_bad:
+        _drop_lock(s, WHY_RESIDUALS)
+        return
+    if ratio < -need:  # another heading explains the data far better: the lock moves there
+        _drop_lock(s, WHY_OTHER_HEADING)
+        if s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:
+            _take_lock(s, p, q1, q2, vert)
+            s[S_WHY] = WHY_OTHER_HEADING
+        return
+    cov = s[S_P:S_P + 9].reshape(3, 3)
+    var = vert @ cov @ vert
+    sig = p[P_CONVERGED_SIGMA]
+    if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
+        keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= p[P_NIS_LIMIT]
+        s[S_STATUS] = CONVERGED if keep else TRACKING
+    elif (var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
+          and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_LIMIT]):
+        s[S_STATUS] = CONVERGED
+
+
+@njit(cache=True)
+def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, p, s, out_turn,
+           out_rel, out_var, out_status, out_dw, north):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
-    not known yet). Writes per sample the turn it applies to sensor 2's own orientation (N, 4), the
-    relative orientation in use (N, 4), the relative heading's variance and ω̇ of both sensors (N, 6, for
-    the fits). A sample with a NaN leaves the estimate where it was (its uncertainty grows). ``orient``:
-    apply the axes' angle constraint (the shadow filter, whose rows the axes are fitted on, does not)."""
+    not known yet; ``p`` the packed :class:`~agof_viz.joints.params.JointParams`). Writes per sample the
+    turn it applies to sensor 2's own orientation (N, 4), the relative orientation in use (N, 4), the
+    relative heading's variance, the lock's status and ω̇ of both sensors (N, 6, for the fits). A sample
+    with a NaN leaves the estimate where it was (its uncertainty grows). ``orient``: apply the axes' angle
+    constraint and the norths (the shadow filter, whose rows the axes are fitted on, does neither)."""
     have_lever = np.isfinite(lever[0])
     have_axes = dof > 0 and np.isfinite(ax1[0])
+    drift = p[P_MAG_HEADING_DRIFT] if magnetometers else p[P_HEADING_DRIFT]
     vert = np.zeros(3)
     r1, r2 = np.eye(3), np.eye(3)
     for i in range(t.shape[0]):
@@ -298,121 +455,132 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
         meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
                    and np.all(np.isfinite(q2[i])))
         out_dw[i] = np.nan
+        if np.isfinite(t[i]) and np.isfinite(s[S_LAST]) and t[i] - s[S_LAST] > p[P_LOST_AFTER]:
+            # a sensor without data this long: the lock (if any) is confirmed again once it is back
+            s[S_WHY] = WHY_GAP
+            s[S_STATUS] = LOST
+            s[S_EVIDENCE] = 0.0
+            s[S_NIS] = 0.0
+            s[S_NIS_TIME] = 0.0
         if not gyro_ok:  # rel cannot be predicted: it stays, and ω̇ restarts after the gap
-            s[_HAVE_PREV] = 0.0
-            s[_FRESH] = 1.0
+            s[S_HAVE_PREV] = 0.0
+            s[S_FRESH] = 1.0
+            if s[S_STATUS] != LOST:
+                s[S_WHY] = WHY_GAP
+            s[S_STATUS] = LOST
         else:
-            dt = max(t[i] - s[_T], 0.0) if np.isfinite(s[_T]) else 0.0
-            if s[_HAVE_PREV] == 0:  # after a gap (or at the start): what happened unseen is uncertain
-                s[_VAR] += (GAP_RATE * dt) ** 2
-                s[_DIFFUSE] += (GAP_RATE * dt) ** 2
-                s[_P:_P + 9] += (np.eye(3) * (GAP_RATE * dt) ** 2).ravel()
+            if s[S_STATUS] == LOST:
+                s[S_STATUS] = TRACKING if s[S_STARTED] > 0 else SEARCHING
+            s[S_LAST] = t[i]
+            dt = max(t[i] - s[S_T], 0.0) if np.isfinite(s[S_T]) else 0.0
+            if s[S_HAVE_PREV] == 0:  # after a gap (or at the start): what happened unseen is uncertain
+                gap = (p[P_GAP_RATE] * dt) ** 2
+                s[S_VAR] += gap
+                s[S_DIFFUSE] += gap
+                s[S_P:S_P + 9] += (np.eye(3) * gap).ravel()
             else:
-                s[_VAR] += HEADING_DRIFT**2 * dt
-                s[_DIFFUSE] += HEADING_DRIFT**2 * dt
-                if s[_STARTED] > 0 and dt > 0:  # both gyros predict rel: rel ← Δq₁* ⊗ rel ⊗ Δq₂
-                    d1 = _qexp(s[_W1:_W1 + 3] * dt)
-                    d2 = _qexp(s[_W2:_W2 + 3] * dt)
-                    rel = _qmul(_qmul(np.array([d1[0], -d1[1], -d1[2], -d1[3]]), s[_REL:_REL + 4]), d2)
-                    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
+                s[S_VAR] += drift**2 * dt
+                s[S_DIFFUSE] += drift**2 * dt
+                if s[S_STARTED] > 0 and dt > 0:  # both gyros predict rel: rel ← Δq₁* ⊗ rel ⊗ Δq₂
+                    d1 = _qexp(s[S_W1:S_W1 + 3] * dt)
+                    d2 = _qexp(s[S_W2:S_W2 + 3] * dt)
+                    rel = _qmul(_qmul(np.array([d1[0], -d1[1], -d1[2], -d1[3]]), s[S_REL:S_REL + 4]), d2)
+                    s[S_REL:S_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
                     a = _mat(d1).T
-                    p = s[_P:_P + 9].reshape(3, 3)
-                    s[_P:_P + 9] = (a @ p @ a.T + np.eye(3) * (REL_DRIFT**2 * dt)).ravel()
-            fresh = s[_HAVE_PREV] == 0 or dt <= 0
-            dw1 = np.zeros(3) if fresh else (w1[i] - s[_W1:_W1 + 3]) / dt
-            dw2 = np.zeros(3) if fresh else (w2[i] - s[_W2:_W2 + 3]) / dt
+                    cov = s[S_P:S_P + 9].reshape(3, 3)
+                    s[S_P:S_P + 9] = (a @ cov @ a.T + np.eye(3) * (p[P_REL_DRIFT] ** 2 * dt)).ravel()
+            fresh = s[S_HAVE_PREV] == 0 or dt <= 0
+            dw1 = np.zeros(3) if fresh else (w1[i] - s[S_W1:S_W1 + 3]) / dt
+            dw2 = np.zeros(3) if fresh else (w2[i] - s[S_W2:S_W2 + 3]) / dt
             if not fresh:
                 out_dw[i, :3], out_dw[i, 3:] = dw1, dw2
-            # measured at most every MEASURE_PERIOD: at 1 kHz successive samples say the same (their errors
-            # are correlated over CORRELATION anyway), and the corrections are most of the cost
-            dtm = t[i] - s[_TM] if np.isfinite(s[_TM]) else dt
-            measure = not np.isfinite(s[_TM]) or dtm >= MEASURE_PERIOD
-            counted = max(1.0, CORRELATION / max(dtm, 1e-9))  # one independent measurement per CORRELATION
-            if measure and not fresh and np.isfinite(s[_TM]) and dtm > dt:
+            # measured at most every measure_period: at 1 kHz successive samples say the same (their errors
+            # are correlated over correlation anyway), and the corrections are most of the cost
+            dtm = t[i] - s[S_TM] if np.isfinite(s[S_TM]) else dt
+            measure = not np.isfinite(s[S_TM]) or dtm >= p[P_MEASURE_PERIOD]
+            counted = max(1.0, p[P_CORRELATION] / max(dtm, 1e-9))  # one independent per correlation
+            if measure and not fresh and np.isfinite(s[S_TM]) and dtm > dt:
                 # ω̇ over the whole interval since the last measurement: at 1 kHz a one-sample difference of
                 # the gyro is mostly its noise
-                dw1 = (w1[i] - s[_WM1:_WM1 + 3]) / dtm
-                dw2 = (w2[i] - s[_WM2:_WM2 + 3]) / dtm
+                dw1 = (w1[i] - s[S_WM1:S_WM1 + 3]) / dtm
+                dw2 = (w2[i] - s[S_WM2:S_WM2 + 3]) / dtm
             if measure or fresh:  # the next interval starts here (after a gap: afresh)
-                s[_TM] = t[i]
-                s[_WM1:_WM1 + 3] = w1[i]
-                s[_WM2:_WM2 + 3] = w2[i]
+                s[S_TM] = t[i]
+                s[S_WM1:S_WM1 + 3] = w1[i]
+                s[S_WM2:S_WM2 + 3] = w2[i]
             if meas_ok and measure:  # both filters' orientations, for every measurement below
                 r1[:, :] = _mat(q1[i])
                 r2[:, :] = _mat(q2[i])
+                vert[:] = r1[2]  # the vertical in sensor 1's frame
             if not meas_ok:
-                s[_FRESH] = 1.0
+                s[S_FRESH] = 1.0
             elif measure and not fresh:
                 # the joint does not move: both gyros see one rotation (its heading between the frames)
-                rigid = _rigid(w1[i], w2[i], r1, r2)
-                # while the rate changes fast, samples a little apart in time differ by ω̇·RIGID_LAG
-                lag = RIGID_LAG * max(math.sqrt(np.sum(dw1 * dw1)), math.sqrt(np.sum(dw2 * dw2)))
-                rigid_noise = math.sqrt(RIGID_NOISE**2 + lag**2)
-                if rigid and s[_STARTED] == 0:
-                    _acquire_rigid(s, r1 @ w1[i], r2 @ w2[i], rigid_noise, counted)
+                rigid = _rigid(p, w1[i], w2[i], r1, r2)
+                # while the rate changes fast, samples a little apart in time differ by ω̇·rigid_lag
+                lag = p[P_RIGID_LAG] * max(math.sqrt(np.sum(dw1 * dw1)), math.sqrt(np.sum(dw2 * dw2)))
+                rigid_noise = math.sqrt(p[P_RIGID_NOISE] ** 2 + lag**2)
+                if rigid:
+                    _grid_rigid(s, p, r1 @ w1[i], r2 @ w2[i], rigid_noise, counted)
                 j1, j2 = a1[i], a2[i]
                 if have_lever:
                     j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
                     j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
-                    if s[_STARTED] == 0:
-                        _acquire_joint(s, r1 @ j1, r2 @ j2, dtm, counted)
-                if s[_STARTED] == 0 and s[_VAR] < ACQUIRED_SIGMA**2:  # the relative filter takes over
-                    hd = 0.5 * s[_DELTA]
-                    turn = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
-                    c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
-                    rel = _qmul(_qmul(c1, turn), q2[i])
-                    s[_REL:_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
-                    vert[:] = r1[2]  # the vertical in sensor 1's frame
-                    s[_P:_P + 9] = (np.eye(3) * TILT_SIGMA**2
-                                    + (s[_VAR] - TILT_SIGMA**2) * np.outer(vert, vert)).ravel()
-                    s[_STARTED] = 1.0
-                if s[_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
-                    _match(s, j1, j2, JOINT_NOISE**2 * counted)
-                if s[_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
-                    _match(s, w1[i], w2[i], rigid_noise**2 * counted)
-            if s[_STARTED] > 0 and meas_ok and measure:  # the own filters: their verticals (and norths) agree
+                    _grid_joint(s, p, r1 @ j1, r2 @ j2, dtm, counted)
+                if s[S_STARTED] == 0 and s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:  # the relative filter locks
+                    _take_lock(s, p, q1[i], q2[i], vert)
+                if s[S_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
+                    _match(s, p, j1, j2, p[P_JOINT_NOISE] ** 2, counted, True)
+                if s[S_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
+                    _match(s, p, w1[i], w2[i], rigid_noise**2, counted, True)
+            if s[S_STARTED] > 0 and meas_ok and measure:  # the own filters' verticals (and norths) agree
                 for axis in range(2 if magnetometers else 1):
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
-                    v = _mat(s[_REL:_REL + 4]) @ r2[row]
+                    v = _mat(s[S_REL:S_REL + 4]) @ r2[row]
                     h = _neg_skew(v)
                     y = r1[row] - v
                     if row == 2:
-                        _correct(s, y, h, OWN_TILT_NOISE**2 * counted)
+                        _correct(s, y, h, p[P_OWN_TILT_NOISE] ** 2 * counted)
                     elif not orient:  # the shadow (the joint alone): how far the norths disagree with it,
                         # beyond what its own uncertainty explains
-                        s[_NORTH] += (1.0 - math.exp(-dtm / NORTH_WINDOW)) * (np.sum(y * y) - s[_NORTH])
-                        p = s[_P:_P + 9].reshape(3, 3)
-                        north[i] = max(s[_NORTH] - r1[2] @ p @ r1[2], 0.0)
-                    elif np.isfinite(north[i]):  # the norths, as far as they have agreed with the joint
-                        var = max(OWN_HEADING_NOISE**2, NORTH_TRUST**2 * north[i])
+                        k = 1.0 - math.exp(-dtm / p[P_NORTH_WINDOW])
+                        s[S_NORTH] += k * (np.sum(y * y) - s[S_NORTH])
+                        cov = s[S_P:S_P + 9].reshape(3, 3)
+                        north[i] = max(s[S_NORTH] - r1[2] @ cov @ r1[2], 0.0)
+                    elif np.isfinite(north[i]) and s[S_STATUS] == CONVERGED:
+                        # the norths, once the joint alone has confirmed the lock, as far as they have agreed
+                        # with it
+                        var = max(p[P_OWN_HEADING_NOISE] ** 2, p[P_NORTH_TRUST] ** 2 * north[i])
                         _correct(s, y, h, var * counted)
-            if s[_STARTED] > 0 and have_axes and measure:
+            if s[S_STARTED] > 0 and have_axes and measure:
                 if orient:
-                    _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, AXIS_NOISE**2 * counted)
-                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, AXIS_RATE_NOISE**2 * counted)
-            s[_W1:_W1 + 3] = w1[i]
-            s[_W2:_W2 + 3] = w2[i]
-            s[_T] = t[i]
-            s[_HAVE_PREV] = 1.0
+                    _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, p[P_AXIS_NOISE] ** 2 * counted)
+                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, p[P_AXIS_RATE_NOISE] ** 2 * counted)
+            if s[S_STARTED] > 0 and meas_ok and measure and not fresh:
+                _check_lock(s, p, q1[i], q2[i], vert)
+            s[S_W1:S_W1 + 3] = w1[i]
+            s[S_W2:S_W2 + 3] = w2[i]
+            s[S_T] = t[i]
+            s[S_HAVE_PREV] = 1.0
+        out_status[i] = s[S_STATUS]
         c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
-        if s[_STARTED] > 0:  # the turn: what rel does to sensor 2's own orientation, q₁ ⊗ rel ⊗ q₂*
-            out_rel[i] = s[_REL:_REL + 4]
+        if s[S_STARTED] > 0:  # the turn: what rel does to sensor 2's own orientation, q₁ ⊗ rel ⊗ q₂*
+            out_rel[i] = s[S_REL:S_REL + 4]
             c2 = np.array([q2[i, 0], -q2[i, 1], -q2[i, 2], -q2[i, 3]])
             out_turn[i] = _qmul(_qmul(q1[i], out_rel[i]), c2)
             if np.all(np.isfinite(q1[i])):
                 vert[:] = _mat(q1[i])[2]
-            p = s[_P:_P + 9].reshape(3, 3)
-            out_var[i] = vert @ p @ vert
-        else:  # acquiring: sensor 2's filter turned by δ
-            hd = 0.5 * s[_DELTA]
+            cov = s[S_P:S_P + 9].reshape(3, 3)
+            out_var[i] = vert @ cov @ vert
+        else:  # searching: sensor 2's filter turned by the grid's δ
+            hd = 0.5 * s[S_DELTA]
             out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
             out_rel[i] = _qmul(_qmul(c1, out_turn[i]), q2[i])
-            out_var[i] = s[_VAR]
-        if not gyro_ok and np.isfinite(s[_T]) and np.isfinite(t[i]):  # a gap: what may have happened unseen
-            out_var[i] += (GAP_RATE * max(t[i] - s[_T], 0.0)) ** 2
+            out_var[i] = s[S_VAR]
+        if not gyro_ok and np.isfinite(s[S_T]) and np.isfinite(t[i]):  # a gap: what may have happened unseen
+            out_var[i] += (p[P_GAP_RATE] * max(t[i] - s[S_T], 0.0)) ** 2
 
 
-
-def _heading_measurement(s: FloatArray, turn: float, var: float) -> None:
-    """The acquisition measures δ turned by ``turn`` with variance ``var``."""
-    _grid_measure(s, float(s[_DELTA]) + turn, var, 1.0)
+def heading_measurement(s: FloatArray, p: FloatArray, turn: float, var: float) -> None:
+    """The grid measures δ turned by ``turn`` (rad) with variance ``var`` (the axes' heading search)."""
+    _grid_measure(s, p, float(s[S_DELTA]) + turn, var, 1.0)

@@ -1,8 +1,20 @@
-"""The tracker's tunables: units, defaults and meaning, in one place (the kernel and the fits read them)."""
+"""The tracker's tunables: units, defaults and meaning, in one place.
+
+:class:`JointParams` holds what the per-sample kernel reads (packed into one float array by
+:meth:`JointParams.pack` through a declared :class:`~agof_viz.filters.layout.Layout`, so nothing is baked into
+the compiled code and a change needs no recompilation); the module constants below are the fits' (lever
+arms, axes), which run in Python between samples."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agof_viz.filters.layout import Layout
 
 REFIT = 2.0
 """Seconds between two lever-arm fits while they still change …"""
@@ -38,60 +50,133 @@ QUICK_PLANAR = 0.05
 """… and only while the rate's energy off its main axis stays below this share (a flexion, not a
 pronation or a shoulder motion leaking through an error of the relative orientation)."""
 
-HEADING_DRIFT = math.radians(0.3)
-"""rad/√s: how fast the heading offset may wander (the two gyros' bias difference about the vertical)."""
-ACC_NOISE = 0.5
-"""m/s²: the noise of a horizontal joint-centre acceleration during acquisition."""
-MIN_HORIZONTAL = 0.2
-"""m/s²: a sample whose horizontal joint acceleration is weaker than this says nothing about δ."""
-HIGH_PASS = 1.0
-"""s: during acquisition the horizontal joint accelerations are high-passed with this time constant in each
-earth frame, so a tilt error's slowly varying gravity leak (g·ε, 0.34 m/s² per 2°) is not read as heading."""
-CORRELATION = 0.2
-"""s: successive samples' errors are far from independent (soft tissue, the filters' own errors); the
-filters count one independent measurement per this long."""
-MAG_PRIOR = math.radians(10.0)
-"""rad: how far apart two magnetometer-referenced headings are taken to start (indoors the field differs
-between the sensors by this much)."""
-ACQUIRED_SIGMA = math.radians(20.0)
-"""rad: the relative-orientation filter takes over once acquisition knows δ this well (its linearisation
-holds from there)."""
-TILT_SIGMA = math.radians(3.0)
-"""rad: the relative tilt's uncertainty when it takes over (the two filters' tilt errors)."""
-REL_DRIFT = 0.02
-"""rad/√s: the relative orientation's random walk (both gyros' noise and the biases left to them)."""
-JOINT_NOISE = 0.3
-"""m/s²: the noise of j₁ − R(rel) j₂ (sensor noise, ω̇ from differences, soft tissue, lever-arm error)."""
-GATE = 3.0
-"""A joint-acceleration residual beyond this many standard deviations is shrunk to it (an impact)."""
-RIGID_TOL = 0.05
-"""rad/s: while the joint does not move, both rates' magnitudes and vertical parts agree to within this …"""
-RIGID_SHARE = 0.05
-"""… plus this share of the rate (the filters' tilt errors tip the vertical part: 3° ≈ 5 %)."""
-RIGID_RATE = 0.5
-"""rad/s: the horizontal rate a rigid sample needs to tell the heading between the frames."""
-RIGID_NOISE = 0.05
-"""rad/s: the noise of ω₁ − R(rel) ω₂ while the joint does not move (gyro noise, soft tissue) …"""
-RIGID_LAG = 0.01
-"""… plus ω̇ times this (s): the two sensors' samples, or their gyros' filters, a little apart in time."""
-AXIS_NOISE = 0.06
-"""rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
-AXIS_RATE_NOISE = 0.3
-"""rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
-MEASURE_PERIOD = 0.008
-"""s: the shortest time between two measurement updates (every sample up to 125 Hz)."""
-GAP_RATE = 1.0
-"""rad/s: how fast the relative orientation may change unseen while a sensor is missing."""
-OWN_TILT_NOISE = math.radians(3.0)
-"""rad: how far the two sensors' own verticals, seen through rel, may disagree (their tilt errors)."""
-OWN_HEADING_NOISE = math.radians(5.0)
-"""rad: how far the two sensors' norths, seen through rel, may disagree with both magnetometers, at least …"""
-NORTH_TRUST = 8.0
-"""… and at least this many times their recent RMS disagreement with the joint alone (the shadow filter,
-which does not use them) beyond the joint's own uncertainty: where the field differs between the two
-sensors (near iron, a magnet) the joint carries the relative heading, where it is the same the norths
-hold it (the arm still)."""
-NORTH_WINDOW = 2.0
-"""s: the time constant of that recent disagreement."""
-CONVERGED_SIGMA = math.radians(3.0)
 
+
+@dataclass(frozen=True)
+class JointParams:
+    """What the pair's kernel assumes about the sensors, the joint and the motion (SI, angles in rad)."""
+
+    heading_drift: float = math.radians(0.3)
+    """rad/√s: how fast the heading offset between the two filters' earth frames may wander (6D: the two
+    gyros' bias difference about the vertical)."""
+    mag_heading_drift: float = math.radians(3.0)
+    """rad/√s: the same with magnetometers: each filter's heading follows its own field, which may differ
+    between the sensors and change along the motion."""
+    acc_noise: float = 0.5
+    """m/s²: the noise of a horizontal joint-centre acceleration as a heading measurement."""
+    min_horizontal: float = 0.2
+    """m/s²: a sample whose horizontal joint acceleration is weaker than this says nothing about δ."""
+    high_pass: float = 1.0
+    """s: the horizontal joint accelerations are high-passed with this time constant in each earth frame
+    before they measure δ, so a tilt error's slowly varying gravity leak (g·ε, 0.34 m/s² per 2°) is not
+    read as heading."""
+    correlation: float = 0.2
+    """s: successive samples' errors are far from independent (soft tissue, the filters' own errors); the
+    filters count one independent measurement per this long."""
+    acquired_sigma: float = math.radians(20.0)
+    """rad: the relative-orientation filter takes over once the grid knows δ this well (its linearisation
+    holds from there)."""
+    tilt_sigma: float = math.radians(3.0)
+    """rad: the relative tilt's uncertainty when it takes over (the two filters' tilt errors)."""
+    rel_drift: float = 0.02
+    """rad/√s: the relative orientation's random walk (both gyros' noise and the biases left to them)."""
+    joint_noise: float = 0.3
+    """m/s²: the noise of j₁ − R(rel) j₂ (sensor noise, ω̇ from differences, soft tissue, lever-arm error)."""
+    gate: float = 3.0
+    """A joint-acceleration residual beyond this many standard deviations is shrunk to it (an impact)."""
+    rigid_tol: float = 0.05
+    """rad/s: while the joint does not move, both rates' magnitudes and vertical parts agree within this …"""
+    rigid_share: float = 0.05
+    """… plus this share of the rate (the filters' tilt errors tip the vertical part: 3° ≈ 5 %)."""
+    rigid_rate: float = 0.5
+    """rad/s: the horizontal rate a rigid sample needs to tell the heading between the frames."""
+    rigid_noise: float = 0.05
+    """rad/s: the noise of ω₁ − R(rel) ω₂ while the joint does not move (gyro noise, soft tissue) …"""
+    rigid_lag: float = 0.01
+    """… plus ω̇ times this (s): the two sensors' samples, or their gyros' filters, a little apart in time."""
+    axis_noise: float = 0.06
+    """rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
+    axis_rate_noise: float = 0.3
+    """rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
+    measure_period: float = 0.008
+    """s: the shortest time between two measurement updates (every sample up to 125 Hz)."""
+    gap_rate: float = 1.0
+    """rad/s: how fast the relative orientation may change unseen while a sensor is missing."""
+    lost_after: float = 0.5
+    """s: a sensor without data this long is lost: the lock must be confirmed again when it is back."""
+    own_tilt_noise: float = math.radians(3.0)
+    """rad: how far the two sensors' own verticals, seen through rel, may disagree (their tilt errors)."""
+    own_heading_noise: float = math.radians(5.0)
+    """rad: how far the two sensors' norths, seen through rel, may disagree with both magnetometers, at
+    least …"""
+    north_trust: float = 8.0
+    """… and at least this many times their recent RMS disagreement with the joint alone (the shadow filter,
+    which does not use them) beyond the joint's own uncertainty: where the field differs between the two
+    sensors (near iron, a magnet) the joint carries the relative heading, where it is the same the norths
+    hold it (the arm still). The norths join only once the joint alone has converged."""
+    north_window: float = 2.0
+    """s: the time constant of that recent disagreement."""
+    converged_sigma: float = math.radians(3.0)
+    """rad: the relative heading's standard deviation below which a confirmed lock is called converged."""
+    outlier: float = 0.05
+    """The share of heading measurements taken to be another motion's (the joint moved unseen, an impact):
+    each measurement's likelihood on the grid is this much uniform, so that no single sample can decide."""
+    outside_var: float = 0.3
+    """rad²: what the probability of δ outside ±45° of its most likely heading adds to δ's variance."""
+    grid_floor: float = -30.0
+    """No heading on the grid is less likely than e^this times the most likely (it can be found again)."""
+    confirm_ratio: float = 100.0
+    """A lock is confirmed only while the grid finds its heading this many times likelier than any heading
+    farther than ``confirm_width`` from it; a lock the grid finds this many times less likely than another
+    heading is dropped."""
+    confirm_width: float = math.radians(20.0)
+    """rad: headings within this of the lock's count as the lock's."""
+    confirm_evidence: float = 2.0
+    """s of motion that tells the heading (a heading measurement on the grid more certain than
+    ``confirm_width``) a lock needs since it was taken, or since a sensor came back, before it is
+    confirmed."""
+    nis_window: float = 3.0
+    """s: the time constant over which the joint's normalised innovations are averaged (integrity) …"""
+    nis_limit: float = 9.0
+    """… a lock whose average normalised innovation (per degree of freedom) exceeds this is dropped: the
+    data stopped agreeing with it (a wrong lock, a sensor slipping, a disturbed joint) …"""
+    nis_cap: float = 50.0
+    """… each innovation counted at most this much (one impact cannot drop a lock)."""
+
+    def replace(self, **changes: float) -> JointParams:
+        """A copy with ``changes``."""
+        return dataclasses.replace(self, **changes)
+
+    def pack(self) -> npt.NDArray[np.float64]:
+        """The kernel's parameter array (slots of :data:`PARAMS`)."""
+        p = np.empty(PARAMS.size)
+        for slot in PARAMS:
+            p[slot.offset] = float(getattr(self, slot.name))
+        return p
+
+
+PARAMS = Layout("joint params")
+"""One slot per :class:`JointParams` field, in declaration order: the kernel reads ``p[P_NAME]``."""
+_P = {f.name: PARAMS.add(f.name) for f in dataclasses.fields(JointParams)}
+P_HEADING_DRIFT, P_MAG_HEADING_DRIFT, P_ACC_NOISE, P_MIN_HORIZONTAL, P_HIGH_PASS, P_CORRELATION = (
+    _P["heading_drift"], _P["mag_heading_drift"], _P["acc_noise"], _P["min_horizontal"], _P["high_pass"],
+    _P["correlation"])
+P_ACQUIRED_SIGMA, P_TILT_SIGMA, P_REL_DRIFT, P_JOINT_NOISE, P_GATE = (
+    _P["acquired_sigma"], _P["tilt_sigma"], _P["rel_drift"], _P["joint_noise"], _P["gate"])
+P_RIGID_TOL, P_RIGID_SHARE, P_RIGID_RATE, P_RIGID_NOISE, P_RIGID_LAG = (
+    _P["rigid_tol"], _P["rigid_share"], _P["rigid_rate"], _P["rigid_noise"], _P["rigid_lag"])
+P_AXIS_NOISE, P_AXIS_RATE_NOISE, P_MEASURE_PERIOD, P_GAP_RATE, P_LOST_AFTER = (
+    _P["axis_noise"], _P["axis_rate_noise"], _P["measure_period"], _P["gap_rate"], _P["lost_after"])
+P_OWN_TILT_NOISE, P_OWN_HEADING_NOISE, P_NORTH_TRUST, P_NORTH_WINDOW, P_CONVERGED_SIGMA = (
+    _P["own_tilt_noise"], _P["own_heading_noise"], _P["north_trust"], _P["north_window"],
+    _P["converged_sigma"])
+P_OUTLIER, P_OUTSIDE_VAR, P_GRID_FLOOR, P_CONFIRM_RATIO, P_CONFIRM_WIDTH, P_CONFIRM_EVIDENCE = (
+    _P["outlier"], _P["outside_var"], _P["grid_floor"], _P["confirm_ratio"], _P["confirm_width"],
+    _P["confirm_evidence"])
+P_NIS_WINDOW, P_NIS_LIMIT, P_NIS_CAP = _P["nis_window"], _P["nis_limit"], _P["nis_cap"]
+
+DEFAULT = JointParams()
+HEADING_DRIFT = DEFAULT.heading_drift
+"""rad/√s: the default :attr:`JointParams.heading_drift` (the limb calibration's drift since the N-pose)."""
+ACQUIRED_SIGMA = DEFAULT.acquired_sigma
+CONVERGED_SIGMA = DEFAULT.converged_sigma

@@ -14,13 +14,20 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.joints.axes import fit_axes, search_heading
-from agof_viz.joints.kernel import _STARTED, _heading_measurement, _track, new_state
+from agof_viz.joints.kernel import (
+    CONVERGED,
+    S_STARTED,
+    S_STATUS,
+    S_WHY,
+    _track,
+    heading_measurement,
+    new_state,
+)
 from agof_viz.joints.levers import _gamma, fit_levers
 from agof_viz.joints.params import (
     AXIS_RATE,
     AXIS_REFIT,
     AXIS_ROWS,
-    CONVERGED_SIGMA,
     FIT_MOTION,
     FIT_RATE,
     FIT_WINDOW,
@@ -31,6 +38,7 @@ from agof_viz.joints.params import (
     QUICK_RATE,
     REFIT,
     REFIT_MAX,
+    JointParams,
 )
 from agof_viz.quaternion import mul_s
 
@@ -53,7 +61,11 @@ class PairResult:
     heading_sigma: FloatArray
     """(N,) the standard deviation (rad) of the relative heading: the certainty of the correction."""
     converged: BoolArray
-    """(N,) the relative heading is known to ``CONVERGED_SIGMA``."""
+    """(N,) the lock is confirmed: the data has ruled out every other heading, and still agrees with it
+    (``status == CONVERGED``)."""
+    status: npt.NDArray[np.int8]
+    """(N,) the lock's status per sample (:data:`~agof_viz.joints.kernel.SEARCHING`, ``TRACKING``,
+    ``CONVERGED``, ``LOST``)."""
     lever1: FloatArray
     """(N, 3) the lever arm of sensor 1 to the joint centre in use (m, sensor frame; NaN before a fit)."""
     lever2: FloatArray
@@ -116,14 +128,17 @@ class JointTracker:
     both sensors' own filters in, the relative orientation and its certainty out. It owns the lever arms,
     the axes and the filters' state; :func:`track_pair` is it run over a whole recording."""
 
-    def __init__(self, joint: Joint = "2d", magnetometers: bool = False) -> None:
+    def __init__(self, joint: Joint = "2d", magnetometers: bool = False,
+                 params: JointParams | None = None) -> None:
         if joint not in ("1d", "2d", "3d"):
             raise ValueError(f"joint must be '1d', '2d' or '3d', not {joint!r}")
         self.joint: Joint = joint
         self.dof = {"1d": 1, "2d": 2}.get(joint, 0)
         self.magnetometers = magnetometers
-        self.state = new_state(magnetometers)
-        self.shadow = new_state(magnetometers)
+        self.params = params or JointParams()
+        self._p = self.params.pack()
+        self.state = new_state()
+        self.shadow = new_state()
         """The same filter without the elbow's angle constraint: the axes are fitted on its rows. Fitted on
         the constrained filter's own rows, axes and estimate can hold each other a few degrees off (seen on
         the simulator: 7° where the shadow-fitted axes give 0.5°)."""
@@ -134,8 +149,9 @@ class JointTracker:
         # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
         self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
         self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
-        self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1)
+        self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._var1, self._dw1, self._north1 = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
+        self._status1 = np.zeros(1)
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
@@ -152,18 +168,20 @@ class JointTracker:
         filter."""
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
-               a2: FloatArray, q2: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+               a2: FloatArray, q2: FloatArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.int8]]:
         """Take N samples of both sensors at common times ``t``: their rates with the filters' bias
         removed (rad/s), accelerations (m/s²) and orientations (each sensor → its own earth frame; NaN
         where the filter has none yet). Returns, per sample: the turn the joint applies to sensor 2's own
         orientation (N, 4; sensor 2 through the joint is turn ⊗ q₂, in sensor 1's earth frame), the
-        relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes (N, 6) in use."""
+        relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes (N, 6) in use, and the
+        lock's status (N,) (:data:`~agof_viz.joints.kernel.SEARCHING` …)."""
         n = t.shape[0]
         turn, rel, var = np.empty((n, 4)), np.empty((n, 4)), np.empty(n)
-        dw = np.empty((n, 6))
+        dw, status = np.empty((n, 6)), np.empty(n)
         levers, axes = np.empty((n, 6)), np.empty((n, 6))
         if n == 0:
-            return turn, var, levers, axes
+            return turn, var, levers, axes, status.astype(np.int8)
         if math.isnan(self._next_lever):
             self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
         i = 0
@@ -174,10 +192,11 @@ class JointTracker:
                 seg = slice(i, j)
                 args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
                         self.axis2, self.carrying, self.dof, self.magnetometers)
-                shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i)
+                shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
                 north = np.full(j - i, np.nan)
-                _track(*args, False, self.shadow, *shadow, dw[seg], north)
-                _track(*args, True, self.state, turn[seg], rel[seg], var[seg], dw[seg], north)
+                _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
+                _track(*args, True, self._p, self.state, turn[seg], rel[seg], var[seg], status[seg], dw[seg],
+                       north)
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
                                                      shadow[1], q1[seg]]))
@@ -192,7 +211,7 @@ class JointTracker:
                     self._update_quick_axis()
                     self._next_quick = t[j] + QUICK_PERIOD
             i = j
-        return turn, var, levers, axes
+        return turn, var, levers, axes, status.astype(np.int8)
 
     def window_rows(self, rate: float = AXIS_RATE) -> tuple[FloatArray, FloatArray]:
         """The recent motion as the tracker has it: sensor 1's orientation and sensor 2's through the
@@ -215,7 +234,7 @@ class JointTracker:
         (4,) and the relative heading's variance."""
         if not t < self._due():  # a fit is due (or the first sample): the general path
             rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
-            turn, var, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
+            turn, var, _, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
             return turn[0], float(var[0])
         one = self._one
         one[0][0] = t
@@ -223,12 +242,28 @@ class JointTracker:
             one[k][0] = v
         args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers)
         self._north1[0] = math.nan
-        _track(*args, False, self.shadow, self._shadow1[0], self._shadow1[1], self._shadow1[2], self._dw1,
-               self._north1)
-        _track(*args, True, self.state, self._turn1, self._rel1, self._var1, self._dw1, self._north1)
+        _track(*args, False, self._p, self.shadow, *self._shadow1, self._dw1, self._north1)
+        _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
+               self._dw1, self._north1)
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
                           one[3][0])
         return self._turn1[0].copy(), float(self._var1[0])
+
+    @property
+    def status(self) -> int:
+        """The lock's status after the last sample (:data:`~agof_viz.joints.kernel.SEARCHING`, ``TRACKING``,
+        ``CONVERGED``, ``LOST``)."""
+        return int(self.state[S_STATUS])
+
+    @property
+    def why(self) -> int:
+        """Why the last lock was dropped or is unconfirmed (:data:`~agof_viz.joints.kernel.WHY_NONE` …)."""
+        return int(self.state[S_WHY])
+
+    @property
+    def locked(self) -> bool:
+        """The relative-orientation filter holds a lock (confirmed or not)."""
+        return bool(self.state[S_STARTED] > 0)
 
     def flexion_axis(self) -> FloatArray | None:
         """An elbow's flexion axis in sensor 1's frame as best known (sign arbitrary): the fitted one, else
@@ -257,7 +292,7 @@ class JointTracker:
         if rows.shape[0] < 2:
             return
         self._quick_from = float(rows[-1, 0])
-        if self.state[_STARTED] == 0:
+        if self.state[S_STARTED] == 0:
             return
         rows = rows[np.all(np.isfinite(rows[:, 1:7]), axis=1) & np.all(np.isfinite(rows[:, 19:23]), axis=1)]
         rel = qt.normalize(rows[:, 19:23])
@@ -309,7 +344,7 @@ class JointTracker:
             rows = rows[np.linspace(0, rows.shape[0] - 1, AXIS_ROWS).astype(int)]
         if rows.shape[0] < 100:
             return
-        if self.state[_STARTED] > 0:
+        if self.state[S_STARTED] > 0:
             if math.isnan(self._started_at):
                 self._started_at = float(rows[-1, 0])
             # the axes from the relative filter's own rows only: rows from the acquisition carry its
@@ -318,12 +353,12 @@ class JointTracker:
             if rows.shape[0] < 100:
                 return
         rel = qt.normalize(rows[:, 19:23])
-        if self.state[_STARTED] == 0:  # acquiring: the axes may tell the heading the accelerations do not
+        if self.state[S_STARTED] == 0:  # acquiring: the axes may tell the heading the accelerations do not
             found = search_heading(rel, qt.normalize(rows[:, 23:27]), rows[:, 1:4], rows[:, 4:7], self.dof)
             if found is not None:
                 turn, var = found
-                _heading_measurement(self.state, turn, var)
-                _heading_measurement(self.shadow, turn, var)
+                heading_measurement(self.state, self._p, turn, var)
+                heading_measurement(self.shadow, self._p, turn, var)
                 rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
                                   qt.multiply(rows[:, 23:27], rel))
         fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)
@@ -345,6 +380,7 @@ def track_pair(
     mag2: npt.ArrayLike | None,
     joint: Joint = "2d",
     params: AgofParams | None = None,
+    joint_params: JointParams | None = None,
 ) -> PairResult:
     """Both sensors' orientations in one earth frame, the orientation between them carried by the joint.
 
@@ -364,9 +400,9 @@ def track_pair(
     r2 = agof_batch(times, g2, a2, mag2, p)
     q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
     q2 = np.where(r2.initialised[:, None], r2.quat, np.nan)
-    tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None)
-    turn, var, levers, axes = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
-    return pair_result(r1.quat, r2.quat, turn, var, levers, axes)
+    tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None, params=joint_params)
+    turn, var, levers, axes, status = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
+    return pair_result(r1.quat, r2.quat, turn, var, levers, axes, status)
 
 
 EARTH_FIELD = 50.0
@@ -390,15 +426,15 @@ def joint_quat(q2: FloatArray, turn: FloatArray) -> FloatArray:
 
 
 def pair_result(q1: FloatArray, q2: FloatArray, turn: FloatArray, var: FloatArray, levers: FloatArray,
-                axes: FloatArray) -> PairResult:
+                axes: FloatArray, status: npt.NDArray[np.int8]) -> PairResult:
     """The :class:`PairResult` of the tracker's outputs (:meth:`JointTracker.update`) and both sensors' own
     orientations."""
     quat2 = qt.multiply(turn, q2)  # no sign change: an identity turn leaves q₂ exactly as it was
     offset = qt.twist_z(turn)
     sigma = np.sqrt(var)
     return PairResult(quat1=q1, quat2=quat2, heading_offset=offset, heading_sigma=sigma,
-                      converged=sigma < CONVERGED_SIGMA, lever1=levers[:, :3], lever2=levers[:, 3:],
-                      axis1=axes[:, :3], axis2=axes[:, 3:])
+                      converged=status == CONVERGED, status=status, lever1=levers[:, :3],
+                      lever2=levers[:, 3:], axis1=axes[:, :3], axis2=axes[:, 3:])
 
 
 _compiled = threading.Event()

@@ -42,9 +42,8 @@ from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
 from agof_viz.joints import (
     ACQUIRED_SIGMA,
-    CONVERGED_SIGMA,
+    CONVERGED,
     HEADING_DRIFT,
-    STARTED,
     Joint,
     JointTracker,
     joint_quat,
@@ -1083,7 +1082,7 @@ class Pipeline:
             correction = math.degrees(float(qt.twist_z(self._joint_turn)))
             sigma = math.sqrt(max(self._joint_var, 0.0))
             self._joint_view = JointView(
-                tr.joint, bool(tr.state[STARTED] > 0), sigma < CONVERGED_SIGMA, math.degrees(sigma),
+                tr.joint, tr.locked, tr.status == CONVERGED, math.degrees(sigma),
                 correction, bool(np.isfinite(tr.lever).all()), bool(np.isfinite(tr.axis1).all()),
                 tr.magnetometers, q.copy(), self._calibration_ready())
         return self._joint_view
