@@ -468,6 +468,41 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
         assert np.sqrt(np.mean(err**2)) < limit, (name, np.sqrt(np.mean(err**2)))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("start_9d", [True, False])
+def test_switching_the_magnetometers_mid_session_keeps_the_elbow_angles_right(tmp_path, start_9d):
+    """The issue's case: the magnetometers switched off a minute into a 9D session. The filters used to
+    restart in new earth frames while the N-pose stayed in the old ones (pronation 96° off at every row
+    after, measured); now each filter goes on without them, its frame continuous, and the angles stay
+    right. Switched on in a 6D session, the frames turn to north: the calibration is dropped, the N-pose
+    taken again (the simulator takes it by itself), and the angles are right again after it."""
+    from agof_viz.joints import compiled
+    from agof_viz.recording import load_session
+    from agof_viz.sources.simulator import arm_script
+
+    assert compiled().wait(180.0)
+    p = Pipeline("sim://arm?seed=1&speed=0&seconds=150", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal", use_magnetometer=start_9d)
+    path = p.record_to(tmp_path / "switch")
+    p.set_use_magnetometer(not start_9d, at=60.0)  # on sample time: the flat-out run cannot be caught
+    p.start()
+    try:
+        _to_the_end(p, 150)
+        snap = p.snapshot(history=False)
+    finally:
+        p.close()
+    assert snap.joint is not None and snap.joint.magnetometers == (not start_9d)
+    said = "magnetometers off" if start_9d else "take the N-pose again"
+    assert any(said in m for m in snap.messages), snap.messages
+    angles = load_session(path).angles
+    truth = arm_script().angles(angles.t)
+    after = angles.t > 90.0
+    assert after.sum() > 5000
+    for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
+        err = angles.angles[name][after] - truth[name][after]
+        assert np.sqrt(np.mean(err**2)) < 2.0, (name, np.sqrt(np.mean(err**2)))
+
+
 def test_a_flat_out_session_records_the_same_angles_whatever_its_batches(tmp_path):
     """Sample time, not batches: the same 6D simulator session twice, flat out, records the same angle
     rows, although the calibration changes three times on the way (the N-pose, the constraint's heading,

@@ -17,7 +17,7 @@ The lock (the relative filter's heading) has a status (:data:`SEARCHING`, :data:
 :data:`CONVERGED`, :data:`LOST`): it is *converged* only while its heading is certain
 (``converged_sigma``), the grid finds it ``confirm_ratio`` times likelier than any heading farther than
 ``confirm_width`` from it, enough independent heading measurements have been seen since it was taken
-(``confirm_evidence`` s of motion that tells the heading), and the joint's recent normalised innovations agree with it (``nis_limit``). A
+(``confirm_evidence``), and the joint's recent normalised innovations agree with it (``nis_limit``). A
 lock the grid finds that much less likely than another heading, or whose innovations stop agreeing, is
 dropped (the reason in :data:`WHY_OTHER_HEADING`, :data:`WHY_RESIDUALS`); a sensor without data for
 ``lost_after`` makes it lost, and it must be confirmed again."""

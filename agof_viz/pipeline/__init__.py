@@ -216,6 +216,7 @@ class Pipeline:
         self._compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self._latest: dict[int, MargSample] = {}
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
+        self._timed: list[tuple[float, int, Callable[[], None]]] = []  # requests due at a sample time
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
         self._joint_view: JointView | None = None  # built from the two below when read
@@ -360,19 +361,49 @@ class Pipeline:
 
         self._requests.put(apply)
 
-    def set_use_magnetometer(self, use: bool) -> None:
-        """Use the magnetometers (9D) or not (6D: indoors, near iron); the filters and the constraint
-        restart, since the heading reference changes."""
+    def _post(self, apply: Callable[[], None], at: float | None = None) -> None:
+        """Hand ``apply`` to the thread: between two batches, or (``at``, s of this run's sample time) just
+        before the first sample at or after that time (a scripted session, a test on sample time)."""
+        if at is None:
+            self._requests.put(apply)
+        else:
+            def schedule() -> None:
+                self._timed.append((at, len(self._timed), apply))
+                self._timed.sort(key=lambda item: item[:2])
+
+            self._requests.put(schedule)
+
+    def set_use_magnetometer(self, use: bool, at: float | None = None) -> None:
+        """Use the magnetometers (9D) or not (6D: indoors, near iron), now or ``at`` a sample time. Off:
+        each filter goes on from its orientation without them (its earth frame continues and drifts
+        slowly about the vertical), so the limb calibration stands; the constraint stops trusting the
+        norths. On: the filters restart referenced to north (their frames turn), so the arm needs a new
+        N-pose (taken by itself where the run calibrates itself)."""
         def apply() -> None:
-            self._use_mag = bool(use)
+            use_mag = bool(use)
+            if use_mag == self._use_mag:
+                return
+            self._use_mag = use_mag
+            self._seq += 1
+            if not use_mag:
+                if self._tracker is not None:
+                    self._tracker.magnetometers = False
+                self._joint_view = None
+                self._message("magnetometers off: the arm's heading drifts slowly; the joint angles stay "
+                              "right with the elbow constraint")
+                return
             for f in self._filters.values():
                 f.reset()
             self._tracker, self._joint_q, self._joint_view = None, None, None
-            self._seq += 1
-            self._message("magnetometers " + ("on" if use else "off: the arm's heading drifts slowly; the "
-                                              "joint angles stay right with the elbow constraint"))
+            if self.limb.calibration is not None:
+                self._recorder.pose_arm()  # the angle rows so far are the old calibration's
+                self.limb.calibration = None
+                self._npose_basis, self._npose_turn, self._npose_axis = None, None, None
+                self._npose_var = math.inf
+                self._auto = self._calibrates_itself()
+            self._message("magnetometers on: the filters restart referenced to north; take the N-pose again")
 
-        self._requests.put(apply)
+        self._post(apply, at)
 
     def reset_filters(self) -> None:
         def apply() -> None:
@@ -828,10 +859,14 @@ class Pipeline:
             self._calibrated_at = -math.inf
         self._run_id += 1
         self._seq += 1
-        simulated = isinstance(self._url, str) and is_simulator_url(self._url)
-        self._auto = simulated if self._auto_setting is None else self._auto_setting
+        self._auto = self._calibrates_itself()
         if kept is not None:
             self._message("kept the limb calibration of the previous run")
+
+    def _calibrates_itself(self) -> bool:
+        """This run takes the N-pose by itself (the simulator's, unless told otherwise)."""
+        simulated = isinstance(self._url, str) and is_simulator_url(self._url)
+        return simulated if self._auto_setting is None else self._auto_setting
 
     def _connect(self, url: SourceUrl, keep_calibration: bool = False) -> None:
         with self._lock:  # a reader never sees the half-swapped state
@@ -936,6 +971,8 @@ class Pipeline:
             self._sensor_names()
         rec = self._recorder
         for s in batch:
+            while self._timed and s.t >= self._timed[0][0]:
+                self._timed.pop(0)[2]()
             f = self._filters.get(s.sensor)
             if f is None:
                 f = self._filters[s.sensor] = Agof(self._params.get(s.sensor, self._base_params))
@@ -1032,6 +1069,7 @@ class Pipeline:
             return
         q_u, q_f, facing, _ = basis
         self._recorder.pose_arm()  # the angle rows so far are the old calibration's
+        var_before = self._npose_var
         if var is not None or self._npose_turn is None:
             self._npose_turn, self._npose_var = self._joint_turn.copy(), math.inf if var is None else var
         q_f = joint_quat(q_f, self._npose_turn)
@@ -1049,11 +1087,12 @@ class Pipeline:
         if axis is not None:
             self._npose_axis = axis.copy()
         self._recorder.sidecar(limb=self.limb)  # a replay calibrates with the latest, the best one
-        # said when it becomes ready, then when the heading improves, the facing turns or the axes' source
-        # changes (not per re-check)
+        # said when it becomes ready, then when the heading's σ halves (16°, 8°, 4°, … crossed), the facing
+        # turns or the axes' source changes (not per re-check)
         cal = self.limb.calibration
         assert cal is not None
-        news = not was_ready or var is not None or before is None or cal.notes[-1:] != before.notes[-1:] \
+        halved = var is not None and _octave(self._npose_var) < _octave(var_before)
+        news = not was_ready or halved or before is None or cal.notes[-1:] != before.notes[-1:] \
             or not abs((facing_of(cal.body) - facing_of(before.body) + 180.0) % 360.0 - 180.0) <= 2.0
         if self._calibration_ready() and news:
             how = ", ".join(["heading from the elbow constraint", *done])
@@ -1220,6 +1259,11 @@ class Pipeline:
                 feedback=dict(self._feedback), source_url=_url_text(self._url), facing=fr.facing,
                 joint=fr.joint,
             )
+
+
+def _octave(var: float) -> float:
+    """Which power of two (in degrees) the standard deviation of ``var`` (rad²) lies under (∞ for ∞)."""
+    return math.ceil(math.log2(max(math.degrees(math.sqrt(var)), 1e-3))) if math.isfinite(var) else math.inf
 
 
 def _with_player_compare(fr: Frame, pl: SessionPlayer) -> Frame:
