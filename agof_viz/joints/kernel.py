@@ -54,6 +54,7 @@ from agof_viz.joints.params import (
     P_NIS_CAP,
     P_NIS_LIMIT,
     P_NIS_WINDOW,
+    P_NORTH_REJECT,
     P_NORTH_TRUST,
     P_NORTH_WINDOW,
     P_OUTLIER,
@@ -93,6 +94,7 @@ S_WM1 = STATE.add("wm1", 3)
 S_WM2 = STATE.add("wm2", 3)
 S_DIFFUSE = STATE.add("diffuse")  # rad² of heading drift not yet spread over the grid
 S_NORTH = STATE.add("north")  # the shadow's recent disagreement with the norths (rad²)
+S_NORTH_EXCESS = STATE.add("north_excess")  # … beyond the shadow's own heading variance (rad²)
 S_STATUS = STATE.add("status")  # SEARCHING, TRACKING, CONVERGED or LOST
 S_WHY = STATE.add("why")  # why the last lock was dropped (WHY_*)
 S_NIS = STATE.add("nis")  # the recent normalised innovation per degree of freedom …
@@ -341,7 +343,11 @@ def _match(s, p, v1, v2, var, counted, integrity):
     hph = h @ cov @ h.T
     m2 = y @ _inv(hph + np.eye(3) * (var * counted)) @ y
     if integrity:
-        nis = min(y @ _inv(hph + np.eye(3) * var) @ y / 3.0, p[P_NIS_CAP])
+        # only the part across v tells of rel (a turn moves v across itself): the part along v is the two
+        # magnitudes' difference (accelerometer scale errors, lever-arm error), no sign of a wrong lock
+        n2 = max(np.sum(v * v), 1e-12)
+        across = y - (np.sum(y * v) / n2) * v
+        nis = min(across @ _inv(hph + np.eye(3) * var) @ across / 2.0, p[P_NIS_CAP])
         dt = p[P_CORRELATION] / counted  # the time this measurement stands for
         s[S_NIS] += (1.0 - math.exp(-dt / p[P_NIS_WINDOW])) * (nis - s[S_NIS])
         s[S_NIS_TIME] += dt
@@ -547,9 +553,11 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                         s[S_NORTH] += k * (np.sum(y * y) - s[S_NORTH])
                         cov = s[S_P:S_P + 9].reshape(3, 3)
                         north[i] = max(s[S_NORTH] - r1[2] @ cov @ r1[2], 0.0)
-                    elif np.isfinite(north[i]) and s[S_STATUS] == CONVERGED:
-                        # the norths, once the joint alone has confirmed the lock, as far as they have agreed
-                        # with it
+                        s[S_NORTH_EXCESS] = north[i]
+                    elif np.isfinite(north[i]) and s[S_STATUS] == CONVERGED \
+                            and north[i] < p[P_NORTH_REJECT] ** 2:
+                        # the norths, once the joint alone has confirmed the lock, as far as they have lately
+                        # agreed with it
                         var = max(p[P_OWN_HEADING_NOISE] ** 2, p[P_NORTH_TRUST] ** 2 * north[i])
                         _correct(s, y, h, var * counted)
             if s[S_STARTED] > 0 and have_axes and measure:

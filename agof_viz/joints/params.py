@@ -116,6 +116,9 @@ class JointParams:
     hold it (the arm still). The norths join only once the joint alone has converged."""
     north_window: float = 2.0
     """s: the time constant of that recent disagreement."""
+    north_reject: float = math.radians(10.0)
+    """rad: norths that have lately disagreed with the joint alone by more than this (RMS, beyond its own
+    uncertainty) leave the tracker until they agree again: the field differs between the sensors."""
     converged_sigma: float = math.radians(3.0)
     """rad: the relative heading's standard deviation below which a confirmed lock is called converged."""
     outlier: float = 0.05
@@ -174,6 +177,7 @@ P_OUTLIER, P_OUTSIDE_VAR, P_GRID_FLOOR, P_CONFIRM_RATIO, P_CONFIRM_WIDTH, P_CONF
     _P["outlier"], _P["outside_var"], _P["grid_floor"], _P["confirm_ratio"], _P["confirm_width"],
     _P["confirm_evidence"])
 P_NIS_WINDOW, P_NIS_LIMIT, P_NIS_CAP = _P["nis_window"], _P["nis_limit"], _P["nis_cap"]
+P_NORTH_REJECT = _P["north_reject"]
 
 DEFAULT = JointParams()
 HEADING_DRIFT = DEFAULT.heading_drift

@@ -16,6 +16,7 @@ from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.joints.axes import fit_axes, search_heading
 from agof_viz.joints.kernel import (
     CONVERGED,
+    S_NORTH_EXCESS,
     S_STARTED,
     S_STATUS,
     S_WHY,
@@ -259,6 +260,19 @@ class JointTracker:
     def why(self) -> int:
         """Why the last lock was dropped or is unconfirmed (:data:`~agof_viz.joints.kernel.WHY_NONE` …)."""
         return int(self.state[S_WHY])
+
+    @property
+    def north_disagreement(self) -> float:
+        """rad: how far the two norths have lately disagreed with the joint alone, beyond its own
+        uncertainty (RMS; NaN without magnetometers): above ``north_reject`` they leave the tracker."""
+        if not self.magnetometers:
+            return math.nan
+        return math.sqrt(float(self.shadow[S_NORTH_EXCESS]))
+
+    @property
+    def norths_trusted(self) -> bool:
+        """Both magnetometers are in use and their norths lately agree with the joint alone."""
+        return self.magnetometers and self.north_disagreement < self.params.north_reject
 
     @property
     def locked(self) -> bool:

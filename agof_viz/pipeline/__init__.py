@@ -217,6 +217,7 @@ class Pipeline:
         self._latest: dict[int, MargSample] = {}
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._timed: list[tuple[float, int, Callable[[], None]]] = []  # requests due at a sample time
+        self._norths_trusted = True  # the constraint's view of the norths, as last said
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
         self._joint_view: JointView | None = None  # built from the two below when read
@@ -1027,6 +1028,14 @@ class Pipeline:
         turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
                                        np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
         q = joint_quat(fore.quat, turn)
+        if self._tracker.magnetometers and self._tracker.status == CONVERGED \
+                and self._tracker.norths_trusted != self._norths_trusted:
+            self._norths_trusted = not self._norths_trusted
+            off = math.degrees(self._tracker.north_disagreement)
+            self._message("the two magnetometers' norths agree with the elbow again: used"
+                          if self._norths_trusted else
+                          f"the two magnetometers' norths disagree with the elbow by {off:.0f}° (the field "
+                          "differs between the sensors): the elbow carries the heading alone")
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
         self._joint_var, self._joint_turn = var, turn
