@@ -23,13 +23,20 @@ Frames and units:
   wrist); rest pose = N-pose (arm hanging along −Y); rotations ``Zrotation Xrotation Yrotation``
   (R = Rz·Rx·Ry, local, degrees; on a right arm the elbow's are the ISB elbow angles); m or cm.
 
-Times are the recording's own timestamps (s); every format uses the one timeline of the offline path
-(:mod:`agof_viz.offline`: the forearm sensor's timestamps, the upper arm's last sample at or before).
+Times: seconds since the recording's first sample (:attr:`agof_viz.offline.Trial.t0`), the timeline's 0,
+as the session's own files count them; every header says so (``time_base``) and gives the source's clock
+at that 0 (``source_t0``); a BVH's frame 0 is at the first row's time (the log says which). Every format
+uses the one timeline of the offline path (:mod:`agof_viz.offline`: the forearm sensor's timestamps, the
+upper arm's last sample at or before).
+
+Where: ``exports/NAME.sto``, ``exports/NAME.joint-angles.csv``, ``exports/NAME.mot``, ``exports/NAME.bvh``
+beside the recording (:meth:`agof_viz.recording.SessionPaths.export`), never beside the session's own
+``NAME.angles.csv``.
 
 What is exported: a session's estimates **as recorded** (the timeline player shows the same ones), the
 joint angles computed from them with the recorded limb calibration; a recording without estimates is
 filtered here. ``refilter`` (``--refilter``) re-filters instead. Either way the log and, where the
-format has a header (``.sto``, ``.mot``, ``_angles.csv``), the file say where the estimates came from
+format has a header (``.sto``, ``.mot``, ``.joint-angles.csv``), the file say where the estimates came from
 and with which parameters (``estimates`` key).
 """
 
@@ -50,7 +57,7 @@ from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import AgofParams
-from agof_viz.recording import session_paths
+from agof_viz.recording import EXPORT_SUFFIXES, EXPORTS, SessionPaths, session_paths
 from agof_viz.sources.files import BROAD_SUFFIXES
 
 FloatArray = npt.NDArray[np.float64]
@@ -59,9 +66,11 @@ Units = Literal["m", "cm"]
 Log = Callable[[str], None]
 
 FORMATS: tuple[str, ...] = ("sto", "csv", "mot", "bvh")
-OUTPUT_SUFFIX = {"sto": ".sto", "csv": "_angles.csv", "mot": ".mot", "bvh": ".bvh"}
-"""Default output ``NAME`` + suffix, next to the recording (``_angles.csv`` so it never overwrites the
-session's own ``NAME.angles.csv``)."""
+OUTPUT_SUFFIX = EXPORT_SUFFIXES
+"""Output ``NAME`` + suffix, in ``exports/`` beside the recording by default (``.joint-angles.csv``: never
+one character away from the session's own ``NAME.angles.csv``)."""
+TIME_BASE = "seconds since the recording's first sample (the timeline's 0)"
+"""What ``time`` is in every export (a session's own files count from the same sample)."""
 STO_VERSION = 3
 OPENSIM_VERSION = "4.6"
 BVH_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -228,8 +237,9 @@ def write_angles_csv(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, np
     tt, cols = _angle_columns(t, angles)
     out = Path(path)
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write("# agof-viz joint angles: time s, angles degrees; shoulder_plane/elevation/axial ISB "
-                 "Y-X'-Y'', shoulder_xzy_* X-Z'-Y'', elbow_* ISB Z-X'-Y''; empty = not meaningful\n")
+        fh.write("# agof-viz joint angles: time s (see time_base), angles degrees; "
+                 "shoulder_plane/elevation/axial ISB Y-X'-Y'', shoulder_xzy_* X-Z'-Y'', "
+                 "elbow_* ISB Z-X'-Y''; empty = not meaningful\n")
         fh.writelines(f"# {_header_value(k)}: {_header_value(v)}\n" for k, v in (metadata or {}).items())
         fh.write(",".join(["time", *cols]) + "\n")
         values = [v.tolist() for v in cols.values()]
@@ -524,11 +534,20 @@ def _lengths(res: offline.Offline, log: Log) -> tuple[float, float]:
 
 
 def default_output(recording: str | Path, to: str) -> Path:
-    """Where an export goes by default: next to the recording, ``NAME.sto``, ``NAME_angles.csv``,
-    ``NAME.mot``, ``NAME.bvh``."""
+    """Where an export goes by default: into ``exports/`` beside the recording, ``NAME.sto``,
+    ``NAME.joint-angles.csv``, ``NAME.mot``, ``NAME.bvh``."""
     p = Path(recording)
-    base = p.with_suffix("") if p.suffix.lower() in BROAD_SUFFIXES else session_paths(p).base
-    return base.with_name(base.name + OUTPUT_SUFFIX[to])
+    paths = SessionPaths(p.with_suffix("")) if p.suffix.lower() in BROAD_SUFFIXES else session_paths(p)
+    return paths.export(to)
+
+
+def time_origin(trial: offline.Trial) -> tuple[float, dict[str, str]]:
+    """The exports' time origin (the trial's first sample, the timeline's 0) and the header lines that name
+    it: ``time_base`` and ``source_t0``, the source's clock there (a session's sidecar keeps it)."""
+    t0 = trial.t0
+    recorded = trial.sidecar.get("source_t0")
+    clock = t0 + float(recorded) if isinstance(recorded, int | float) else t0
+    return t0, {"time_base": TIME_BASE, "source_t0": _num(clock)}
 
 
 def _stderr(text: str) -> None:
@@ -545,9 +564,10 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     mode). ``refilter`` (or ``params``) re-filters every sensor instead — with ``params``, else the recorded
     parameters and their changes, else the recommended mode — and says so. The joint angles come from the
     offline path (:mod:`agof_viz.offline`): one timeline, the recorded limb calibration, else an N-pose on
-    the first still second (``log`` says so; default: stderr). ``out``: a file or a folder (default: next
-    to the recording). ``bodies``: OpenSim body per sensor id (default humerus_r / radius_r, ``_l`` on a
-    left arm)."""
+    the first still second (``log`` says so; default: stderr). ``out``: a file or a folder (default:
+    ``exports/`` beside the recording, :func:`default_output`); times count from the recording's first
+    sample (:func:`time_origin`). ``bodies``: OpenSim body per sensor id (default humerus_r / radius_r,
+    ``_l`` on a left arm)."""
     fmt = to.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {to!r}: use one of {', '.join(FORMATS)}")
@@ -562,7 +582,10 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     if fmt != "sto":
         _need_two(trial)
     dest = Path(out) if out is not None else default_output(trial.base, fmt)
-    if out is not None and str(out).endswith(("/", "\\")):  # "out/": a folder, made if need be
+    if out is None:
+        if dest.parent.name == EXPORTS:  # exports/ beside the recording, made if need be
+            dest.parent.mkdir(exist_ok=True)
+    elif str(out).endswith(("/", "\\")):  # "out/": a folder, made if need be
         dest.mkdir(parents=True, exist_ok=True)
     if dest.is_dir():
         dest = dest / (trial.name + OUTPUT_SUFFIX[fmt])
@@ -575,16 +598,17 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     say(f"{trial.name}: orientations {where}")
     for note in res.notes:
         say(note)
-    meta = {"estimates": where}
+    t0, time_meta = time_origin(trial)
+    meta = {"estimates": where, **time_meta}
     if fmt == "sto":
-        return _export_sto(res, dest, bodies, meta, say)
+        return _export_sto(res, dest, bodies, meta, t0, say)
     if res.pose is None:
         raise ValueError(f"{trial.name}: the arm could not be calibrated, so there are no joint angles "
                          "(see the notes above); export --to sto still works")
     rows = res.rows()
     if not rows.any():
         raise ValueError(f"{trial.name}: no row with both filters initialised to export")
-    t = res.aligned.t[rows]
+    t = res.aligned.t[rows] - t0
     pose = res.pose
     if fmt in ("csv", "mot"):
         angles = {k: np.where(pose.unreliable[k][rows], math.nan, v[rows]) if k in pose.unreliable
@@ -593,20 +617,21 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
             return write_angles_csv(dest, t, angles, metadata=meta)
         return write_mot(dest, t, angles, name=f"{trial.name} joint angles (agof-viz)", metadata=meta)
     body = res.limb.calibration.body  # type: ignore[union-attr]
+    say(f"{trial.name}: BVH frame 0 is at t = {t[0]:.3f} s ({TIME_BASE})")
     return write_bvh(dest, t, pose.humerus[rows], pose.forearm[rows], _lengths(res, say), units,
                      side=res.limb.side, ground_from_enu=ground_from_enu(body))
 
 
 def _export_sto(res: offline.Offline, dest: Path, bodies: Mapping[int, str] | None, meta: dict[str, str],
-                say: Log) -> Path:
+                t0: float, say: Log) -> Path:
     """Every sensor's estimates on the one timeline, from the N-pose (or every filter initialised) on, in
     the Y-up ground of the recorded calibration (else ENU turned by R_x(−90°))."""
     trial, a = res.trial, res.aligned
     keep = np.ones(a.t.size, bool)
     if res.start is not None and a.t[0] < res.start and np.any(a.t >= res.start):
         keep = a.t >= res.start
-        say(f"{trial.name}: .sto starts at t = {a.t[keep][0]:.3f} s, {res.start_why}: IMUPlacer takes the "
-            "first row as the model's default pose")
+        say(f"{trial.name}: .sto starts at t = {a.t[keep][0] - t0:.3f} s, {res.start_why}: IMUPlacer takes "
+            "the first row as the model's default pose")
     side = (trial.limb or res.limb).side
     suffix = "_l" if side == "left" else "_r"
     names = {UPPER: f"humerus{suffix}", FORE: f"radius{suffix}", **(bodies or {})}
@@ -621,7 +646,7 @@ def _export_sto(res: offline.Offline, dest: Path, bodies: Mapping[int, str] | No
             "Y up, Z south (ENU turned by R_x(-90°))")
     ground = ("X forward as the subject faced at calibration, Y up, Z right; sensor_to_opensim_rotations "
               "0 0 0" if body is not None else "X east, Y up, Z south (ENU turned by R_x(-90 deg))")
-    return write_sto(dest, a.t[keep], columns, ground_from_enu=ground_from_enu(body),
+    return write_sto(dest, a.t[keep] - t0, columns, ground_from_enu=ground_from_enu(body),
                      metadata={"ground": ground, **meta})
 
 
@@ -650,7 +675,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "A session's estimates are exported as recorded; --refilter computes them again.")
     parser.add_argument("recording", help="NAME.csv (or any file of the session, or NAME), BROAD .mat/.hdf5")
     parser.add_argument("--to", required=True, choices=FORMATS, help="output format")
-    parser.add_argument("-o", "--out", help="output file or folder (default: next to the recording)")
+    parser.add_argument("-o", "--out", help="output file or folder (default: exports/ beside the recording)")
     parser.add_argument("--units", choices=("m", "cm"), default="m", help="BVH lengths (default m)")
     parser.add_argument("--bodies", type=_parse_bodies, default=None,
                         help="OpenSim body per sensor for .sto, e.g. 0=humerus_r,1=ulna_r")

@@ -110,6 +110,14 @@ class Trial:
     def sensors(self) -> list[int]:
         return sorted({*self.raw, *self.recorded})
 
+    @property
+    def t0(self) -> float:
+        """The trial's time origin: its earliest sample of any sensor (0 for a session, which counts its
+        times from its first sample). The timeline's 0 and the exports' (``agof_viz.export``)."""
+        firsts = [float(a.t[0]) for a in self.raw.values() if a.t.size]
+        firsts += [float(e.t[0]) for e in self.recorded.values() if e.t.size]
+        return min(firsts, default=0.0)
+
     def schedule(self, sensor: int) -> Schedule | None:
         """The recorded parameters of ``sensor`` (None without a params file): those in force at the start
         (a change for all sensors replaces each one's own), then every change at its sample time."""

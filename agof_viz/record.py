@@ -13,6 +13,9 @@ as ``python -m agof_viz.export -o`` does).
   forward), as in the viewer with the simulator; its window is measured in sample time, so a FILE
   replayed flat out is calibrated too. ``--no-calibrate`` turns it off.
 * A FILE that is a session keeps its sensor names (from its sidecar) in the new session.
+* Never over another session: ``OUT`` is the name the user chose, so one that is taken (any of its files,
+  its exports included, exists) is refused with the next free name in the message; ``--next-free`` takes
+  that name instead (and says so). The files are created exclusively, so a race cannot overwrite either.
 
 Exit codes, the same convention as ``python -m agof_viz.export``: 0 recorded (also when stopped with
 Ctrl-C, or when a FILE ends before ``--seconds``: the session is complete, and the last line says so); 2 a
@@ -37,7 +40,7 @@ from types import FrameType
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
 from agof_viz.pipeline import Pipeline
-from agof_viz.recording import RecordingInfo, SessionPaths, load_session, session_paths
+from agof_viz.recording import RecordingInfo, SessionPaths, free_session, load_session, session_paths
 from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.remap import SensorMapping
@@ -73,7 +76,9 @@ def parser() -> argparse.ArgumentParser:
                    help="sensor calibrations folder, applied when present (default ./calibration)")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="stop when no sample arrives for this long (s, default 10)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing session of that name")
+    p.add_argument("--next-free", action="store_true",
+                   help="if OUT is taken, record as the next free name (OUT-2, …) instead of refusing; a "
+                        "session is never overwritten")
     p.add_argument("out", metavar="OUT",
                    help="the session: NAME or NAME.csv (writes NAME.csv, NAME.estimates.csv, NAME.angles.csv,"
                         " NAME.params.jsonl, NAME.json)")
@@ -110,8 +115,9 @@ def _recorded_names(path: str) -> dict[int, str]:
         return {}
 
 
-def _output(out: str, overwrite: bool) -> tuple[SessionPaths, Path | None]:
-    """The session's files, and the folder made for them (None when it existed)."""
+def _output(out: str, next_free: bool) -> tuple[SessionPaths, Path | None]:
+    """The session's files (the next free name with ``next_free``, else refused when taken), and the folder
+    made for them (None when it existed)."""
     p = Path(out).expanduser()
     if p.is_dir():
         raise UsageError(f"OUT {out} is a folder: give a session name in it, e.g. {p / 'session'}")
@@ -128,9 +134,15 @@ def _output(out: str, overwrite: bool) -> tuple[SessionPaths, Path | None]:
         raise UsageError(f"{folder} is not a folder")
     if not os.access(folder, os.W_OK):
         raise UsageError(f"folder {folder} is not writable")
-    existing = [f for f in paths.all() if f.exists()]
-    if existing and not overwrite:
-        raise UsageError(f"{existing[0]} exists: choose another name or pass --overwrite")
+    taken = paths.taken()
+    if taken:
+        free = free_session(paths.base)
+        if not next_free:
+            raise UsageError(f"{taken[0]} exists and a session is never overwritten: choose another name, or "
+                             f"pass --next-free to record as {free.base.name}")
+        print(f"{paths.base.name} is taken ({taken[0].name} exists): recording as {free.base.name}",
+              file=sys.stderr)
+        paths = free
     return paths, made
 
 
@@ -218,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UsageError(f"--timeout must be > 0, got {args.timeout}")
         url, options, kind = _source(args)
         limb = UpperLimb.from_height(args.height, args.side)
-        paths, made = _output(args.out, args.overwrite)
+        paths, made = _output(args.out, args.next_free)
     except (UsageError, ValueError) as exc:
         print(f"agof_viz.record: {exc}", file=sys.stderr)
         return 2
@@ -227,7 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     pipeline = Pipeline(url, params=params, limb=limb, recordings=paths.base.parent,
                         calibrations=args.calibration, auto_calibrate=auto, facing=args.facing,
                         timeline=False, **options)  # type: ignore[arg-type]
-    pipeline.record_to(paths.base, seconds=args.seconds)  # queued before start: from the first sample on
+    # queued before start: from the first sample on; never over a session made since the check above
+    pipeline.record_to(paths.base, seconds=args.seconds, next_free=False)
     print(f"recording {args.seconds:g} s from {url} to {paths.base}.*"
           + ("; N-pose calibration in the first still second" if auto else ""), file=sys.stderr, flush=True)
     main_thread = threading.current_thread() is threading.main_thread()  # signals only go there

@@ -1,7 +1,11 @@
 """Session recordings (``docs/recording-format.md``): write a session as it happens, load it back exactly.
 
 A session ``NAME`` is five plain files side by side: the raw samples (``NAME.csv``, the replayable v1
-CSV), the estimates, the joint angles, the parameter changes and a JSON sidecar. Why plain append-only
+CSV), the estimates, the joint angles, the parameter changes and a JSON sidecar; its exports go into
+``exports/`` beside them (:meth:`SessionPaths.export`). Every time in them is seconds since the session's
+first sample (the timeline's 0); the sidecar keeps the source's clock there (``source_t0``). A session
+never overwrites another: its files are created exclusively, and :func:`create_session` takes the next
+free name (``NAME-2``, …) when asked to. Why plain append-only
 text: a spreadsheet opens it, a crash (even SIGKILL) loses at most the last second, since every file
 is flushed at least every :data:`FLUSH_INTERVAL` by a small thread of the writer, and a cut-short last
 line is dropped on load. Floats are written with ``repr`` and read with ``float``, so they come back bit
@@ -11,6 +15,7 @@ for bit (``nan`` and ``inf`` included); JSON has no infinity, so a non-finite pa
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -38,9 +43,10 @@ from agof_viz.sources.files import MAGIC as RAW_MAGIC
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["FLUSH_INTERVAL", "PARTS", "AngleSeries", "EstimateSeries", "ParamsChange", "RecordingInfo",
-           "Session", "SessionPaths", "SessionWriter", "load_session", "params_from_dict", "params_to_dict",
-           "session_paths"]
+__all__ = ["EXPORTS", "EXPORT_SUFFIXES", "FLUSH_INTERVAL", "PARTS", "TIME_BASE", "AngleSeries",
+           "EstimateSeries", "ParamsChange", "RecordingInfo", "Session", "SessionExistsError", "SessionPaths",
+           "SessionWriter", "create_session", "free_session", "load_session", "params_from_dict",
+           "params_to_dict", "session_paths"]
 
 FORMAT = "agof-viz session v1"
 ESTIMATES_MAGIC = "# agof-viz estimates v1"
@@ -53,6 +59,16 @@ SEGMENT_COLUMNS = tuple(f"{s}_q{c}" for s in SEGMENTS for c in "wxyz")
 FLUSH_INTERVAL = 0.5
 """s between flushes (the format promises ≤ 1 s; the flusher thread wakes twice as often)."""
 _SUFFIXES = (".estimates.csv", ".angles.csv", ".params.jsonl", ".json", ".csv")
+TIME_BASE = "seconds since the session's first sample"
+"""What ``t`` is in every file of a session and in every export (the timeline's 0 is that sample)."""
+EXPORTS = "exports"
+"""The folder beside a session that its exports go into (so an export never sits one character away from
+the session's own files, and the recordings list shows recordings only)."""
+EXPORT_SUFFIXES = {"sto": ".sto", "csv": ".joint-angles.csv", "mot": ".mot", "bvh": ".bvh"}
+"""Export format → the suffix after ``NAME`` in :data:`EXPORTS` (``exports/NAME.joint-angles.csv``)."""
+LEGACY_EXPORT_SUFFIXES = (".sto", "_angles.csv", ".mot", ".bvh")
+"""Where exports went before :data:`EXPORTS` (beside the session: ``NAME_angles.csv``, ``NAME.sto``, …):
+still part of the session when a name is checked for being free."""
 
 
 def _utc_now() -> str:
@@ -93,6 +109,20 @@ class SessionPaths:
     def all(self) -> tuple[Path, Path, Path, Path, Path]:
         return (self.raw, self.estimates, self.angles, self.params, self.sidecar)
 
+    def export(self, fmt: str) -> Path:
+        """Where the session's export as ``fmt`` (sto, csv, mot, bvh) goes: ``exports/NAME<suffix>``."""
+        return self.base.parent / EXPORTS / (self.base.name + EXPORT_SUFFIXES[fmt])
+
+    def taken(self) -> list[Path]:
+        """The files of this session that exist: its own five, its exports, and exports under the names
+        used before the ``exports/`` folder. A name is free only when this is empty."""
+        own = [*self.all(), *(self.export(f) for f in EXPORT_SUFFIXES),
+               *(self.base.with_name(self.base.name + sfx) for sfx in LEGACY_EXPORT_SUFFIXES)]
+        return [f for f in own if os.path.lexists(f)]
+
+    def with_name(self, name: str) -> SessionPaths:
+        return SessionPaths(self.base.with_name(name))
+
 
 def session_paths(path: str | os.PathLike[str]) -> SessionPaths:
     """The session any of its files (or ``NAME`` alone) belongs to: known suffixes are stripped, any
@@ -104,6 +134,38 @@ def session_paths(path: str | os.PathLike[str]) -> SessionPaths:
             name = name[: -len(suffix)]
             break
     return SessionPaths(p.with_name(name))
+
+
+def free_session(path: str | os.PathLike[str]) -> SessionPaths:
+    """The session ``path`` names (any of its files, or ``NAME``) if none of its files exist, else the first
+    free one of ``NAME-2``, ``NAME-3``, … (a check, not a reservation: :func:`create_session` creates the
+    files exclusively, so a race still cannot overwrite)."""
+    paths = session_paths(path)
+    k = 1
+    while paths.taken():
+        k += 1
+        paths = session_paths(path).with_name(f"{session_paths(path).base.name}-{k}")
+    return paths
+
+
+class SessionExistsError(FileExistsError):
+    """A session of that name exists (one of its files does): a recording never overwrites another."""
+
+
+def create_session(path: str | os.PathLike[str], *, next_free: bool = True, **writer: Any) -> SessionWriter:
+    """A new :class:`SessionWriter` for the session ``path``, never over an existing one: with
+    ``next_free`` the first free name of ``NAME``, ``NAME-2``, … (the writer's ``paths`` say which);
+    without, :class:`SessionExistsError` when ``NAME`` is taken. ``writer``: the writer's options."""
+    wanted = session_paths(path)
+    for _ in range(1000):
+        paths = free_session(wanted.base) if next_free else wanted
+        try:
+            return SessionWriter(paths.base, **writer)
+        except SessionExistsError:
+            if not next_free:
+                raise
+    raise SessionExistsError(f"no free name for session {wanted.base.name} (tried {wanted.base.name}-2 to "
+                             f"-1000)")
 
 
 # --- sidecar parts (parameters: agof_viz.filters.fields, the one table of the filter's fields) ---------
@@ -147,9 +209,10 @@ def default_angle_names() -> tuple[str, ...]:
 
 
 # --- writing -------------------------------------------------------------------------------------------
-def _open_text(path: Path) -> TextIO:
-    """Every session file is opened here (one place, so a test can make writes fail like a full disk)."""
-    return open(path, "w", encoding="utf-8", newline="")
+def _open_text(path: Path, mode: str = "w") -> TextIO:
+    """Every session file is opened here (one place, so a test can make writes fail like a full disk);
+    ``mode="x"`` creates it and fails if it exists."""
+    return open(path, mode, encoding="utf-8", newline="")
 
 
 def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
@@ -199,7 +262,12 @@ class SessionWriter:
     at least every ``flush_interval`` s, so a killed process leaves files that load up to the last flush.
     A write error found by the flusher (ENOSPC) is raised by the next ``write_*``/``flush`` call, so the
     owner learns of it in its own thread. The sidecar is rewritten atomically by :meth:`update_sidecar`
-    and by :meth:`close` (``"complete": true`` after a normal stop)."""
+    and by :meth:`close` (``"complete": true`` after a normal stop).
+
+    Times: every ``t`` given is the source's clock; every ``t`` written is seconds since the first row (the
+    session's first sample, when the live recorder writes it), see :attr:`t0`. Never over another session:
+    :class:`SessionExistsError` when any of its files exist (:meth:`SessionPaths.taken`), and each file is
+    created exclusively; :func:`create_session` picks a free name instead."""
 
     def __init__(self, path: str | os.PathLike[str], *, source: str = "",
                  sensors: Mapping[int, str] | None = None,
@@ -227,31 +295,53 @@ class SessionWriter:
             "sensors": {}, "calibrations": {}, "limb": None, "complete": False,
         }
         self._set_sidecar(sensors, calibrations, limb)
+        self.t0: float | None = None
+        """The source's clock at the session's first row (s; None before it): every ``t`` written is
+        seconds since then (:data:`TIME_BASE`), and the sidecar keeps it as ``source_t0``."""
+        taken = self.paths.taken()
+        if taken:
+            raise SessionExistsError(f"session {self.paths.base.name} exists ({taken[0].name}): a recording "
+                                     "never overwrites another")
+        time_note = f"t = {TIME_BASE} (the source's clock there: source_t0 in {self.paths.sidecar.name})"
         opened: list[TextIO] = []
+        created: list[Path] = []
+
+        def create(path: Path) -> TextIO:
+            try:
+                fh = _open_text(path, "x")  # exclusive: a race with another writer cannot overwrite
+            except FileExistsError:
+                raise SessionExistsError(f"session {self.paths.base.name} exists ({path.name}): a recording "
+                                         "never overwrites another") from None
+            created.append(path)
+            opened.append(fh)
+            return fh
+
         try:
-            raw = _open_text(self.paths.raw)
-            opened.append(raw)
-            self._raw = CsvRecordingWriter(self.paths.raw, {"source": source,
+            raw = create(self.paths.raw)
+            self._raw = CsvRecordingWriter(self.paths.raw, {"t": time_note, "source": source,
                                                             "session": self.paths.sidecar.name}, file=raw)
-            self._est = _open_text(self.paths.estimates)
-            opened.append(self._est)
-            self._est.write(ESTIMATES_MAGIC + "\n"
+            self._est = create(self.paths.estimates)
+            self._est.write(ESTIMATES_MAGIC + f"\n# {time_note}\n"
                             "# q = estimate sensor->earth frame of the params in force [w x y z]; "
                             "bias rad/s; flags 0/1\n" + ",".join(ESTIMATE_COLUMNS) + "\n")
-            self._ang = _open_text(self.paths.angles)
-            opened.append(self._ang)
-            self._ang.write(ANGLES_MAGIC + "\n# angles deg (empty = not meaningful), positions m ENU "
-                            "(shoulder at the origin), q segment->ENU [w x y z]\n"
+            self._ang = create(self.paths.angles)
+            self._ang.write(ANGLES_MAGIC + f"\n# {time_note}\n# angles deg (empty = not meaningful), "
+                            "positions m ENU (shoulder at the origin), q segment->ENU [w x y z]\n"
                             + ",".join(("t", *self.angle_names, *POSITION_COLUMNS, *SEGMENT_COLUMNS)) + "\n")
-            self._par = _open_text(self.paths.params)
-            opened.append(self._par)
+            self._par = create(self.paths.params)
             for fh in opened:  # headers on disk at once: a session killed now is still recognised
                 fh.flush()
+            create(self.paths.sidecar).close()  # claimed exclusively; its content is written atomically
             _write_json_atomic(self.paths.sidecar, self._sidecar)
         except BaseException:
             for fh in opened:
                 try:
                     fh.close()
+                except OSError:
+                    pass
+            for f in created:  # only what this writer made: nothing of another session is touched
+                try:
+                    f.unlink()
                 except OSError:
                     pass
             raise
@@ -274,8 +364,20 @@ class SessionWriter:
             raise
         self._dirty = True
 
+    def _rel(self, t: float) -> float:
+        """``t`` (the source's clock) as seconds since the session's first row; the first row sets the
+        origin, which goes into the sidecar at once (``source_t0``), so a crash keeps it."""
+        if self.t0 is None:
+            with self._lock:
+                self._check()
+                self.t0 = float(t)
+                self._sidecar.update(time_base=TIME_BASE, source_t0=self.t0, first_sample_time=_utc_now())
+                _write_json_atomic(self.paths.sidecar, self._sidecar)
+        return float(t) - self.t0
+
     def write_sample(self, s: MargSample) -> None:
-        """One raw sample (v1 CSV row, the file any replay reads alone)."""
+        """One raw sample (v1 CSV row, the file any replay reads alone), its time made the session's."""
+        s = dataclasses.replace(s, t=self._rel(s.t))
         with self._lock:
             self._check()
             try:
@@ -294,8 +396,8 @@ class SessionWriter:
         """The filter's output after one sample: orientation [w, x, y, z], gyro bias (rad/s), rejections."""
         q = np.asarray(quat, dtype=np.float64).tolist()
         b = np.asarray(bias, dtype=np.float64).tolist()
-        line = ",".join((str(int(sensor)), _f(t), *map(_f, q), *map(_f, b), "1" if acc_rejected else "0",
-                         "1" if mag_rejected else "0"))
+        line = ",".join((str(int(sensor)), _f(self._rel(t)), *map(_f, q), *map(_f, b),
+                         "1" if acc_rejected else "0", "1" if mag_rejected else "0"))
         with self._lock:
             self._check()
             self._put(self._est, line + "\n")
@@ -316,7 +418,7 @@ class SessionWriter:
             segments = {"humerus": np.asarray(pose.humerus).reshape(-1, 4)[0],
                         "forearm": np.asarray(pose.forearm).reshape(-1, 4)[0]}
         unrel = unreliable or {}
-        cells = [_f(t)]
+        cells = [_f(self._rel(t))]
         for name in self.angle_names:
             v = angles.get(name)
             cells.append("" if v is None or unrel.get(name, False) else _f(v))
@@ -330,8 +432,9 @@ class SessionWriter:
             self._n_ang += 1
 
     def write_params(self, t: float, sensor: int | None, params: AgofParams) -> None:
-        """The parameters in force for ``sensor`` (None: all) from sample time ``t`` on."""
-        line = json.dumps({"t": float(t), "sensor": sensor, "params": params_to_dict(params)},
+        """The parameters in force for ``sensor`` (None: all) from sample time ``t`` on (the source's clock,
+        written as the session's time, as every ``t`` here)."""
+        line = json.dumps({"t": self._rel(t), "sensor": sensor, "params": params_to_dict(params)},
                           allow_nan=False)
         with self._lock:
             self._check()
@@ -513,6 +616,13 @@ class Session:
     def complete(self) -> bool:
         """True when the recording was stopped normally (False after a crash or a full disk)."""
         return bool(self.info.get("complete", False))
+
+    @property
+    def source_t0(self) -> float | None:
+        """The source's clock (s) at the session's t = 0, its first sample (None when not recorded: a session
+        of an older version, whose times are the source's own, or a plain recording)."""
+        v = self.info.get("source_t0")
+        return float(v) if isinstance(v, int | float) else None
 
     def samples_of(self, sensor: int) -> list[MargSample]:
         return [s for s in self.samples if s.sensor == sensor]

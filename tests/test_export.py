@@ -161,7 +161,7 @@ def test_ground_frames_are_the_documented_ones():
 
 def test_sto_reads_back_to_the_estimates(session):
     path = export_session(session.path, "sto")
-    assert path == session.path.with_suffix(".sto")
+    assert path == session.path.parent / "exports" / "s1.sto"
     text = path.read_text(encoding="utf-8")
     head = text.split("endheader\n", 1)[0].splitlines()
     assert head[:5] == ["DataRate=100.000000", "DataType=Quaternion", "version=3", "OpenSimVersion=4.6",
@@ -176,7 +176,9 @@ def test_sto_reads_back_to_the_estimates(session):
     g = np.array([float(v) for v in header["ground_from_enu"].split(",")])
     assert np.array_equal(g, ground_from_enu(session.body))
     assert list(cols) == ["humerus_r_imu", "radius_r_imu"]
-    assert np.array_equal(t, session.t)
+    assert np.array_equal(t, session.t - session.t[0])  # the session's time: 0 at its first sample
+    assert header["time_base"] == "seconds since the recording's first sample (the timeline's 0)"
+    assert header["source_t0"] == "12.5"  # the source's clock there (an older session: its own times)
     for name, q in (("humerus_r_imu", session.q_upper), ("radius_r_imu", session.q_fore)):
         back = qt.multiply(qt.conjugate(g), cols[name])  # undo the documented ground rotation
         assert np.max(np.abs(back - q)) < 1e-9
@@ -194,7 +196,11 @@ def test_sto_with_opensim(session):
         for col, q_sensor in enumerate((session.q_upper[row], session.q_fore[row])):
             q = cells.getElt(0, col)
             assert np.allclose([q.get(i) for i in range(4)], qt.multiply(g, q_sensor), atol=1e-12)
-    assert np.allclose(np.asarray(table.getIndependentColumn()), session.t)
+    assert np.allclose(np.asarray(table.getIndependentColumn()), session.t - session.t[0])
+    # the time base named where OpenSim reads it
+    assert table.getTableMetaDataString("time_base") == (
+        "seconds since the recording's first sample (the timeline's 0)")
+    assert float(table.getTableMetaDataString("source_t0")) == session.t[0]
 
 
 def test_sto_starts_at_the_limb_calibration(tmp_path):
@@ -204,7 +210,7 @@ def test_sto_starts_at_the_limb_calibration(tmp_path):
     angles.write_text("".join(lines[:2] + lines[2 + 20:]))  # calibrated at the 21st sample
     notes: list[str] = []
     _, t, _ = read_sto(export_session(s.path, "sto", log=notes.append))
-    assert np.array_equal(t, s.t[20:]) and any("limb calibration" in n for n in notes)
+    assert np.array_equal(t, s.t[20:] - s.t[0]) and any("limb calibration" in n for n in notes)
 
 
 def test_sto_of_estimates_recorded_in_ned_is_still_enu_based(tmp_path):
@@ -241,7 +247,9 @@ def test_mot_header_and_values(session, tmp_path):
     assert int(header["nRows"]) == t.size == session.t.size
     assert int(header["nColumns"]) == len(cols) + 1
     assert header["header"].startswith("s1 joint angles")
-    assert np.array_equal(t, session.t)
+    assert np.array_equal(t, session.t - session.t[0])
+    assert header["time_base"].startswith("seconds since the recording's first sample")
+    assert header["source_t0"] == "12.5"
     expected = _expected_angles(session)
     assert list(cols) == list(expected)
     for name, v in expected.items():
@@ -251,14 +259,17 @@ def test_mot_header_and_values(session, tmp_path):
 
 def test_angles_csv_values(session):
     path = export_session(session.path, "csv")
-    assert path == default_output(session.path, "csv") == session.path.with_name("s1_angles.csv")
+    assert path == default_output(session.path, "csv") == session.path.parent / "exports/s1.joint-angles.csv"
     t, cols = read_angles_csv(path)
-    assert np.array_equal(t, session.t)
+    assert np.array_equal(t, session.t - session.t[0])
     for name, v in _expected_angles(session).items():
         np.testing.assert_array_equal(cols[name], v)
     lines = path.read_text().splitlines()
+    assert lines[0].startswith("# agof-viz joint angles: time s (see time_base)")
     assert lines[1] == "# estimates: as recorded (AGOF recommended mode)"
-    assert lines[2].startswith("time,shoulder_plane,")
+    assert lines[2] == "# time_base: seconds since the recording's first sample (the timeline's 0)"
+    assert lines[3] == "# source_t0: 12.5"
+    assert lines[4].startswith("time,shoulder_plane,")
 
 
 # --- BVH --------------------------------------------------------------------------------------------------
@@ -353,7 +364,7 @@ def test_raw_only_recording_exports_sto(raw_only, tmp_path):
     direct = [agof_batch(rec.t, rec.gyr[s], rec.acc[s], rec.mag[s], AgofParams.recommended()) for s in (0, 1)]
     first = np.flatnonzero(direct[0].initialised & direct[1].initialised)[0]
     assert first > 0 and any("starts at" in n and "initialised" in n for n in notes)
-    assert np.array_equal(t, rec.t[first:-1])  # from both filters initialised; the last sample was cut
+    assert np.array_equal(t, rec.t[first:-1] - rec.t[0])  # from both filters initialised; the last was cut
     for sid, name in ((0, "humerus_r_imu"), (1, "radius_r_imu")):
         back = qt.multiply(qt.conjugate(ENU_TO_OPENSIM), cols[name])
         assert np.max(np.abs(back - direct[sid].quat[first:-1])) < 1e-9
@@ -407,7 +418,7 @@ def test_cli_default_location_and_out(tmp_path):
     s = make_session(tmp_path, "cli", n=50)
     r = _cli(str(s.path), "--to", "mot")
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "cli.mot").is_file() and "cli.mot" in r.stdout
+    assert (tmp_path / "exports" / "cli.mot").is_file() and "exports/cli.mot" in r.stdout
     target = tmp_path / "elsewhere" / "arm.bvh"
     target.parent.mkdir()
     r = _cli(str(tmp_path / "cli"), "--to", "bvh", "-o", str(target), "--units", "cm")

@@ -353,6 +353,33 @@ def test_a_bad_recording_name_is_refused_and_writes_nothing(rig: Rig, tmp_path: 
         "trial 1.angles.csv", "trial 1.csv", "trial 1.estimates.csv", "trial 1.json", "trial 1.params.jsonl"]
 
 
+def test_a_second_recording_never_overwrites_the_first_and_the_name_moves_on(rig: Rig) -> None:
+    """Start/Stop twice with the name the panel offers: two sessions, the first one untouched; the name
+    field moves on after each stop; a name typed that is taken becomes the next free one, said so."""
+    rec = rig.panel.recording
+    first = rec.name.value
+    assert first.startswith("session-")
+    click(rec.start)
+    assert wait_until(lambda: rig.snap().recording == f"{first}.csv", 5.0)
+    assert wait_until(lambda: rig.pipeline.recording_info().samples.get(1, 0) > 50, 10.0)  # type: ignore[union-attr]
+    click(rec.stop)
+    assert rig.shows(lambda p: p.recording.name.value != first, 5.0)  # moved on after the stop
+    second = rec.name.value
+    kept = {f.name: f.read_bytes() for f in rig.recordings.iterdir()}
+    assert len(kept) == 5 and all(f.startswith(first) for f in kept)
+    rec.name.value = first  # a user types the first name again
+    click(rec.start)
+    assert wait_until(lambda: rig.snap().recording == f"{first}-2.csv", 5.0)
+    assert rig.shows(lambda p: f"{first}.csv exists" in p.recording.feedback.content
+                     and "never overwrites" in p.recording.feedback.content), rec.feedback.content
+    click(rec.stop)
+    assert wait_until(lambda: rig.snap().recording is None, 5.0)
+    assert rig.shows(lambda p: p.recording.name.value not in (first, f"{first}-2"), 5.0)
+    assert {f.name: f.read_bytes() for f in rig.recordings.iterdir() if f.name in kept} == kept  # untouched
+    assert len(list(rig.recordings.glob(f"{first}-2*"))) == 5
+    assert second != first
+
+
 def test_serial_errors_show_in_the_status(rig: Rig) -> None:
     src = rig.panel.source
     src.source_kind.value = "serial"
@@ -450,8 +477,11 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
     click(rec.export)
     assert rig.shows(lambda p: "Exported trial.sto" in p.recording.export_feedback.content, 10.0), \
         rec.export_feedback.content
-    header, t, columns = read_sto(rig.recordings / "trial.sto")
+    header, t, columns = read_sto(rig.recordings / "exports" / "trial.sto")  # not beside the recording
     assert header["DataType"] == "Quaternion" and len(columns) == 2 and t.size > 100
+    # the timeline's time: its 0 is the recording's first sample, as the .sto's rows count
+    assert header["time_base"] == "seconds since the recording's first sample (the timeline's 0)"
+    assert 0.0 < t[0] < 5.0 and t[-1] == pytest.approx(rig.snap().timeline.duration, abs=0.05)
 
 
 def test_the_disturbances_folder_drives_the_simulator(rig: Rig) -> None:

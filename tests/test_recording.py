@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import math
 import os
@@ -97,24 +98,31 @@ def write_session(path: Path) -> dict[str, object]:
 
 
 def test_a_session_loads_back_bit_for_bit(tmp_path):
+    """Every value comes back exactly; every time as the session's (seconds since its first row, here its
+    first sample), with the source's clock there in the sidecar."""
     put = write_session(tmp_path / "s1.csv")
     names = recording.default_angle_names()
+    t0 = put["samples"][0].t  # type: ignore[index]
+    assert t0 != 0.0
     for given in ("s1", "s1.csv", "s1.json", "s1.estimates.csv", "s1.params.jsonl"):
         s = load_session(tmp_path / given)
         assert s.paths.base == tmp_path / "s1" and s.complete and not s.notes
         assert set(s.skipped.values()) == {0}
+        assert s.source_t0 == t0 and s.info["time_base"] == "seconds since the session's first sample"
         assert len(s.samples) == len(put["samples"])  # type: ignore[arg-type]
-        assert all(same_sample(a, b) for a, b in zip(s.samples, put["samples"], strict=True))  # type: ignore[call-overload]
+        assert s.samples[0].t == 0.0
+        assert all(same_sample(a, dataclasses.replace(b, t=b.t - t0))
+                   for a, b in zip(s.samples, put["samples"], strict=True))  # type: ignore[call-overload]
         for sid in (0, 1):
             rows = [e for e in put["estimates"] if e[0] == sid]  # type: ignore[attr-defined]
             got = s.estimates[sid]
-            assert bits(got.t) == bits([e[1] for e in rows])
+            assert bits(got.t) == bits([e[1] - t0 for e in rows])
             assert bits(got.quat) == bits([e[2] for e in rows])
             assert bits(got.bias) == bits([e[3] for e in rows])
             assert got.acc_rejected.tolist() == [e[4] for e in rows]
             assert got.mag_rejected.tolist() == [e[5] for e in rows]
         rows = put["angles"]
-        assert bits(s.angles.t) == bits([r[0] for r in rows])  # type: ignore[union-attr]
+        assert bits(s.angles.t) == bits([r[0] - t0 for r in rows])  # type: ignore[union-attr]
         assert list(s.angles.angles) == list(names)
         for k in names:  # an unreliable angle is an empty cell, read as NaN
             want = [math.nan if r[2][k] else r[1][k] for r in rows]  # type: ignore[union-attr]
@@ -123,10 +131,12 @@ def test_a_session_loads_back_bit_for_bit(tmp_path):
             assert bits(s.angles.positions[k]) == bits([r[3][k] for r in rows])  # type: ignore[union-attr]
         for k in recording.SEGMENTS:
             assert bits(s.angles.segments[k]) == bits([r[4][k] for r in rows])  # type: ignore[union-attr]
-        assert [(c.t, c.sensor, c.params) for c in s.params] == put["params"]
+        want = [(t - t0, c, p) for t, c, p in put["params"]]  # type: ignore[attr-defined]
+        assert [(c.t, c.sensor, c.params) for c in s.params] == want
         assert type(s.params[1].params.beta) is int  # an int stays an int
-        assert s.params_at(0.25, 1).beta == 1 and s.params_at(0.35, 1).frame == "NED"  # type: ignore[union-attr]
-        assert s.params_at(0.35, 0).eps_acc == math.inf and s.params_at(-5.0, 0) == AgofParams.paper()
+        assert s.params_at(0.25 - t0, 1).beta == 1  # type: ignore[union-attr]
+        assert s.params_at(0.35 - t0, 1).frame == "NED"  # type: ignore[union-attr]
+        assert s.params_at(0.35 - t0, 0).eps_acc == math.inf and s.params_at(-5.0, 0) == AgofParams.paper()
         assert s.sensors == {0: "upper_arm", 1: "forearm"}
         assert s.calibrations == {"upper_arm": put["cal"]}
         limb: UpperLimb = put["limb"]  # type: ignore[assignment]
@@ -184,8 +194,8 @@ def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
         angles = tmp_path / "killed.angles.csv"
         assert wait_until(lambda: angles.is_file() and angles.read_text().count("\n") > 3 + 30, 20.0), \
             proc.stderr.read1().decode() if proc.poll() is not None else "no angles yet"  # type: ignore[union-attr]
-        angles_on_disk = angles.read_text().count("\n") - 3  # magic, units, header
-        on_disk = (tmp_path / "killed.csv").read_text().count("\n") - 5  # magic, units, 2 metadata, header
+        angles_on_disk = angles.read_text().count("\n") - 4  # magic, time base, units, header
+        on_disk = (tmp_path / "killed.csv").read_text().count("\n") - 6  # magic, units, 3 metadata, header
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
@@ -193,6 +203,7 @@ def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     s = load_session(out)
     assert not s.complete and s.info["format"] == "agof-viz session v1"
+    assert s.source_t0 is not None and s.samples[0].t == 0.0  # the time base is on disk from the first row
     assert s.sensors == {0: "upper_arm", 1: "forearm"}
     assert s.limb is not None and s.limb.calibration is not None  # rewritten when the limb was calibrated
     assert len(s.samples) >= on_disk > 150  # every complete line that had reached the disk loads
@@ -238,7 +249,8 @@ class FullDisk:
 def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loads(tmp_path, monkeypatch):
     budget = [150_000]  # about a second and a half of the simulator's session
     real_open = recording._open_text
-    monkeypatch.setattr(recording, "_open_text", lambda path: FullDisk(real_open(path), budget))
+    monkeypatch.setattr(recording, "_open_text",
+                        lambda path, mode="w": FullDisk(real_open(path, mode), budget))
     p = Pipeline("sim://arm?seed=3", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:
         path = p.start_recording("full")
@@ -259,12 +271,18 @@ def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loa
     assert len(read_recording(path).samples) == len(s.samples)  # the raw file replays as it is
 
 
-def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_path):
+def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_path, monkeypatch):
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full")
     rec = tmp_path / "rec"
     rec.mkdir()
-    (rec / "x.estimates.csv").symlink_to("/dev/full")  # the kernel's ENOSPC on the first flush
+    real_open = recording._open_text
+
+    def full(path: Path, mode: str = "w"):  # the estimates on /dev/full: ENOSPC on the first flush
+        on_full = path.name.endswith(".estimates.csv")
+        return real_open(Path("/dev/full"), "w") if on_full else real_open(path, mode)
+
+    monkeypatch.setattr(recording, "_open_text", full)
     p = Pipeline("sim://arm?seed=3", recordings=rec, calibrations=tmp_path / "cal").start()
     try:
         p.start_recording("x")
@@ -274,6 +292,7 @@ def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_p
         assert wait_until(lambda: p.snapshot().processed > n, 3.0)
     finally:
         p.close()
+    assert not any(rec.iterdir())  # the refused session's empty files are not left behind
 
 
 def test_the_pipeline_records_parameter_changes_at_their_sample_time(tmp_path):

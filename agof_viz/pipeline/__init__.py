@@ -68,7 +68,7 @@ from agof_viz.pipeline.views import (
     uncalibrated_arm,
 )
 from agof_viz.player import SessionPlayer
-from agof_viz.recording import RecordingInfo, session_paths
+from agof_viz.recording import EXPORTS, RecordingInfo, free_session, session_paths
 from agof_viz.sources import is_simulator_url, open_source
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import ThreadedSource
@@ -692,23 +692,27 @@ class Pipeline:
 
     def start_recording(self, name: str) -> Path:
         """Start the session ``recordings/<name>`` (docs/recording-format.md) and return its raw ``.csv``
-        (ValueError for a bad name: what the GUI names never lands outside the recordings folder)."""
+        (ValueError for a bad name: what the GUI names never lands outside the recordings folder). Never
+        over another session: a name that is taken becomes the next free one (``name-2``, …), which is
+        returned and said in the answer."""
         path = recording_path(self.recordings, name)
         self._request_recording(path, mkdir=True)
-        return path
+        return free_session(path).raw
 
-    def record_to(self, path: str | Path, *, seconds: float | None = None) -> Path:
+    def record_to(self, path: str | Path, *, seconds: float | None = None, next_free: bool = True) -> Path:
         """Start a session at any ``path`` (``NAME`` or one of its files; the folder must exist) and return
         its raw ``.csv``: for the command line, whose user names the files. The GUI goes through
         :meth:`start_recording`'s name check instead. ``seconds``: stop by itself after this much sample
-        time from the session's first sample."""
+        time from the session's first sample. Never over another session: the next free name with
+        ``next_free`` (returned), else refused ("cannot record: …")."""
         if seconds is not None and not seconds > 0:
             raise ValueError(f"seconds must be > 0, got {seconds}")
         raw = session_paths(Path(path).expanduser().absolute()).raw
-        self._request_recording(raw, seconds=seconds)
-        return raw
+        self._request_recording(raw, seconds=seconds, next_free=next_free)
+        return free_session(raw).raw if next_free else raw
 
-    def _request_recording(self, path: Path, *, mkdir: bool = False, seconds: float | None = None) -> None:
+    def _request_recording(self, path: Path, *, mkdir: bool = False, seconds: float | None = None,
+                           next_free: bool = True) -> None:
         def apply() -> None:
             if self._player is not None:  # a replayed recording is already on disk
                 text = "not recording: a replayed recording is already saved; export it instead"
@@ -718,7 +722,7 @@ class Pipeline:
                         self.recordings.mkdir(parents=True, exist_ok=True)
                     text = self._recorder.start(path, source=_url_text(self._url),
                                                 sensors=self._sensor_names(), calibrations=self._calibrations,
-                                                limb=self.limb, seconds=seconds)
+                                                limb=self.limb, seconds=seconds, next_free=next_free)
                 except OSError as exc:
                     text = f"cannot record: {exc}"
             self._reply("recording", text)
@@ -773,7 +777,7 @@ class Pipeline:
                                             "first."))
                 return
             folder = self.recordings.resolve()
-            out = None if source.resolve().parent == folder else folder
+            out = None if source.resolve().parent == folder else folder / EXPORTS  # exports/ beside it
             options: dict[str, object] = {}
             shown = list(self._player.params.values()) if self._player is not None else []
             if self._player is not None and shown and all(p == shown[0] for p in shown) and not all(
@@ -784,7 +788,7 @@ class Pipeline:
             def job() -> None:
                 notes: list[str] = []
                 try:
-                    folder.mkdir(parents=True, exist_ok=True)
+                    (folder / EXPORTS).mkdir(parents=True, exist_ok=True)
                     path = export_session(source, to, out, units=units, log=notes.append,  # type: ignore[arg-type]
                                           **options)  # type: ignore[arg-type]
                 except Exception as exc:  # whatever went wrong, the answer must not stay "Exporting…"

@@ -19,7 +19,7 @@ from agof_viz.calibration import SensorCalibration
 from agof_viz.core import MargSample
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import LimbPose, UpperLimb
-from agof_viz.recording import RecordingInfo, SessionWriter
+from agof_viz.recording import RecordingInfo, SessionWriter, create_session, session_paths
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -48,17 +48,22 @@ class LiveRecorder:
 
     def start(self, path: Path, *, source: str, sensors: Mapping[int, str],
               calibrations: Mapping[str, SensorCalibration], limb: UpperLimb,
-              seconds: float | None = None) -> str:
-        """Open a new session (stopping one in progress); returns the line to show."""
+              seconds: float | None = None, next_free: bool = True) -> str:
+        """Open a new session (stopping one in progress), never over another: under the next free name
+        (``NAME-2``, …) with ``next_free``, else refused; returns the line to show (it names the file)."""
         self.stop(sensors=sensors, calibrations=calibrations, limb=limb)
         try:
-            self.writer = SessionWriter(path, source=source, sensors=sensors, calibrations=calibrations,
-                                        limb=limb)
+            self.writer = create_session(path, next_free=next_free, source=source, sensors=sensors,
+                                         calibrations=calibrations, limb=limb)
         except Exception as exc:  # OSError mostly; the recorder never stops tracking
             self.writer = None
             return f"cannot record: {exc}"
         self.t_start, self._seconds, self._limb, self._arm = None, seconds, limb, []
-        return f"recording to {path.name}"
+        wanted = session_paths(path).raw
+        if self.writer.path != wanted:
+            return (f"recording to {self.writer.path.name} ({wanted.name} exists: a recording never "
+                    "overwrites another)")
+        return f"recording to {self.writer.path.name}"
 
     def sample(self, s: MargSample, quat: FloatArray, bias: FloatArray, acc_rejected: bool,
                mag_rejected: bool, params: Callable[[], tuple[AgofParams, dict[int, AgofParams]]],
@@ -75,6 +80,8 @@ class LiveRecorder:
                 for sid, p in sorted(per_sensor.items()):
                     if p != base:
                         w.write_params(s.t, sid, p)
+            elif s.t < self.t_start:
+                return  # another board's sample from before the session's first: not part of it (t ≥ 0)
             elif self._seconds is not None and s.t - self.t_start > self._seconds:
                 self.stop(sensors=names(), limb=self._limb)
                 return
@@ -88,7 +95,7 @@ class LiveRecorder:
     def arm(self, t: float, q_upper: FloatArray, q_forearm: FloatArray) -> None:
         """An arm sample (the sensors' orientations after a forearm sample) for an angle row; posed with the
         limb's calibration in one call per batch (:meth:`pose_arm`), not one call per sample."""
-        if self.started:
+        if self.started and t >= self.t_start:  # type: ignore[operator]
             self._arm.append((t, q_upper, q_forearm))
 
     def pose_arm(self) -> None:

@@ -1,6 +1,8 @@
 """The Recording folder: start and stop a session, and export the recording on the timeline (else the
 last one recorded). Both are requests: the pipeline writes the files and answers in
-``Snapshot.feedback['recording']`` and ``['export']``; a bad name is refused at once."""
+``Snapshot.feedback['recording']`` and ``['export']``; a bad name is refused at once. A recording never
+overwrites another: a taken name is recorded as the next free one (the answer says so), and after each
+stop the name moves on to a new free one."""
 
 from __future__ import annotations
 
@@ -9,7 +11,8 @@ import time
 import viser
 
 from agof_viz.export import FORMATS as EXPORT_FORMATS
-from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.pipeline import Pipeline, Snapshot, recording_path
+from agof_viz.recording import EXPORTS, free_session, session_paths
 from agof_viz.viewer.panels.base import Feedback, md, on_click, show
 
 
@@ -19,9 +22,10 @@ class RecordingPanel:
     def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot) -> None:
         self.pipeline = pipeline
         folder = pipeline.recordings
-        self.name = gui.add_text("Recording name", time.strftime("session-%Y%m%d-%H%M%S"),
+        self.name = gui.add_text("Recording name", self.next_name(),
                                  hint=f"letters, digits, spaces, '-', '_', '.'; saved as <name>.csv in "
-                                      f"{folder}")
+                                      f"{folder} (a taken name becomes <name>-2, …: never over another)")
+        self._recording: str | None = snap.recording
         self.start = gui.add_button("Start recording", color="red")
         self.stop = gui.add_button("Stop recording")
         self.status = gui.add_markdown("not recording")
@@ -31,11 +35,22 @@ class RecordingPanel:
                                                    "bvh: the two-segment chain")
         self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m")
         self.export = gui.add_button("Export", hint="the recording on the timeline, else the last one "
-                                                    f"recorded; written into {folder}")
+                                                    f"recorded; written into {folder / EXPORTS}")
         self.export_feedback = Feedback(gui, "export", snap)
         on_click(self.start, self._start)
         on_click(self.stop, self._stop)
         on_click(self.export, self._export)
+
+    def next_name(self) -> str:
+        """A new free session name: the time now, ``-2``, … when that is taken."""
+        return free_session(recording_path(self.pipeline.recordings, time.strftime("session-%Y%m%d-%H%M%S"))
+                            ).base.name
+
+    def _name_taken(self) -> bool:
+        try:
+            return bool(session_paths(recording_path(self.pipeline.recordings, self.name.value)).taken())
+        except ValueError:  # not a name the GUI takes: Start says why
+            return False
 
     def _start(self) -> None:
         try:
@@ -54,6 +69,9 @@ class RecordingPanel:
         self.export_feedback.asked()
 
     def refresh(self, snap: Snapshot) -> None:
+        if self._recording is not None and snap.recording != self._recording and self._name_taken():
+            self.name.value = self.next_name()  # it stopped (or another began): a name typed since stays
+        self._recording = snap.recording
         show(self.status, f"**Recording:** {md(snap.recording)}" if snap.recording else "not recording")
         self.feedback.refresh(snap)
         self.export_feedback.refresh(snap)
