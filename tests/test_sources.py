@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 import os
 import random
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -447,3 +450,58 @@ def test_margsample_lives_in_core_and_is_reexported():
 
     assert MargSample is base.MargSample is core.MargSample
     assert (core.UPPER, core.FORE) == (0, 1)
+
+
+def test_a_board_encoder_for_one_sensor_serves_that_sensor_alone_in_every_format():
+    """``--sensor 1``: one board of a two-board rig sends the forearm's records only (and names only it)."""
+    samples = two_sensor_samples(20, 100.0)
+    marg = b"".join(board_lines(samples, BoardEncoder("marg", sensor=1)))
+    records = [ln for ln in marg.decode().splitlines() if ln.startswith("$MARG")]
+    assert len(records) == 20 and all(ln.split(",")[1] == "1" for ln in records)
+    assert "#SENSOR 1 name=forearm" in marg.decode() and "#SENSOR 0" not in marg.decode()
+    for fmt in ("ximu3", "ximu3-binary"):
+        out = [BoardEncoder(fmt, sensor=1).encode(s) for s in samples]
+        assert [bool(b) for b in out] == [s.sensor == 1 for s in samples], fmt
+
+
+def _board(*args: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([sys.executable, "-m", "agof_viz.sources.virtual_board", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "virtual board" in proc.stdout.readline()  # type: ignore[union-attr]
+    return proc
+
+
+@pytest.mark.slow
+def test_two_virtual_boards_with_one_sensor_each_make_the_two_board_source(tmp_path):
+    """The README's recipe without hardware: two boards (``--sensor 0``, ``--sensor 1``) on two links, read
+    as ``launch.py --port A --port B`` reads them: upper arm and forearm, each from its own board."""
+    links = [str(tmp_path / "ttyV0"), str(tmp_path / "ttyV1")]
+    procs = [_board("--sensor", "0", "--link", links[0], "--seconds", "20"),
+             _board("--sensor", "1", "--format", "motioncal", "--link", links[1], "--seconds", "20")]
+    try:
+        src = open_source(links)
+        got = collect(src, 300, 15.0)
+        stats = src.stats
+        src.close()
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(10)
+    counts = [sum(s.sensor == k for s in got) for k in (0, 1)]
+    assert min(counts) > 100, counts
+    assert stats.format == "marg+motioncal"  # each board in its own format, one sensor each
+    assert all(not os.path.lexists(link) for link in links)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
+def test_a_virtual_board_stopped_by_a_signal_removes_its_link_and_says_so(tmp_path, sig):
+    link = tmp_path / "ttyV0"
+    proc = _board("--link", str(link))
+    assert link.is_symlink() and os.path.exists(link)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0
+    assert not os.path.lexists(link)  # no dangling link left for the next launch.py --port
+    assert err.strip().splitlines() == [f"virtual board stopped ({sig.name}); removed link {link}; "
+                                        f"{err.split('; ')[-1].strip()}"]
+    assert err.strip().endswith("bytes found no reader")

@@ -3,9 +3,13 @@
     python -m agof_viz.sources.virtual_board                      # simulator, $MARG, on a new pty
     python -m agof_viz.sources.virtual_board --format motioncal --link /tmp/ttyV0
     python -m agof_viz.sources.virtual_board --source rec.csv --tcp 5555   # socket://127.0.0.1:5555
+    python -m agof_viz.sources.virtual_board --sensor 1 --link /tmp/ttyV1  # the forearm's board alone
 
 so the whole serial path (port, framing, parser, reconnects) can be tested without hardware. Like a
 real board it never waits for a reader: bytes that do not fit into the port's buffer are lost.
+``--sensor N`` serves one sensor (0 upper arm, 1 forearm), as one board of a two-board rig: two virtual
+boards and ``launch.py --port A --port B`` try the two-board path. Ctrl-C or SIGTERM stops it: the
+``--link`` goes, and one line says so.
 """
 
 from __future__ import annotations
@@ -14,11 +18,14 @@ import argparse
 import contextlib
 import os
 import random
+import signal
 import socket
 import sys
+import threading
 import time
 import tty
 from collections.abc import Iterable, Iterator
+from types import FrameType
 
 from agof_viz.sources.base import MargSample
 from agof_viz.sources.formats import (
@@ -43,7 +50,10 @@ class BoardEncoder:
         if format not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, not {format!r}")
         self.format = format
-        self.names = names or {0: "upper_arm", 1: "forearm"}
+        names = names or {0: "upper_arm", 1: "forearm"}
+        self.only = sensor is not None
+        """Serve ``sensor`` alone, in every format (one board of a two-board rig)."""
+        self.names = {sensor: names.get(sensor, f"sensor{sensor}")} if sensor is not None else names
         self.rate_hz = rate_hz
         self.sensor = sensor  # single-sensor formats serve only this one (default: the first seen)
         self._seq: dict[int, int] = {}
@@ -57,6 +67,8 @@ class BoardEncoder:
 
     def encode(self, s: MargSample) -> bytes:
         out = b""
+        if self.only and s.sensor != self.sensor:
+            return out
         t_us = round(s.t * 1e6)
         if self.format.startswith("mar"):
             if self._last_header is None or s.t - self._last_header >= HEADER_EVERY:
@@ -184,6 +196,10 @@ def _samples(source: str, seed: int, rate: float) -> Iterable[MargSample]:
     return read_recording(source).samples
 
 
+def _stop(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)  # SIGTERM stops as cleanly as Ctrl-C
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m agof_viz.sources.virtual_board", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -198,27 +214,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time)")
     parser.add_argument("--seconds", type=float, default=0.0, help="stop after this many seconds (0 = never)")
     parser.add_argument("--corrupt", type=float, default=0.0, help="share of records to corrupt (0-1)")
+    parser.add_argument("--sensor", type=int, choices=(0, 1), default=None,
+                        help="serve this sensor alone (0 upper arm, 1 forearm), as one board of two; "
+                             "default: every sensor in $MARG, the first in the one-sensor formats")
     args = parser.parse_args(argv)
 
-    port: PtyPort | TcpPort = TcpPort(args.tcp) if args.tcp is not None else PtyPort(args.link)
-    print(f"virtual board ({args.format}) serving {args.source} on {port.path}"
-          + (f" (link {args.link})" if args.link else ""), flush=True)
-    encoder = BoardEncoder(args.format, rate_hz=args.rate)
-    rng = random.Random(args.seed)
-    start = time.monotonic()
+    main_thread = threading.current_thread() is threading.main_thread()  # signals only go there
+    signals = (signal.SIGTERM, signal.SIGINT) if main_thread else ()
+    previous = {sig: signal.signal(sig, _stop) for sig in signals}  # before the link exists
+    port: PtyPort | TcpPort | None = None
+    why = "the source ended"
     try:
+        port = TcpPort(args.tcp) if args.tcp is not None else PtyPort(args.link)
+        encoder = BoardEncoder(args.format, rate_hz=args.rate, sensor=args.sensor)
+        which = "" if args.sensor is None else f", sensor {args.sensor} ({encoder.names[args.sensor]}) only"
+        print(f"virtual board ({args.format}{which}) serving {args.source} on {port.path}"
+              + (f" (link {args.link})" if args.link else ""), flush=True)
+        rng = random.Random(args.seed)
+        start = time.monotonic()
         for s in paced(_samples(args.source, args.seed, args.rate), args.speed):
             data = encoder.encode(s)
             if args.corrupt > 0 and data and rng.random() < args.corrupt:
                 data = corrupt_line(data, rng)
             port.write(data)
             if args.seconds and time.monotonic() - start >= args.seconds:
+                why = f"after {args.seconds:g} s"
                 break
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt as exc:
+        why = str(exc) or "SIGINT"
     finally:
-        port.close()
-    print(f"stopped; {port.lost_bytes} bytes found no reader", file=sys.stderr)
+        if port is not None:
+            port.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    link = f"; removed link {args.link}" if args.link and not os.path.lexists(args.link) else ""
+    lost = f"; {port.lost_bytes} bytes found no reader" if port is not None else ""
+    print(f"virtual board stopped ({why}){link}{lost}", file=sys.stderr, flush=True)
     return 0
 
 
