@@ -458,8 +458,9 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
     finally:
         p.close()
     assert any("N-pose re-derived" in m and "from the elbow's axis" in m for m in messages), messages
-    angles = load_session(path).angles  # type: ignore[arg-type]
-    truth = arm_script().angles(angles.t)
+    session = load_session(path)  # type: ignore[arg-type]
+    angles = session.angles
+    truth = arm_script().angles(angles.t + session.source_t0)  # the session's time → the script's
     scored = angles.t > 14.0
     assert angles.t[-1] > 305.0
     for name, limit in (("elbow_flexion", 2.0), ("elbow_pronation", 2.0), ("elbow_carrying", 2.0)):
@@ -511,8 +512,9 @@ def test_the_elbows_fitted_axes_set_the_segment_axes_so_a_wrong_facing_does_not_
     finally:
         p.close()
     assert method == "static+axes" and any("segment axes from the elbow's axes" in m for m in messages)
-    angles = load_session(path).angles
-    truth = arm_script().angles(angles.t)
+    session = load_session(path)
+    angles = session.angles
+    truth = arm_script().angles(angles.t + session.source_t0)  # the session's time → the script's
     late = angles.t > 60.0
     for name in ("elbow_flexion", "elbow_pronation", "elbow_carrying"):
         err = angles.angles[name][late] - truth[name][late]

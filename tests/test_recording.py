@@ -417,3 +417,43 @@ def test_record_says_the_file_ended_only_when_it_cut_the_recording_short(tmp_pat
     assert err[-1].startswith("agof_viz.record: the file ended after 2.99 s of the 100 s asked for")
     assert record_main(["--source", str(src), "--seconds", "2.99", *cal, str(tmp_path / "exact")]) == 0
     assert "ended" not in capsys.readouterr().err  # the whole file was asked for: a full run
+
+
+@pytest.mark.slow
+def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_and_timeline_agree(tmp_path):
+    """Issue 20's "two time bases": a recording started 4 s into a run once exported t = 4… while the
+    timeline showed 0…; now the session's files, the timeline and every export count from the session's
+    first sample, and the sidecar keeps the source's clock there."""
+    from agof_viz.export import export_session, read_angles_csv, read_bvh, read_mot, read_sto
+    from agof_viz.player import SessionPlayer
+
+    p = Pipeline("sim://arm?seed=2&speed=4&seconds=14", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).t > 4.0, 60.0)
+        path = p.start_recording("mid")
+        assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 60.0)  # type: ignore[union-attr]
+        p.stop_recording()
+        assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
+    finally:
+        p.close()
+    s = load_session(path)
+    assert s.source_t0 is not None and s.source_t0 > 4.0  # the simulator's clock at the first sample
+    assert s.samples[0].t == 0.0 and min(x.t for x in s.samples) == 0.0 and s.samples[-1].t < 10.5
+    assert s.params[0].t == 0.0 and 0.0 <= s.angles.t[0] < 0.1  # calibrated before: angles from the start
+    for suffix in (".csv", ".estimates.csv", ".angles.csv"):  # each file says what t is
+        head = path.with_name(f"mid{suffix}").read_text().splitlines()[:3]
+        assert any("t = seconds since the session's first sample" in line for line in head), (suffix, head)
+
+    player = SessionPlayer(path)
+    assert player.t0 == 0.0  # the timeline's 0 is the session's 0
+    first_row = float(player.pose_t[0]) - player.t0  # where the first joint-angle row sits on the timeline
+    _, t_mot, _ = read_mot(export_session(path, "mot", log=lambda _: None))
+    t_csv, _ = read_angles_csv(export_session(path, "csv", log=lambda _: None))
+    header, t_sto, _ = read_sto(export_session(path, "sto", log=lambda _: None))
+    notes: list[str] = []
+    read_bvh(export_session(path, "bvh", log=notes.append))
+    assert t_mot[0] == t_csv[0] == t_sto[0] == first_row == s.angles.t[0]
+    np.testing.assert_array_equal(t_mot, s.angles.t)  # row for row the session's own times
+    assert float(header["source_t0"]) == s.source_t0
+    assert any(f"BVH frame 0 is at t = {first_row:.3f} s" in n for n in notes), notes
