@@ -617,7 +617,7 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
             return write_angles_csv(dest, t, angles, metadata=meta)
         return write_mot(dest, t, angles, name=f"{trial.name} joint angles (agof-viz)", metadata=meta)
     body = res.limb.calibration.body  # type: ignore[union-attr]
-    say(f"{trial.name}: BVH frame 0 is at t = {t[0]:.3f} s ({TIME_BASE})")
+    say(f"{trial.name}: BVH frame 0 is at t = {t[0]:.3f} s, {TIME_BASE}")
     return write_bvh(dest, t, pose.humerus[rows], pose.forearm[rows], _lengths(res, say), units,
                      side=res.limb.side, ground_from_enu=ground_from_enu(body))
 

@@ -172,6 +172,42 @@ def test_bad_recording_name_is_refused_and_writes_nothing(viewer):
     assert not list(tmp.rglob("evil*")) and not list(tmp.parent.glob("evil*"))
 
 
+def test_two_recordings_in_a_row_keep_both_sessions_and_the_name_moves_on(viewer):
+    """Issue 20: the name field kept the app's start time, so a second Start/Stop rewrote the first session
+    without a word. Now the page's name moves on after each stop, and a name typed that is taken is
+    recorded as the next free one, said in the page; the first session stays as it was."""
+    from playwright.sync_api import expect
+
+    _, pipeline, pg, tmp = viewer
+    folder = tmp / "recordings"
+    tab(pg, "Record / Replay")
+    name = text_input(pg, "Recording name")
+    first = "study A"  # a name a user types (the shared page's field may hold another test's)
+    name.fill(first)
+    name.press("Enter")
+
+    def record(said: str = "") -> str:
+        pg.get_by_role("button", name="Start recording").click(timeout=PAGE)
+        assert wait_until(lambda: pipeline.snapshot(history=False).recording is not None, PY)
+        recorded = pipeline.snapshot(history=False).recording
+        shows(pg, said or f"recording to {recorded}")  # the page's answer to Start
+        assert wait_until(lambda: pipeline.recording_info().samples.get(1, 0) > 20, PY)  # type: ignore[union-attr]
+        pg.get_by_role("button", name="Stop recording").click(timeout=PAGE)
+        shows(pg, f"Saved {recorded}")
+        return recorded  # type: ignore[return-value]
+
+    assert record() == f"{first}.csv"
+    expect(name).not_to_have_value(first, timeout=PAGE)  # moved on after the stop
+    kept = {f.name: f.read_bytes() for f in folder.glob(f"{first}.*")}
+    assert len(kept) == 5
+    name.fill(first)  # typed again: the first session's name
+    name.press("Enter")
+    assert record(f"{first}.csv exists: a recording never overwrites another") == f"{first}-2.csv"
+    assert {f.name: f.read_bytes() for f in folder.glob(f"{first}.*")} == kept  # untouched
+    assert len(list(folder.glob(f"{first}-2.*"))) == 5
+    expect(name).not_to_have_value(re.compile(f"^{re.escape(first)}(-2)?$"), timeout=PAGE)
+
+
 def test_text_in_a_number_field_changes_nothing(viewer):
     _, pipeline, pg, _ = viewer
     url, params = pipeline.snapshot().stats.url, pipeline.params()
