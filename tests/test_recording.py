@@ -457,3 +457,65 @@ def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_
     np.testing.assert_array_equal(t_mot, s.angles.t)  # row for row the session's own times
     assert float(header["source_t0"]) == s.source_t0
     assert any(f"BVH frame 0 is at t = {first_row:.3f} s" in n for n in notes), notes
+
+
+def test_a_taken_name_is_never_overwritten_from_any_path(tmp_path, capsys, monkeypatch):
+    """A session is all its files, exports included: the writer refuses a taken name, create_session and
+    the pipeline take the next free one, the record CLI refuses an explicit OUT unless --next-free."""
+    from agof_viz.recording import SessionExistsError, create_session, free_session
+
+    (tmp_path / "exports").mkdir()
+    (tmp_path / "exports" / "old.sto").write_text("x")  # only an export of it is left: still taken
+    (tmp_path / "legacy_angles.csv").write_text("x")  # an export under the name used before exports/
+    for name in ("old", "legacy"):
+        with pytest.raises(SessionExistsError, match="never overwrites"):
+            SessionWriter(tmp_path / name)
+        assert free_session(tmp_path / name).base.name == f"{name}-2"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["exports", "legacy_angles.csv"]  # nothing made
+    w = create_session(tmp_path / "old.csv", source="test")
+    w.close()
+    assert w.paths.base.name == "old-2" and free_session(tmp_path / "old").base.name == "old-3"
+    with pytest.raises(SessionExistsError):
+        create_session(tmp_path / "old-2", next_free=False)
+    (tmp_path / "race.params.jsonl").write_text("x")  # made by another writer after the check passed:
+    with monkeypatch.context() as m:  # the exclusive open still refuses, and the writer removes its own
+        m.setattr(recording.SessionPaths, "taken", lambda self: [])
+        with pytest.raises(SessionExistsError, match=r"race\.params\.jsonl"):
+            SessionWriter(tmp_path / "race")
+    assert sorted(f.name for f in tmp_path.glob("race*")) == ["race.params.jsonl"]
+    assert (tmp_path / "race.params.jsonl").read_text() == "x"
+
+    src = _session_file(tmp_path, {0: "a", 1: "b"}, seconds=2.0)
+    cal = ["--no-calibrate", "--calibration", str(tmp_path / "cal")]
+    assert record_main(["--source", str(src), "--seconds", "1", *cal, str(tmp_path / "old")]) == 2
+    err = capsys.readouterr().err
+    assert "old.sto exists and a session is never overwritten" in err
+    assert "--next-free to record as old-3" in err
+    assert record_main(["--source", str(src), "--seconds", "1", *cal, "--next-free",
+                        str(tmp_path / "old")]) == 0
+    captured = capsys.readouterr()
+    assert "recording as old-3" in captured.err and "old-3.csv" in captured.out
+    assert load_session(tmp_path / "old-3").complete and (tmp_path / "exports" / "old.sto").read_text() == "x"
+
+
+def test_another_boards_sample_older_than_the_sessions_first_is_not_part_of_it(tmp_path):
+    """Two boards' samples cross by a few ms: the session starts at its first sample (t = 0), so an older
+    one of the other board is left out and no time in the session is negative."""
+    from agof_viz.pipeline.recorder import LiveRecorder
+
+    said: list[str] = []
+    rec = LiveRecorder(said.append)
+    limb = UpperLimb()
+    assert rec.start(tmp_path / "x", source="test", sensors={0: "upper_arm", 1: "forearm"}, calibrations={},
+                     limb=limb) == "recording to x.csv"
+    q, b = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
+    params = lambda: (AgofParams(), {})  # noqa: E731
+    names = lambda: {0: "upper_arm", 1: "forearm"}  # noqa: E731
+    for sensor, t in ((0, 100.0), (1, 99.995), (1, 100.005), (0, 100.01)):
+        rec.sample(MargSample(sensor, t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None), q, b, False, False, params,
+                   names)
+    rec.stop()
+    s = load_session(tmp_path / "x")
+    assert [(x.sensor, x.t) for x in s.samples] == [(0, 0.0), (1, 100.005 - 100.0), (0, 100.01 - 100.0)]
+    assert s.source_t0 == 100.0 and s.params[0].t == 0.0 and len(s.estimates[1].t) == 1
+    assert said == ["recording saved: x.csv (3 samples)"]
