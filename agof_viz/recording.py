@@ -140,11 +140,11 @@ def free_session(path: str | os.PathLike[str]) -> SessionPaths:
     """The session ``path`` names (any of its files, or ``NAME``) if none of its files exist, else the first
     free one of ``NAME-2``, ``NAME-3``, … (a check, not a reservation: :func:`create_session` creates the
     files exclusively, so a race still cannot overwrite)."""
-    paths = session_paths(path)
+    wanted = paths = session_paths(path)
     k = 1
     while paths.taken():
         k += 1
-        paths = session_paths(path).with_name(f"{session_paths(path).base.name}-{k}")
+        paths = wanted.with_name(f"{wanted.base.name}-{k}")
     return paths
 
 
@@ -367,13 +367,14 @@ class SessionWriter:
     def _rel(self, t: float) -> float:
         """``t`` (the source's clock) as seconds since the session's first row; the first row sets the
         origin, which goes into the sidecar at once (``source_t0``), so a crash keeps it."""
-        if self.t0 is None:
+        t0 = self.t0
+        if t0 is None:  # only the owner's thread writes rows, so only it sets the origin
             with self._lock:
                 self._check()
-                self.t0 = float(t)
-                self._sidecar.update(time_base=TIME_BASE, source_t0=self.t0, first_sample_time=_utc_now())
+                self.t0 = t0 = float(t)
+                self._sidecar.update(time_base=TIME_BASE, source_t0=t0, first_sample_time=_utc_now())
                 _write_json_atomic(self.paths.sidecar, self._sidecar)
-        return float(t) - self.t0
+        return float(t) - t0
 
     def write_sample(self, s: MargSample) -> None:
         """One raw sample (v1 CSV row, the file any replay reads alone), its time made the session's."""
