@@ -480,7 +480,10 @@ def test_two_virtual_boards_with_one_sensor_each_make_the_two_board_source(tmp_p
              _board("--sensor", "1", "--format", "motioncal", "--link", links[1], "--seconds", "20")]
     try:
         src = open_source(links)
-        got = collect(src, 300, 15.0)
+        got: list[MargSample] = []
+        end = time.monotonic() + 20.0  # each board from its own start on: until both have sent 100
+        while min(sum(x.sensor == k for x in got) for k in (0, 1)) <= 100 and time.monotonic() < end:
+            got.extend(src.read(timeout=0.1))
         stats = src.stats
         src.close()
     finally:
