@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import math
 import os
@@ -97,24 +98,31 @@ def write_session(path: Path) -> dict[str, object]:
 
 
 def test_a_session_loads_back_bit_for_bit(tmp_path):
+    """Every value comes back exactly; every time as the session's (seconds since its first row, here its
+    first sample), with the source's clock there in the sidecar."""
     put = write_session(tmp_path / "s1.csv")
     names = recording.default_angle_names()
+    t0 = put["samples"][0].t  # type: ignore[index]
+    assert t0 != 0.0
     for given in ("s1", "s1.csv", "s1.json", "s1.estimates.csv", "s1.params.jsonl"):
         s = load_session(tmp_path / given)
         assert s.paths.base == tmp_path / "s1" and s.complete and not s.notes
         assert set(s.skipped.values()) == {0}
+        assert s.source_t0 == t0 and s.info["time_base"] == "seconds since the session's first sample"
         assert len(s.samples) == len(put["samples"])  # type: ignore[arg-type]
-        assert all(same_sample(a, b) for a, b in zip(s.samples, put["samples"], strict=True))  # type: ignore[call-overload]
+        assert s.samples[0].t == 0.0
+        assert all(same_sample(a, dataclasses.replace(b, t=b.t - t0))
+                   for a, b in zip(s.samples, put["samples"], strict=True))  # type: ignore[call-overload]
         for sid in (0, 1):
             rows = [e for e in put["estimates"] if e[0] == sid]  # type: ignore[attr-defined]
             got = s.estimates[sid]
-            assert bits(got.t) == bits([e[1] for e in rows])
+            assert bits(got.t) == bits([e[1] - t0 for e in rows])
             assert bits(got.quat) == bits([e[2] for e in rows])
             assert bits(got.bias) == bits([e[3] for e in rows])
             assert got.acc_rejected.tolist() == [e[4] for e in rows]
             assert got.mag_rejected.tolist() == [e[5] for e in rows]
         rows = put["angles"]
-        assert bits(s.angles.t) == bits([r[0] for r in rows])  # type: ignore[union-attr]
+        assert bits(s.angles.t) == bits([r[0] - t0 for r in rows])  # type: ignore[union-attr]
         assert list(s.angles.angles) == list(names)
         for k in names:  # an unreliable angle is an empty cell, read as NaN
             want = [math.nan if r[2][k] else r[1][k] for r in rows]  # type: ignore[union-attr]
@@ -123,10 +131,12 @@ def test_a_session_loads_back_bit_for_bit(tmp_path):
             assert bits(s.angles.positions[k]) == bits([r[3][k] for r in rows])  # type: ignore[union-attr]
         for k in recording.SEGMENTS:
             assert bits(s.angles.segments[k]) == bits([r[4][k] for r in rows])  # type: ignore[union-attr]
-        assert [(c.t, c.sensor, c.params) for c in s.params] == put["params"]
+        want = [(t - t0, c, p) for t, c, p in put["params"]]  # type: ignore[attr-defined]
+        assert [(c.t, c.sensor, c.params) for c in s.params] == want
         assert type(s.params[1].params.beta) is int  # an int stays an int
-        assert s.params_at(0.25, 1).beta == 1 and s.params_at(0.35, 1).frame == "NED"  # type: ignore[union-attr]
-        assert s.params_at(0.35, 0).eps_acc == math.inf and s.params_at(-5.0, 0) == AgofParams.paper()
+        assert s.params_at(0.25 - t0, 1).beta == 1  # type: ignore[union-attr]
+        assert s.params_at(0.35 - t0, 1).frame == "NED"  # type: ignore[union-attr]
+        assert s.params_at(0.35 - t0, 0).eps_acc == math.inf and s.params_at(-5.0, 0) == AgofParams.paper()
         assert s.sensors == {0: "upper_arm", 1: "forearm"}
         assert s.calibrations == {"upper_arm": put["cal"]}
         limb: UpperLimb = put["limb"]  # type: ignore[assignment]
@@ -184,8 +194,8 @@ def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
         angles = tmp_path / "killed.angles.csv"
         assert wait_until(lambda: angles.is_file() and angles.read_text().count("\n") > 3 + 30, 20.0), \
             proc.stderr.read1().decode() if proc.poll() is not None else "no angles yet"  # type: ignore[union-attr]
-        angles_on_disk = angles.read_text().count("\n") - 3  # magic, units, header
-        on_disk = (tmp_path / "killed.csv").read_text().count("\n") - 5  # magic, units, 2 metadata, header
+        angles_on_disk = angles.read_text().count("\n") - 4  # magic, time base, units, header
+        on_disk = (tmp_path / "killed.csv").read_text().count("\n") - 6  # magic, units, 3 metadata, header
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
@@ -193,6 +203,7 @@ def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     s = load_session(out)
     assert not s.complete and s.info["format"] == "agof-viz session v1"
+    assert s.source_t0 is not None and s.samples[0].t == 0.0  # the time base is on disk from the first row
     assert s.sensors == {0: "upper_arm", 1: "forearm"}
     assert s.limb is not None and s.limb.calibration is not None  # rewritten when the limb was calibrated
     assert len(s.samples) >= on_disk > 150  # every complete line that had reached the disk loads
@@ -238,7 +249,8 @@ class FullDisk:
 def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loads(tmp_path, monkeypatch):
     budget = [150_000]  # about a second and a half of the simulator's session
     real_open = recording._open_text
-    monkeypatch.setattr(recording, "_open_text", lambda path: FullDisk(real_open(path), budget))
+    monkeypatch.setattr(recording, "_open_text",
+                        lambda path, mode="w": FullDisk(real_open(path, mode), budget))
     p = Pipeline("sim://arm?seed=3", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:
         path = p.start_recording("full")
@@ -259,12 +271,18 @@ def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loa
     assert len(read_recording(path).samples) == len(s.samples)  # the raw file replays as it is
 
 
-def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_path):
+def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_path, monkeypatch):
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full")
     rec = tmp_path / "rec"
     rec.mkdir()
-    (rec / "x.estimates.csv").symlink_to("/dev/full")  # the kernel's ENOSPC on the first flush
+    real_open = recording._open_text
+
+    def full(path: Path, mode: str = "w"):  # the estimates on /dev/full: ENOSPC on the first flush
+        on_full = path.name.endswith(".estimates.csv")
+        return real_open(Path("/dev/full"), "w") if on_full else real_open(path, mode)
+
+    monkeypatch.setattr(recording, "_open_text", full)
     p = Pipeline("sim://arm?seed=3", recordings=rec, calibrations=tmp_path / "cal").start()
     try:
         p.start_recording("x")
@@ -274,6 +292,7 @@ def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_p
         assert wait_until(lambda: p.snapshot().processed > n, 3.0)
     finally:
         p.close()
+    assert not any(rec.iterdir())  # the refused session's empty files are not left behind
 
 
 def test_the_pipeline_records_parameter_changes_at_their_sample_time(tmp_path):
@@ -398,3 +417,105 @@ def test_record_says_the_file_ended_only_when_it_cut_the_recording_short(tmp_pat
     assert err[-1].startswith("agof_viz.record: the file ended after 2.99 s of the 100 s asked for")
     assert record_main(["--source", str(src), "--seconds", "2.99", *cal, str(tmp_path / "exact")]) == 0
     assert "ended" not in capsys.readouterr().err  # the whole file was asked for: a full run
+
+
+@pytest.mark.slow
+def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_and_timeline_agree(tmp_path):
+    """Issue 20's "two time bases": a recording started 4 s into a run once exported t = 4… while the
+    timeline showed 0…; now the session's files, the timeline and every export count from the session's
+    first sample, and the sidecar keeps the source's clock there."""
+    from agof_viz.export import export_session, read_angles_csv, read_bvh, read_mot, read_sto
+    from agof_viz.player import SessionPlayer
+
+    p = Pipeline("sim://arm?seed=2&speed=4&seconds=14", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal").start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).t > 4.0, 60.0)
+        path = p.start_recording("mid")
+        assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 60.0)  # type: ignore[union-attr]
+        p.stop_recording()
+        assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
+    finally:
+        p.close()
+    s = load_session(path)
+    assert s.source_t0 is not None and s.source_t0 > 4.0  # the simulator's clock at the first sample
+    assert s.samples[0].t == 0.0 and min(x.t for x in s.samples) == 0.0 and s.samples[-1].t < 10.5
+    assert s.params[0].t == 0.0 and 0.0 <= s.angles.t[0] < 0.1  # calibrated before: angles from the start
+    for suffix in (".csv", ".estimates.csv", ".angles.csv"):  # each file says what t is
+        head = path.with_name(f"mid{suffix}").read_text().splitlines()[:3]
+        assert any("t = seconds since the session's first sample" in line for line in head), (suffix, head)
+
+    player = SessionPlayer(path)
+    assert player.t0 == 0.0  # the timeline's 0 is the session's 0
+    first_row = float(player.pose_t[0]) - player.t0  # where the first joint-angle row sits on the timeline
+    _, t_mot, _ = read_mot(export_session(path, "mot", log=lambda _: None))
+    t_csv, _ = read_angles_csv(export_session(path, "csv", log=lambda _: None))
+    header, t_sto, _ = read_sto(export_session(path, "sto", log=lambda _: None))
+    notes: list[str] = []
+    read_bvh(export_session(path, "bvh", log=notes.append))
+    assert t_mot[0] == t_csv[0] == t_sto[0] == first_row == s.angles.t[0]
+    np.testing.assert_array_equal(t_mot, s.angles.t)  # row for row the session's own times
+    assert float(header["source_t0"]) == s.source_t0
+    assert any(f"BVH frame 0 is at t = {first_row:.3f} s" in n for n in notes), notes
+
+
+def test_a_taken_name_is_never_overwritten_from_any_path(tmp_path, capsys, monkeypatch):
+    """A session is all its files, exports included: the writer refuses a taken name, create_session and
+    the pipeline take the next free one, the record CLI refuses an explicit OUT unless --next-free."""
+    from agof_viz.recording import SessionExistsError, create_session, free_session
+
+    (tmp_path / "exports").mkdir()
+    (tmp_path / "exports" / "old.sto").write_text("x")  # only an export of it is left: still taken
+    (tmp_path / "legacy_angles.csv").write_text("x")  # an export under the name used before exports/
+    for name in ("old", "legacy"):
+        with pytest.raises(SessionExistsError, match="never overwrites"):
+            SessionWriter(tmp_path / name)
+        assert free_session(tmp_path / name).base.name == f"{name}-2"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["exports", "legacy_angles.csv"]  # nothing made
+    w = create_session(tmp_path / "old.csv", source="test")
+    w.close()
+    assert w.paths.base.name == "old-2" and free_session(tmp_path / "old").base.name == "old-3"
+    with pytest.raises(SessionExistsError):
+        create_session(tmp_path / "old-2", next_free=False)
+    (tmp_path / "race.params.jsonl").write_text("x")  # made by another writer after the check passed:
+    with monkeypatch.context() as m:  # the exclusive open still refuses, and the writer removes its own
+        m.setattr(recording.SessionPaths, "taken", lambda self: [])
+        with pytest.raises(SessionExistsError, match=r"race\.params\.jsonl"):
+            SessionWriter(tmp_path / "race")
+    assert sorted(f.name for f in tmp_path.glob("race*")) == ["race.params.jsonl"]
+    assert (tmp_path / "race.params.jsonl").read_text() == "x"
+
+    src = _session_file(tmp_path, {0: "a", 1: "b"}, seconds=2.0)
+    cal = ["--no-calibrate", "--calibration", str(tmp_path / "cal")]
+    assert record_main(["--source", str(src), "--seconds", "1", *cal, str(tmp_path / "old")]) == 2
+    err = capsys.readouterr().err
+    assert "old.sto exists and a session is never overwritten" in err
+    assert "--next-free to record as old-3" in err
+    assert record_main(["--source", str(src), "--seconds", "1", *cal, "--next-free",
+                        str(tmp_path / "old")]) == 0
+    captured = capsys.readouterr()
+    assert "recording as old-3" in captured.err and "old-3.csv" in captured.out
+    assert load_session(tmp_path / "old-3").complete and (tmp_path / "exports" / "old.sto").read_text() == "x"
+
+
+def test_another_boards_sample_older_than_the_sessions_first_is_not_part_of_it(tmp_path):
+    """Two boards' samples cross by a few ms: the session starts at its first sample (t = 0), so an older
+    one of the other board is left out and no time in the session is negative."""
+    from agof_viz.pipeline.recorder import LiveRecorder
+
+    said: list[str] = []
+    rec = LiveRecorder(said.append)
+    limb = UpperLimb()
+    assert rec.start(tmp_path / "x", source="test", sensors={0: "upper_arm", 1: "forearm"}, calibrations={},
+                     limb=limb) == "recording to x.csv"
+    q, b = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
+    params = lambda: (AgofParams(), {})  # noqa: E731
+    names = lambda: {0: "upper_arm", 1: "forearm"}  # noqa: E731
+    for sensor, t in ((0, 100.0), (1, 99.995), (1, 100.005), (0, 100.01)):
+        rec.sample(MargSample(sensor, t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None), q, b, False, False, params,
+                   names)
+    rec.stop()
+    s = load_session(tmp_path / "x")
+    assert [(x.sensor, x.t) for x in s.samples] == [(0, 0.0), (1, 100.005 - 100.0), (0, 100.01 - 100.0)]
+    assert s.source_t0 == 100.0 and s.params[0].t == 0.0 and len(s.estimates[1].t) == 1
+    assert said == ["recording saved: x.csv (3 samples)"]
