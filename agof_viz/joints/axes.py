@@ -4,13 +4,14 @@ heading is not known, the heading that makes the relative rate fit the joint bes
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from agof_viz import quaternion as qt
 from agof_viz.joints.params import AXIS_EVALS, AXIS_PLANAR
+from agof_viz.quaternion import rotate_s
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -22,37 +23,219 @@ def _sph(x: FloatArray) -> FloatArray:
 AxisFit = tuple[FloatArray, FloatArray, float, FloatArray | None]
 
 
+@njit(cache=True)
+def _residual(p, rel, wrel, scale, out):
+    """:func:`_elbow_residual` into ``out`` (n rows of rate, then n of angle when ``scale`` > 0)."""
+    n = rel.shape[0]
+    c0, c1 = math.cos(p[0]), math.cos(p[2])
+    a1x, a1y, a1z = c0 * math.cos(p[1]), c0 * math.sin(p[1]), math.sin(p[0])
+    a2x, a2y, a2z = c1 * math.cos(p[3]), c1 * math.sin(p[3]), math.sin(p[2])
+    mean = 0.0
+    for i in range(n):
+        bx, by, bz = rotate_s(rel[i, 0], rel[i, 1], rel[i, 2], rel[i, 3], a2x, a2y, a2z)
+        nx, ny, nz = a1y * bz - a1z * by, a1z * bx - a1x * bz, a1x * by - a1y * bx
+        out[i] = (nx * wrel[i, 0] + ny * wrel[i, 1] + nz * wrel[i, 2]) / max(math.sqrt(nx * nx + ny * ny
+                                                                                      + nz * nz), 1e-6)
+        if scale != 0.0:
+            d = bx * a1x + by * a1y + bz * a1z
+            out[n + i] = d
+            mean += d
+    if scale != 0.0:
+        mean /= n
+        for i in range(n):
+            out[n + i] = scale * (out[n + i] - mean)
+
+
 def _elbow_residual(p: FloatArray, rel: FloatArray, wrel: FloatArray, scale: float) -> FloatArray:
     """An elbow's residuals for axes p (j₁, j₂ in spherical angles): per row the relative rate off the
     plane of j₁ and R(rel) j₂, then (weighted by ``scale``, rad/s) how far the angle between the axes
     strays from its mean. The rate alone also fits other pairs of axes on some motions (the two long axes
     of an arm that flexes and turns in phases); only the true pair keeps its angle."""
-    b = qt.rotate(rel, np.tile(_sph(p[2:]), (rel.shape[0], 1)))
-    a1 = _sph(p[:2])
-    nrm = np.cross(a1, b)
-    rate = np.sum(nrm * wrel, axis=1) / np.maximum(np.linalg.norm(nrm, axis=1), 1e-6)
-    if scale == 0.0:
-        return rate
-    dots = b @ a1
-    return np.concatenate([rate, scale * (dots - dots.mean())])
+    out = np.empty(rel.shape[0] * (1 if scale == 0.0 else 2))
+    _residual(np.asarray(p, dtype=np.float64), np.ascontiguousarray(rel), np.ascontiguousarray(wrel),
+              float(scale), out)
+    return out
 
 
 ELBOW_STARTS = tuple(np.array([a, b, -a, b + 1.0]) for a in (0.3, -0.3) for b in (0.0, 1.5, 3.0, -1.5))
 """Cold starts of an elbow fit (spherical angles of j₁, j₂): the axes are not known in either frame."""
+HUBER_SCALE = 0.1
+"""rad/s: residuals beyond this count linearly in an elbow fit (Huber's loss)."""
+_EPS = float(np.finfo(np.float64).eps)
+
+
+@njit(cache=True)
+def _huber(f, fs, rho0, rho1, rho2):
+    """Huber's ρ(z), ρ'(z), ρ''(z) of z = (f/fs)², scaled as scipy's ``least_squares`` does; the cost."""
+    total = 0.0
+    for i in range(f.shape[0]):
+        z = (f[i] / fs) ** 2
+        if z <= 1.0:
+            rho0[i], rho1[i], rho2[i] = z * fs * fs, 1.0, 0.0
+        else:
+            r = math.sqrt(z)
+            rho0[i], rho1[i], rho2[i] = (2.0 * r - 1.0) * fs * fs, 1.0 / r, -0.5 / (z * r) / (fs * fs)
+        total += rho0[i]
+    return 0.5 * total
+
+
+@njit(cache=True)
+def _jacobian(x, f, rel, wrel, scale, jac, work):
+    """Forward differences of the residuals at x (``f``), with scipy's steps (√ε · max(1, |x|))."""
+    h = math.sqrt(_EPS)
+    for j in range(x.shape[0]):
+        x1 = x.copy()
+        step = h * (1.0 if x[j] >= 0 else -1.0) * max(1.0, abs(x[j]))
+        x1[j] = x[j] + step
+        _residual(x1, rel, wrel, scale, work)
+        dx = x1[j] - x[j]
+        for i in range(f.shape[0]):
+            jac[i, j] = (work[i] - f[i]) / dx
+
+
+@njit(cache=True)
+def _robust(jac, f, rho1, rho2):
+    """Jacobian and residuals scaled for the robust loss (scipy's ``scale_for_robust_loss_function``)."""
+    for i in range(f.shape[0]):
+        s = rho1[i] + 2.0 * rho2[i] * f[i] ** 2
+        s = math.sqrt(max(s, _EPS))
+        f[i] *= rho1[i] / s
+        for j in range(jac.shape[1]):
+            jac[i, j] *= s
+
+
+@njit(cache=True)
+def _trust_step(uf, s, v, delta, alpha):
+    """The trust-region step of scipy's ``solve_lsq_trust_region`` (Moré's method on one SVD): the step
+    and its Levenberg-Marquardt parameter."""
+    n, m = s.shape[0], uf.shape[0]
+    suf = s * uf
+    full_rank = m >= n and s[-1] > _EPS * m * s[0]
+    if full_rank:
+        p = -v @ (uf / s)
+        if math.sqrt(np.sum(p * p)) <= delta:
+            return p, 0.0
+    upper = math.sqrt(np.sum(suf * suf)) / delta
+    lower = 0.0
+    if full_rank:
+        pn = math.sqrt(np.sum(suf**2 / s**4))
+        lower = -(pn - delta) / (-np.sum(suf**2 / s**6) / pn)
+    if not full_rank and alpha == 0:
+        alpha = max(0.001 * upper, math.sqrt(lower * upper))
+    for _ in range(10):
+        if alpha < lower or alpha > upper:
+            alpha = max(0.001 * upper, math.sqrt(lower * upper))
+        denom = s**2 + alpha
+        pn = math.sqrt(np.sum((suf / denom) ** 2))
+        phi = pn - delta
+        dphi = -np.sum(suf**2 / denom**3) / pn
+        if phi < 0:
+            upper = alpha
+        ratio = phi / dphi
+        lower = max(lower, alpha - ratio)
+        alpha -= (phi + delta) * ratio / delta
+        if abs(phi) < 0.01 * delta:
+            break
+    p = -v @ (suf / (s**2 + alpha))
+    p *= delta / math.sqrt(np.sum(p * p))
+    return p, alpha
+
+
+@njit(cache=True)
+def _least_squares(x0, rel, wrel, scale, max_nfev):
+    """scipy's ``least_squares(method="trf", loss="huber", f_scale=HUBER_SCALE)`` (forward-difference
+    Jacobian, exact trust-region solver, tolerances 1e-8) of :func:`_residual`, compiled: the same steps,
+    so the same answers. Returns the axes' spherical angles and the robust cost."""
+    tol = 1e-8
+    fs = HUBER_SCALE
+    m = rel.shape[0] * (1 if scale == 0.0 else 2)
+    f, f_new, work = np.empty(m), np.empty(m), np.empty(m)
+    rho0, rho1, rho2 = np.empty(m), np.empty(m), np.empty(m)
+    jac = np.empty((m, x0.shape[0]))
+    x = x0.copy()
+    _residual(x, rel, wrel, scale, f)
+    nfev = 1
+    _jacobian(x, f, rel, wrel, scale, jac, work)
+    cost = _huber(f, fs, rho0, rho1, rho2)
+    _robust(jac, f, rho1, rho2)
+    g = jac.T @ f
+    delta = math.sqrt(np.sum(x0 * x0))
+    if delta == 0:
+        delta = 1.0
+    alpha = 0.0
+    done = False
+    while True:
+        if np.max(np.abs(g)) < tol:
+            done = True
+        if done or nfev == max_nfev:
+            break
+        u, s, vt = np.linalg.svd(jac, full_matrices=False)
+        v = vt.T.copy()
+        uf = u.T @ f
+        reduction = -1.0
+        cost_new = cost
+        x_new = x
+        while reduction <= 0 and nfev < max_nfev:
+            step, alpha = _trust_step(uf, s, v, delta, alpha)
+            js = jac @ step
+            predicted = -(0.5 * np.sum(js * js) + np.sum(step * g))
+            x_new = x + step
+            _residual(x_new, rel, wrel, scale, f_new)
+            nfev += 1
+            step_norm = math.sqrt(np.sum(step * step))
+            if not np.all(np.isfinite(f_new)):
+                delta = 0.25 * step_norm
+                continue
+            cost_new = _huber(f_new, fs, work, rho1, rho2)
+            reduction = cost - cost_new
+            if predicted > 0:
+                ratio = reduction / predicted
+            elif predicted == 0 and reduction == 0:
+                ratio = 1.0
+            else:
+                ratio = 0.0
+            delta_new = delta
+            if ratio < 0.25:
+                delta_new = 0.25 * step_norm
+            elif ratio > 0.75 and step_norm > 0.95 * delta:
+                delta_new = 2.0 * delta
+            ftol_ok = reduction < tol * cost and ratio > 0.25
+            xtol_ok = step_norm < tol * (tol + math.sqrt(np.sum(x * x)))
+            if ftol_ok or xtol_ok:
+                done = True
+                break
+            alpha *= delta / delta_new
+            delta = delta_new
+        if reduction > 0:
+            x = x_new
+            f[:] = f_new
+            cost = cost_new
+            _jacobian(x, f, rel, wrel, scale, jac, work)
+            _huber(f, fs, rho0, rho1, rho2)
+            _robust(jac, f, rho1, rho2)
+            g = jac.T @ f
+    return x, cost
+
+
+@njit(cache=True)
+def _elbow_fits(rel, wrel, starts, max_nfev):
+    """One elbow fit per row of ``starts``: (k, 4) answers and (k,) costs."""
+    scale = math.sqrt(np.sum(wrel * wrel) / wrel.shape[0])
+    xs = np.empty_like(starts)
+    costs = np.empty(starts.shape[0])
+    for k in range(starts.shape[0]):
+        x, c = _least_squares(starts[k], rel, wrel, scale, max_nfev)
+        xs[k] = x
+        costs[k] = c
+    return xs, costs
 
 
 def _fit_elbow(rel: FloatArray, wrel: FloatArray, starts: list[FloatArray] | tuple[FloatArray, ...],
-               max_nfev: int | None = None) -> list[Any]:
+               max_nfev: int | None = None) -> tuple[FloatArray, FloatArray]:
     """Least-squares fits of an elbow's axes to these relative orientations and rates (Huber, residuals
-    of :func:`_elbow_residual`), one per start."""
-    from scipy.optimize import least_squares
-
-    scale = float(np.sqrt(np.mean(np.sum(wrel**2, axis=1))))
-
-    def residual(p: FloatArray) -> FloatArray:
-        return _elbow_residual(p, rel, wrel, scale)
-
-    return [least_squares(residual, s0, loss="huber", f_scale=0.1, max_nfev=max_nfev) for s0 in starts]
+    of :func:`_elbow_residual`), one per start: the answers (k, 4) and their costs (k,)."""
+    rel, wrel = (np.ascontiguousarray(v, dtype=np.float64) for v in (rel, wrel))
+    return _elbow_fits(rel, wrel, np.array(starts, dtype=np.float64), 400 if max_nfev is None else max_nfev)
 
 
 def _sph_of(v: FloatArray) -> FloatArray:
@@ -99,17 +282,18 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
         h = _sph_of(hint2 / np.linalg.norm(hint2))
         starts += [np.array([x[0], x[1], h[0], h[1]]) for x in ELBOW_STARTS]
     # a warm start is near its answer: a few evaluations do (the fit runs in the pipeline thread)
-    sols = _fit_elbow(rel, wrel, starts, AXIS_EVALS if warm is not None else None)
-    best = min(sols, key=lambda sol: sol.cost)
+    xs, costs = _fit_elbow(rel, wrel, starts, AXIS_EVALS if warm is not None else None)
+    best = int(np.argmin(costs))
     if hint2 is not None:
-        tied = [sol for sol in sols if sol.cost <= HINT_TIE * best.cost]
-        best = max(tied, key=lambda sol: abs(float(_sph(sol.x[2:]) @ hint2)))
-    rms = float(np.sqrt(np.mean(_elbow_residual(best.x, rel, wrel, 0.0)[: rel.shape[0]] ** 2)))
-    a1, a2 = _sph(best.x[:2]), _sph(best.x[2:])
+        tied = [k for k in range(costs.size) if costs[k] <= HINT_TIE * costs[best]]
+        best = max(tied, key=lambda k: abs(float(_sph(xs[k, 2:]) @ hint2)))
+    x = xs[best].copy()
+    rms = float(np.sqrt(np.mean(_elbow_residual(x, rel, wrel, 0.0) ** 2)))
+    a1, a2 = _sph(x[:2]), _sph(x[2:])
     if rms >= AXIS_PLANAR * float(np.sqrt(np.mean(np.sum(wrel**2, axis=1)))):
-        return np.full(3, np.nan), np.full(3, np.nan), math.nan, best.x
+        return np.full(3, np.nan), np.full(3, np.nan), math.nan, x
     c = float(np.median(qt.rotate(rel, np.tile(a2, (rel.shape[0], 1))) @ a1))
-    return a1, a2, c, best.x
+    return a1, a2, c, x
 
 
 HEADING_SEARCH = 10
@@ -157,9 +341,9 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
         for k, a in enumerate(turns):  # each trial heading's best axes, from the last trial's
             r = turned(float(a))
             starts = [warm] if warm is not None else list(ELBOW_STARTS)
-            sol = min(_fit_elbow(r, qt.rotate(r, w2) - w1, starts, 40), key=lambda z: z.cost)
-            warm = sol.x
-            costs[k] = sol.cost
+            xs, fit_costs = _fit_elbow(r, qt.rotate(r, w2) - w1, starts, 40)
+            warm = xs[int(np.argmin(fit_costs))].copy()
+            costs[k] = float(np.min(fit_costs))
     best = int(np.argmin(costs))
     if not np.isfinite(costs[best]):
         return None

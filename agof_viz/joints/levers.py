@@ -1,11 +1,17 @@
 """Lever arms from the joint centre's acceleration: both sensors feel the same acceleration there, so its
 magnitude, which no orientation changes, fixes where the centre is in each sensor's frame (Seel, Schauer and
-Raisch 2012)."""
+Raisch 2012).
+
+The fit is numba-compiled (plain loops over floats, as the filter kernel): it runs between samples on the
+pipeline thread and, over a recording, every few seconds of it."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from agof_viz.joints.params import LEVER_MAX
 
@@ -20,16 +26,76 @@ def angular_acceleration(t: FloatArray, gyr: FloatArray) -> FloatArray:
     return dw
 
 
+@njit(cache=True)
 def _gamma(w: FloatArray, dw: FloatArray) -> FloatArray:
-    """(N, 3, 3) K with K r = ω × (ω × r) + ω̇ × r: the rotational part of a point's acceleration."""
+    """(N, 3, 3) K with K r = ω × (ω × r) + ω̇ × r: the rotational part of a point's acceleration
+    ([ω]×² + [ω̇]×)."""
     n = w.shape[0]
-    wx = np.zeros((n, 3, 3))
-    wx[:, 0, 1], wx[:, 0, 2], wx[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    wx[:, 1, 0], wx[:, 2, 0], wx[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    dx = np.zeros((n, 3, 3))
-    dx[:, 0, 1], dx[:, 0, 2], dx[:, 1, 2] = -dw[:, 2], dw[:, 1], -dw[:, 0]
-    dx[:, 1, 0], dx[:, 2, 0], dx[:, 2, 1] = dw[:, 2], -dw[:, 1], dw[:, 0]
-    return wx @ wx + dx
+    k = np.empty((n, 3, 3))
+    for i in range(n):
+        x, y, z = w[i, 0], w[i, 1], w[i, 2]
+        dx, dy, dz = dw[i, 0], dw[i, 1], dw[i, 2]
+        k[i, 0, 0] = -(y * y + z * z)
+        k[i, 1, 1] = -(x * x + z * z)
+        k[i, 2, 2] = -(x * x + y * y)
+        k[i, 0, 1] = x * y - dz
+        k[i, 1, 0] = x * y + dz
+        k[i, 0, 2] = x * z + dy
+        k[i, 2, 0] = x * z - dy
+        k[i, 1, 2] = y * z - dx
+        k[i, 2, 1] = y * z + dx
+    return k
+
+
+@njit(cache=True)
+def _gauss_newton(acc1, k1, acc2, k2, x, iterations):
+    """The iterations of :func:`fit_levers` from ``x`` (changed in place); False when the normal matrix is
+    singular (the motion does not determine the lever arms)."""
+    n = acc1.shape[0]
+    jac = np.empty((n, 6))
+    e = np.empty(n)
+    for _ in range(iterations):
+        m = 0
+        for i in range(n):
+            g10 = acc1[i, 0] + k1[i, 0, 0] * x[0] + k1[i, 0, 1] * x[1] + k1[i, 0, 2] * x[2]
+            g11 = acc1[i, 1] + k1[i, 1, 0] * x[0] + k1[i, 1, 1] * x[1] + k1[i, 1, 2] * x[2]
+            g12 = acc1[i, 2] + k1[i, 2, 0] * x[0] + k1[i, 2, 1] * x[1] + k1[i, 2, 2] * x[2]
+            g20 = acc2[i, 0] + k2[i, 0, 0] * x[3] + k2[i, 0, 1] * x[4] + k2[i, 0, 2] * x[5]
+            g21 = acc2[i, 1] + k2[i, 1, 0] * x[3] + k2[i, 1, 1] * x[4] + k2[i, 1, 2] * x[5]
+            g22 = acc2[i, 2] + k2[i, 2, 0] * x[3] + k2[i, 2, 1] * x[4] + k2[i, 2, 2] * x[5]
+            n1 = math.sqrt(g10 * g10 + g11 * g11 + g12 * g12)
+            n2 = math.sqrt(g20 * g20 + g21 * g21 + g22 * g22)
+            if not (n1 > 1e-6 and n2 > 1e-6):
+                continue
+            e[m] = n1 - n2
+            for c in range(3):  # d‖g‖/dr = (g/‖g‖)ᵀ K
+                jac[m, c] = (g10 * k1[i, 0, c] + g11 * k1[i, 1, c] + g12 * k1[i, 2, c]) / n1
+                jac[m, 3 + c] = -(g20 * k2[i, 0, c] + g21 * k2[i, 1, c] + g22 * k2[i, 2, c]) / n2
+            m += 1
+        if m == 0:
+            return False
+        scale = 1.4826 * np.median(np.abs(e[:m])) + 1e-9
+        a = np.zeros((6, 6))
+        b = np.zeros(6)
+        for i in range(m):
+            w = min(1.0, 1.5 * scale / max(abs(e[i]), 1e-12))  # Huber
+            for r in range(6):
+                b[r] -= jac[i, r] * w * e[i]
+                for c in range(r, 6):
+                    a[r, c] += jac[i, r] * w * jac[i, c]
+        for r in range(6):
+            for c in range(r):
+                a[r, c] = a[c, r]
+        if not np.all(np.isfinite(a)):
+            return False
+        ev = np.linalg.eigvalsh(a)  # a is symmetric: its condition number is its eigenvalues' ratio
+        if not ev[0] > 0.0 or ev[5] > 1e8 * ev[0]:
+            return False
+        step = np.linalg.solve(a, b)
+        x += step
+        if math.sqrt(np.sum(step * step)) < 1e-4:
+            break
+    return True
 
 
 def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArray,
@@ -37,26 +103,10 @@ def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArra
     """Lever arms (r₁, r₂), (6,) in m, that make ‖a₁ + K₁ r₁‖ = ‖a₂ + K₂ r₂‖ on every sample (Seel 2012),
     by Gauss-Newton with a robust (Huber) weight; None when the motion does not determine them (too little
     rotation) or the answer is no segment's (longer than ``LEVER_MAX``)."""
-    x = np.zeros(6) if start is None else start.copy()
-    for _ in range(iterations):
-        g1 = acc1 + np.einsum("nij,j->ni", k1, x[:3])
-        g2 = acc2 + np.einsum("nij,j->ni", k2, x[3:])
-        n1 = np.linalg.norm(g1, axis=1)
-        n2 = np.linalg.norm(g2, axis=1)
-        ok = (n1 > 1e-6) & (n2 > 1e-6)
-        e = (n1 - n2)[ok]
-        jac = np.hstack([np.einsum("ni,nij->nj", g1[ok] / n1[ok, None], k1[ok]),
-                         -np.einsum("ni,nij->nj", g2[ok] / n2[ok, None], k2[ok])])
-        scale = 1.4826 * float(np.median(np.abs(e))) + 1e-9
-        w = np.minimum(1.0, 1.5 * scale / np.maximum(np.abs(e), 1e-12))  # Huber
-        a = jac.T @ (jac * w[:, None])
-        if np.linalg.cond(a) > 1e8:
-            return None
-        step = np.linalg.solve(a, -(jac.T @ (w * e)))
-        x = x + step
-        if np.linalg.norm(step) < 1e-4:
-            break
+    x = np.zeros(6) if start is None else np.array(start, dtype=np.float64)
+    args = (np.ascontiguousarray(v, dtype=np.float64) for v in (acc1, k1, acc2, k2))
+    if not _gauss_newton(*args, x, iterations):
+        return None
     if not np.all(np.isfinite(x)) or np.linalg.norm(x[:3]) > LEVER_MAX or np.linalg.norm(x[3:]) > LEVER_MAX:
         return None
     return x
-
