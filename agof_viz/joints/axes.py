@@ -105,27 +105,28 @@ def _robust(jac, f, rho1, rho2):
 
 
 @njit(cache=True)
-def _trust_step(uf, s, v, delta, alpha):
-    """The trust-region step of scipy's ``solve_lsq_trust_region`` (Moré's method on one SVD): the step
-    and its Levenberg-Marquardt parameter."""
-    n, m = s.shape[0], uf.shape[0]
-    suf = s * uf
-    full_rank = m >= n and s[-1] > _EPS * m * s[0]
+def _trust_step(suf, s2, v, m, delta, alpha):
+    """The trust-region step of scipy's ``solve_lsq_trust_region`` (Moré's method) from the eigen-
+    decomposition of JᵀJ = V diag(s²) Vᵀ (s², descending; suf = Vᵀ Jᵀ f = s Uᵀ f) instead of J's SVD (the
+    same numbers for a well-conditioned J, without the m × 4 SVD): the step and its Levenberg-Marquardt
+    parameter."""
+    n = s2.shape[0]
+    full_rank = m >= n and s2[-1] > 0.0 and math.sqrt(s2[-1]) > _EPS * m * math.sqrt(max(s2[0], 0.0))
     if full_rank:
-        p = -v @ (uf / s)
+        p = -v @ (suf / s2)
         if math.sqrt(np.sum(p * p)) <= delta:
             return p, 0.0
     upper = math.sqrt(np.sum(suf * suf)) / delta
     lower = 0.0
     if full_rank:
-        pn = math.sqrt(np.sum(suf**2 / s**4))
-        lower = -(pn - delta) / (-np.sum(suf**2 / s**6) / pn)
+        pn = math.sqrt(np.sum(suf**2 / s2**2))
+        lower = -(pn - delta) / (-np.sum(suf**2 / s2**3) / pn)
     if not full_rank and alpha == 0:
         alpha = max(0.001 * upper, math.sqrt(lower * upper))
     for _ in range(10):
         if alpha < lower or alpha > upper:
             alpha = max(0.001 * upper, math.sqrt(lower * upper))
-        denom = s**2 + alpha
+        denom = s2 + alpha
         pn = math.sqrt(np.sum((suf / denom) ** 2))
         phi = pn - delta
         dphi = -np.sum(suf**2 / denom**3) / pn
@@ -136,16 +137,33 @@ def _trust_step(uf, s, v, delta, alpha):
         alpha -= (phi + delta) * ratio / delta
         if abs(phi) < 0.01 * delta:
             break
-    p = -v @ (suf / (s**2 + alpha))
+    p = -v @ (suf / (s2 + alpha))
     p *= delta / math.sqrt(np.sum(p * p))
     return p, alpha
+
+
+@njit(cache=True)
+def _normal(jac, f, a, g):
+    """a = JᵀJ and g = Jᵀf (the gradient), in place."""
+    n = jac.shape[1]
+    a[:, :] = 0.0
+    g[:] = 0.0
+    for i in range(f.shape[0]):
+        for r in range(n):
+            g[r] += jac[i, r] * f[i]
+            for c in range(r, n):
+                a[r, c] += jac[i, r] * jac[i, c]
+    for r in range(n):
+        for c in range(r):
+            a[r, c] = a[c, r]
 
 
 @njit(cache=True)
 def _least_squares(x0, rel, wrel, scale, max_nfev):
     """scipy's ``least_squares(method="trf", loss="huber", f_scale=HUBER_SCALE)`` (forward-difference
     Jacobian, exact trust-region solver, tolerances 1e-8) of :func:`_residual`, compiled: the same steps,
-    so the same answers. Returns the axes' spherical angles and the robust cost."""
+    so the same answers (costs within 1e-12 of scipy's). Returns the axes' spherical angles and the robust
+    cost."""
     tol = 1e-8
     fs = HUBER_SCALE
     m = rel.shape[0] * (1 if scale == 0.0 else 2)
@@ -158,7 +176,8 @@ def _least_squares(x0, rel, wrel, scale, max_nfev):
     _jacobian(x, f, rel, wrel, scale, jac, work)
     cost = _huber(f, fs, rho0, rho1, rho2)
     _robust(jac, f, rho1, rho2)
-    g = jac.T @ f
+    a, g = np.empty((x0.shape[0], x0.shape[0])), np.empty(x0.shape[0])
+    _normal(jac, f, a, g)
     delta = math.sqrt(np.sum(x0 * x0))
     if delta == 0:
         delta = 1.0
@@ -169,16 +188,15 @@ def _least_squares(x0, rel, wrel, scale, max_nfev):
             done = True
         if done or nfev == max_nfev:
             break
-        u, s, vt = np.linalg.svd(jac, full_matrices=False)
-        v = vt.T.copy()
-        uf = u.T @ f
+        lam, vec = np.linalg.eigh(a)
+        s2, v = lam[::-1].copy(), vec[:, ::-1].copy()  # descending, as an SVD's
+        suf = v.T @ g
         reduction = -1.0
         cost_new = cost
         x_new = x
         while reduction <= 0 and nfev < max_nfev:
-            step, alpha = _trust_step(uf, s, v, delta, alpha)
-            js = jac @ step
-            predicted = -(0.5 * np.sum(js * js) + np.sum(step * g))
+            step, alpha = _trust_step(suf, s2, v, m, delta, alpha)
+            predicted = -(0.5 * (step @ (a @ step)) + np.sum(step * g))
             x_new = x + step
             _residual(x_new, rel, wrel, scale, f_new)
             nfev += 1
@@ -213,7 +231,7 @@ def _least_squares(x0, rel, wrel, scale, max_nfev):
             _jacobian(x, f, rel, wrel, scale, jac, work)
             _huber(f, fs, rho0, rho1, rho2)
             _robust(jac, f, rho1, rho2)
-            g = jac.T @ f
+            _normal(jac, f, a, g)
     return x, cost
 
 
@@ -236,6 +254,15 @@ def _fit_elbow(rel: FloatArray, wrel: FloatArray, starts: list[FloatArray] | tup
     of :func:`_elbow_residual`), one per start: the answers (k, 4) and their costs (k,)."""
     rel, wrel = (np.ascontiguousarray(v, dtype=np.float64) for v in (rel, wrel))
     return _elbow_fits(rel, wrel, np.array(starts, dtype=np.float64), 400 if max_nfev is None else max_nfev)
+
+
+@njit(cache=True)
+def finite_rows(rows: FloatArray) -> FloatArray:
+    """The rows of ``rows`` without a NaN (a copy)."""
+    keep = np.empty(rows.shape[0], dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        keep[i] = np.all(np.isfinite(rows[i]))
+    return rows[keep]
 
 
 def _sph_of(v: FloatArray) -> FloatArray:

@@ -98,6 +98,50 @@ def _gauss_newton(acc1, k1, acc2, k2, x, iterations):
     return True
 
 
+@njit(cache=True)
+def median_period(t: FloatArray) -> float:
+    """s: the median step of the times ``t`` (NaN for fewer than two, or with a NaN among them, as
+    numpy's)."""
+    if t.shape[0] < 2:
+        return math.nan
+    d = t[1:] - t[:-1]
+    if not np.all(np.isfinite(d)):
+        return math.nan if np.any(np.isnan(d)) else float(np.median(d))
+    return np.median(d)
+
+
+@njit(cache=True)
+def lever_rows(rows):
+    """From a fit window's rows (t, w1, w2, a1, a2, ω̇1, ω̇2, …): a₁, ω₁, ω̇₁, a₂, ω₂, ω̇₂ on the rows that
+    are finite and moving (‖ω₁‖ + ‖ω₂‖ > 0.3 rad/s), and the seconds of motion they stand for (−1 with
+    fewer than two finite rows)."""
+    n = rows.shape[0]
+    finite = np.zeros(n, dtype=np.bool_)
+    moving = np.zeros(n, dtype=np.bool_)
+    t = np.empty(n)
+    m = 0
+    for i in range(n):
+        finite[i] = np.all(np.isfinite(rows[i, 1:17]))
+        if finite[i]:
+            t[m] = rows[i, 0]
+            m += 1
+            n1 = math.sqrt(rows[i, 1] ** 2 + rows[i, 2] ** 2 + rows[i, 3] ** 2)
+            n2 = math.sqrt(rows[i, 4] ** 2 + rows[i, 5] ** 2 + rows[i, 6] ** 2)
+            moving[i] = n1 + n2 > 0.3
+    k = int(np.sum(moving))
+    acc1, acc2, w1, w2, dw1, dw2 = (np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3)),
+                                    np.empty((k, 3)), np.empty((k, 3)))
+    j = 0
+    for i in range(n):
+        if moving[i]:
+            w1[j], w2[j] = rows[i, 1:4], rows[i, 4:7]
+            acc1[j], acc2[j] = rows[i, 7:10], rows[i, 10:13]
+            dw1[j], dw2[j] = rows[i, 13:16], rows[i, 16:19]
+            j += 1
+    motion = k * median_period(t[:m]) if m >= 2 else -1.0
+    return acc1, w1, dw1, acc2, w2, dw2, motion
+
+
 def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArray,
                start: FloatArray | None = None, iterations: int = 15) -> FloatArray | None:
     """Lever arms (r₁, r₂), (6,) in m, that make ‖a₁ + K₁ r₁‖ = ‖a₂ + K₂ r₂‖ on every sample (Seel 2012),

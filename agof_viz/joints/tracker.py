@@ -278,33 +278,35 @@ class JointTracker:
 
     def _rows(self, rate: float) -> FloatArray:
         """The window's rows decimated to about ``rate`` Hz."""
+        from agof_viz.joints.levers import median_period
+
         rows = self._window.rows
         if rows.shape[0] < 2:
             return rows
-        period = float(np.median(np.diff(rows[:, 0])))
+        period = median_period(rows[:, 0])
         return rows[:: max(1, round(1.0 / (rate * period))) if period > 0 else 1]
 
     def _fit_levers(self) -> None:
+        from agof_viz.joints.levers import lever_rows  # compiled: the row selection cost more than the fit
+
         rows = self._rows(FIT_RATE)
-        rows = rows[np.all(np.isfinite(rows[:, 1:17]), axis=1)]
         if rows.shape[0] < 2:
             return
-        w1, w2, a1, a2 = rows[:, 1:4], rows[:, 4:7], rows[:, 7:10], rows[:, 10:13]
-        k1, k2 = _gamma(w1, rows[:, 13:16]), _gamma(w2, rows[:, 16:19])
-        moving = np.linalg.norm(w1, axis=1) + np.linalg.norm(w2, axis=1) > 0.3
-        period = float(np.median(np.diff(rows[:, 0])))
-        if moving.sum() * period < FIT_MOTION:
+        a1, w1, dw1, a2, w2, dw2, motion = lever_rows(rows)
+        if motion < FIT_MOTION:
             return
+        k1, k2 = _gamma(w1, dw1), _gamma(w2, dw2)
         x = None if not np.all(np.isfinite(self.lever)) else self.lever
-        fit = fit_levers(a1[moving], k1[moving], a2[moving], k2[moving], x)
+        fit = fit_levers(a1, k1, a2, k2, x)
         if fit is not None:
             steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
             self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
             self.lever = fit
 
     def _fit_axes(self) -> None:
-        rows = self._rows(AXIS_RATE)
-        rows = rows[np.all(np.isfinite(rows), axis=1)]
+        from agof_viz.joints.axes import finite_rows
+
+        rows = finite_rows(self._rows(AXIS_RATE))
         if rows.shape[0] > AXIS_ROWS:
             rows = rows[np.linspace(0, rows.shape[0] - 1, AXIS_ROWS).astype(int)]
         if rows.shape[0] < 100:
