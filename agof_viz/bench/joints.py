@@ -12,7 +12,9 @@ Per file and mean, RMSE in degrees after 5 s (the data's README metric), every m
 * qmt's ``headingCorrection`` (Laidig, Lehmann, Bégin and Seel; the ``qmt`` package, optional) on vqf 6D
   per sensor, given the joint's true axes (fitted on the reference), for the hinge and the elbow.
 
-Speed: µs per sample pair of each method's whole run, same run.
+Speed: µs per sample pair of each method's whole run, same run; ``track_pair`` is run once on the first
+minute of the first file beforehand, untimed, so that loading its compiled kernels (numba's cache) is not
+counted.
 
 The dfjimu rig has no magnetometers, so a second table compares the methods with them on the simulator's
 arm (``sim://arm``, 120 s; the truth is the simulator's): in a clean field, and with a magnet lying near
@@ -40,6 +42,8 @@ from agof_viz.joints import PairResult, track_pair, unit_free
 from agof_viz.sources.files import JointTrial, read_joint_trial
 
 FloatArray = npt.NDArray[np.float64]
+TARGET_US = 5.0
+"""µs per sample pair that ``track_pair`` may take offline (issue 19)."""
 Method = Callable[[JointTrial], tuple[FloatArray, FloatArray]]
 
 
@@ -195,6 +199,10 @@ def run(args: argparse.Namespace) -> int:
     samples = 0
     traces: dict[str, FloatArray] = {}
     plot_t: FloatArray | None = None
+    warm = read_joint_trial(files[0])
+    s1, s2 = warm.sensors
+    k = int(np.searchsorted(s1.t, s1.t[0] + 60.0))
+    track_pair(s1.t[:k], s1.gyr[:k], s1.acc[:k], None, s2.gyr[:k], s2.acc[:k], None, joint="2d")
     for path in files:
         trial = read_joint_trial(path)
         samples += trial.sensors[0].t.shape[0]
@@ -211,6 +219,10 @@ def run(args: argparse.Namespace) -> int:
                        f"(degrees), {folder}", results, 28, {"µs/sample pair": speed})
     print("  (aligned: each sensor's heading set to the reference at 5 s; track_pair and MEKF-acc get no "
           "alignment, MEKF-acc starts both sensors at the same orientation, as the rig does)")
+    pair_us = seconds["track_pair 6D"] / samples * 1e6
+    print(f"  track_pair 6D: {pair_us:.2f} µs per sample pair (both filters and the tracker), target ≤ "
+          f"{TARGET_US:g}: {'ok' if pair_us <= TARGET_US else 'MISSED'}; "
+          + ", ".join(f"{n}: {seconds[n] / samples * 1e6:.2f}" for n in chosen if n != "track_pair 6D"))
     mag, mag_speed = magnetometer_table()
     dfjimu.print_table(f"\nWith magnetometers (×{MAG_UNITS:g}, arbitrary units), the simulator's arm, "
                        f"{MAG_SECONDS:g} s, RMSE after {dfjimu.ALIGN_AT:g} s (degrees)", mag, 28,

@@ -1,9 +1,11 @@
 """Re-filtering a whole recording when a slider moves: seconds for a 10-minute session of two sensors.
 
 What the timeline does on every parameter change (``SessionPlayer.refilter``): the batch kernel over
-every sample of both sensors, then the limb's calibration, angles and positions for every sample. The
-target is ≤ 0.5 s for 10 minutes at 100 Hz; vqf's batch call over the same samples is timed beside it
-in the same run (this machine is shared: compare the two, not the absolute figure)."""
+every sample of both sensors, the elbow constraint (:class:`agof_viz.joints.JointTracker`) over the pair,
+then the limb's calibration, angles and positions for every sample. The target is ≤ 0.5 s for 10 minutes
+at 100 Hz and ≤ 10× vqf's batch call over the same samples, timed beside it in the same run (this machine
+is shared: compare the two, not the absolute figure); the same re-filter without the constraint is timed
+too."""
 
 from __future__ import annotations
 
@@ -17,6 +19,8 @@ from agof_viz.sources.files import Recording
 from agof_viz.sources.simulator import SimConfig, Simulator
 
 TARGET_SECONDS = 0.5
+TARGET_VQF = 10.0
+"""The re-filter with the limb may take this many times vqf's batch filter over the same samples."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +36,10 @@ def run(args: argparse.Namespace) -> int:
     n = sum(tr.t.size for tr in player.tracks.values())
     gains = [AgofParams(k_tilt=1.0 + 0.1 * i) for i in range(args.repeats)]
     times = sorted(player.refilter(p) for p in gains)
+    joint = player.joint
+    player.set_joint(None)  # each sensor alone: the filters and the limb without the elbow constraint
+    alone = sorted(player.refilter(p) for p in gains)
+    player.set_joint(joint)
     vqf_times = []
     if peers.available("vqf"):
         for _ in range(args.repeats):
@@ -44,9 +52,15 @@ def run(args: argparse.Namespace) -> int:
           f"{args.repeats} runs")
     print(f"  agof re-filter + limb   best {times[0]:.3f} s   median {times[len(times) // 2]:.3f} s   "
           f"target ≤ {TARGET_SECONDS} s: {'ok' if times[len(times) // 2] <= TARGET_SECONDS else 'MISSED'}")
+    print(f"  without the constraint  best {alone[0]:.3f} s   median {alone[len(alone) // 2]:.3f} s")
     if vqf_times:
         mid = vqf_times[len(vqf_times) // 2]
-        print(f"  vqf batch (filter only) best {vqf_times[0]:.3f} s   median {mid:.3f} s")
+        ratio = times[len(times) // 2] / mid
+        verdict = "ok" if ratio <= TARGET_VQF else "MISSED"
+        print(f"  vqf batch (filter only) best {vqf_times[0]:.3f} s   median {mid:.3f} s   "
+              f"agof re-filter + limb = {ratio:.1f}× vqf (target ≤ {TARGET_VQF:g}×: {verdict})")
+    print(f"  (python -m agof_viz.bench refilter --minutes {args.minutes:g} --rate {args.rate:g} "
+          f"--repeats {args.repeats})")
     print(f"  the arm calibrated: {player.pose is not None}; RMSE vs truth per sensor: "
           + ", ".join(f"{sid}: {v:.2f}°" for sid, v in sorted(player.rmse.items())))
     return 0
