@@ -18,7 +18,12 @@ Frames and units:
   is the radius), cells ``w,x,y,z`` = sensor → ground. It starts at the limb calibration (the N-pose)
   when there is one, else where every filter is initialised: IMUPlacer registers the first row.
 * Joint angles (``.csv``, ``.mot``): degrees, the names of ``UpperLimb.pose().angles`` (sequences in
-  ``agof_viz.limb``); an angle that is not meaningful on a row is an empty cell / ``nan``.
+  ``agof_viz.limb``); an angle that is not valid on a row (:mod:`agof_viz.validity`: searching, not
+  converged, sensor lost, calibration not ready, gimbal lock) is an empty cell / ``nan``, and beside each
+  angle ``<angle>_valid`` says why: the reason code in ``.csv`` (``ok`` when valid), 1 (valid) or 0 in
+  ``.mot`` (OpenSim reads only numbers; its header explains the codes). ``.sto``: the header's
+  ``invalid_stretches`` names each stretch a sensor sent nothing for longer than ``STALE_AFTER`` (its
+  last orientation is held there, or the rows are missing).
 * BVH: ROOT ``RightUpperArm`` (the shoulder, at the origin) → JOINT ``RightForeArm`` → End Site (the
   wrist); rest pose = N-pose (arm hanging along −Y); rotations ``Zrotation Xrotation Yrotation``
   (R = Rz·Rx·Ry, local, degrees; on a right arm the elbow's are the ISB elbow angles); m or cm.
@@ -52,6 +57,7 @@ from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import AgofParams
 from agof_viz.recording import session_paths
 from agof_viz.sources.files import BROAD_SUFFIXES
+from agof_viz.validity import STALE_AFTER, TEXT, Reason, ReasonArray
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -206,6 +212,25 @@ def read_sto(path: str | Path) -> tuple[dict[str, str], FloatArray, dict[str, Fl
 # Joint angles (.csv, .mot)
 
 
+VALID_SUFFIX = "_valid"
+MOT_VALIDITY = ("each <angle>_valid column: 1 the angle is valid on that row, 0 it is not and its value is "
+                "nan; why not: " + "; ".join(f"{r.value} ({TEXT[r]})" for r in Reason if r != Reason.OK)
+                + " (the reason per row is in the _angles.csv export)")
+"""The ``.mot`` header's ``validity`` line."""
+
+
+def _validity_columns(n: int, names: Sequence[str],
+                      validity: Mapping[str, npt.ArrayLike] | None) -> dict[str, ReasonArray] | None:
+    if validity is None:
+        return None
+    out = {}
+    for name in names:
+        codes = np.empty(n, dtype=object)
+        codes[:] = [Reason(c) for c in np.asarray(validity.get(name, [Reason.OK] * n), dtype=object)]
+        out[name] = codes
+    return out
+
+
 def _angle_columns(t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike]) -> tuple[FloatArray,
                                                                                     dict[str, FloatArray]]:
     tt = _check_time(t)
@@ -221,26 +246,34 @@ def _angle_columns(t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike]) -> tup
 
 
 def write_angles_csv(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike], *,
-                     metadata: Mapping[str, str] | None = None) -> Path:
+                     metadata: Mapping[str, str] | None = None,
+                     validity: Mapping[str, npt.ArrayLike] | None = None) -> Path:
     """Joint angles for spreadsheets: one ``#`` line saying units and sequences (and one ``# key: value``
-    line per ``metadata`` item), then ``time`` and one column per angle (degrees); NaN (not meaningful on
-    that row) is an empty cell."""
+    line per ``metadata`` item), then ``time`` and one column per angle (degrees); NaN (not valid on
+    that row) is an empty cell. With ``validity`` (per angle, a reason code per row: ``Reason``) each
+    angle has its ``<angle>_valid`` column beside it."""
     tt, cols = _angle_columns(t, angles)
+    flags = _validity_columns(tt.size, list(cols), validity)
     out = Path(path)
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
         fh.write("# agof-viz joint angles: time s, angles degrees; shoulder_plane/elevation/axial ISB "
-                 "Y-X'-Y'', shoulder_xzy_* X-Z'-Y'', elbow_* ISB Z-X'-Y''; empty = not meaningful\n")
+                 "Y-X'-Y'', shoulder_xzy_* X-Z'-Y'', elbow_* ISB Z-X'-Y''; empty = not valid"
+                 + ("" if flags is None else f"; <angle>{VALID_SUFFIX} = ok or why not ("
+                    + " ".join(r.value for r in Reason if r != Reason.OK) + ")") + "\n")
         fh.writelines(f"# {_header_value(k)}: {_header_value(v)}\n" for k, v in (metadata or {}).items())
-        fh.write(",".join(["time", *cols]) + "\n")
+        labels = [c for name in cols for c in ((name,) if flags is None else (name, name + VALID_SUFFIX))]
+        fh.write(",".join(["time", *labels]) + "\n")
         values = [v.tolist() for v in cols.values()]
+        codes = [] if flags is None else [[r.value for r in f] for f in flags.values()]
         for i, ti in enumerate(tt.tolist()):
-            fh.write(",".join([_num(ti), *(repr(v[i]) if math.isfinite(v[i]) else "" for v in values)])
-                     + "\n")
+            cells = [repr(v[i]) if math.isfinite(v[i]) else "" for v in values]
+            if codes:
+                cells = [c for pair in zip(cells, (f[i] for f in codes), strict=True) for c in pair]
+            fh.write(",".join([_num(ti), *cells]) + "\n")
     return out
 
 
-def read_angles_csv(path: str | Path) -> tuple[FloatArray, dict[str, FloatArray]]:
-    """Read :func:`write_angles_csv`'s file back (``#`` lines skipped, empty cells → NaN)."""
+def _read_angles_csv(path: str | Path) -> tuple[FloatArray, dict[str, FloatArray], dict[str, ReasonArray]]:
     p = Path(path)
     lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if ln and not ln.startswith("#")]
     if not lines:
@@ -248,20 +281,53 @@ def read_angles_csv(path: str | Path) -> tuple[FloatArray, dict[str, FloatArray]
     labels = lines[0].split(",")
     if labels[0] != "time":
         raise ValueError(f"{p}: first column is {labels[0]!r}, expected 'time'")
-    rows = [[float(c) if c else math.nan for c in ln.split(",")] for ln in lines[1:]]
-    if any(len(r) != len(labels) for r in rows):
+    flag = [name.endswith(VALID_SUFFIX) and name[:-len(VALID_SUFFIX)] in labels for name in labels]
+    cells = [ln.split(",") for ln in lines[1:]]
+    if any(len(r) != len(labels) for r in cells):
         raise ValueError(f"{p}: a row does not have {len(labels)} cells")
-    data = np.array(rows, dtype=np.float64).reshape(len(rows), len(labels))
-    return data[:, 0], {name: data[:, j] for j, name in enumerate(labels) if j}
+    try:
+        rows = [[float(c) if c else math.nan for c, f in zip(r, flag, strict=True) if not f] for r in cells]
+        codes = [[Reason(c) for c, f in zip(r, flag, strict=True) if f] for r in cells]
+    except ValueError as exc:
+        raise ValueError(f"{p}: {exc}") from None
+    numeric = [name for name, f in zip(labels, flag, strict=True) if not f]
+    data = np.array(rows, dtype=np.float64).reshape(len(rows), len(numeric))
+    flags = [name[:-len(VALID_SUFFIX)] for name, f in zip(labels, flag, strict=True) if f]
+    c = np.empty((len(codes), len(flags)), dtype=object)
+    if codes and flags:
+        c[:] = codes
+    return (data[:, 0], {name: data[:, j] for j, name in enumerate(numeric) if j},
+            {name: c[:, k] for k, name in enumerate(flags)})
+
+
+def read_angles_csv(path: str | Path) -> tuple[FloatArray, dict[str, FloatArray]]:
+    """Read :func:`write_angles_csv`'s file back (``#`` lines skipped, empty cells → NaN): time and the
+    angles (:func:`read_angles_validity` gives the ``_valid`` columns)."""
+    t, angles, _ = _read_angles_csv(path)
+    return t, angles
+
+
+def read_angles_validity(path: str | Path) -> dict[str, ReasonArray]:
+    """The ``<angle>_valid`` columns of :func:`write_angles_csv`'s file, per angle ({} when it has none);
+    ValueError for a code that is not a ``Reason``."""
+    return _read_angles_csv(path)[2]
 
 
 def write_mot(path: str | Path, t: npt.ArrayLike, angles: Mapping[str, npt.ArrayLike], *,
-              name: str = "agof-viz joint angles", metadata: Mapping[str, str] | None = None) -> Path:
+              name: str = "agof-viz joint angles", metadata: Mapping[str, str] | None = None,
+              validity: Mapping[str, npt.ArrayLike] | None = None) -> Path:
     """An OpenSim motion file (the layout IMU IK writes): name line, ``version=1``, ``nRows``,
     ``nColumns`` (time included), ``inDegrees=yes``, any ``metadata`` as more ``key=value`` lines,
     ``endheader``, TAB-separated ``time`` and angle columns in degrees; ``nan`` where an angle is not
-    meaningful."""
+    valid. With ``validity`` (per angle, a reason code per row) each angle has a numeric
+    ``<angle>_valid`` column beside it (1 valid, 0 not: OpenSim reads numbers only) and the header a
+    ``validity`` line explaining the codes."""
     tt, cols = _angle_columns(t, angles)
+    flags = _validity_columns(tt.size, list(cols), validity)
+    if flags is not None:
+        cols = {k: c for name, v in cols.items()
+                for k, c in ((name, v), (name + VALID_SUFFIX, (flags[name] == Reason.OK).astype(float)))}
+        metadata = {**(metadata or {}), "validity": MOT_VALIDITY}
     out = Path(path)
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(f"{_header_value(name)}\nversion=1\nnRows={tt.size}\nnColumns={len(cols) + 1}\n"
@@ -587,11 +653,12 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     t = res.aligned.t[rows]
     pose = res.pose
     if fmt in ("csv", "mot"):
-        angles = {k: np.where(pose.unreliable[k][rows], math.nan, v[rows]) if k in pose.unreliable
-                  else v[rows] for k, v in pose.angles.items()}
+        valid = {k: v[rows] for k, v in res.validity.items()}  # type: ignore[union-attr]
+        angles = {k: np.where(valid[k] == Reason.OK, v[rows], math.nan) for k, v in pose.angles.items()}
         if fmt == "csv":
-            return write_angles_csv(dest, t, angles, metadata=meta)
-        return write_mot(dest, t, angles, name=f"{trial.name} joint angles (agof-viz)", metadata=meta)
+            return write_angles_csv(dest, t, angles, metadata=meta, validity=valid)
+        return write_mot(dest, t, angles, name=f"{trial.name} joint angles (agof-viz)", metadata=meta,
+                         validity=valid)
     body = res.limb.calibration.body  # type: ignore[union-attr]
     return write_bvh(dest, t, pose.humerus[rows], pose.forearm[rows], _lengths(res, say), units,
                      side=res.limb.side, ground_from_enu=ground_from_enu(body))
@@ -621,8 +688,20 @@ def _export_sto(res: offline.Offline, dest: Path, bodies: Mapping[int, str] | No
             "Y up, Z south (ENU turned by R_x(-90°))")
     ground = ("X forward as the subject faced at calibration, Y up, Z right; sensor_to_opensim_rotations "
               "0 0 0" if body is not None else "X east, Y up, Z south (ENU turned by R_x(-90 deg))")
+    lost = []  # where a sensor sent nothing for longer than STALE_AFTER: held, or no rows
+    for s, column in zip(sensors, columns, strict=True):
+        own = res.estimates[s].t
+        own = own[(own >= a.t[keep][0]) & (own <= a.t[keep][-1])]
+        for k in np.flatnonzero(np.diff(own) > STALE_AFTER).tolist():
+            label = column if column.endswith("_imu") else f"{column}_imu"
+            lost.append(f"{label} {Reason.SENSOR_LOST.value} {own[k]:.3f}-{own[k + 1]:.3f} s")
+    if lost:
+        say(f"{trial.name}: no data for more than {STALE_AFTER:g} s: {'; '.join(lost)}")
+    note = (f"invalid_stretches lists each stretch a sensor sent nothing for longer than {STALE_AFTER:g} s "
+            "(its last orientation is held there, or the rows are missing)")
     return write_sto(dest, a.t[keep], columns, ground_from_enu=ground_from_enu(body),
-                     metadata={"ground": ground, **meta})
+                     metadata={"ground": ground, **meta, "validity": note,
+                               "invalid_stretches": "; ".join(lost) if lost else "none"})
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -41,10 +41,19 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz import validity
 from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
-from agof_viz.joints import HEADING_DRIFT, Joint, JointTracker, PairResult, joint_quat, pair_result
+from agof_viz.joints import (
+    ACQUIRED_SIGMA,
+    HEADING_DRIFT,
+    Joint,
+    JointTracker,
+    PairResult,
+    joint_quat,
+    pair_result,
+)
 from agof_viz.limb import (
     STILL_WINDOW,
     LimbPose,
@@ -66,8 +75,9 @@ start), each later one applies to the samples after its time."""
 ParamsArg = AgofParams | Mapping[int, AgofParams] | None
 """Parameters to filter with: one set for every sensor, or one per sensor id."""
 
-__all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "assemble", "describe",
-           "describe_params", "estimate", "estimate_peer", "filter_sensor", "load", "npose", "process"]
+__all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "angle_validity", "assemble",
+           "describe", "describe_params", "estimate", "estimate_peer", "filter_sensor", "load", "npose",
+           "process"]
 
 
 # --- load ------------------------------------------------------------------------------------------------
@@ -400,6 +410,18 @@ class Aligned:
         a = trial.raw.get(sensor)
         return None if a is None else a.gyr[self.rows[sensor]]
 
+    def ages(self, estimates: Mapping[int, SensorEstimates]) -> dict[int, FloatArray]:
+        """Per sensor, how old (s) its sample held at each time is (0 for the reference sensor)."""
+        return {s: self.t - estimates[s].t[r] for s, r in self.rows.items()}
+
+    def gaps(self, estimates: Mapping[int, SensorEstimates],
+             stale_after: float = validity.STALE_AFTER) -> BoolArray:
+        """Rows a joint tracker must take as a gap, as the live pipeline does: a sensor's held sample older
+        than ``stale_after``, or the first row after the reference sensor sent nothing for that long."""
+        gap = np.logical_or.reduce([age > stale_after for age in self.ages(estimates).values()])
+        gap[1:] |= np.diff(self.t) > stale_after
+        return np.asarray(gap, bool)
+
 
 def align(estimates: Mapping[int, SensorEstimates]) -> Aligned:
     """The forearm sensor's timestamps (else the lowest id's) while every sensor has data, each other
@@ -542,6 +564,9 @@ class Offline:
     notes: tuple[str, ...]
     joint: PairResult | None = None
     """The joint constraint's result on the aligned rows (None: off or not two arm sensors)."""
+    validity: dict[str, validity.ReasonArray] | None = None
+    """Per angle of ``pose``, its :class:`~agof_viz.validity.Reason` on each aligned row (None with
+    ``pose``)."""
 
     def rows(self) -> BoolArray:
         """The aligned rows worth exporting: every filter initialised, from ``start`` on."""
@@ -566,7 +591,9 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     the aligned rows: each forearm sample with the upper arm's last sample at or before it, on the rows
     where both filters are initialised, as the live pipeline pairs them (elsewhere the forearm's own
     estimate); None without both sensors' raw samples. ``hint``: the forearm's long axis in its sensor
-    (an elbow's, from the N-pose; default: the recorded calibration's)."""
+    (an elbow's, from the N-pose; default: the recorded calibration's). Rows where a sensor had no data
+    (:meth:`Aligned.gaps`) reach the tracker as gaps (NaN rates): it does not predict across them, and
+    its uncertainty grows by what may have happened unseen."""
     if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
         return None
     ready = np.flatnonzero(aligned.ready)
@@ -575,6 +602,11 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
         rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], estimates[sid]
         cols[sid] = (raw.gyr[rows] - e.bias[rows], raw.acc[rows], e.quat[rows])
     mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
+    gap = aligned.gaps(estimates)[ready]
+    if gap.any():
+        w = cols[UPPER][0].copy()
+        w[gap] = math.nan
+        cols[UPPER] = (w, *cols[UPPER][1:])
     n = aligned.t.size
     turn, var = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full(n, math.inf)
     levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
@@ -608,15 +640,34 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
         if cal is not None and cal.how != "recorded" and cal.rows is not None:
             mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
             cal = npose_through_joint(arm, cal, own, pair, joint == "2d", mags, notes)
+    valid = None
     if cal is not None:
         poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
+        valid = angle_validity(aligned, est, poses, pair)
     if trial.calibrated_at is not None:
         start, why = trial.calibrated_at, "the limb calibration (N-pose)"
     elif aligned.ready.any():
         start, why = float(aligned.t[np.argmax(aligned.ready)]), "every filter initialised"
     else:
         start, why = None, ""
-    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes), pair)
+    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes), pair, valid)
+
+
+def angle_validity(aligned: Aligned, estimates: Mapping[int, SensorEstimates], pose: LimbPose,
+                   pair: PairResult | None,
+                   stale_after: float = validity.STALE_AFTER) -> dict[str, validity.ReasonArray]:
+    """Each angle's :class:`~agof_viz.validity.Reason` on every aligned row, by the live rule
+    (:func:`agof_viz.validity.combine`): a sensor's held sample older than ``stale_after`` is lost; the
+    constraint has taken over once its heading was known to ``ACQUIRED_SIGMA`` (the tracker never goes
+    back to the search) and is converged as :class:`PairResult` says. Offline the limb calibration is
+    derived from the whole recording, so it is ready on every row."""
+    ages = aligned.ages(estimates)
+    joint = None
+    if pair is not None:
+        joint = (np.maximum.accumulate(pair.heading_sigma < ACQUIRED_SIGMA), pair.converged)
+    return validity.combine(pose.angles, aligned.t.size, gimbal=pose.unreliable,
+                            upper_lost=ages[UPPER] > stale_after, fore_lost=ages[FORE] > stale_after,
+                            joint=joint)
 
 
 def process(source: str | Path | Recording | Trial, params: ParamsArg = None, *, refilter: bool = False,

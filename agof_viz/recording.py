@@ -34,6 +34,7 @@ from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb
 from agof_viz.sources.base import MargSample
 from agof_viz.sources.files import BROAD_SUFFIXES, CsvRecordingWriter, read_agof_csv, read_recording
 from agof_viz.sources.files import MAGIC as RAW_MAGIC
+from agof_viz.validity import Reason, ReasonArray, combine
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -44,7 +45,10 @@ __all__ = ["FLUSH_INTERVAL", "PARTS", "AngleSeries", "EstimateSeries", "ParamsCh
 
 FORMAT = "agof-viz session v1"
 ESTIMATES_MAGIC = "# agof-viz estimates v1"
-ANGLES_MAGIC = "# agof-viz joint angles v1"
+ANGLES_MAGIC = "# agof-viz joint angles v2"
+ANGLES_MAGIC_V1 = "# agof-viz joint angles v1"
+"""The angles file before each angle had its ``<angle>_valid`` column (still read)."""
+VALID_SUFFIX = "_valid"
 ESTIMATE_COLUMNS = ("sensor", "t", "qw", "qx", "qy", "qz", "bx", "by", "bz", "acc_rejected", "mag_rejected")
 POSITIONS = ("shoulder", "elbow", "wrist", "hand")
 SEGMENTS = ("humerus", "forearm")
@@ -146,6 +150,11 @@ def default_angle_names() -> tuple[str, ...]:
     return tuple(limb.pose(ident, ident).angles)
 
 
+def angle_columns(names: Sequence[str]) -> tuple[str, ...]:
+    """The angles file's angle columns: each angle, then its ``<angle>_valid`` flag beside it."""
+    return tuple(c for name in names for c in (name, name + VALID_SUFFIX))
+
+
 # --- writing -------------------------------------------------------------------------------------------
 def _open_text(path: Path) -> TextIO:
     """Every session file is opened here (one place, so a test can make writes fail like a full disk)."""
@@ -240,9 +249,11 @@ class SessionWriter:
                             "bias rad/s; flags 0/1\n" + ",".join(ESTIMATE_COLUMNS) + "\n")
             self._ang = _open_text(self.paths.angles)
             opened.append(self._ang)
-            self._ang.write(ANGLES_MAGIC + "\n# angles deg (empty = not meaningful), positions m ENU "
-                            "(shoulder at the origin), q segment->ENU [w x y z]\n"
-                            + ",".join(("t", *self.angle_names, *POSITION_COLUMNS, *SEGMENT_COLUMNS)) + "\n")
+            self._ang.write(ANGLES_MAGIC + "\n# angles deg (empty = not meaningful), <angle>_valid = ok or "
+                            "why not (" + " ".join(r.value for r in Reason if r != Reason.OK) + "), "
+                            "positions m ENU (shoulder at the origin), q segment->ENU [w x y z]\n"
+                            + ",".join(("t", *angle_columns(self.angle_names), *POSITION_COLUMNS,
+                                        *SEGMENT_COLUMNS)) + "\n")
             self._par = _open_text(self.paths.params)
             opened.append(self._par)
             for fh in opened:  # headers on disk at once: a session killed now is still recognised
@@ -304,10 +315,12 @@ class SessionWriter:
     def write_angles(self, t: float, angles: Mapping[str, float] | LimbPose,
                      unreliable: Mapping[str, bool] | None = None,
                      positions: Mapping[str, npt.ArrayLike] | None = None,
-                     segments: Mapping[str, npt.ArrayLike] | None = None) -> None:
+                     segments: Mapping[str, npt.ArrayLike] | None = None,
+                     validity: Mapping[str, Reason] | None = None) -> None:
         """One limb update: angles (degrees), positions (m) and segment orientations, as plain dicts (the
-        pipeline's) or a one-row :class:`LimbPose`. Unreliable angles become empty cells (not meaningful
-        there); missing names are empty too."""
+        pipeline's) or a one-row :class:`LimbPose`, and each angle's :class:`~agof_viz.validity.Reason`
+        (default: from ``unreliable`` alone, i.e. the gimbal lock). Unreliable angles become empty cells
+        (not meaningful there); missing names are empty too."""
         if isinstance(angles, LimbPose):
             pose = angles
             angles = {k: float(np.ravel(v)[0]) for k, v in pose.angles.items()}
@@ -316,10 +329,13 @@ class SessionWriter:
             segments = {"humerus": np.asarray(pose.humerus).reshape(-1, 4)[0],
                         "forearm": np.asarray(pose.forearm).reshape(-1, 4)[0]}
         unrel = unreliable or {}
+        if validity is None:
+            validity = {k: v[0] for k, v in combine(self.angle_names, 1, gimbal=unrel).items()}
         cells = [_f(t)]
         for name in self.angle_names:
             v = angles.get(name)
             cells.append("" if v is None or unrel.get(name, False) else _f(v))
+            cells.append(Reason(validity.get(name, Reason.OK)).value)
         for group, names, n in ((positions or {}, POSITIONS, 3), (segments or {}, SEGMENTS, 4)):
             for name in names:
                 v = group.get(name)
@@ -471,6 +487,9 @@ class AngleSeries:
     """(N, 3) m, ENU, shoulder at the origin."""
     segments: dict[str, FloatArray]
     """'humerus', 'forearm': (N, 4) segment → ENU."""
+    validity: dict[str, ReasonArray] = field(default_factory=dict)
+    """Per angle, its :class:`~agof_viz.validity.Reason` on each row (empty for a v1 file, which has no
+    ``_valid`` columns)."""
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -535,16 +554,18 @@ class Session:
         return own.get(sensor, shared)
 
 
-def _table(path: Path, magic: str) -> tuple[list[str], list[list[str]], int]:
-    """Header and rows of a session CSV; a last line without its newline (cut short) is dropped."""
+def _table(path: Path, magic: str | tuple[str, ...]) -> tuple[list[str], list[list[str]], int]:
+    """Header and rows of a session CSV (its first line one of ``magic``); a last line without its newline
+    (cut short) is dropped."""
     text = path.read_text(encoding="utf-8", errors="replace")
     if not text:  # killed before its header reached the disk
         return [], [], 0
     lines = text.split("\n")
     cut = 0 if lines[-1] == "" else 1  # after a final newline split() leaves ""
     lines = lines[:-1]
-    if not lines or lines[0].strip() != magic:
-        raise ValueError(f"{path.name}: first line is not {magic!r}")
+    magics = (magic,) if isinstance(magic, str) else magic
+    if not lines or lines[0].strip() not in magics:
+        raise ValueError(f"{path.name}: first line is not {' or '.join(map(repr, magics))}")
     body = [ln for ln in lines[1:] if ln and not ln.startswith("#")]
     if not body:
         return [], [], cut
@@ -572,27 +593,37 @@ def _load_estimates(path: Path) -> tuple[dict[int, EstimateSeries], int]:
 
 
 def _load_angles(path: Path) -> tuple[AngleSeries, int]:
-    header, rows, skipped = _table(path, ANGLES_MAGIC)
+    header, rows, skipped = _table(path, (ANGLES_MAGIC, ANGLES_MAGIC_V1))
     if not header:
         return _empty_angles(), skipped
     if header[0] != "t":
         raise ValueError(f"{path.name}: first column must be 't', not {header[0]!r}")
-    good = []
+    flags = [i for i, name in enumerate(header)
+             if name.endswith(VALID_SUFFIX) and name[:-len(VALID_SUFFIX)] in header]
+    numbers = [i for i in range(len(header)) if i not in set(flags)]
+    codes = {r.value: r for r in Reason}
+    good, good_flags = [], []
     for row in rows:
         try:
             if len(row) != len(header):
                 raise ValueError("wrong number of cells")
-            good.append([math.nan if c == "" else float(c) for c in row])
-        except ValueError:
+            values = [math.nan if row[i] == "" else float(row[i]) for i in numbers]
+            good_flags.append([codes[row[i]] for i in flags])  # KeyError: not a reason code
+            good.append(values)
+        except (ValueError, KeyError):
             skipped += 1
-    a = np.array(good, dtype=np.float64).reshape(-1, len(header))
-    col = {name: a[:, i].copy() for i, name in enumerate(header)}
+    a = np.array(good, dtype=np.float64).reshape(-1, len(numbers))
+    col = {header[i]: a[:, k].copy() for k, i in enumerate(numbers)}
+    f = np.empty((len(good_flags), len(flags)), dtype=object)
+    if flags:
+        f[:] = good_flags
+    validity = {header[i][:-len(VALID_SUFFIX)]: f[:, k].copy() for k, i in enumerate(flags)}
     stacked = lambda names: np.column_stack([col.get(n, np.full(a.shape[0], math.nan)) for n in names])  # noqa: E731
     positions = {p: stacked([f"{p}_{x}" for x in "xyz"]) for p in POSITIONS}
     segments = {s: stacked([f"{s}_q{c}" for c in "wxyz"]) for s in SEGMENTS}
     other = {"t", *POSITION_COLUMNS, *SEGMENT_COLUMNS}
-    angles = {name: col[name] for name in header if name not in other}
-    return AngleSeries(col["t"], angles, positions, segments), skipped
+    angles = {name: col[name] for name in col if name not in other}
+    return AngleSeries(col["t"], angles, positions, segments, validity), skipped
 
 
 def _load_params(path: Path, notes: list[str]) -> tuple[list[ParamsChange], int]:

@@ -24,6 +24,7 @@ from agof_viz.export import (
     ground_from_enu,
     main,
     read_angles_csv,
+    read_angles_validity,
     read_bvh,
     read_mot,
     read_sto,
@@ -133,9 +134,11 @@ def session(tmp_path_factory) -> Session:
 
 
 def _expected_angles(s: Session, rows: int | None = None) -> dict[str, np.ndarray]:
+    """NaN where not valid: near a gimbal lock, and every elbow angle, since the session's gyros read 0, so
+    the elbow constraint never takes over from its search (it has no motion to tell the heading)."""
     n = s.t.size if rows is None else rows
-    return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)), np.nan, v)[:n]
-            for k, v in s.pose.angles.items()}
+    return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)) | k.startswith("elbow"), np.nan,
+                        v)[:n] for k, v in s.pose.angles.items()}
 
 
 # --- frames -----------------------------------------------------------------------------------------------
@@ -243,10 +246,12 @@ def test_mot_header_and_values(session, tmp_path):
     assert header["header"].startswith("s1 joint angles")
     assert np.array_equal(t, session.t)
     expected = _expected_angles(session)
-    assert list(cols) == list(expected)
+    assert list(cols) == [c for name in expected for c in (name, f"{name}_valid")]
     for name, v in expected.items():
-        np.testing.assert_array_equal(cols[name], v)  # NaN where not meaningful
+        np.testing.assert_array_equal(cols[name], v)  # NaN where not valid
+        np.testing.assert_array_equal(cols[f"{name}_valid"], np.isfinite(v).astype(float))  # 1 valid, 0 not
     assert np.isnan(cols["shoulder_plane"][0])  # arm at the side: ISB plane is flagged
+    assert "searching" in header["validity"] and "gimbal_lock" in header["validity"]
 
 
 def test_angles_csv_values(session):
@@ -256,9 +261,15 @@ def test_angles_csv_values(session):
     assert np.array_equal(t, session.t)
     for name, v in _expected_angles(session).items():
         np.testing.assert_array_equal(cols[name], v)
+    flags = read_angles_validity(path)
+    assert list(flags) == list(cols)
+    assert (flags["elbow_flexion"] == "searching").all()  # the constraint never saw motion
+    assert flags["shoulder_plane"][0] == "gimbal_lock"
+    for name, v in cols.items():  # an empty cell exactly where the flag says why
+        np.testing.assert_array_equal(flags[name] == "ok", np.isfinite(v), err_msg=name)
     lines = path.read_text().splitlines()
     assert lines[1] == "# estimates: as recorded (AGOF recommended mode)"
-    assert lines[2].startswith("time,shoulder_plane,")
+    assert lines[2].startswith("time,shoulder_plane,shoulder_plane_valid,")
 
 
 # --- BVH --------------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from agof_viz import offline
+from agof_viz import offline, validity
 from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError, SensorCalibration, load_calibrations
 from agof_viz.core import FORE, UPPER, MargSample
@@ -72,6 +72,7 @@ from agof_viz.recording import RecordingInfo, session_paths
 from agof_viz.sources import is_simulator_url, open_source
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import ThreadedSource
+from agof_viz.validity import STALE_AFTER, Reason
 
 if TYPE_CHECKING:
     from agof_viz.sources.simulator import Disturbances
@@ -84,6 +85,9 @@ Clock = Callable[[], float]
 SourceUrl = str | Sequence[str]
 
 NAMES_REFRESH = 1.0  # s of clock time between two reads of the source's sensor names
+STALE_REFRESH = 0.1
+"""s of clock time between two frames while a sensor sends nothing (its age, and the angles' validity, move
+on without samples)."""
 NPOSE_BETTER = 0.8
 """The N-pose is derived again with the elbow constraint's turn whenever it knows the relative heading
 of the N-pose's instant this much better (a factor on the standard deviation) …"""
@@ -162,7 +166,10 @@ class Pipeline:
 
     ``auto_calibrate`` does the N-pose calibration by itself in the first still second of each run
     (default: for the simulator, whose script starts in the N-pose). ``clock`` is the monotonic clock of
-    countdowns and replay speed (injectable, so tests run on their own time)."""
+    countdowns, replay speed and a silent sensor's age (injectable, so tests run on their own time).
+    ``stale_after``: s without a sample before a sensor is lost (:mod:`agof_viz.validity`): its rate is
+    not shown, the angles that depend on it are invalid, and the elbow constraint takes the silence as a
+    gap."""
 
     def __init__(self, source_url: SourceUrl = "sim://arm", *, params: AgofParams | None = None,
                  limb: UpperLimb | None = None, recordings: str | Path = "recordings",
@@ -170,7 +177,10 @@ class Pipeline:
                  auto_calibrate: bool | None = None, facing: float = 0.0, timeline: bool = True,
                  open_fn: Callable[..., ThreadedSource] = open_source, clock: Clock = time.monotonic,
                  joint: Joint | None = "2d", use_magnetometer: bool = True,
-                 **source_options: object) -> None:
+                 stale_after: float = STALE_AFTER, **source_options: object) -> None:
+        if not stale_after > 0:
+            raise ValueError(f"stale_after must be > 0 s, got {stale_after}")
+        self.stale_after = float(stale_after)
         self._open = open_fn
         self._clock = clock
         self._source_options = dict(source_options)
@@ -216,6 +226,8 @@ class Pipeline:
         self._filters: dict[int, Agof] = {}
         self._compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self._latest: dict[int, MargSample] = {}
+        self._arrived: dict[int, float] = {}  # per sensor, the clock when its last sample was processed
+        self._stale_shown = -math.inf  # the clock when a frame last showed a silent sensor's age
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
@@ -913,6 +925,8 @@ class Pipeline:
                 if batch:
                     with self._lock:
                         self._process(batch)
+                else:
+                    self._silent(self._clock())
             self.cpu_seconds = time.thread_time() - cpu0
 
     def _sensor_name(self, sid: int) -> str:
@@ -924,6 +938,51 @@ class Pipeline:
             self._names.update({sid: st.name for sid, st in src.stats.sensors.items()})
             self._names_read = self._clock()
         return dict(self._names)
+
+    def _clock_ages(self) -> bool:
+        """A silent sensor ages on the clock only while more may come (not once a file or a finite
+        simulator has ended: its last samples are the data, not a lost sensor)."""
+        src = self._source
+        return src is not None and src.stats.state not in ("finished", "closed")
+
+    def _ages(self, now: float) -> dict[int, float]:
+        """Per sensor, s since its last sample: on sample time, how far the newest sample of any sensor is
+        ahead of it; on the clock, how long ago its last sample came (when no sample comes at all)."""
+        newest = max((s.t for s in self._latest.values()), default=math.nan)
+        clock = self._clock_ages()
+        out = {}
+        for sid, s in self._latest.items():
+            age = newest - s.t
+            if clock and sid in self._arrived:
+                age = max(age, now - self._arrived[sid])
+            out[sid] = age
+        return out
+
+    def _silent(self, now: float) -> None:
+        """No batch: while a sensor is silent for longer than ``stale_after``, a new frame every
+        :data:`STALE_REFRESH` s (its age grows, its angles go invalid without a sample to trigger it)."""
+        if now - self._stale_shown < STALE_REFRESH or not self._arrived or not self._clock_ages():
+            return
+        if any(now - t > self.stale_after for t in self._arrived.values()):
+            with self._lock:
+                self._stale_shown = now
+                self._frame = None
+                self._seq += 1
+
+    def _joint_flags(self) -> tuple[bool, bool] | None:
+        """The elbow constraint's (acquired, converged) for the angles' validity; None when it is off.
+        While it is on but not tracking yet (a filter initialising, its kernel loading) it searches."""
+        if self._joint_mode is None:
+            return None
+        tr = self._tracker
+        if tr is None or self._joint_q is None:
+            return False, False
+        return bool(tr.state[STARTED] > 0), math.sqrt(max(self._joint_var, 0.0)) < CONVERGED_SIGMA
+
+    def _calibration_waits(self) -> bool:
+        """6D: the limb calibration rests on the constraint (its turn, and the facing from the elbow's
+        axis) and is not there yet: two own headings and a facing a 6D filter cannot know."""
+        return self._tracker is not None and not self._tracker.magnetometers and not self._calibration_ready()
 
     def _params_in_force(self) -> tuple[AgofParams, dict[int, AgofParams]]:
         return self._base_params, dict(self._params)
@@ -937,6 +996,7 @@ class Pipeline:
             self._sensor_names()
         rec = self._recorder
         for s in batch:
+            prev = self._latest.get(s.sensor)
             f = self._filters.get(s.sensor)
             if f is None:
                 f = self._filters[s.sensor] = Agof(self._params.get(s.sensor, self._base_params))
@@ -950,7 +1010,9 @@ class Pipeline:
                     c = self._compare[s.sensor] = COMPARE_MODES[self._compare_mode]()
                 c.update(s.t, s.gyr, s.acc, mag)
             self._latest[s.sensor] = s
-            q_arm = self._joint_sample(s, f) if s.sensor == FORE else f.quat
+            q_arm = f.quat
+            if s.sensor == FORE:
+                q_arm = self._joint_sample(s, f, prev is not None and s.t - prev.t > self.stale_after)
             if rec.active:
                 rec.sample(s, f.quat, f.bias, f.acc_rejected, f.mag_rejected, self._params_in_force,
                            self._sensor_names)
@@ -962,7 +1024,9 @@ class Pipeline:
                 self._sensor_calibration_sample(s, now)
             if s.sensor == FORE and rec.started and self.limb.calibration is not None \
                     and UPPER in self._filters:
-                rec.arm(s.t, self._filters[UPPER].quat, q_arm)
+                upper_lost = s.t - self._latest[UPPER].t > self.stale_after
+                rec.arm(s.t, self._filters[UPPER].quat, q_arm,
+                        (upper_lost, self._joint_flags(), not self._calibration_waits()))
             if self._hist.due(s.t) and s.sensor == max(self._latest):
                 jv = self._joint_state()
                 row = None if jv is None else (*q_arm.tolist(), math.radians(jv.sigma_deg),
@@ -970,14 +1034,20 @@ class Pipeline:
                 self._hist.add(s.t, self._filters, self._latest, row)
         self._processed += len(batch)
         self._arrival_wall = wall
+        self._arrived.update(dict.fromkeys({s.sensor for s in batch}, now))
         rec.pose_arm()  # one angle row per forearm sample of the session, posed in one call per batch
         self._seq += 1
         self._frame = None  # built when the scene asks, ≤ 60 times a second
 
-    def _joint_sample(self, s: MargSample, fore: Agof) -> FloatArray:
+    def _joint_sample(self, s: MargSample, fore: Agof, gap: bool = False) -> FloatArray:
         """The forearm's orientation for the arm: through the elbow constraint from the upper arm's newest
         sample and this forearm sample (the tracker of :mod:`agof_viz.joints`, as offline), or the forearm
-        filter's own while the constraint is off or either filter is still starting."""
+        filter's own while the constraint is off or either filter is still starting. ``gap``: the forearm
+        sent nothing for longer than ``stale_after`` before this sample; that sample, and any while the
+        upper arm's newest is that old, reach the tracker as a gap (NaN rates, as offline:
+        :meth:`agof_viz.offline.Aligned.gaps`): it does not predict across the silence, its uncertainty
+        grows by what may have happened unseen, and it says converged again only once its measurements
+        have brought that back down."""
         up, su = self._filters.get(UPPER), self._latest.get(UPPER)
         if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised) \
                 or not self._joint_ready.is_set():
@@ -988,8 +1058,11 @@ class Pipeline:
             self._tracker = JointTracker(self._joint_mode, magnetometers=both)
             self._npose_turn, self._npose_var, self._npose_axis = None, math.inf, None  # derive it again
             self._axis_hint()
-        turn, var = self._tracker.step(s.t, np.asarray(su.gyr) - up.bias, su.acc, up.quat,
-                                       np.asarray(s.gyr) - fore.bias, s.acc, fore.quat)
+        w_up = np.asarray(su.gyr) - up.bias
+        if gap or s.t - su.t > self.stale_after:
+            w_up = np.full(3, math.nan)
+        turn, var = self._tracker.step(s.t, w_up, su.acc, up.quat, np.asarray(s.gyr) - fore.bias, s.acc,
+                                       fore.quat)
         q = joint_quat(fore.quat, turn)
         self._joint_q = q
         self._joint_view = None  # built when read (frame, history), not per sample
@@ -1128,7 +1201,9 @@ class Pipeline:
 
     # --- reading (any thread) --------------------------------------------------------------------------
     def _build_frame(self) -> Frame:
-        """The scene's view of the newest sample: the limb posed once (and the truth's, where known)."""
+        """The scene's view of the newest sample: the limb posed once (and the truth's, where known), each
+        angle's validity (:func:`agof_viz.validity.combine`) and each sensor's age."""
+        ages = self._ages(self._clock())
         sensors = {}
         for sid, f in sorted(self._filters.items()):
             s = self._latest.get(sid)
@@ -1139,15 +1214,21 @@ class Pipeline:
             c = self._compare.get(sid) if self._compare_mode is not None else None
             cq = c.quat if c is not None and c.initialised else None
             c_deg = None if cq is None else math.degrees(float(qt.angle_between(q, cq)))
+            age = ages.get(sid, 0.0)
             sensors[sid] = SensorView(sid, self._sensor_name(sid), s.t if s else math.nan, q, f.bias,
-                                      f.acc_rejected, f.mag_rejected, f.initialised, truth, err, cq, c_deg)
+                                      f.acc_rejected, f.mag_rejected, f.initialised, truth, err, cq, c_deg,
+                                      age > self.stale_after, age)
         angles: dict[str, float] = {}
         unrel: dict[str, bool] = {}
         pos: dict[str, FloatArray] = {}
         seg: dict[str, FloatArray] = {}
         truth_pos = None
         compare_pos = compare_seg = None
+        valid: dict[str, Reason] = {}
         joint = self._joint_state()
+        lost = [v.name for sid, v in sensors.items() if v.stale and sid in (UPPER, FORE)]
+        if joint is not None and lost:  # its state is as when the data stopped: no claim about now
+            joint = replace(joint, converged=False, sensor_lost=" and ".join(lost))
         if UPPER in sensors and FORE in sensors:
             q_up = sensors[UPPER].quat
             q_fore = self._joint_q if joint is not None else sensors[FORE].quat
@@ -1158,12 +1239,11 @@ class Pipeline:
                 pos, seg = uncalibrated_arm(self.limb, q_up, q_fore)
             else:
                 angles, unrel, pos, seg = pose_row(self.limb.pose(q_up, q_fore), 0)
-                if self._tracker is not None and not self._tracker.magnetometers \
-                        and not self._calibration_ready():
-                    # 6D before the N-pose rests on the constraint (its turn, and the facing from the
-                    # elbow's axis): two own headings and a facing a 6D filter cannot know; every angle
-                    # is marked so
-                    unrel = dict.fromkeys(angles, True)
+                codes = validity.combine(angles, 1, gimbal=unrel, upper_lost=sensors[UPPER].stale,
+                                         fore_lost=sensors[FORE].stale, joint=self._joint_flags(),
+                                         calibration_ready=not self._calibration_waits())
+                valid = {k: v[0] for k, v in codes.items()}
+                unrel = {k: v != Reason.OK for k, v in valid.items()}
                 t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
                 if t_up is not None and t_fore is not None:
                     truth_pos = {k: v[0].copy() for k, v in self.limb.pose(t_up, t_fore).positions.items()}
@@ -1172,7 +1252,7 @@ class Pipeline:
                      truth_pos, angles, unrel, compare_pos, compare_seg,
                      COMPARE_LABELS.get(self._compare_mode or "", ""),
                      None if self.limb.calibration is None else facing_of(self.limb.calibration.body),
-                     joint)
+                     joint, valid)
 
     def frame(self) -> Frame:
         """The newest frame (built once per batch; a replay's at its playhead)."""
@@ -1219,7 +1299,7 @@ class Pipeline:
                 timeline=pl.timeline() if pl is not None else None, run=self._run_id,
                 base_params=self._base_params, applied_request=self._applied_request,
                 feedback=dict(self._feedback), source_url=_url_text(self._url), facing=fr.facing,
-                joint=fr.joint,
+                joint=fr.joint, validity=fr.validity,
             )
 
 

@@ -20,8 +20,14 @@ from agof_viz.core import MargSample
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import LimbPose, UpperLimb
 from agof_viz.recording import RecordingInfo, SessionWriter
+from agof_viz.validity import ReasonArray, combine
 
 FloatArray = npt.NDArray[np.float64]
+RowState = tuple[bool, tuple[bool, bool] | None, bool]
+"""What an angle row's validity depends on besides the pose (:func:`agof_viz.validity.combine`): the
+upper-arm sensor lost, the elbow constraint's (acquired, converged) or None when off, and the limb
+calibration ready."""
+ALL_VALID: RowState = (False, None, True)
 
 
 class LiveRecorder:
@@ -36,7 +42,7 @@ class LiveRecorder:
         """Sample time of the session's first sample (None before it)."""
         self._seconds: float | None = None
         self._limb: UpperLimb | None = None
-        self._arm: list[tuple[float, FloatArray, FloatArray]] = []  # rows not posed yet
+        self._arm: list[tuple[float, FloatArray, FloatArray, RowState]] = []  # rows not posed yet
     @property
     def active(self) -> bool:
         return self.writer is not None
@@ -85,11 +91,12 @@ class LiveRecorder:
         except Exception as exc:
             self.failed(exc)
 
-    def arm(self, t: float, q_upper: FloatArray, q_forearm: FloatArray) -> None:
-        """An arm sample (the sensors' orientations after a forearm sample) for an angle row; posed with the
-        limb's calibration in one call per batch (:meth:`pose_arm`), not one call per sample."""
+    def arm(self, t: float, q_upper: FloatArray, q_forearm: FloatArray, state: RowState = ALL_VALID) -> None:
+        """An arm sample (the sensors' orientations after a forearm sample, and what its angles' validity
+        depends on then) for an angle row; posed with the limb's calibration in one call per batch
+        (:meth:`pose_arm`), not one call per sample."""
         if self.started:
-            self._arm.append((t, q_upper, q_forearm))
+            self._arm.append((t, q_upper, q_forearm, state))
 
     def pose_arm(self) -> None:
         """Write the angle rows of the arm samples gathered so far."""
@@ -98,10 +105,16 @@ class LiveRecorder:
         if not rows or limb is None or limb.calibration is None:
             return
         pose = limb.pose(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
-        self.angles(np.array([r[0] for r in rows]), pose)
+        joints = [r[3][1] for r in rows]  # (acquired, converged) per row; None: the constraint was off
+        joint = None if all(j is None for j in joints) else tuple(
+            np.array([j is None or j[k] for j in joints]) for k in (0, 1))
+        valid = combine(pose.angles, len(rows), gimbal=pose.unreliable,
+                        upper_lost=np.array([r[3][0] for r in rows]), joint=joint,  # type: ignore[arg-type]
+                        calibration_ready=np.array([r[3][2] for r in rows]))
+        self.angles(np.array([r[0] for r in rows]), pose, valid)
 
-    def angles(self, t: FloatArray, pose: LimbPose) -> None:
-        """One angle row per arm sample (``t`` and every row of ``pose``)."""
+    def angles(self, t: FloatArray, pose: LimbPose, valid: dict[str, ReasonArray] | None = None) -> None:
+        """One angle row per arm sample (``t`` and every row of ``pose``), with each angle's validity."""
         w = self.writer
         if w is None or self.t_start is None:
             return
@@ -110,7 +123,8 @@ class LiveRecorder:
                 w.write_angles(float(t[i]), {k: float(v[i]) for k, v in pose.angles.items()},
                                {k: bool(v[i]) for k, v in pose.unreliable.items()},
                                {k: v[i] for k, v in pose.positions.items()},
-                               {"humerus": pose.humerus[i], "forearm": pose.forearm[i]})
+                               {"humerus": pose.humerus[i], "forearm": pose.forearm[i]},
+                               None if valid is None else {k: v[i] for k, v in valid.items()})
         except Exception as exc:
             self.failed(exc)
 

@@ -22,6 +22,7 @@ from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import LimbPose, UpperLimb, facing_of
 from agof_viz.player import SessionPlayer, TimelineView
 from agof_viz.sources.source import SourceStats
+from agof_viz.validity import Reason
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -49,6 +50,11 @@ class SensorView:
     """(4,) the A/B comparison filter's orientation of this sensor, when one runs."""
     compare_deg: float | None = None
     """Angle (°) between the two filters' estimates."""
+    stale: bool = False
+    """No sample for more than the pipeline's ``stale_after``: the sensor is lost (its rate means nothing)."""
+    age: float = 0.0
+    """s since its last sample: on sample time (the other sensor's newer samples) or, when no sample
+    arrives at all, on the pipeline's clock."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,9 @@ class JointView:
     calibration_ready: bool = False
     """The limb calibration has been derived with the constraint once it took over and, without
     magnetometers, with the facing from the elbow's flexion axis (before, 6D angles are not right yet)."""
+    sensor_lost: str = ""
+    """The name of a sensor the constraint has no data from ('' when both send): then it is not
+    ``converged`` (its state is as when the data stopped; it re-checks when the data comes back)."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +102,7 @@ class Frame:
     truth_positions: dict[str, FloatArray] | None
     angles: dict[str, float]
     unreliable: dict[str, bool]
+    """Per angle: not valid (any reason of ``validity``)."""
     compare_positions: dict[str, FloatArray] | None = None
     """The arm posed from the A/B comparison filter's estimates (None: no comparison or not calibrated)."""
     compare_segments: dict[str, FloatArray] | None = None
@@ -102,6 +112,8 @@ class Frame:
     """The compass bearing (°) the subject faced at the limb calibration (None before it)."""
     joint: JointView | None = None
     """The elbow constraint (None when off or before both sensors are tracked)."""
+    validity: dict[str, Reason] = field(default_factory=dict)
+    """Per angle, why it is not valid (``Reason.OK`` when it is): :func:`agof_viz.validity.combine`."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +164,8 @@ class Snapshot:
     """As :attr:`Frame.facing`."""
     joint: JointView | None = None
     """As :attr:`Frame.joint`."""
+    validity: dict[str, Reason] = field(default_factory=dict)
+    """As :attr:`Frame.validity`."""
 
 
 class History:
@@ -291,9 +305,13 @@ def frame_of_player(pl: SessionPlayer, seq: int, run: int) -> Frame:
     pos: dict[str, FloatArray] = {}
     seg: dict[str, FloatArray] = {}
     truth_pos = None
+    valid: dict[str, Reason] = {}
     j = pl.limb_index()
     if j is not None and pl.pose is not None:
         angles, unrel, pos, seg = pose_row(pl.pose, j)
+        if pl.offline.validity is not None:
+            valid = {k: v[j] for k, v in pl.offline.validity.items()}
+            unrel = {k: v != Reason.OK for k, v in valid.items()}
         t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
         if t_up is not None and t_fore is not None:
             truth_pos = {k: v[0].copy() for k, v in pl.limb.pose(t_up, t_fore).positions.items()}
@@ -301,7 +319,7 @@ def frame_of_player(pl: SessionPlayer, seq: int, run: int) -> Frame:
         pos, seg = uncalibrated_arm(pl.limb, sensors[UPPER].quat, sensors[FORE].quat)
     cal = pl.calibration
     return Frame(seq, run, pl.t, time.time(), sensors, cal is not None, pos, seg, truth_pos, angles, unrel,
-                 facing=None if cal is None else facing_of(cal.body))
+                 facing=None if cal is None else facing_of(cal.body), validity=valid)
 
 
 def player_history(pl: SessionPlayer) -> dict[str, FloatArray]:
