@@ -15,6 +15,7 @@ import numpy as np
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
 from agof_viz.sources.files import is_recording_path
+from agof_viz.validity import Reason
 
 if TYPE_CHECKING:
     from agof_viz.pipeline import Pipeline, Snapshot
@@ -169,13 +170,18 @@ def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0)
 
 
 def status_line(snap: Snapshot, elapsed: float) -> str:
-    """One line of the terminal mode: the source's state, and per sensor its rate, orientation (Euler
-    z-y′-x″ of sensor → ENU), rejections and error against truth, then the elbow."""
+    """One line of the terminal mode: the source's state, and per sensor its rate (or, once it has sent
+    nothing for longer than the pipeline's ``stale_after``, how long: never its old rate), orientation
+    (Euler z-y′-x″ of sensor → ENU), rejections and error against truth, then the elbow and, when it is
+    not valid, why (:mod:`agof_viz.validity`)."""
     st = snap.stats
     parts = [f"{elapsed:6.1f} s  {st.state if st is not None else 'no source':12s}"]
     for sid, view in sorted(snap.sensors.items()):
         sensor = st.sensors.get(sid) if st is not None else None
-        text = f"{view.name}: {sensor.rate_hz:5.0f} Hz" if sensor is not None else view.name
+        if view.stale:
+            text = f"{view.name}: stale (no data for {view.age:.1f} s)"
+        else:
+            text = f"{view.name}: {sensor.rate_hz:5.0f} Hz" if sensor is not None else view.name
         yaw, pitch, roll = np.degrees(qt.to_euler_zyx(view.quat))
         text += f" z-y'-x'' yaw {yaw:7.1f} pitch {pitch:6.1f} roll {roll:7.1f}"
         rejected = [k for k, r in (("acc", view.acc_rejected), ("mag", view.mag_rejected)) if r]
@@ -187,7 +193,9 @@ def status_line(snap: Snapshot, elapsed: float) -> str:
             text += f" (dropped {sensor.dropped}, bad {sensor.parse_errors + sensor.checksum_errors})"
         parts.append(text)
     if "elbow_flexion" in snap.angles:
-        parts.append(f"elbow flexion (ISB Z-X'-Y'') {snap.angles['elbow_flexion']:6.1f}°")
+        why = snap.validity.get("elbow_flexion", Reason.OK)
+        parts.append(f"elbow flexion (ISB Z-X'-Y'') {snap.angles['elbow_flexion']:6.1f}°"
+                     + ("" if why == Reason.OK else f" invalid: {why.value}"))
     if st is not None and st.last_error and st.state != "connected":
         parts.append(f"last error: {st.last_error}")
     return " | ".join(parts)

@@ -417,10 +417,12 @@ class Aligned:
     def gaps(self, estimates: Mapping[int, SensorEstimates],
              stale_after: float = validity.STALE_AFTER) -> BoolArray:
         """Rows a joint tracker must take as a gap, as the live pipeline does: a sensor's held sample older
-        than ``stale_after``, or the first row after the reference sensor sent nothing for that long."""
-        gap = np.logical_or.reduce([age > stale_after for age in self.ages(estimates).values()])
-        gap[1:] |= np.diff(self.t) > stale_after
-        return np.asarray(gap, bool)
+        than ``stale_after``, and the first row after a sensor sent nothing for that long (the reference
+        sensor's next row, another's first fresh one): the tracker checks its lock again from the next."""
+        held = np.logical_or.reduce([age > stale_after for age in self.ages(estimates).values()])
+        gap = np.asarray(held, bool).copy()
+        gap[1:] |= (np.diff(self.t) > stale_after) | held[:-1]
+        return gap
 
 
 def align(estimates: Mapping[int, SensorEstimates]) -> Aligned:

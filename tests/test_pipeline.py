@@ -536,3 +536,173 @@ def test_6d_angles_are_marked_unreliable_until_the_npose_rests_on_the_constraint
     assert fr.angles and all(fr.unreliable.get(name) for name in fr.angles)
     assert "without magnetometers the angles wait for the elbow constraint" in text
     assert "gimbal lock" not in text
+
+
+# --- validity: a stopped sensor is lost (agof_viz.validity) -----------------------------------------------
+class _Silenced:
+    """``open_fn`` for a pipeline: the flat-out simulator ``url`` with one sensor's samples left out from
+    ``stop`` s of sample time until ``resume`` (a board that stops and starts again); ``live`` keeps the
+    source connected after the simulator has ended (nothing more comes, as from a board that hangs)."""
+
+    def __init__(self, sensor: int, stop: float, resume: float = math.inf, live: bool = False) -> None:
+        self.sensor, self.stop, self.resume, self.live = sensor, stop, resume, live
+
+    def __call__(self, url: str, **options: object):
+        from agof_viz.sources import open_source
+        from agof_viz.sources.source import ThreadedSource
+
+        cut = self
+
+        class Silenced(ThreadedSource):
+            def _produce(self) -> None:
+                inner = open_source(url)
+                self._tracker.set_state("connected")
+                try:
+                    while not self._stop.is_set():
+                        batch = inner.read(timeout=0.05)
+                        if not batch and inner.stats.state == "finished":
+                            break
+                        self._emit([s for s in batch if not (s.sensor == cut.sensor
+                                                             and cut.stop <= s.t < cut.resume)])
+                    if cut.live:
+                        self._stop.wait()
+                finally:
+                    inner.close()
+
+        return Silenced(url, live=False).start()
+
+
+def _silenced_pipeline(tmp_path: Path, seconds: float, cut: _Silenced, clock, record: bool = False):
+    from agof_viz.joints import compiled
+
+    assert compiled().wait(180.0)
+    p = Pipeline(_flat(1, seconds), recordings=tmp_path / "rec", calibrations=tmp_path / "cal",
+                 open_fn=cut, clock=clock)
+    path = p.record_to(tmp_path / "lost") if record else None
+    return p.start(), path
+
+
+@pytest.mark.parametrize(("silent", "lost"), [(0.6, True), (0.4, False)])
+def test_a_stopped_forearm_is_lost_after_half_a_second_of_sample_time(tmp_path, silent, lost):
+    """Two sensors; the forearm stops at 12 s and the upper arm sends ``silent`` s more: on sample time
+    (the clock stands still) the forearm is lost past 0.5 s — the elbow's angles say "sensor lost", the
+    shoulder's stay valid, the constraint is not converged and names the sensor, the terminal line and
+    the readouts say so and never show its old rate — and not before."""
+    from agof_viz.cli import status_line
+    from agof_viz.validity import Reason
+    from agof_viz.viewer.panels.joint import describe
+    from agof_viz.viewer.panels.readouts import readout_text
+
+    p, _ = _silenced_pipeline(tmp_path, 12.0 + silent, _Silenced(1, 12.0), lambda: 0.0)
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 60.0)
+        assert wait_until(lambda: p.snapshot(history=False).t >= 12.0 + silent - 0.02, 10.0)
+        snap = p.snapshot(history=False)
+    finally:
+        p.close()
+    fore = snap.sensors[1]
+    assert fore.stale is lost and fore.age == pytest.approx(silent, abs=0.02)
+    assert not snap.sensors[0].stale
+    elbow = {k: v for k, v in snap.validity.items() if k.startswith("elbow")}
+    shoulder = {k: v for k, v in snap.validity.items() if k.startswith("shoulder")}
+    assert len(elbow) == 4 and len(shoulder) == 8
+    line = status_line(snap, 1.0)
+    if lost:
+        assert set(elbow.values()) == {Reason.SENSOR_LOST}
+        assert Reason.SENSOR_LOST not in shoulder.values()
+        assert snap.joint is not None and not snap.joint.converged and snap.joint.sensor_lost == "sensor 1"
+        assert "sensor lost" in describe(snap.joint, "2d", True)
+        assert f"sensor 1: stale (no data for {silent:.1f} s)" in line and "invalid: sensor_lost" in line
+        assert "Hz" not in line.split("sensor 1:")[1].split("|")[0]
+        assert readout_text(snap).count("sensor lost") == 3  # the elbow's three (the shoulder's are fine)
+    else:
+        assert Reason.SENSOR_LOST not in snap.validity.values() and not snap.joint.sensor_lost
+        assert "stale" not in line
+
+
+def test_a_sensor_that_sends_nothing_at_all_is_lost_on_the_pipelines_clock(tmp_path):
+    """Both sensors stop and the source stays connected: no sample shows it, so the pipeline's clock does
+    (injected: it moves only when the test moves it); the source panel's rate says stale too."""
+    from agof_viz.validity import Reason
+    from agof_viz.viewer.panels.source import SourcePanel
+
+    now = [0.0]
+    p, _ = _silenced_pipeline(tmp_path, 10.0, _Silenced(1, math.inf, live=True), lambda: now[0])
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2000, 60.0)
+        now[0] = 0.4
+        assert not any(v.stale for v in p.snapshot(history=False).sensors.values())
+        now[0] = 0.7
+        assert wait_until(lambda: all(v.stale for v in p.snapshot(history=False).sensors.values()), 5.0)
+        snap = p.snapshot(history=False)
+        assert snap.stats.state == "connected"
+        assert all(v.age == pytest.approx(0.7) for v in snap.sensors.values())
+        assert snap.validity and set(snap.validity.values()) == {Reason.SENSOR_LOST}
+        stats = snap.stats.sensors[1]
+        assert SourcePanel._rate(stats, snap.sensors[1]) == "**stale (no data for 0.7 s)**"
+    finally:
+        p.close()
+
+
+@pytest.mark.slow
+def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_a_gap(tmp_path):
+    """The upper arm's board stops at 20 s for 3 s (9D, the constraint converged long before): every angle
+    row from 0.5 s after its last sample says "sensor lost" (the rows go on: one per forearm sample); when
+    it sends again the shoulder is valid at once and the elbow only once the constraint, which took the
+    silence as a gap, has converged again. The export of the session says the same (one rule, offline)."""
+    from agof_viz.export import export_session, read_angles_csv, read_angles_validity
+    from agof_viz.recording import load_session
+    from agof_viz.validity import Reason
+
+    p, path = _silenced_pipeline(tmp_path, 30.0, _Silenced(0, 20.0, 23.0), lambda: 0.0, record=True)
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 90.0)
+        assert wait_until(lambda: p.snapshot(history=False).t > 29.9, 10.0)
+        p.stop_recording()
+        assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
+    finally:
+        p.close()
+    s = load_session(path)  # type: ignore[arg-type]
+    upper = np.array([x.t for x in s.samples_of(0)])
+    last = upper[upper < 20.0][-1]
+    t, valid = s.angles.t, s.angles.validity
+    assert set(valid) == set(s.angles.angles) and len(valid) == 12
+    before = (t > 15.0) & (t < 20.0)
+    assert all((valid[k][before] == Reason.OK).mean() > 0.9 for k in ("elbow_flexion", "shoulder_elevation"))
+    lost = (t > last + 0.5 + 1e-9) & (t < 23.0)
+    assert lost.sum() > 240 and all((v[lost] == Reason.SENSOR_LOST).all() for v in valid.values())
+    first_lost = t[valid["elbow_flexion"] == Reason.SENSOR_LOST][0]
+    assert 0.5 < first_lost - last <= 0.52  # within 0.5 s and a sample
+    back = t >= 23.0
+    assert (valid["shoulder_elevation"][back][:10] == Reason.OK).all()
+    elbow = valid["elbow_flexion"][back]
+    assert elbow[0] == Reason.NOT_CONVERGED  # the gap: the lock is checked again, not assumed
+    assert (elbow[-100:] == Reason.OK).all()  # and found again
+    # the export, through the offline path, flags the same rows lost, and only those
+    csv = export_session(path, "csv", log=lambda _: None)
+    et, flags = read_angles_csv(csv)[0], read_angles_validity(csv)
+    for name in ("elbow_flexion", "shoulder_elevation"):
+        np.testing.assert_array_equal(flags[name] == Reason.SENSOR_LOST, (et > last + 0.5) & (et < 23.0))
+
+
+def test_after_the_forearm_was_lost_its_first_row_is_not_converged_until_the_tracker_checks(tmp_path):
+    """The forearm's board stops at 20 s for 3 s: no angle rows while it is silent (one per forearm sample),
+    and its first sample back is a gap for the constraint: that row is not converged, not "as before"."""
+    from agof_viz.recording import load_session
+    from agof_viz.validity import Reason
+
+    p, path = _silenced_pipeline(tmp_path, 26.0, _Silenced(1, 20.0, 23.0), lambda: 0.0, record=True)
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 90.0)
+        assert wait_until(lambda: p.snapshot(history=False).t > 25.9, 10.0)
+        p.stop_recording()
+        assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
+    finally:
+        p.close()
+    angles = load_session(path).angles  # type: ignore[arg-type]
+    t, elbow = angles.t, angles.validity["elbow_flexion"]
+    assert not ((t > 20.0) & (t < 23.0)).any()
+    back = np.flatnonzero(t >= 23.0)
+    assert (elbow[(t > 15.0) & (t < 20.0)] == Reason.OK).mean() > 0.9
+    assert elbow[back[0]] == Reason.NOT_CONVERGED and (elbow[back[-100:]] == Reason.OK).all()
+    assert (angles.validity["shoulder_elevation"][back[:10]] != Reason.SENSOR_LOST).all()

@@ -227,6 +227,7 @@ class Pipeline:
         self._compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self._latest: dict[int, MargSample] = {}
         self._arrived: dict[int, float] = {}  # per sensor, the clock when its last sample was processed
+        self._upper_held = False  # the elbow constraint's last step had the upper arm's sample held (stale)
         self._stale_shown = -math.inf  # the clock when a frame last showed a silent sensor's age
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
@@ -1043,11 +1044,11 @@ class Pipeline:
         """The forearm's orientation for the arm: through the elbow constraint from the upper arm's newest
         sample and this forearm sample (the tracker of :mod:`agof_viz.joints`, as offline), or the forearm
         filter's own while the constraint is off or either filter is still starting. ``gap``: the forearm
-        sent nothing for longer than ``stale_after`` before this sample; that sample, and any while the
-        upper arm's newest is that old, reach the tracker as a gap (NaN rates, as offline:
-        :meth:`agof_viz.offline.Aligned.gaps`): it does not predict across the silence, its uncertainty
-        grows by what may have happened unseen, and it says converged again only once its measurements
-        have brought that back down."""
+        sent nothing for longer than ``stale_after`` before this sample; that sample, any while the upper
+        arm's newest is that old, and the first after it is fresh again reach the tracker as a gap (NaN
+        rates, as offline: :meth:`agof_viz.offline.Aligned.gaps`): it does not predict across the
+        silence, its uncertainty grows by what may have happened unseen, and it says converged again only
+        once its measurements have brought that back down."""
         up, su = self._filters.get(UPPER), self._latest.get(UPPER)
         if self._joint_mode is None or up is None or su is None or not (up.initialised and fore.initialised) \
                 or not self._joint_ready.is_set():
@@ -1059,8 +1060,10 @@ class Pipeline:
             self._npose_turn, self._npose_var, self._npose_axis = None, math.inf, None  # derive it again
             self._axis_hint()
         w_up = np.asarray(su.gyr) - up.bias
-        if gap or s.t - su.t > self.stale_after:
+        held = s.t - su.t > self.stale_after
+        if gap or held or self._upper_held:
             w_up = np.full(3, math.nan)
+        self._upper_held = held
         turn, var = self._tracker.step(s.t, w_up, su.acc, up.quat, np.asarray(s.gyr) - fore.bias, s.acc,
                                        fore.quat)
         q = joint_quat(fore.quat, turn)

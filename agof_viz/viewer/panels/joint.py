@@ -28,6 +28,9 @@ def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: 
         return "Starting: the constraint's compiled code is loading (the first run compiles it, ~30 s)."
     if view is None:
         return "Waiting for both sensors' filters to start."
+    if view.sensor_lost:
+        return (f"**sensor lost:** no data from {view.sensor_lost}; the joint angles that depend on it are "
+                "not valid, and the constraint checks its lock again when the data comes back.")
     if not view.levers_found:
         state = "searching: move the arm (the sensors' lever arms to the elbow are not known yet)"
     elif not view.acquired:

@@ -1,11 +1,14 @@
 """The Readouts folder: the joint angles with their sequences named, and the error against truth when the
-source has one. Angles near a gimbal lock are marked unreliable instead of shown as if they were exact."""
+source has one. An angle that is not valid (:mod:`agof_viz.validity`: a lost sensor, the elbow constraint
+searching or not converged, a 6D calibration not ready, a gimbal lock) says why instead of being shown as
+if it were right; one line says it when every angle shares the reason."""
 
 from __future__ import annotations
 
 import viser
 
 from agof_viz.pipeline import Snapshot
+from agof_viz.validity import TEXT, Reason, summary
 from agof_viz.viewer.panels.base import deg, md, show
 
 # (angle key, label with its sequence). Labels are what the readout and a browser test show.
@@ -43,18 +46,20 @@ def readout_text(snap: Snapshot) -> str:
                      "ready**" if snap.timeline is not None else
                      "**Calibrate first:** stand in the N-pose (Calibrate tab)")
     else:
-        j = snap.joint
-        waiting = j is not None and not j.magnetometers and not j.calibration_ready
-        why = ("not right yet: without magnetometers the angles wait for the elbow constraint" if waiting
-               else "unreliable near the gimbal lock")
-        for key, label in READOUTS:
-            if key not in snap.angles:
-                continue
+        shown = [(key, label) for key, label in READOUTS if key in snap.angles]
+        reasons = {key: snap.validity.get(key, Reason.OK) for key, _ in shown}
+        shared = summary(reasons)
+        if shared is not None and shared != Reason.OK:  # one line, not one per angle
+            lines.append(f"**Not valid: {TEXT[shared]}**")
+        for key, label in shown:
             value = deg(snap.angles[key])
-            if snap.unreliable.get(key, False):
-                lines.append(f"- **{label}** _{value}: {why}_")
-            else:
+            why = reasons[key]
+            if why == Reason.OK:
                 lines.append(f"- **{label}** {value}")
+            elif shared is not None:
+                lines.append(f"- **{label}** _{value}_")
+            else:
+                lines.append(f"- **{label}** _{value}: {TEXT[why]}_")
         lines.append("\nElevation is negative with the arm raised (ISB); pronation 0 = palm forward.")
     errors = [f"{md(v.name)} {deg(v.error_deg)}" for _, v in sorted(snap.sensors.items())
               if v.error_deg is not None]

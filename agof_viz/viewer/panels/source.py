@@ -5,12 +5,11 @@ becomes :meth:`Pipeline.connect`, whose answer the folder shows."""
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import viser
 
-from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.pipeline import Pipeline, SensorView, Snapshot
 from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.serial_source import list_serial_ports
@@ -22,7 +21,6 @@ NO_RECORDING = "(no recordings yet)"
 WIRE_FORMATS = ("auto", "marg", "motioncal", "ximu3")
 SIMULATOR_URL = "sim://arm"
 NO_PORT = "(none found: type one below)"
-STALE_AFTER = 1.0  # s without a new sample before a sensor's rate is shown as "no data"
 
 
 def _kind(url: str) -> str:
@@ -35,7 +33,6 @@ class SourcePanel:
     def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot, recordings: Path) -> None:
         self.pipeline = pipeline
         self.recordings = recordings
-        self._seen: dict[tuple[str, int], tuple[int, float]] = {}  # (url, sensor) → (received, when)
         url = snap.source_url or SIMULATOR_URL
         kind = _kind(url)
         self.source_kind = gui.add_dropdown("Source kind", KINDS, initial_value=kind,
@@ -71,7 +68,7 @@ class SourcePanel:
         self.connect = gui.add_button("Connect", color="green")
         self.disconnect = gui.add_button("Disconnect")
         self.feedback = Feedback(gui, "source", snap)
-        self.status = gui.add_markdown(self._status_text(snap, time.monotonic()))
+        self.status = gui.add_markdown(self._status_text(snap))
         self._show_fields()
         on_change(self.source_kind, self._show_fields)
         on_change(self.replay_choice, self._choose_recording)
@@ -82,7 +79,7 @@ class SourcePanel:
         on_click(self.disconnect, self._disconnect)
 
     def refresh(self, snap: Snapshot) -> None:
-        show(self.status, self._status_text(snap, time.monotonic()))
+        show(self.status, self._status_text(snap))
         self.feedback.refresh(snap)
         uploaded = self.pipeline.uploaded()
         if uploaded != self._uploaded:  # a new upload is saved: offer it, ready to Connect
@@ -213,21 +210,17 @@ class SourcePanel:
         self.feedback.asked()
 
     # --- status ------------------------------------------------------------------------------------
-    def _rate(self, url: str, s: SensorStats, now: float) -> str:
-        """The received rate, or how long nothing arrived (the tracker's rate only updates on arrivals)."""
-        key = (url, s.sensor)
-        count, since = self._seen.get(key, (-1, now))
-        if s.received != count:
-            self._seen[key] = (s.received, now)
-            since = now
-        idle = now - since
+    @staticmethod
+    def _rate(s: SensorStats, view: SensorView | None) -> str:
+        """The received rate, or, once the pipeline finds the sensor stale (``Pipeline.stale_after``), how
+        long nothing came: never the old rate (the source's rate only updates on arrivals)."""
         if s.received == 0:
             return "no data yet"
-        if idle > STALE_AFTER:
-            return f"**no data for {idle:.0f} s**"
+        if view is not None and view.stale:
+            return f"**stale (no data for {view.age:.1f} s)**"
         return f"{s.rate_hz:.1f} Hz"
 
-    def _status_text(self, snap: Snapshot, now: float) -> str:
+    def _status_text(self, snap: Snapshot) -> str:
         st = snap.stats
         if st is None and snap.timeline is not None:
             return (f"**Source:** {md(snap.timeline.path)} · state **replaying on the Timeline** · "
@@ -245,7 +238,8 @@ class SourcePanel:
         parts.append(f"Unattributed: checksum {st.checksum_errors} + parse {st.parse_errors} errors · "
                      f"ignored {st.ignored_lines} lines · overflow {st.overflow} · "
                      f"reconnects {st.reconnects}")
-        rows = [f"- **{md(s.name)}** (sensor {sid}): {self._rate(st.url, s, now)} · received {s.received} · "
+        rows = [f"- **{md(s.name)}** (sensor {sid}): {self._rate(s, snap.sensors.get(sid))} · "
+                f"received {s.received} · "
                 f"dropped {s.dropped} · errors: checksum {s.checksum_errors} + parse {s.parse_errors}"
                 + (f" · last error: {md(s.last_error)}" if s.last_error else "")
                 for sid, s in st.sensors.items()]
