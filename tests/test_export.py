@@ -580,3 +580,48 @@ def test_replay_and_export_show_the_same_angles(tmp_path):
     assert player.offline.npose.how == "recorded window through the joint"  # as live, with the constraint
     assert player.offline.npose.t <= session.angles.t[0]
     assert abs(qt.angle_between(player.limb.calibration.body, session.limb.calibration.body)) < 1e-9
+
+
+def _drop_upper_rows(base: Path, t0: float, t1: float) -> None:
+    """Leave the upper-arm sensor's raw samples and estimates with t0 ≤ t < t1 out (its board stopped)."""
+    for suffix in (".csv", ".estimates.csv"):
+        f = Path(f"{base}{suffix}")
+        out = []
+        for line in f.read_text(encoding="utf-8").splitlines(keepends=True):
+            cells = line.split(",")
+            if cells[0] == "0" and len(cells) > 1 and t0 <= float(cells[1]) < t1:
+                continue
+            out.append(line)
+        f.write_text("".join(out), encoding="utf-8")
+
+
+def test_a_sensor_gap_is_flagged_in_every_export(tmp_path):
+    """The upper arm sends nothing from 13 s to 14 s: every angle row whose held upper-arm sample is more
+    than 0.5 s old says so — the .csv's codes, the .mot's 0 columns (values nan) that OpenSim reads — and
+    the .sto header names the stretch."""
+    s = make_session(tmp_path, "gap", n=300)
+    _drop_upper_rows(tmp_path / "gap", 13.0, 14.0)
+    header, _, _ = read_sto(export_session(s.path, "sto", log=lambda _: None))
+    assert header["invalid_stretches"] == "humerus_r_imu sensor_lost 12.990-14.000 s"
+    assert "0.5 s" in header["validity"]
+    upper = s.t[(s.t < 13.0) | (s.t >= 14.0)]
+    age = s.t - upper[np.searchsorted(upper, s.t, side="right") - 1]
+    lost = age > 0.5
+    assert 45 <= lost.sum() <= 50
+    csv = export_session(s.path, "csv", log=lambda _: None)
+    t, flags = read_angles_csv(csv)[0], read_angles_validity(csv)
+    assert np.array_equal(t, s.t)
+    for name, codes in flags.items():  # shoulder and elbow alike: both need the upper arm
+        np.testing.assert_array_equal(codes == "sensor_lost", lost, err_msg=name)
+    mot = export_session(s.path, "mot", log=lambda _: None)
+    header, t, cols = read_mot(mot)
+    for name in flags:
+        assert (cols[f"{name}_valid"][lost] == 0.0).all() and np.isnan(cols[name][lost]).all()
+    assert (cols["shoulder_flexion_valid"][~lost] == 1.0).any()
+    opensim = pytest.importorskip("opensim", reason="opensim is not installed (pip install opensim)")
+    table = opensim.TimeSeriesTable(str(mot))  # OpenSim reads the flags (numbers) beside the angles
+    labels = list(table.getColumnLabels())
+    assert labels == list(cols) and table.getNumRows() == t.size
+    got = table.getDependentColumn("shoulder_flexion_valid").to_numpy()
+    np.testing.assert_array_equal(got, cols["shoulder_flexion_valid"])
+    assert np.isnan(table.getDependentColumn("shoulder_flexion").to_numpy()[lost]).all()

@@ -624,6 +624,7 @@ def test_a_sensor_that_sends_nothing_at_all_is_lost_on_the_pipelines_clock(tmp_p
     """Both sensors stop and the source stays connected: no sample shows it, so the pipeline's clock does
     (injected: it moves only when the test moves it); the source panel's rate says stale too."""
     from agof_viz.validity import Reason
+    from agof_viz.viewer.panels.readouts import readout_text
     from agof_viz.viewer.panels.source import SourcePanel
 
     now = [0.0]
@@ -640,6 +641,8 @@ def test_a_sensor_that_sends_nothing_at_all_is_lost_on_the_pipelines_clock(tmp_p
         assert snap.validity and set(snap.validity.values()) == {Reason.SENSOR_LOST}
         stats = snap.stats.sensors[1]
         assert SourcePanel._rate(stats, snap.sensors[1]) == "**stale (no data for 0.7 s)**"
+        text = readout_text(snap)
+        assert text.count("sensor lost") == 1 and "**Not valid: sensor lost" in text  # one line, not eight
     finally:
         p.close()
 
