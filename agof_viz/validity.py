@@ -23,8 +23,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["PRECEDENCE", "STALE_AFTER", "TEXT", "Reason", "combine", "depends_on_forearm", "stretches",
-           "summary"]
+__all__ = ["PRECEDENCE", "STALE_AFTER", "TEXT", "Reason", "combine", "depends_on_forearm", "summary"]
 
 BoolArray = npt.NDArray[np.bool_]
 ReasonArray = npt.NDArray[np.object_]
@@ -110,16 +109,3 @@ def summary(reasons: Mapping[str, Reason]) -> Reason | None:
     found = set(reasons.values())
     return next(iter(found)) if len(found) == 1 else None
 
-
-def stretches(t: npt.ArrayLike, codes: npt.ArrayLike) -> list[tuple[Reason, float, float]]:
-    """The runs of rows that are not OK: (reason, first time, last time), in time order."""
-    tt = np.asarray(t, dtype=np.float64).reshape(-1)
-    c = np.asarray(codes, dtype=object).reshape(-1)
-    out: list[tuple[Reason, float, float]] = []
-    if not c.size:
-        return out
-    edges = np.flatnonzero(c[1:] != c[:-1]) + 1
-    for a, b in zip(np.r_[0, edges], np.r_[edges, c.size], strict=True):
-        if c[a] != Reason.OK:
-            out.append((Reason(c[a]), float(tt[a]), float(tt[b - 1])))
-    return out
