@@ -398,3 +398,35 @@ def test_record_says_the_file_ended_only_when_it_cut_the_recording_short(tmp_pat
     assert err[-1].startswith("agof_viz.record: the file ended after 2.99 s of the 100 s asked for")
     assert record_main(["--source", str(src), "--seconds", "2.99", *cal, str(tmp_path / "exact")]) == 0
     assert "ended" not in capsys.readouterr().err  # the whole file was asked for: a full run
+
+
+def test_angle_rows_carry_their_validity_and_old_files_still_load(tmp_path):
+    """Each angle's ``_valid`` column beside it: the reason codes come back as written; a cell that is not
+    a code loses only its row; a v1 angles file (no flags) loads with no validity."""
+    from agof_viz.validity import Reason
+
+    w = SessionWriter(tmp_path / "v")
+    names = w.angle_names
+    w.write_angles(1.0, dict.fromkeys(names, 10.0), {"shoulder_plane": True}, None, None,
+                   {**dict.fromkeys(names, Reason.OK), "elbow_flexion": Reason.SENSOR_LOST,
+                    "shoulder_plane": Reason.GIMBAL_LOCK})
+    w.write_angles(2.0, dict.fromkeys(names, 20.0), None, None, None,
+                   {**dict.fromkeys(names, Reason.OK), "elbow_flexion": Reason.NOT_CONVERGED})
+    w.write_angles(3.0, dict.fromkeys(names, 30.0))  # no validity given: from the gimbal flags alone
+    w.close()
+    header = w.paths.angles.read_text().splitlines()[2].split(",")
+    assert header[:5] == ["t", names[0], f"{names[0]}_valid", names[1], f"{names[1]}_valid"]
+    angles = load_session(w.paths.raw).angles
+    assert list(angles.validity["elbow_flexion"]) == ["sensor_lost", "not_converged", "ok"]
+    assert list(angles.validity["shoulder_plane"]) == ["gimbal_lock", "ok", "ok"]
+    assert np.isnan(angles.angles["shoulder_plane"][0]) and angles.angles["elbow_flexion"][0] == 10.0
+    text = w.paths.angles.read_text()
+    w.paths.angles.write_text(text.replace("not_converged", "maybe"))
+    s = load_session(w.paths.raw)
+    assert list(s.angles.t) == [1.0, 3.0] and s.skipped[w.paths.angles.name] == 1
+    v1 = [ln for ln in text.splitlines() if not ln.startswith("#")]
+    keep = [i for i, c in enumerate(v1[0].split(",")) if not c.endswith("_valid")]
+    w.paths.angles.write_text("# agof-viz joint angles v1\n" + "\n".join(
+        ",".join(ln.split(",")[i] for i in keep) for ln in v1) + "\n")
+    old = load_session(w.paths.raw).angles
+    assert old.validity == {} and list(old.t) == [1.0, 2.0, 3.0] and old.angles["elbow_flexion"][1] == 20.0
