@@ -615,7 +615,7 @@ def _load_angles(path: Path) -> tuple[AngleSeries, int]:
     a = np.array(good, dtype=np.float64).reshape(-1, len(numbers))
     col = {header[i]: a[:, k].copy() for k, i in enumerate(numbers)}
     f = np.empty((len(good_flags), len(flags)), dtype=object)
-    if flags:
+    if flags and good_flags:
         f[:] = good_flags
     validity = {header[i][:-len(VALID_SUFFIX)]: f[:, k].copy() for k, i in enumerate(flags)}
     stacked = lambda names: np.column_stack([col.get(n, np.full(a.shape[0], math.nan)) for n in names])  # noqa: E731
