@@ -41,11 +41,20 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz import validity
 from agof_viz.calibration import CalibrationError
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch, enu_from
-from agof_viz.joints import HEADING_DRIFT, Joint, JointTracker, PairResult, joint_quat, pair_result
-from agof_viz.joints.kernel import SEARCHING
+from agof_viz.joints import (
+    CONVERGED,
+    HEADING_DRIFT,
+    Joint,
+    JointTracker,
+    PairResult,
+    joint_quat,
+    pair_result,
+)
+from agof_viz.joints.kernel import SEARCHING, TRACKING
 from agof_viz.limb import (
     STILL_WINDOW,
     LimbPose,
@@ -67,8 +76,9 @@ start), each later one applies to the samples after its time."""
 ParamsArg = AgofParams | Mapping[int, AgofParams] | None
 """Parameters to filter with: one set for every sensor, or one per sensor id."""
 
-__all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "assemble", "describe",
-           "describe_params", "estimate", "estimate_peer", "filter_sensor", "load", "npose", "process"]
+__all__ = ["Aligned", "NPose", "Offline", "SensorEstimates", "Trial", "align", "angle_validity", "assemble",
+           "describe", "describe_params", "estimate", "estimate_peer", "filter_sensor", "load", "npose",
+           "process"]
 
 
 # --- load ------------------------------------------------------------------------------------------------
@@ -409,6 +419,20 @@ class Aligned:
         a = trial.raw.get(sensor)
         return None if a is None else a.gyr[self.rows[sensor]]
 
+    def ages(self, estimates: Mapping[int, SensorEstimates]) -> dict[int, FloatArray]:
+        """Per sensor, how old (s) its sample held at each time is (0 for the reference sensor)."""
+        return {s: self.t - estimates[s].t[r] for s, r in self.rows.items()}
+
+    def gaps(self, estimates: Mapping[int, SensorEstimates],
+             stale_after: float = validity.STALE_AFTER) -> BoolArray:
+        """Rows a joint tracker must take as a gap, as the live pipeline does: a sensor's held sample older
+        than ``stale_after``, and the first row after a sensor sent nothing for that long (the reference
+        sensor's next row, another's first fresh one): the tracker checks its lock again from the next."""
+        held = np.logical_or.reduce([age > stale_after for age in self.ages(estimates).values()])
+        gap = np.asarray(held, bool).copy()
+        gap[1:] |= (np.diff(self.t) > stale_after) | held[:-1]
+        return gap
+
 
 def align(estimates: Mapping[int, SensorEstimates]) -> Aligned:
     """The forearm sensor's timestamps (else the lowest id's) while every sensor has data, each other
@@ -551,6 +575,9 @@ class Offline:
     notes: tuple[str, ...]
     joint: PairResult | None = None
     """The joint constraint's result on the aligned rows (None: off or not two arm sensors)."""
+    validity: dict[str, validity.ReasonArray] | None = None
+    """Per angle of ``pose``, its :class:`~agof_viz.validity.Reason` on each aligned row (None with
+    ``pose``)."""
 
     def rows(self) -> BoolArray:
         """The aligned rows worth exporting: every filter initialised, from ``start`` on."""
@@ -575,7 +602,9 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     the aligned rows: each forearm sample with the upper arm's last sample at or before it, on the rows
     where both filters are initialised, as the live pipeline pairs them (elsewhere the forearm's own
     estimate); None without both sensors' raw samples. ``hint``: the forearm's long axis in its sensor
-    (an elbow's, from the N-pose; default: the recorded calibration's)."""
+    (an elbow's, from the N-pose; default: the recorded calibration's). Rows where a sensor had no data
+    (:meth:`Aligned.gaps`) reach the tracker as gaps (NaN rates): it does not predict across them, and
+    its uncertainty grows by what may have happened unseen."""
     if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
         return None
     ready = np.flatnonzero(aligned.ready)
@@ -584,6 +613,11 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
         rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], estimates[sid]
         cols[sid] = (raw.gyr[rows] - e.bias[rows], raw.acc[rows], e.quat[rows])
     mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
+    gap = aligned.gaps(estimates)[ready]
+    if gap.any():
+        w = cols[UPPER][0].copy()
+        w[gap] = math.nan
+        cols[UPPER] = (w, *cols[UPPER][1:])
     n = aligned.t.size
     turn, var = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full(n, math.inf)
     levers, axes = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
@@ -618,15 +652,33 @@ def assemble(trial: Trial, estimates: Mapping[int, SensorEstimates], *, limb: Up
         if cal is not None and cal.how != "recorded" and cal.rows is not None:
             mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
             cal = npose_through_joint(arm, cal, own, pair, joint == "2d", mags, notes)
+    valid = None
     if cal is not None:
         poses = arm.pose(aligned.quat[UPPER], aligned.quat[FORE])
+        valid = angle_validity(aligned, est, poses, pair)
     if trial.calibrated_at is not None:
         start, why = trial.calibrated_at, "the limb calibration (N-pose)"
     elif aligned.ready.any():
         start, why = float(aligned.t[np.argmax(aligned.ready)]), "every filter initialised"
     else:
         start, why = None, ""
-    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes), pair)
+    return Offline(trial, est, aligned, arm, cal, poses, start, why, tuple(notes), pair, valid)
+
+
+def angle_validity(aligned: Aligned, estimates: Mapping[int, SensorEstimates], pose: LimbPose,
+                   pair: PairResult | None,
+                   stale_after: float = validity.STALE_AFTER) -> dict[str, validity.ReasonArray]:
+    """Each angle's :class:`~agof_viz.validity.Reason` on every aligned row, by the live rule
+    (:func:`agof_viz.validity.combine`): a sensor's held sample older than ``stale_after`` is lost; the
+    constraint holds a lock and is converged as its status says (:attr:`PairResult.status`). Offline the
+    limb calibration is derived from the whole recording, so it is ready on every row."""
+    ages = aligned.ages(estimates)
+    joint = None
+    if pair is not None:
+        joint = (np.isin(pair.status, (TRACKING, CONVERGED)), pair.converged)
+    return validity.combine(pose.angles, aligned.t.size, gimbal=pose.unreliable,
+                            upper_lost=ages[UPPER] > stale_after, fore_lost=ages[FORE] > stale_after,
+                            joint=joint)
 
 
 def process(source: str | Path | Recording | Trial, params: ParamsArg = None, *, refilter: bool = False,

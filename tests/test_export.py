@@ -24,6 +24,7 @@ from agof_viz.export import (
     ground_from_enu,
     main,
     read_angles_csv,
+    read_angles_validity,
     read_bvh,
     read_mot,
     read_sto,
@@ -133,9 +134,11 @@ def session(tmp_path_factory) -> Session:
 
 
 def _expected_angles(s: Session, rows: int | None = None) -> dict[str, np.ndarray]:
+    """NaN where not valid: near a gimbal lock, and every elbow angle, since the session's gyros read 0, so
+    the elbow constraint never takes over from its search (it has no motion to tell the heading)."""
     n = s.t.size if rows is None else rows
-    return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)), np.nan, v)[:n]
-            for k, v in s.pose.angles.items()}
+    return {k: np.where(s.pose.unreliable.get(k, np.zeros(s.t.size, bool)) | k.startswith("elbow"), np.nan,
+                        v)[:n] for k, v in s.pose.angles.items()}
 
 
 # --- frames -----------------------------------------------------------------------------------------------
@@ -251,10 +254,12 @@ def test_mot_header_and_values(session, tmp_path):
     assert header["time_base"].startswith("seconds since the recording's first sample")
     assert header["source_t0"] == "12.5"
     expected = _expected_angles(session)
-    assert list(cols) == list(expected)
+    assert list(cols) == [c for name in expected for c in (name, f"{name}_valid")]
     for name, v in expected.items():
-        np.testing.assert_array_equal(cols[name], v)  # NaN where not meaningful
+        np.testing.assert_array_equal(cols[name], v)  # NaN where not valid
+        np.testing.assert_array_equal(cols[f"{name}_valid"], np.isfinite(v).astype(float))  # 1 valid, 0 not
     assert np.isnan(cols["shoulder_plane"][0])  # arm at the side: ISB plane is flagged
+    assert "searching" in header["validity"] and "gimbal_lock" in header["validity"]
 
 
 def test_angles_csv_values(session):
@@ -264,12 +269,18 @@ def test_angles_csv_values(session):
     assert np.array_equal(t, session.t - session.t[0])
     for name, v in _expected_angles(session).items():
         np.testing.assert_array_equal(cols[name], v)
+    flags = read_angles_validity(path)
+    assert list(flags) == list(cols)
+    assert (flags["elbow_flexion"] == "searching").all()  # the constraint never saw motion
+    assert flags["shoulder_plane"][0] == "gimbal_lock"
+    for name, v in cols.items():  # an empty cell exactly where the flag says why
+        np.testing.assert_array_equal(flags[name] == "ok", np.isfinite(v), err_msg=name)
     lines = path.read_text().splitlines()
     assert lines[0].startswith("# agof-viz joint angles: time s (see time_base)")
     assert lines[1] == "# estimates: as recorded (AGOF recommended mode)"
     assert lines[2] == "# time_base: seconds since the recording's first sample (the timeline's 0)"
     assert lines[3] == "# source_t0: 12.5"
-    assert lines[4].startswith("time,shoulder_plane,")
+    assert lines[4].startswith("time,shoulder_plane,shoulder_plane_valid,")
 
 
 # --- BVH --------------------------------------------------------------------------------------------------
@@ -580,3 +591,48 @@ def test_replay_and_export_show_the_same_angles(tmp_path):
     assert player.offline.npose.how == "recorded window through the joint"  # as live, with the constraint
     assert player.offline.npose.t <= session.angles.t[0]
     assert abs(qt.angle_between(player.limb.calibration.body, session.limb.calibration.body)) < 1e-9
+
+
+def _drop_upper_rows(base: Path, t0: float, t1: float) -> None:
+    """Leave the upper-arm sensor's raw samples and estimates with t0 ≤ t < t1 out (its board stopped)."""
+    for suffix in (".csv", ".estimates.csv"):
+        f = Path(f"{base}{suffix}")
+        out = []
+        for line in f.read_text(encoding="utf-8").splitlines(keepends=True):
+            cells = line.split(",")
+            if cells[0] == "0" and len(cells) > 1 and t0 <= float(cells[1]) < t1:
+                continue
+            out.append(line)
+        f.write_text("".join(out), encoding="utf-8")
+
+
+def test_a_sensor_gap_is_flagged_in_every_export(tmp_path):
+    """The upper arm sends nothing from 13 s to 14 s: every angle row whose held upper-arm sample is more
+    than 0.5 s old says so — the .csv's codes, the .mot's 0 columns (values nan) that OpenSim reads — and
+    the .sto header names the stretch."""
+    s = make_session(tmp_path, "gap", n=300)
+    _drop_upper_rows(tmp_path / "gap", 13.0, 14.0)
+    header, _, _ = read_sto(export_session(s.path, "sto", log=lambda _: None))
+    assert header["invalid_stretches"] == "humerus_r_imu sensor_lost 12.990-14.000 s"
+    assert "0.5 s" in header["validity"]
+    upper = s.t[(s.t < 13.0) | (s.t >= 14.0)]
+    age = s.t - upper[np.searchsorted(upper, s.t, side="right") - 1]
+    lost = age > 0.5
+    assert 45 <= lost.sum() <= 50
+    csv = export_session(s.path, "csv", log=lambda _: None)
+    t, flags = read_angles_csv(csv)[0], read_angles_validity(csv)
+    assert np.array_equal(t, s.t)
+    for name, codes in flags.items():  # shoulder and elbow alike: both need the upper arm
+        np.testing.assert_array_equal(codes == "sensor_lost", lost, err_msg=name)
+    mot = export_session(s.path, "mot", log=lambda _: None)
+    header, t, cols = read_mot(mot)
+    for name in flags:
+        assert (cols[f"{name}_valid"][lost] == 0.0).all() and np.isnan(cols[name][lost]).all()
+    assert (cols["shoulder_flexion_valid"][~lost] == 1.0).any()
+    opensim = pytest.importorskip("opensim", reason="opensim is not installed (pip install opensim)")
+    table = opensim.TimeSeriesTable(str(mot))  # OpenSim reads the flags (numbers) beside the angles
+    labels = list(table.getColumnLabels())
+    assert labels == list(cols) and table.getNumRows() == t.size
+    got = table.getDependentColumn("shoulder_flexion_valid").to_numpy()
+    np.testing.assert_array_equal(got, cols["shoulder_flexion_valid"])
+    assert np.isnan(table.getDependentColumn("shoulder_flexion").to_numpy()[lost]).all()
