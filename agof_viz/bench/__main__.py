@@ -15,13 +15,14 @@ from agof_viz.bench import (
     paper_table,
     parsers,
     refilter,
+    rigs,
     speed,
     tune,
 )
 
 BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy,
            "diagnose": diagnose, "paper-table": paper_table, "mechanisms": mechanisms,
-           "tune": tune, "refilter": refilter, "joints": joints}
+           "tune": tune, "refilter": refilter, "joints": joints, "rigs": rigs}
 
 
 def main(argv: list[str] | None = None) -> int:
