@@ -318,11 +318,20 @@ def run(args: argparse.Namespace) -> int:
         return 0
     start = time.perf_counter()
     tasks = [(args.seed + i, joint, bool(args.mag), args.duration) for joint in joints for i in range(args.n)]
+    rows: list[dict[str, Any]] = []
+
+    def progress(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if len(rows) % max(1, len(tasks) // 10) == 0:
+            print(f"  {len(rows)}/{len(tasks)} rigs, {time.perf_counter() - start:.0f} s", file=sys.stderr)
+
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            rows = list(pool.map(run_rig, tasks))
+            for row in pool.map(run_rig, tasks):
+                progress(row)
     else:
-        rows = [run_rig(task) for task in tasks]
+        for task in tasks:
+            progress(run_rig(task))
     wall = time.perf_counter() - start
     modes = ["6d", "9d"] if args.mag else ["6d"]
     report: dict[str, Any] = {"command": command, "wall_seconds": wall, "joints": {}}
