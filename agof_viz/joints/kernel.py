@@ -31,50 +31,54 @@ import numpy.typing as npt
 from numba import njit
 
 from agof_viz.filters.layout import Layout
-from agof_viz.joints.params import (
-    P_ACC_NOISE,
-    P_ACQUIRED_SIGMA,
-    P_AXIS_NOISE,
-    P_AXIS_RATE_NOISE,
-    P_CONFIRM_EVIDENCE,
-    P_CONFIRM_RATIO,
-    P_CONFIRM_WIDTH,
-    P_CONVERGED_SIGMA,
-    P_CORRELATION,
-    P_GAP_RATE,
-    P_GATE,
-    P_GRID_FLOOR,
-    P_HEADING_DRIFT,
-    P_HIGH_PASS,
-    P_JOINT_NOISE,
-    P_LOST_AFTER,
-    P_MAG_HEADING_DRIFT,
-    P_MEASURE_PERIOD,
-    P_MIN_HORIZONTAL,
-    P_NIS_CAP,
-    P_NIS_LIMIT,
-    P_NIS_WINDOW,
-    P_NORTH_REJECT,
-    P_NORTH_TRUST,
-    P_NORTH_WINDOW,
-    P_OUTLIER,
-    P_OUTSIDE_VAR,
-    P_OWN_HEADING_NOISE,
-    P_OWN_TILT_NOISE,
-    P_REL_DRIFT,
-    P_RIGID_LAG,
-    P_RIGID_NOISE,
-    P_RIGID_RATE,
-    P_RIGID_SHARE,
-    P_RIGID_TOL,
-    P_TILT_SIGMA,
-)
 from agof_viz.quaternion import exp_s, mul_s
 
 FloatArray = npt.NDArray[np.float64]
 
 GRID_BINS = 120
 """The grid over δ: log-probabilities of this many headings (3° apart)."""
+
+PARAMS = Layout("joint params")
+"""The kernel's parameters, one slot per :class:`~agof_viz.joints.params.JointParams` field in its order
+(declared here, beside the code that reads them, so that numba's cache, which follows this file, is
+rebuilt whenever they change; ``JointParams.pack`` checks that the two agree)."""
+P_HEADING_DRIFT = PARAMS.add("heading_drift")
+P_MAG_HEADING_DRIFT = PARAMS.add("mag_heading_drift")
+P_ACC_NOISE = PARAMS.add("acc_noise")
+P_MIN_HORIZONTAL = PARAMS.add("min_horizontal")
+P_HIGH_PASS = PARAMS.add("high_pass")
+P_CORRELATION = PARAMS.add("correlation")
+P_ACQUIRED_SIGMA = PARAMS.add("acquired_sigma")
+P_TILT_SIGMA = PARAMS.add("tilt_sigma")
+P_REL_DRIFT = PARAMS.add("rel_drift")
+P_JOINT_NOISE = PARAMS.add("joint_noise")
+P_GATE = PARAMS.add("gate")
+P_RIGID_TOL = PARAMS.add("rigid_tol")
+P_RIGID_SHARE = PARAMS.add("rigid_share")
+P_RIGID_RATE = PARAMS.add("rigid_rate")
+P_RIGID_NOISE = PARAMS.add("rigid_noise")
+P_RIGID_LAG = PARAMS.add("rigid_lag")
+P_AXIS_NOISE = PARAMS.add("axis_noise")
+P_AXIS_RATE_NOISE = PARAMS.add("axis_rate_noise")
+P_MEASURE_PERIOD = PARAMS.add("measure_period")
+P_GRID_PERIOD = PARAMS.add("grid_period")
+P_GAP_RATE = PARAMS.add("gap_rate")
+P_LOST_AFTER = PARAMS.add("lost_after")
+P_OWN_TILT_NOISE = PARAMS.add("own_tilt_noise")
+P_OWN_HEADING_NOISE = PARAMS.add("own_heading_noise")
+P_NORTH_TRUST = PARAMS.add("north_trust")
+P_NORTH_WINDOW = PARAMS.add("north_window")
+P_NORTH_REJECT = PARAMS.add("north_reject")
+P_CONVERGED_SIGMA = PARAMS.add("converged_sigma")
+P_OUTLIER = PARAMS.add("outlier")
+P_OUTSIDE_VAR = PARAMS.add("outside_var")
+P_GRID_FLOOR = PARAMS.add("grid_floor")
+P_CONFIRM_RATIO = PARAMS.add("confirm_ratio")
+P_CONFIRM_WIDTH = PARAMS.add("confirm_width")
+P_CONFIRM_EVIDENCE = PARAMS.add("confirm_evidence")
+P_NIS_WINDOW = PARAMS.add("nis_window")
+P_NIS_LIMIT = PARAMS.add("nis_limit")
+P_NIS_CAP = PARAMS.add("nis_cap")
 
 STATE = Layout("joint state")
 S_T = STATE.add("t")  # the last sample's time
@@ -102,6 +106,8 @@ S_NIS_TIME = STATE.add("nis_time")  # … and the seconds of measurements in it 
 S_EVIDENCE = STATE.add("evidence")  # s of heading-informative motion since the lock (or a gap)
 S_RATIO = STATE.add("ratio")  # log of how much likelier the grid finds the lock than any other heading
 S_LAST = STATE.add("last")  # the last time both sensors had data
+S_TG = STATE.add("tg")  # the grid's last measurement …
+S_TC = STATE.add("tc")  # … and the lock's last check
 S_GRID = STATE.add("grid", GRID_BINS)
 STATE_SIZE = STATE.size
 STARTED = S_STARTED
@@ -125,30 +131,100 @@ def new_state() -> FloatArray:
     s[S_T] = math.nan
     s[S_TM] = math.nan
     s[S_LAST] = math.nan
+    s[S_TG] = math.nan
+    s[S_TC] = math.nan
     return s
+
+
+# Small linear algebra in plain loops: numba's @ on 3 × 3 arrays calls BLAS (~0.7 µs a product, against
+# ~30 ns here), and building arrays from nested lists allocates twice.
+@njit(cache=True)
+def _mv(a, v):
+    """a v."""
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        acc = 0.0
+        for k in range(a.shape[1]):
+            acc += a[i, k] * v[k]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def _mm(a, b):
+    """a b."""
+    out = np.empty((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+    return out
+
+
+@njit(cache=True)
+def _mmt(a, b):
+    """a bᵀ."""
+    out = np.empty((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[j, k]
+            out[i, j] = acc
+    return out
+
+
+@njit(cache=True)
+def _vmv(u, a, v):
+    """uᵀ a v."""
+    acc = 0.0
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            acc += u[i] * a[i, k] * v[k]
+    return acc
+
+
+@njit(cache=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _unit4(q):
+    return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
 
 
 @njit(cache=True)
 def _mat(q):
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    m = np.empty((3, 3))
+    m[0, 0], m[0, 1], m[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    m[1, 0], m[1, 1], m[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    m[2, 0], m[2, 1], m[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return m
 
 
 @njit(cache=True)
 def _qmul(a, b):
-    return np.array(mul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]))
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = mul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
+    return out
 
 
 @njit(cache=True)
 def _qexp(v):
-    return np.array(exp_s(v[0], v[1], v[2]))
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = exp_s(v[0], v[1], v[2])
+    return out
 
 
 @njit(cache=True)
 def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    out = np.empty(3)
+    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    return out
 
 
 @njit(cache=True)
@@ -157,14 +233,17 @@ def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
     (j₁ × R j₂), its relative rate along it; an elbow keeps the angle between its axes (j₁·R j₂ − c) and its
     relative rate in their plane."""
     r = _mat(rel)
-    b = r @ a2
+    b = _mv(r, a2)
     if dof == 1:
-        return _cross(r @ w2 - w1, a1) if rate else _cross(a1, b)
+        return _cross(_mv(r, w2) - w1, a1) if rate else _cross(a1, b)
+    out = np.zeros(3)
     if rate:
         nrm = _cross(a1, b)
-        nn = math.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2)
-        return np.array([np.sum(nrm * (r @ w2 - w1)) / max(nn, 1e-6), 0.0, 0.0])
-    return np.array([np.sum(a1 * b) - c, 0.0, 0.0])
+        nn = math.sqrt(_dot(nrm, nrm))
+        out[0] = _dot(nrm, _mv(r, w2) - w1) / max(nn, 1e-6)
+    else:
+        out[0] = _dot(a1, b) - c
+    return out
 
 
 @njit(cache=True)
@@ -190,12 +269,18 @@ def _correct(s, y, h, var):
     """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ, noise var."""
     p = s[S_P:S_P + 9].reshape(3, 3)
     m = y.shape[0]
-    k = p @ h.T @ _inv(h @ p @ h.T + np.eye(m) * var)
-    dx = k @ y
+    pht = _mmt(p, h)  # P Hᵀ
+    innov = _mm(h, pht)
+    for j in range(m):
+        innov[j, j] += var
+    k = _mm(pht, _inv(innov))
+    dx = _mv(k, y)
     rel = _qmul(_qexp(dx), s[S_REL:S_REL + 4])
-    s[S_REL:S_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
-    p = (np.eye(3) - k @ h) @ p
-    s[S_P:S_P + 9] = (0.5 * (p + p.T)).ravel()
+    s[S_REL:S_REL + 4] = _unit4(rel)
+    new = p - _mm(k, _mm(h, p))
+    for i in range(3):
+        for j in range(3):
+            s[S_P + 3 * i + j] = 0.5 * (new[i, j] + new[j, i])
 
 
 @njit(cache=True)
@@ -215,10 +300,10 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
 def _rigid(p, w1, w2, r1, r2):
     """The two segments turn as one (the joint does not move), by what does not depend on the orientation
     between them: both rates are as fast, with the same vertical part in their own earth frames."""
-    n1 = math.sqrt(np.sum(w1 * w1))
-    n2 = math.sqrt(np.sum(w2 * w2))
+    n1 = math.sqrt(_dot(w1, w1))
+    n2 = math.sqrt(_dot(w2, w2))
     tol = p[P_RIGID_TOL] + p[P_RIGID_SHARE] * max(n1, n2)
-    return abs(n1 - n2) < tol and abs(np.sum(r1[2] * w1) - np.sum(r2[2] * w2)) < tol
+    return abs(n1 - n2) < tol and abs(_dot(r1[2], w1) - _dot(r2[2], w2)) < tol
 
 
 @njit(cache=True)
@@ -299,15 +384,19 @@ def _heading(s, p, h1, h2, noise, counted):
 
 @njit(cache=True)
 def _grid_rigid(s, p, e1, e2, noise, counted):
-    """The grid's measurement from both rates in their own earth frames while the joint does not move."""
+    """The grid's measurement from both rates in their own earth frames while the joint does not move;
+    returns whether it measured."""
     if e1[0] ** 2 + e1[1] ** 2 > p[P_RIGID_RATE] ** 2 and e2[0] ** 2 + e2[1] ** 2 > p[P_RIGID_RATE] ** 2:
         _heading(s, p, e1[:2], e2[:2], noise, counted)
+        return True
+    return False
 
 
 @njit(cache=True)
-def _grid_joint(s, p, e1, e2, dtm, counted):
-    """The grid's measurement from the joint-centre accelerations in their own earth frames, high-passed (a
-    tilt error's gravity leak varies slowly)."""
+def _grid_joint(s, p, e1, e2, dtm, counted, due):
+    """The grid's measurement (when ``due``) from the joint-centre accelerations in their own earth frames,
+    high-passed (a tilt error's gravity leak varies slowly; the high-pass runs at every measurement).
+    Returns whether it measured."""
     if s[S_FRESH] > 0:
         s[S_LP1:S_LP1 + 2] = e1[:2]
         s[S_LP2:S_LP2 + 2] = e2[:2]
@@ -319,15 +408,21 @@ def _grid_joint(s, p, e1, e2, dtm, counted):
     h1 = e1[:2] - s[S_LP1:S_LP1 + 2]
     h2 = e2[:2] - s[S_LP2:S_LP2 + 2]
     lim = p[P_MIN_HORIZONTAL] ** 2
-    if h1[0] ** 2 + h1[1] ** 2 > lim and h2[0] ** 2 + h2[1] ** 2 > lim:
+    if due and h1[0] ** 2 + h1[1] ** 2 > lim and h2[0] ** 2 + h2[1] ** 2 > lim:
         _heading(s, p, h1, h2, p[P_ACC_NOISE], counted)
+        return True
+    return False
 
 
 @njit(cache=True)
 def _neg_skew(v):
     """−[u]×, the Jacobian of every vector measurement of the relative filter: with u = R(rel) v, a small
     turn δθ of rel moves it to R(exp(δθ) rel) v ≈ u + δθ × u = u − [u]× δθ."""
-    return np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
+    m = np.empty((3, 3))
+    m[0, 0], m[0, 1], m[0, 2] = 0.0, v[2], -v[1]
+    m[1, 0], m[1, 1], m[1, 2] = -v[2], 0.0, v[0]
+    m[2, 0], m[2, 1], m[2, 2] = v[1], -v[0], 0.0
+    return m
 
 
 @njit(cache=True)
@@ -336,18 +431,23 @@ def _match(s, p, v1, v2, var, counted, integrity):
     ``var`` per sample (× ``counted``: one independent per ``correlation``), Huber-gated at ``gate``
     standard deviations. ``integrity``: its normalised innovation (per degree of freedom, against the
     per-sample noise) joins the lock's recent average."""
-    v = _mat(s[S_REL:S_REL + 4]) @ v2
+    v = _mv(_mat(s[S_REL:S_REL + 4]), v2)
     y = v1 - v
     h = _neg_skew(v)
     cov = s[S_P:S_P + 9].reshape(3, 3)
-    hph = h @ cov @ h.T
-    m2 = y @ _inv(hph + np.eye(3) * (var * counted)) @ y
+    hph = _mmt(_mm(h, cov), h)
+    s_full = hph.copy()
+    for j in range(3):
+        s_full[j, j] += var * counted
+    m2 = _vmv(y, _inv(s_full), y)
     if integrity:
         # only the part across v tells of rel (a turn moves v across itself): the part along v is the two
         # magnitudes' difference (accelerometer scale errors, lever-arm error), no sign of a wrong lock
-        n2 = max(np.sum(v * v), 1e-12)
-        across = y - (np.sum(y * v) / n2) * v
-        nis = min(across @ _inv(hph + np.eye(3) * var) @ across / 2.0, p[P_NIS_CAP])
+        n2 = max(_dot(v, v), 1e-12)
+        across = y - (_dot(y, v) / n2) * v
+        for j in range(3):
+            hph[j, j] += var
+        nis = min(_vmv(across, _inv(hph), across) / 2.0, p[P_NIS_CAP])
         dt = p[P_CORRELATION] / counted  # the time this measurement stands for
         s[S_NIS] += (1.0 - math.exp(-dt / p[P_NIS_WINDOW])) * (nis - s[S_NIS])
         s[S_NIS_TIME] += dt
@@ -369,15 +469,17 @@ def _turn_heading(q1, rel, q2):
 def _lock_ratio(s, p, delta):
     """How much likelier (log) the grid finds the lock's heading ``delta`` than any heading farther than
     ``confirm_width`` from it: the best bin within half the width, against the best beyond the width."""
-    c = _grid_centres()
     g = s[S_GRID:S_GRID + GRID_BINS]
+    width = 2.0 * math.pi / GRID_BINS
+    at = (delta + math.pi) / width - 0.5  # delta in bins (bin k's centre at k)
+    half, full = 0.5 * p[P_CONFIRM_WIDTH] / width, p[P_CONFIRM_WIDTH] / width
     best_in = best_out = -1e300
-    w = p[P_CONFIRM_WIDTH]
     for k in range(GRID_BINS):
-        e = abs(_wrap(c[k] - delta))
-        if e <= 0.5 * w:
+        e = abs(k - at) % GRID_BINS
+        e = min(e, GRID_BINS - e)
+        if e <= half:
             best_in = max(best_in, g[k])
-        elif e > w:
+        elif e > full:
             best_out = max(best_out, g[k])
     return best_in - best_out
 
@@ -432,7 +534,7 @@ def _check_lock(s, p, q1, q2, vert):
             s[S_WHY] = WHY_OTHER_HEADING
         return
     cov = s[S_P:S_P + 9].reshape(3, 3)
-    var = vert @ cov @ vert
+    var = _vmv(vert, cov, vert)
     sig = p[P_CONVERGED_SIGMA]
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
         keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= p[P_NIS_LIMIT]
@@ -461,13 +563,13 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
         meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
                    and np.all(np.isfinite(q2[i])))
         out_dw[i] = np.nan
-        if np.isfinite(t[i]) and np.isfinite(s[S_LAST]) and t[i] - s[S_LAST] > p[P_LOST_AFTER]:
-            # a sensor without data this long: the lock (if any) is confirmed again once it is back
-            s[S_WHY] = WHY_GAP
+        if np.isfinite(t[i]) and np.isfinite(s[S_LAST]) and t[i] - s[S_LAST] > p[P_LOST_AFTER] \
+                and s[S_STATUS] != LOST:
+            # a sensor without data this long: what the joint did meanwhile is unknown (a sensor's own
+            # heading too, in 6D), so the lock goes and is searched again once both are back; the grid
+            # keeps what it knew, spread by the gap (GAP_RATE)
+            _drop_lock(s, WHY_GAP)
             s[S_STATUS] = LOST
-            s[S_EVIDENCE] = 0.0
-            s[S_NIS] = 0.0
-            s[S_NIS_TIME] = 0.0
         if not gyro_ok:  # rel cannot be predicted: it stays, and ω̇ restarts after the gap
             s[S_HAVE_PREV] = 0.0
             s[S_FRESH] = 1.0
@@ -479,11 +581,16 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 s[S_STATUS] = TRACKING if s[S_STARTED] > 0 else SEARCHING
             s[S_LAST] = t[i]
             dt = max(t[i] - s[S_T], 0.0) if np.isfinite(s[S_T]) else 0.0
+            if dt > p[P_LOST_AFTER]:  # rows missing (not NaN): a gap all the same
+                s[S_HAVE_PREV] = 0.0
+                s[S_FRESH] = 1.0
             if s[S_HAVE_PREV] == 0:  # after a gap (or at the start): what happened unseen is uncertain
                 gap = (p[P_GAP_RATE] * dt) ** 2
                 s[S_VAR] += gap
                 s[S_DIFFUSE] += gap
-                s[S_P:S_P + 9] += (np.eye(3) * gap).ravel()
+                s[S_P] += gap
+                s[S_P + 4] += gap
+                s[S_P + 8] += gap
             else:
                 s[S_VAR] += drift**2 * dt
                 s[S_DIFFUSE] += drift**2 * dt
@@ -491,10 +598,14 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     d1 = _qexp(s[S_W1:S_W1 + 3] * dt)
                     d2 = _qexp(s[S_W2:S_W2 + 3] * dt)
                     rel = _qmul(_qmul(np.array([d1[0], -d1[1], -d1[2], -d1[3]]), s[S_REL:S_REL + 4]), d2)
-                    s[S_REL:S_REL + 4] = rel / math.sqrt(np.sum(rel * rel))
-                    a = _mat(d1).T
+                    s[S_REL:S_REL + 4] = _unit4(rel)
+                    a = _mat(d1)  # the error turns with sensor 1's frame: P ← Aᵀ P A, A = R(Δq₁)
                     cov = s[S_P:S_P + 9].reshape(3, 3)
-                    s[S_P:S_P + 9] = (a @ cov @ a.T + np.eye(3) * (p[P_REL_DRIFT] ** 2 * dt)).ravel()
+                    new = _mm(_mm(a.T.copy(), cov), a)
+                    q_drift = p[P_REL_DRIFT] ** 2 * dt
+                    for r in range(3):
+                        for c_ in range(3):
+                            s[S_P + 3 * r + c_] = new[r, c_] + (q_drift if r == c_ else 0.0)
             fresh = s[S_HAVE_PREV] == 0 or dt <= 0
             dw1 = np.zeros(3) if fresh else (w1[i] - s[S_W1:S_W1 + 3]) / dt
             dw2 = np.zeros(3) if fresh else (w2[i] - s[S_W2:S_W2 + 3]) / dt
@@ -524,15 +635,23 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 # the joint does not move: both gyros see one rotation (its heading between the frames)
                 rigid = _rigid(p, w1[i], w2[i], r1, r2)
                 # while the rate changes fast, samples a little apart in time differ by ω̇·rigid_lag
-                lag = p[P_RIGID_LAG] * max(math.sqrt(np.sum(dw1 * dw1)), math.sqrt(np.sum(dw2 * dw2)))
+                lag = p[P_RIGID_LAG] * max(math.sqrt(_dot(dw1, dw1)), math.sqrt(_dot(dw2, dw2)))
                 rigid_noise = math.sqrt(p[P_RIGID_NOISE] ** 2 + lag**2)
-                if rigid:
-                    _grid_rigid(s, p, r1 @ w1[i], r2 @ w2[i], rigid_noise, counted)
+                # the grid measures at most every grid_period (it counts one independent measurement per
+                # correlation anyway), each measurement standing for the time since the last
+                since = t[i] - s[S_TG] if np.isfinite(s[S_TG]) else math.inf
+                due = since >= p[P_GRID_PERIOD]
+                counted_g = max(1.0, p[P_CORRELATION] / min(since, max(dtm, p[P_GRID_PERIOD])))
+                measured = False
+                if rigid and due:
+                    measured = _grid_rigid(s, p, _mv(r1, w1[i]), _mv(r2, w2[i]), rigid_noise, counted_g)
                 j1, j2 = a1[i], a2[i]
                 if have_lever:
                     j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
                     j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
-                    _grid_joint(s, p, r1 @ j1, r2 @ j2, dtm, counted)
+                    measured |= _grid_joint(s, p, _mv(r1, j1), _mv(r2, j2), dtm, counted_g, due)
+                if measured:
+                    s[S_TG] = t[i]
                 if s[S_STARTED] == 0 and s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:  # the relative filter locks
                     _take_lock(s, p, q1[i], q2[i], vert)
                 if s[S_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
@@ -542,7 +661,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             if s[S_STARTED] > 0 and meas_ok and measure:  # the own filters' verticals (and norths) agree
                 for axis in range(2 if magnetometers else 1):
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
-                    v = _mat(s[S_REL:S_REL + 4]) @ r2[row]
+                    v = _mv(_mat(s[S_REL:S_REL + 4]), r2[row])
                     h = _neg_skew(v)
                     y = r1[row] - v
                     if row == 2:
@@ -550,9 +669,9 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                     elif not orient:  # the shadow (the joint alone): how far the norths disagree with it,
                         # beyond what its own uncertainty explains
                         k = 1.0 - math.exp(-dtm / p[P_NORTH_WINDOW])
-                        s[S_NORTH] += k * (np.sum(y * y) - s[S_NORTH])
+                        s[S_NORTH] += k * (_dot(y, y) - s[S_NORTH])
                         cov = s[S_P:S_P + 9].reshape(3, 3)
-                        north[i] = max(s[S_NORTH] - r1[2] @ cov @ r1[2], 0.0)
+                        north[i] = max(s[S_NORTH] - _vmv(r1[2], cov, r1[2]), 0.0)
                         s[S_NORTH_EXCESS] = north[i]
                     elif np.isfinite(north[i]) and s[S_STATUS] == CONVERGED \
                             and north[i] < p[P_NORTH_REJECT] ** 2:
@@ -564,7 +683,9 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 if orient:
                     _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, p[P_AXIS_NOISE] ** 2 * counted)
                 _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, p[P_AXIS_RATE_NOISE] ** 2 * counted)
-            if s[S_STARTED] > 0 and meas_ok and measure and not fresh:
+            if s[S_STARTED] > 0 and meas_ok and measure and not fresh \
+                    and not t[i] - s[S_TC] < p[P_GRID_PERIOD]:  # at the grid's rate
+                s[S_TC] = t[i]
                 _check_lock(s, p, q1[i], q2[i], vert)
             s[S_W1:S_W1 + 3] = w1[i]
             s[S_W2:S_W2 + 3] = w2[i]
@@ -579,7 +700,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             if np.all(np.isfinite(q1[i])):
                 vert[:] = _mat(q1[i])[2]
             cov = s[S_P:S_P + 9].reshape(3, 3)
-            out_var[i] = vert @ cov @ vert
+            out_var[i] = _vmv(vert, cov, vert)
         else:  # searching: sensor 2's filter turned by the grid's δ
             hd = 0.5 * s[S_DELTA]
             out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])

@@ -1,8 +1,8 @@
 """The tracker's tunables: units, defaults and meaning, in one place.
 
 :class:`JointParams` holds what the per-sample kernel reads (packed into one float array by
-:meth:`JointParams.pack` through a declared :class:`~agof_viz.filters.layout.Layout`, so nothing is baked into
-the compiled code and a change needs no recompilation); the module constants below are the fits' (lever
+:meth:`JointParams.pack` in the slots :data:`agof_viz.joints.kernel.PARAMS` declares, so no value is baked
+into the compiled code and a change needs no recompilation); the module constants below are the fits' (lever
 arms, axes), which run in Python between samples."""
 
 from __future__ import annotations
@@ -13,8 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-
-from agof_viz.filters.layout import Layout
 
 REFIT = 2.0
 """Seconds between two lever-arm fits while they still change …"""
@@ -100,6 +98,9 @@ class JointParams:
     """rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
     measure_period: float = 0.008
     """s: the shortest time between two measurement updates (every sample up to 125 Hz)."""
+    grid_period: float = 0.05
+    """s: the shortest time between two of the grid's heading measurements and checks of the lock (the grid
+    counts one independent measurement per ``correlation`` anyway; it is most of the kernel's cost)."""
     gap_rate: float = 1.0
     """rad/s: how fast the relative orientation may change unseen while a sensor is missing."""
     lost_after: float = 0.5
@@ -151,33 +152,15 @@ class JointParams:
         return dataclasses.replace(self, **changes)
 
     def pack(self) -> npt.NDArray[np.float64]:
-        """The kernel's parameter array (slots of :data:`PARAMS`)."""
-        p = np.empty(PARAMS.size)
-        for slot in PARAMS:
-            p[slot.offset] = float(getattr(self, slot.name))
-        return p
+        """The kernel's parameter array (the slots of :data:`agof_viz.joints.kernel.PARAMS`)."""
+        from agof_viz.joints.kernel import PARAMS  # the kernel declares what it reads
 
+        fields = [f.name for f in dataclasses.fields(self)]
+        if [slot.name for slot in PARAMS] != fields:
+            raise RuntimeError(f"the kernel's parameter slots {[s.name for s in PARAMS]} are not "
+                               f"JointParams' fields {fields}: declare each in agof_viz/joints/kernel.py")
+        return np.array([float(getattr(self, name)) for name in fields])
 
-PARAMS = Layout("joint params")
-"""One slot per :class:`JointParams` field, in declaration order: the kernel reads ``p[P_NAME]``."""
-_P = {f.name: PARAMS.add(f.name) for f in dataclasses.fields(JointParams)}
-P_HEADING_DRIFT, P_MAG_HEADING_DRIFT, P_ACC_NOISE, P_MIN_HORIZONTAL, P_HIGH_PASS, P_CORRELATION = (
-    _P["heading_drift"], _P["mag_heading_drift"], _P["acc_noise"], _P["min_horizontal"], _P["high_pass"],
-    _P["correlation"])
-P_ACQUIRED_SIGMA, P_TILT_SIGMA, P_REL_DRIFT, P_JOINT_NOISE, P_GATE = (
-    _P["acquired_sigma"], _P["tilt_sigma"], _P["rel_drift"], _P["joint_noise"], _P["gate"])
-P_RIGID_TOL, P_RIGID_SHARE, P_RIGID_RATE, P_RIGID_NOISE, P_RIGID_LAG = (
-    _P["rigid_tol"], _P["rigid_share"], _P["rigid_rate"], _P["rigid_noise"], _P["rigid_lag"])
-P_AXIS_NOISE, P_AXIS_RATE_NOISE, P_MEASURE_PERIOD, P_GAP_RATE, P_LOST_AFTER = (
-    _P["axis_noise"], _P["axis_rate_noise"], _P["measure_period"], _P["gap_rate"], _P["lost_after"])
-P_OWN_TILT_NOISE, P_OWN_HEADING_NOISE, P_NORTH_TRUST, P_NORTH_WINDOW, P_CONVERGED_SIGMA = (
-    _P["own_tilt_noise"], _P["own_heading_noise"], _P["north_trust"], _P["north_window"],
-    _P["converged_sigma"])
-P_OUTLIER, P_OUTSIDE_VAR, P_GRID_FLOOR, P_CONFIRM_RATIO, P_CONFIRM_WIDTH, P_CONFIRM_EVIDENCE = (
-    _P["outlier"], _P["outside_var"], _P["grid_floor"], _P["confirm_ratio"], _P["confirm_width"],
-    _P["confirm_evidence"])
-P_NIS_WINDOW, P_NIS_LIMIT, P_NIS_CAP = _P["nis_window"], _P["nis_limit"], _P["nis_cap"]
-P_NORTH_REJECT = _P["north_reject"]
 
 DEFAULT = JointParams()
 HEADING_DRIFT = DEFAULT.heading_drift
