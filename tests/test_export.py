@@ -584,8 +584,11 @@ def test_replay_and_export_show_the_same_angles(tmp_path):
     for name, live in session.angles.angles.items():
         mine = np.where(player.pose.unreliable[name][rows], np.nan, player.pose.angles[name][rows]) \
             if name in player.pose.unreliable else player.pose.angles[name][rows]
-        np.testing.assert_array_equal(angles[name], mine)
-        np.testing.assert_allclose(angles[name], live, atol=1e-9, err_msg=name)
+        valid = angles[f"{name}_valid"] == 1.0  # where the export vouches for the angle
+        assert np.isnan(angles[name][~valid]).all(), name  # elsewhere it says nothing
+        assert valid.any() or name.startswith("elbow"), name  # the shoulder's need no constraint
+        np.testing.assert_array_equal(angles[name][valid], mine[valid])
+        np.testing.assert_allclose(angles[name][valid], live[valid], atol=1e-9, err_msg=name)
     # re-filtered (a slider moved): calibrated again on the recorded N-pose's window, facing as it did
     player.refilter(AgofParams.recommended())
     assert player.offline.npose.how == "recorded window through the joint"  # as live, with the constraint
