@@ -374,12 +374,13 @@ def search_heading(rel: FloatArray, q1: FloatArray, w1: FloatArray, w2: FloatArr
     best = int(np.argmin(costs))
     if not np.isfinite(costs[best]):
         return None
-    # the best heading must beat every other local minimum clearly: a joint's rate constraint also fits the
-    # heading half a turn away in part (an axis taken the other way round), and a weak motion fits many
+    # every heading farther than 30° must fit clearly worse: a joint's rate constraint also fits the heading
+    # half a turn away in part (an axis taken the other way round), a weak motion fits many, and where the
+    # motion does not tell the heading at all (the proximal segment still: every trial heading fits a hinge
+    # alike) the costs are nearly flat, their one shallow minimum saying nothing
     n = costs.size
-    minima = [k for k in range(n) if costs[k] <= costs[k - 1] and costs[k] <= costs[(k + 1) % n] and k != best
-              and min(abs(k - best), n - abs(k - best)) > 2]
-    if minima and costs[best] * SEARCH_SHARP > min(costs[k] for k in minima):
+    far = [costs[k] for k in range(n) if min(abs(k - best), n - abs(k - best)) * HEADING_SEARCH > 30.0]
+    if not far or costs[best] * SEARCH_SHARP > min(far):
         return None
     # the minimum's neighbourhood: a parabola through the three trials around it
     lo, hi = costs[best - 1], costs[(best + 1) % costs.size]

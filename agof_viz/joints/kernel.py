@@ -78,6 +78,7 @@ P_CONFIRM_WIDTH = PARAMS.add("confirm_width")
 P_CONFIRM_EVIDENCE = PARAMS.add("confirm_evidence")
 P_NIS_WINDOW = PARAMS.add("nis_window")
 P_NIS_LIMIT = PARAMS.add("nis_limit")
+P_NIS_CONFIRM = PARAMS.add("nis_confirm")
 P_NIS_CAP = PARAMS.add("nis_cap")
 
 STATE = Layout("joint state")
@@ -356,8 +357,8 @@ def _grid_diffuse(s, p):
 @njit(cache=True)
 def _grid_measure(s, p, meas, var, counted):
     """The grid measures δ = ``meas`` (rad) with variance ``var``, one of ``counted`` correlated samples:
-    its likelihood, a Gaussian mixed with ``outlier`` of uniform, tempered by ``counted``. An informative
-    measurement (σ below the confirmation width) adds the time it stands for to the lock's evidence."""
+    its likelihood, a Gaussian mixed with ``outlier`` of uniform, tempered by ``counted``; it adds to the
+    lock's evidence as much as it tells."""
     _grid_diffuse(s, p)
     c = _grid_centres()
     v = var + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
@@ -369,8 +370,9 @@ def _grid_measure(s, p, meas, var, counted):
         g[k] += math.log(like) / counted
     s[S_GRID:S_GRID + GRID_BINS] = np.maximum(g - np.max(g), p[P_GRID_FLOOR])
     _grid_summary(s, p)
-    if v < p[P_CONFIRM_WIDTH] ** 2:
-        s[S_EVIDENCE] += p[P_CORRELATION] / counted
+    # the evidence: the time this measurement stands for, weighed by how much it tells (a measurement as
+    # uncertain as the confirmation width counts fully; one three times as uncertain a ninth)
+    s[S_EVIDENCE] += p[P_CORRELATION] / counted * min(1.0, p[P_CONFIRM_WIDTH] ** 2 / v)
 
 
 @njit(cache=True)
@@ -517,6 +519,15 @@ def _drop_lock(s, why):
 
 
 @njit(cache=True)
+def _heading_var(s, vert):
+    """The relative heading's variance (rad²) about ``vert`` (the vertical in sensor 1's frame): the
+    filter's own, widened by the joint's recent normalised innovations where they exceed what its noise
+    explains (a model that fits the data worse than it assumes is trusted the less)."""
+    cov = s[S_P:S_P + 9].reshape(3, 3)
+    return _vmv(vert, cov, vert) * max(1.0, s[S_NIS])
+
+
+@njit(cache=True)
 def _check_lock(s, p, q1, q2, vert):
     """After each measurement: confirm, keep, move or drop the lock (see the module's docstring)."""
     delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
@@ -533,14 +544,13 @@ def _check_lock(s, p, q1, q2, vert):
             _take_lock(s, p, q1, q2, vert)
             s[S_WHY] = WHY_OTHER_HEADING
         return
-    cov = s[S_P:S_P + 9].reshape(3, 3)
-    var = _vmv(vert, cov, vert)
+    var = _heading_var(s, vert)
     sig = p[P_CONVERGED_SIGMA]
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
-        keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= p[P_NIS_LIMIT]
+        keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
         s[S_STATUS] = CONVERGED if keep else TRACKING
     elif (var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
-          and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_LIMIT]):
+          and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_CONFIRM]):
         s[S_STATUS] = CONVERGED
 
 
@@ -699,8 +709,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             out_turn[i] = _qmul(_qmul(q1[i], out_rel[i]), c2)
             if np.all(np.isfinite(q1[i])):
                 vert[:] = _mat(q1[i])[2]
-            cov = s[S_P:S_P + 9].reshape(3, 3)
-            out_var[i] = _vmv(vert, cov, vert)
+            out_var[i] = _heading_var(s, vert)
         else:  # searching: sensor 2's filter turned by the grid's δ
             hd = 0.5 * s[S_DELTA]
             out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
@@ -711,5 +720,8 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
 
 
 def heading_measurement(s: FloatArray, p: FloatArray, turn: float, var: float) -> None:
-    """The grid measures δ turned by ``turn`` (rad) with variance ``var`` (the axes' heading search)."""
+    """The grid measures δ turned by ``turn`` (rad) with variance ``var`` (the axes' heading search: a fit
+    over many seconds, so it adds nothing to a lock's evidence, which counts the motion seen since)."""
+    evidence = s[S_EVIDENCE]
     _grid_measure(s, p, float(s[S_DELTA]) + turn, var, 1.0)
+    s[S_EVIDENCE] = evidence

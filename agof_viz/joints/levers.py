@@ -48,9 +48,9 @@ def _gamma(w: FloatArray, dw: FloatArray) -> FloatArray:
 
 
 @njit(cache=True)
-def _gauss_newton(acc1, k1, acc2, k2, x, iterations):
-    """The iterations of :func:`fit_levers` from ``x`` (changed in place); False when the normal matrix is
-    singular (the motion does not determine the lever arms)."""
+def _gauss_newton(acc1, k1, acc2, k2, x, iterations, free1, free2):
+    """The iterations of :func:`fit_levers` from ``x`` (changed in place; a lever not ``free`` is held);
+    False when the normal matrix is singular (the motion does not determine the lever arms)."""
     n = acc1.shape[0]
     jac = np.empty((n, 6))
     e = np.empty(n)
@@ -88,6 +88,16 @@ def _gauss_newton(acc1, k1, acc2, k2, x, iterations):
                 a[r, c] = a[c, r]
         if not np.all(np.isfinite(a)):
             return False
+        held = 0.0  # a held lever: its rows and columns out, its diagonal at the others' scale
+        for r in range(6):
+            if (free1 if r < 3 else free2):
+                held = max(held, a[r, r])
+        for r in range(6):
+            if not (free1 if r < 3 else free2):
+                a[r, :] = 0.0
+                a[:, r] = 0.0
+                a[r, r] = held if held > 0.0 else 1.0
+                b[r] = 0.0
         ev = np.linalg.eigvalsh(a)  # a is symmetric: its condition number is its eigenvalues' ratio
         if not ev[0] > 0.0 or ev[5] > 1e8 * ev[0]:
             return False
@@ -143,13 +153,16 @@ def lever_rows(rows):
 
 
 def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArray,
-               start: FloatArray | None = None, iterations: int = 15) -> FloatArray | None:
+               start: FloatArray | None = None, iterations: int = 15,
+               free: tuple[bool, bool] = (True, True)) -> FloatArray | None:
     """Lever arms (r₁, r₂), (6,) in m, that make ‖a₁ + K₁ r₁‖ = ‖a₂ + K₂ r₂‖ on every sample (Seel 2012),
     by Gauss-Newton with a robust (Huber) weight; None when the motion does not determine them (too little
-    rotation) or the answer is no segment's (longer than ``LEVER_MAX``)."""
+    rotation) or the answer is no segment's (longer than ``LEVER_MAX``). A lever not ``free`` (its sensor
+    hardly turned: only the gyros' noise would fit it) is held at ``start`` (0 without one): it hardly
+    enters the centre's acceleration either."""
     x = np.zeros(6) if start is None else np.array(start, dtype=np.float64)
     args = (np.ascontiguousarray(v, dtype=np.float64) for v in (acc1, k1, acc2, k2))
-    if not _gauss_newton(*args, x, iterations):
+    if not _gauss_newton(*args, x, iterations, free[0], free[1]):
         return None
     if not np.all(np.isfinite(x)) or np.linalg.norm(x[:3]) > LEVER_MAX or np.linalg.norm(x[3:]) > LEVER_MAX:
         return None

@@ -144,6 +144,10 @@ class JointParams:
     nis_limit: float = 9.0
     """… a lock whose average normalised innovation (per degree of freedom) exceeds this is dropped: the
     data stopped agreeing with it (a wrong lock, a sensor slipping, a disturbed joint) …"""
+    nis_confirm: float = 3.0
+    """… a lock is confirmed only while it is at most this (residuals within √3 of what the noise explains),
+    and the relative heading's σ it reports is widened by √(this average) where it exceeds 1: the
+    residuals say how far to trust the filter's own covariance …"""
     nis_cap: float = 50.0
     """… each innovation counted at most this much (one impact cannot drop a lock)."""
 

@@ -124,6 +124,15 @@ class _Window:
             self._buf, self._size = buf, kept.shape[0]
 
 
+LEVER_TURN = 0.3
+"""rad/s: the RMS rate a sensor needs over the fit's rows for its lever arm to be fitted."""
+
+
+def _turned(w: FloatArray) -> bool:
+    """The sensor turned enough over these rows to tell its lever arm (``LEVER_TURN``)."""
+    return bool(w.shape[0] > 0 and math.sqrt(float(np.mean(np.sum(w * w, axis=1)))) >= LEVER_TURN)
+
+
 class JointTracker:
     """The pair's tracker, fed sample by sample or in chunks (the same answer either way): the outputs of
     both sensors' own filters in, the relative orientation and its certainty out. It owns the lever arms,
@@ -346,7 +355,12 @@ class JointTracker:
             return
         k1, k2 = _gamma(w1, dw1), _gamma(w2, dw2)
         x = None if not np.all(np.isfinite(self.lever)) else self.lever
-        fit = fit_levers(a1, k1, a2, k2, x)
+        # a sensor that hardly turned over the window (a still base, the proximal segment held) does not
+        # tell its lever arm: the noise of its ω̇ would fit one; it is held instead (it then hardly matters)
+        free = (_turned(w1), _turned(w2))
+        if not any(free):
+            return
+        fit = fit_levers(a1, k1, a2, k2, x, free=free)
         if fit is not None:
             steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
             self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
