@@ -447,7 +447,7 @@ def _poses(rig: Rig, t: FloatArray) -> dict[str, FloatArray]:
     p1 = centre + qt.rotate(seg1, np.broadcast_to(np.asarray(rig.lever1), (n, 3)))
     p2 = centre + qt.rotate(seg2, np.broadcast_to(np.asarray(rig.lever2), (n, 3)))
     return {"q1": qt.multiply(seg1, np.asarray(rig.mount1)), "q2": qt.multiply(seg2, np.asarray(rig.mount2)),
-            "p1": p1, "p2": p2, "seg1": seg1, "joint": qt.multiply(qt.conjugate(seg1), seg2),
+            "p1": p1, "p2": p2, "seg1": seg1, "seg2": seg2, "joint": qt.multiply(qt.conjugate(seg1), seg2),
             "centre": centre}
 
 
@@ -473,26 +473,35 @@ def _kinematics(rig: Rig, t: FloatArray) -> dict[str, FloatArray]:
 INFORMATIVE_ACC = 0.3
 """m/s²: a horizontal joint-centre acceleration that tells the relative heading (6D) …"""
 INFORMATIVE_RATE = 0.3
-"""… or (rad/s) the proximal segment turning about a horizontal axis with the joint still (both gyros see
-the same rotation), or for a hinge or an elbow the joint turning about an axis at least
-``INFORMATIVE_TILT`` from the vertical (the fitted axis ties the two frames' headings)."""
-INFORMATIVE_TILT = math.radians(20.0)
+"""… or (rad/s) the horizontal part of the rotation both segments share (that the joint's freedom does not
+absorb: for a hinge the proximal rate off its axis, for an elbow along the normal of its two axes, for a
+ball joint all of it while the joint is still): both gyros see it, in their own frames."""
 STILL_JOINT = 0.05
 """rad/s: a joint rate below this is a joint held still."""
 
 
 def informative(rig: Rig, kin: dict[str, FloatArray]) -> npt.NDArray[np.bool_]:
-    """Samples whose motion makes the relative heading observable without magnetometers (the criteria of
-    ``INFORMATIVE_ACC`` and ``INFORMATIVE_RATE``). Without any (a vertical hinge on a still base, a ball
-    joint whose centre does not move) no 6D method can know the relative heading, and a tracker should
-    not claim it."""
-    joint_rate = np.linalg.norm(kin["jrate"], axis=1)
+    """Samples whose motion makes the relative heading observable without magnetometers: the joint centre
+    accelerates horizontally, or both segments turn together about a horizontal axis (``INFORMATIVE_ACC``,
+    ``INFORMATIVE_RATE``). A hinge or an elbow turning on a still proximal segment tells nothing: sensor 1
+    sees only gravity, and sensor 2 turns about an axis any heading of it fits. Without informative samples
+    no 6D method can know the relative heading, and a tracker should not claim it."""
+    n = kin["seg1"].shape[0]
+    rate = kin["prate"]
     info = np.linalg.norm(kin["jacc"][:, :2], axis=1) > INFORMATIVE_ACC
-    info |= (joint_rate < STILL_JOINT) & (np.linalg.norm(kin["prate"][:, :2], axis=1) > INFORMATIVE_RATE)
-    if rig.joint in ("1d", "2d"):
-        axis = qt.rotate(kin["seg1"], np.broadcast_to([0.0, 0.0, 1.0], (kin["seg1"].shape[0], 3)))
-        tilted = np.abs(axis[:, 2]) < math.cos(INFORMATIVE_TILT)
-        info |= tilted & (joint_rate > INFORMATIVE_RATE)
+    if rig.joint == "3d":
+        shared = np.where((np.linalg.norm(kin["jrate"], axis=1) < STILL_JOINT)[:, None], rate, 0.0)
+    else:
+        hinge = qt.rotate(kin["seg1"], np.broadcast_to([0.0, 0.0, 1.0], (n, 3)))
+        if rig.joint == "1d":
+            shared = rate - np.sum(rate * hinge, axis=1, keepdims=True) * hinge
+        else:
+            b = rig.elbow_angle
+            pron = qt.rotate(kin["seg2"], np.broadcast_to([0.0, math.sin(b), math.cos(b)], (n, 3)))
+            normal = np.cross(hinge, pron)
+            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            shared = np.sum(rate * normal, axis=1, keepdims=True) * normal
+    info |= np.linalg.norm(shared[:, :2], axis=1) > INFORMATIVE_RATE
     return np.asarray(info, dtype=bool)
 
 

@@ -199,3 +199,21 @@ def test_the_bench_runs_and_writes_finite_figures(tmp_path):
     one = subprocess.run([sys.executable, "-m", "agof_viz.bench", "rigs", "--only", "0", "--joint", "1d",
                           "--duration", "20"], capture_output=True, text=True, check=True, timeout=600)
     assert "rig 0 (1d)" in one.stdout and one.stdout.count("\n") > 10
+
+
+def test_a_hinge_on_a_still_base_tells_no_heading():
+    """Sensor 1 sees only gravity, sensor 2 turns about an axis any heading fits: never informative; the
+    same kind of rig with a moving base is."""
+    still = moving = None
+    for seed in range(80):
+        rig = random_rig(seed, "1d")
+        yaw = dict(rig.motion)["yaw"]
+        if rig.hinge_class == "horizontal" and len(yaw[0]) <= 2 and still is None:
+            still = rig
+        elif rig.hinge_class == "horizontal" and len(yaw[0]) > 2 and moving is None:
+            moving = rig
+    assert still is not None and moving is not None
+    rec = simulate(still)
+    assert np.ptp(rec.gyr2, axis=0).max() > 1.0  # the hinge does move
+    assert not rec.informative.any() and rec.informative_onset == math.inf
+    assert simulate(moving).informative.any()
