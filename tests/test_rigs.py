@@ -207,10 +207,10 @@ def test_a_hinge_on_a_still_base_tells_no_heading():
     still = moving = None
     for seed in range(80):
         rig = random_rig(seed, "1d")
-        yaw = dict(rig.motion)["yaw"]
-        if rig.hinge_class == "horizontal" and len(yaw[0]) <= 2 and still is None:
+        base_moves = np.ptp(dict(rig.motion)["yaw"][1]) > 0.1
+        if rig.hinge_class == "horizontal" and not base_moves and still is None:
             still = rig
-        elif rig.hinge_class == "horizontal" and len(yaw[0]) > 2 and moving is None:
+        elif rig.hinge_class == "horizontal" and base_moves and moving is None:
             moving = rig
     assert still is not None and moving is not None
     rec = simulate(still)
