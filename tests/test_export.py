@@ -616,7 +616,8 @@ def test_a_sensor_gap_is_flagged_in_every_export(tmp_path):
     s = make_session(tmp_path, "gap", n=300)
     _drop_upper_rows(tmp_path / "gap", 13.0, 14.0)
     header, _, _ = read_sto(export_session(s.path, "sto", log=lambda _: None))
-    assert header["invalid_stretches"] == "humerus_r_imu sensor_lost 12.990-14.000 s"
+    # on the recording's time base (its first sample at 12.5 s is the exports' 0)
+    assert header["invalid_stretches"] == "humerus_r_imu sensor_lost 0.490-1.500 s"
     assert "0.5 s" in header["validity"]
     upper = s.t[(s.t < 13.0) | (s.t >= 14.0)]
     age = s.t - upper[np.searchsorted(upper, s.t, side="right") - 1]
@@ -624,7 +625,7 @@ def test_a_sensor_gap_is_flagged_in_every_export(tmp_path):
     assert 45 <= lost.sum() <= 50
     csv = export_session(s.path, "csv", log=lambda _: None)
     t, flags = read_angles_csv(csv)[0], read_angles_validity(csv)
-    assert np.array_equal(t, s.t)
+    np.testing.assert_allclose(t, s.t - s.t[0], atol=1e-9)
     for name, codes in flags.items():  # shoulder and elbow alike: both need the upper arm
         np.testing.assert_array_equal(codes == "sensor_lost", lost, err_msg=name)
     mot = export_session(s.path, "mot", log=lambda _: None)

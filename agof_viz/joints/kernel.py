@@ -528,8 +528,10 @@ def _heading_var(s, vert):
 
 
 @njit(cache=True)
-def _check_lock(s, p, q1, q2, vert):
-    """After each measurement: confirm, keep, move or drop the lock (see the module's docstring)."""
+def _check_lock(s, p, q1, q2, vert, modelled):
+    """After each measurement: confirm, keep, move or drop the lock (see the module's docstring).
+    ``modelled``: the joint's model is whole (a hinge's or an elbow's axes fitted; a ball joint has none):
+    only then can a lock be confirmed."""
     delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
     ratio = _lock_ratio(s, p, delta)
     s[S_RATIO] = ratio
@@ -549,7 +551,7 @@ def _check_lock(s, p, q1, q2, vert):
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
         keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
         s[S_STATUS] = CONVERGED if keep else TRACKING
-    elif (var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
+    elif (modelled and var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
           and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_CONFIRM]):
         s[S_STATUS] = CONVERGED
 
@@ -696,7 +698,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
             if s[S_STARTED] > 0 and meas_ok and measure and not fresh \
                     and not t[i] - s[S_TC] < p[P_GRID_PERIOD]:  # at the grid's rate
                 s[S_TC] = t[i]
-                _check_lock(s, p, q1[i], q2[i], vert)
+                _check_lock(s, p, q1[i], q2[i], vert, dof == 0 or have_axes)
             s[S_W1:S_W1 + 3] = w1[i]
             s[S_W2:S_W2 + 3] = w2[i]
             s[S_T] = t[i]
