@@ -60,14 +60,19 @@ def test_the_lever_arms_come_from_the_motion_alone():
 @pytest.mark.parametrize("joint", ["1d", "2d", "3d"])
 def test_the_joint_carries_the_heading_between_the_sensors_without_a_magnetometer(joint):
     """6D: each filter's heading is its own (sensor 2 starts 70° away); after the first seconds of motion
-    the relative orientation is right to a few degrees, and the filter says it has converged."""
+    the relative orientation is right to a few degrees from the joint centre alone, whichever joint is
+    assumed. The motion is a ball joint's: tracked as one, the lock is confirmed; tracked as a hinge or an
+    elbow, whose axes never fit it, it is never called converged (the model does not explain the data)."""
     t, q1, q2, ((g1, a1, _), (g2, a2, _)) = pair()
     r = track_pair(t, g1, a1, None, g2, a2, None, joint=joint)
     err = relative_error_deg(r.quat1, r.quat2, q1, q2)
     assert np.median(err[t < 3.0]) > 20.0  # the two headings start far apart
     late = t > 20.0
-    assert np.sqrt(np.mean(err[late] ** 2)) < 3.0
-    assert r.converged[late].all() and np.all(np.isfinite(r.lever1[late]))
+    assert np.sqrt(np.mean(err[late] ** 2)) < 3.0 and np.all(np.isfinite(r.lever1[late]))
+    if joint == "3d":
+        assert r.converged[late].all()
+    else:
+        assert not r.converged.any() and np.isnan(r.axis1).all()
 
 
 def test_a_still_pair_learns_nothing_and_says_so():
@@ -83,7 +88,7 @@ def test_a_correct_heading_is_not_moved():
     confirmed its lock it keeps them so (it costs about a degree on this already-right pair: its own
     noise). Before, the joint searches as in 6D (the norths are not trusted yet) and says so."""
     t, q1, q2, ((g1, a1, m1), (g2, a2, m2)) = pair(heading2=70.0)
-    r = track_pair(t, g1, a1, m1, g2, a2, m2)
+    r = track_pair(t, g1, a1, m1, g2, a2, m2, joint="3d")
     own = agof_batch(t, g2, a2, m2).quat  # sensor 2's own filter, already right
     assert r.converged[t > 20.0].all()
     assert np.degrees(np.abs(r.heading_offset[r.converged])).max() < 4.0  # what the joint changes in it
@@ -99,7 +104,7 @@ def test_bad_samples_leave_the_estimate_finite():
     g1 = g1.copy()
     a2[1000:1100] = np.nan  # an accelerometer that drops out
     g1[2000:2010] = np.nan  # and a gyro
-    r = track_pair(t, g1, a1, None, g2, a2, None)
+    r = track_pair(t, g1, a1, None, g2, a2, None, joint="3d")
     # while a gyro is missing the uncertainty grows (GAP_RATE): flagged within three samples …
     assert r.converged[1999] and not r.converged[2003:2010].any()
     assert np.abs(np.diff(r.quat2[1999:2010], axis=0)).max() < 1e-9  # … and the estimate stays put

@@ -535,7 +535,7 @@ def test_angle_rows_carry_their_validity_and_old_files_still_load(tmp_path):
                    {**dict.fromkeys(names, Reason.OK), "elbow_flexion": Reason.NOT_CONVERGED})
     w.write_angles(3.0, dict.fromkeys(names, 30.0))  # no validity given: from the gimbal flags alone
     w.close()
-    header = w.paths.angles.read_text().splitlines()[2].split(",")
+    header = w.paths.angles.read_text().splitlines()[3].split(",")  # after the time base's and units' lines
     assert header[:5] == ["t", names[0], f"{names[0]}_valid", names[1], f"{names[1]}_valid"]
     angles = load_session(w.paths.raw).angles
     assert list(angles.validity["elbow_flexion"]) == ["sensor_lost", "not_converged", "ok"]
@@ -544,10 +544,10 @@ def test_angle_rows_carry_their_validity_and_old_files_still_load(tmp_path):
     text = w.paths.angles.read_text()
     w.paths.angles.write_text(text.replace("not_converged", "maybe"))
     s = load_session(w.paths.raw)
-    assert list(s.angles.t) == [1.0, 3.0] and s.skipped[w.paths.angles.name] == 1
+    assert list(s.angles.t) == [0.0, 2.0] and s.skipped[w.paths.angles.name] == 1  # from the first row
     v1 = [ln for ln in text.splitlines() if not ln.startswith("#")]
     keep = [i for i, c in enumerate(v1[0].split(",")) if not c.endswith("_valid")]
     w.paths.angles.write_text("# agof-viz joint angles v1\n" + "\n".join(
         ",".join(ln.split(",")[i] for i in keep) for ln in v1) + "\n")
     old = load_session(w.paths.raw).angles
-    assert old.validity == {} and list(old.t) == [1.0, 2.0, 3.0] and old.angles["elbow_flexion"][1] == 20.0
+    assert old.validity == {} and list(old.t) == [0.0, 1.0, 2.0] and old.angles["elbow_flexion"][1] == 20.0

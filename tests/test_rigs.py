@@ -13,7 +13,7 @@ import pytest
 
 from agof_viz import quaternion as qt
 from agof_viz.bench import rigs as bench
-from agof_viz.joints import PairResult
+from agof_viz.joints import CONVERGED, TRACKING, PairResult
 from agof_viz.rigs import ideal, random_rig, simulate
 
 
@@ -157,7 +157,8 @@ def _result(quat1, quat2, sigma, converged) -> PairResult:
     n = quat1.shape[0]
     nan = np.full((n, 3), np.nan)
     return PairResult(quat1=quat1, quat2=quat2, heading_offset=np.zeros(n), heading_sigma=sigma,
-                      converged=converged, lever1=nan, lever2=nan, axis1=nan, axis2=nan)
+                      converged=converged, status=np.where(converged, CONVERGED, TRACKING).astype(np.int8),
+                      lever1=nan, lever2=nan, axis1=nan, axis2=nan)
 
 
 def test_the_judge_counts_errors_flags_and_coverage():

@@ -549,7 +549,7 @@ def _check_lock(s, p, q1, q2, vert, modelled):
     var = _heading_var(s, vert)
     sig = p[P_CONVERGED_SIGMA]
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
-        keep = var < (1.5 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
+        keep = var < (1.2 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
         s[S_STATUS] = CONVERGED if keep else TRACKING
     elif (modelled and var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
           and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_CONFIRM]):
