@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +15,8 @@ import numpy as np
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
-from agof_viz.sources.files import is_recording_path
+from agof_viz.recording import session_paths
+from agof_viz.sources.files import BROAD_SUFFIXES, MAGIC, is_recording_path
 
 if TYPE_CHECKING:
     from agof_viz.pipeline import Pipeline, Snapshot
@@ -92,12 +94,107 @@ def source_url(cfg: dict[str, object]) -> tuple[str | list[str], dict[str, objec
         return (names[0] if len(names) == 1 else names), {"format": cfg["format"], "baud": cfg["baud"]}
     if cfg.get("replay"):
         path = Path(str(cfg["replay"]))
+        raw = session_paths(path).raw  # any file of a session replays the session (its raw samples)
+        path = raw if raw != path and raw.is_file() else path
         if not is_recording_path(str(path)):
             raise SystemExit(f"cannot replay {path}: not a recording (.csv, .mat, .hdf5, .h5)")
         if not path.is_file():
             raise SystemExit(f"cannot replay {path}: no such file")
+        problem = recording_problem(path)
+        if problem:
+            raise SystemExit(f"cannot replay {path}: {problem}")
         return str(path), {}
     return str(cfg["sim"]), {}
+
+
+def recording_problem(path: Path) -> str:
+    """Why ``path`` cannot be replayed, from its first lines ('' when it looks like a recording), so the
+    viewer and ``--terminal`` refuse a bad file before anything starts, with one message."""
+    if path.suffix.lower() in BROAD_SUFFIXES:
+        return ""  # binary: its reader says what is wrong
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            first = fh.readline().strip()
+            rows = [line for line in (fh.readline() for _ in range(64)) if line.strip()
+                    and not line.startswith("#")]
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    if first == MAGIC:
+        return "" if len(rows) >= 2 else "no samples in it (an agof-viz CSV with only its header)"
+    if first.startswith("Time (s)"):  # a Fusion sensor_data.csv
+        return "" if rows else "no samples in it (a Fusion CSV with only its header)"
+    return ("unknown recording format: expected an agof-viz CSV (first line "
+            f"{MAGIC!r}), a Fusion sensor_data.csv or a BROAD .mat/.hdf5")
+
+
+PREPARING = "preparing the filter (first start only, about a minute)"
+"""Said on the terminal while numba compiles the AGOF kernel (a fresh install); the page says the same."""
+LOADING = "loading the filter"
+"""What the page says while the kernel loads from numba's cache (a second or two)."""
+
+_prepared = threading.Event()
+_preparing: threading.Thread | None = None
+_prepare_lock = threading.Lock()
+
+
+def kernel_cached() -> bool:
+    """Whether numba's cache holds the AGOF kernel for this source (then it loads in a second or two instead
+    of compiling for about a minute). Reads numba's cache index; a numba without one counts as not cached."""
+    from agof_viz.filters.agof import update_one
+
+    try:
+        return bool(update_one._cache._cache_file._load_index())  # {} when missing or stale
+    except Exception:  # numba internals: only a message depends on it
+        return False
+
+
+def _prepare() -> None:
+    """Compile (or load from numba's cache) both paths of the AGOF kernel: the live one, which the pipeline's
+    first sample would otherwise compile while holding the pipeline's lock (nothing answered for a minute),
+    and the batch one a replay starts with."""
+    import numpy as np
+
+    from agof_viz.filters.agof import Agof, agof_batch
+
+    try:
+        t = np.array([0.0, 0.01])
+        gyr, acc, mag = np.zeros((2, 3)), np.array([[0.0, 0.0, 9.81]] * 2), np.array([[0.0, 20.0, -40.0]] * 2)
+        f = Agof(AgofParams.recommended())
+        for i in range(2):
+            f.update(float(t[i]), gyr[i], acc[i], mag[i])
+        agof_batch(t, gyr, acc, mag, AgofParams.recommended())
+    finally:
+        _prepared.set()  # a kernel that fails to compile fails again, with its reason, in the pipeline
+
+
+def prepare_filter() -> threading.Event:
+    """Set once the AGOF kernel is compiled; the first call starts compiling it in a background thread."""
+    global _preparing
+    with _prepare_lock:
+        if _preparing is None:
+            _preparing = threading.Thread(target=_prepare, name="agof-compile", daemon=True)
+            _preparing.start()
+    return _prepared
+
+
+def _until_ready(ready: threading.Event, compiling: bool, report: Callable[[str], None], end: float | None,
+                 stop: threading.Event | None) -> bool:
+    """Wait for the filter, saying so when it compiles; False when the user stopped first (Ctrl-C,
+    ``--seconds``, ``stop``)."""
+    if ready.is_set():
+        return True
+    start = time.monotonic()
+    if compiling:
+        report(f"agof-viz: {PREPARING}: numba compiles the filter's kernel once; the source opens when it is "
+               "ready, so no sample is lost")
+    if not _wait(0.0 if end is None else max(1e-3, end - start),
+                 lambda: ready.is_set() or (stop is not None and stop.is_set()), period=0.05):
+        return False
+    if not ready.is_set():
+        return False
+    if compiling:
+        report(f"agof-viz: the filter is ready (after {time.monotonic() - start:.0f} s)")
+    return True
 
 
 def _start_pipeline(cfg: dict[str, object], params: AgofParams, *, timeline: bool) -> Pipeline:
@@ -137,34 +234,58 @@ def main(argv: list[str] | None = None) -> int:
         raise
 
 
-def _wait(seconds: float, tick: Callable[[], bool] | None = None, period: float = 0.2) -> None:
-    """Until Ctrl-C, ``seconds`` (0 = forever), or ``tick`` (called every ``period`` s) says it is done."""
+def _wait(seconds: float, tick: Callable[[], bool] | None = None, period: float = 0.2) -> bool:
+    """Until Ctrl-C, ``seconds`` (0 = forever), or ``tick`` (called every ``period`` s) says it is done;
+    True only in the last case."""
     end = time.monotonic() + seconds if seconds else None
     try:
         while end is None or time.monotonic() < end:
             time.sleep(period)
             if tick is not None and tick():
-                return
+                return True
     except KeyboardInterrupt:
         pass
+    return False
 
 
-def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0) -> int:
+def _source_text(cfg: dict[str, object]) -> str:
+    url, _ = source_url(cfg)
+    return " + ".join(url) if isinstance(url, list) else url
+
+
+def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0, *,
+               report: Callable[[str], None] | None = None,
+               prepare: Callable[[], threading.Event] = prepare_filter,
+               stop: threading.Event | None = None) -> int:
+    """The viewer: the page is served at once (a "preparing the filter" state on a first start, while numba
+    compiles the kernel), then the pipeline opens the source and the page fills in. ``stop`` ends it as
+    Ctrl-C does."""
     from agof_viz.viewer.app import PortInUseError, ViewerApp
 
-    pipeline = _start_pipeline(cfg, params, timeline=True)
+    say = report or (lambda line: print(line, flush=True))
+    text = _source_text(cfg)  # a bad --replay is refused before anything starts
+    end = time.monotonic() + seconds if seconds else None
+    compiling = not kernel_cached()
+    ready = prepare()
     try:
-        app = ViewerApp(pipeline, host=str(cfg["host"]), port=int(cfg["http_port"]))  # type: ignore[call-overload]
+        app = ViewerApp(None, host=str(cfg["host"]), port=int(cfg["http_port"]),  # type: ignore[call-overload]
+                        notice=PREPARING if compiling else LOADING)
     except PortInUseError as exc:
-        pipeline.close()
         raise SystemExit(str(exc)) from exc
-    print(f"agof-viz viewer on {app.url}  (source {pipeline.snapshot(history=False).source_url}; "
-          "Ctrl-C to stop)", flush=True)
+    say(f"agof-viz viewer on {app.url}  (source {text}; Ctrl-C to stop)")
+    pipeline = None
     try:
-        _wait(seconds)
+        if not _until_ready(ready, compiling, say, end, stop):
+            return 0
+        pipeline = _start_pipeline(cfg, params, timeline=True)
+        app.attach(pipeline)
+        left = 0.0 if end is None else end - time.monotonic()
+        if end is None or left > 0:
+            _wait(left, None if stop is None else stop.is_set)
     finally:
         app.close()
-        pipeline.close()
+        if pipeline is not None:
+            pipeline.close()
     return 0
 
 
@@ -194,9 +315,15 @@ def status_line(snap: Snapshot, elapsed: float) -> str:
 
 
 def run_terminal(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0,
-                 report: Callable[[str], None] = print) -> int:
+                 report: Callable[[str], None] = print,
+                 prepare: Callable[[], threading.Event] = prepare_filter) -> int:
     """``launch.py --terminal``: the live pipeline without a browser, a status line per second; a
-    recording streams through the filters as from a board."""
+    recording streams through the filters as from a board. On a first start it says that it prepares the
+    filter, and opens the source once that is done."""
+    _source_text(cfg)  # a bad --replay is refused before anything starts
+    compiling = not kernel_cached()
+    if not _until_ready(prepare(), compiling, report, time.monotonic() + seconds if seconds else None, None):
+        return 0
     pipeline = _start_pipeline(cfg, params, timeline=False)
     report(f"agof-viz: tracking {pipeline.snapshot(history=False).source_url} with AGOF {cfg['mode']} mode "
            "(Ctrl-C to stop)")

@@ -39,7 +39,7 @@ from types import FrameType
 
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
-from agof_viz.pipeline import Pipeline
+from agof_viz.pipeline import Pipeline, Snapshot
 from agof_viz.recording import RecordingInfo, SessionPaths, free_session, load_session, session_paths
 from agof_viz.sources import is_simulator_url
 from agof_viz.sources.files import is_recording_path
@@ -217,6 +217,19 @@ def summary(info: RecordingInfo, url: str) -> str:
     return "\n".join(lines)
 
 
+def no_angles_reason(snap: Snapshot, seconds: float) -> str:
+    """Why a session has no joint-angle rows: they begin only at the N-pose calibration, which needs the
+    filters started (their first still second) and then one more still second in the pose."""
+    need = "joint angles begin at the N-pose calibration, after about 2 s of standing still in the N-pose"
+    if snap.calibrated:  # the pipeline ran on after the recording and calibrated then
+        return (f"no joint angles recorded: the recording ended ({seconds:.2f} s) before the N-pose "
+                f"calibration was done; {need} (1 s for the filters to start, 1 s for the pose): record "
+                "longer (e.g. --seconds 5), standing in the N-pose at the start")
+    state = snap.calibration_state or "no still second in the N-pose"
+    return (f"no joint angles recorded: no N-pose calibration in the {seconds:.2f} s recorded ({state}); "
+            f"{need}: stand still in the N-pose at the start, or record longer")
+
+
 def _interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt  # SIGTERM stops as cleanly as Ctrl-C
 
@@ -264,8 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(summary(info, url))
     if info.angles == 0 and not args.no_calibrate:
-        state = pipeline.snapshot().calibration_state
-        print(f"no joint angles recorded (N-pose: {state or 'no still second in the N-pose'})")
+        print(no_angles_reason(pipeline.snapshot(history=False), info.seconds))
     if why == "the file ended":  # say it only when it cut the recording short
         short = args.seconds - info.seconds
         if short > _period(info):
