@@ -190,11 +190,7 @@ def _until_ready(ready: threading.Event, compiling: bool, report: Callable[[str]
     if not _wait(0.0 if end is None else max(1e-3, end - start),
                  lambda: ready.is_set() or (stop is not None and stop.is_set()), period=0.05):
         return False
-    if not ready.is_set():
-        return False
-    if compiling:
-        report(f"agof-viz: the filter is ready (after {time.monotonic() - start:.0f} s)")
-    return True
+    return not (stop is not None and stop.is_set())
 
 
 def _start_pipeline(cfg: dict[str, object], params: AgofParams, *, timeline: bool) -> Pipeline:
@@ -264,7 +260,8 @@ def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0,
 
     say = report or (lambda line: print(line, flush=True))
     text = _source_text(cfg)  # a bad --replay is refused before anything starts
-    end = time.monotonic() + seconds if seconds else None
+    start = time.monotonic()
+    end = start + seconds if seconds else None
     compiling = not kernel_cached()
     ready = prepare()
     try:
@@ -279,6 +276,8 @@ def run_viewer(cfg: dict[str, object], params: AgofParams, seconds: float = 0.0,
             return 0
         pipeline = _start_pipeline(cfg, params, timeline=True)
         app.attach(pipeline)
+        if compiling:
+            say(f"agof-viz: the filter is ready after {time.monotonic() - start:.0f} s; showing {text}")
         left = 0.0 if end is None else end - time.monotonic()
         if end is None or left > 0:
             _wait(left, None if stop is None else stop.is_set)
@@ -321,10 +320,13 @@ def run_terminal(cfg: dict[str, object], params: AgofParams, seconds: float = 0.
     recording streams through the filters as from a board. On a first start it says that it prepares the
     filter, and opens the source once that is done."""
     _source_text(cfg)  # a bad --replay is refused before anything starts
+    start = time.monotonic()
     compiling = not kernel_cached()
-    if not _until_ready(prepare(), compiling, report, time.monotonic() + seconds if seconds else None, None):
+    if not _until_ready(prepare(), compiling, report, start + seconds if seconds else None, None):
         return 0
     pipeline = _start_pipeline(cfg, params, timeline=False)
+    if compiling:
+        report(f"agof-viz: the filter is ready after {time.monotonic() - start:.0f} s")
     report(f"agof-viz: tracking {pipeline.snapshot(history=False).source_url} with AGOF {cfg['mode']} mode "
            "(Ctrl-C to stop)")
     start = time.monotonic()

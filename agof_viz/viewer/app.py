@@ -21,12 +21,13 @@ from typing import TYPE_CHECKING
 
 import viser
 
-from agof_viz.pipeline import Pipeline
-from agof_viz.viewer.panels import ControlPanel
-from agof_viz.viewer.scene import ArmScene
-
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the panel, the scene and the pipeline are imported when a pipeline is attached, so a
+    # first start serves its "preparing" page within a second or two of the command
     from viser._gui_handles import GuiModalHandle  # not exported by viser
+
+    from agof_viz.pipeline import Pipeline
+    from agof_viz.viewer.panels import ControlPanel
+    from agof_viz.viewer.scene import ArmScene
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 FRAME_PERIOD = 1.0 / 60.0
@@ -53,6 +54,10 @@ def check_port_free(host: str, port: int) -> None:
 
 class ViewerApp:
     """The running viewer: ``app.url`` to open in a browser, ``app.close()`` to stop."""
+
+    scene: ArmScene
+    panel: ControlPanel
+    """Both made by :meth:`attach`."""
 
     def __init__(self, pipeline: Pipeline | None, host: str = "127.0.0.1", port: int = 8080,
                  assets: Path = ASSETS, notice: str = "preparing the filter") -> None:
@@ -107,6 +112,9 @@ class ViewerApp:
         """Show ``pipeline``: the arm scene, the control panel and the push loop (once)."""
         if self.pipeline is not None:
             raise RuntimeError("the viewer already shows a pipeline")
+        from agof_viz.viewer.panels import ControlPanel
+        from agof_viz.viewer.scene import ArmScene
+
         self.pipeline = pipeline
         limb = pipeline.limb
         self.scene = ArmScene(self.server, self.assets, {"upper_arm": limb.upper_arm_length,
