@@ -127,7 +127,7 @@ def recording_problem(path: Path) -> str:
             f"{MAGIC!r}), a Fusion sensor_data.csv or a BROAD .mat/.hdf5")
 
 
-PREPARING = "preparing the filter (first start only, about a minute)"
+PREPARING = "preparing the filter (first start only, 1–2 minutes)"
 """Said on the terminal while numba compiles the AGOF kernel (a fresh install); the page says the same."""
 LOADING = "loading the filter"
 """What the page says while the kernel loads from numba's cache (a second or two)."""
@@ -194,8 +194,8 @@ def _until_ready(ready: threading.Event, compiling: bool, report: Callable[[str]
         return True
     start = time.monotonic()
     if compiling:
-        report(f"agof-viz: {PREPARING}: numba compiles the filter's kernel once; the source opens when it is "
-               "ready, so no sample is lost")
+        report(f"agof-viz: {PREPARING}: numba compiles the filter's kernels once; the source opens when "
+               "they are ready, so no sample is lost")
     if not _wait(0.0 if end is None else max(1e-3, end - start),
                  lambda: ready.is_set() or (stop is not None and stop.is_set()), period=0.05):
         return False

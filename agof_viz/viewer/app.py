@@ -98,9 +98,9 @@ class ViewerApp:
     def _show_preparing(self, notice: str) -> None:
         """A modal over the page and the same line in the panel (a browser that connects later gets both)."""
         title = notice[:1].upper() + notice[1:]
-        text = (f"**{title}…** On a fresh install numba compiles the filter's kernel once; later starts take "
-                "a second or two. The source opens when the filter is ready, so no sample is lost; this page "
-                "fills in by itself.")
+        text = (f"**{title}…** On a fresh install numba compiles the filter's kernels once; later starts "
+                "take a second or two. The source opens when the filter is ready, so no sample is lost; this "
+                "page fills in by itself.")
         gui = self.server.gui
         modal = gui.add_modal(title)
         with modal:
