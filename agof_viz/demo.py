@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     sc = agof_scenario(args.seed, rate=args.rate)
-    print(f"Synthetic scenario (agof-spec §4): {sc.t[-1]:.0f} s at {args.rate:g} Hz, gyro bias "
+    print(f"Synthetic scenario (docs/filter.md §4): {sc.t[-1]:.0f} s at {args.rate:g} Hz, gyro bias "
           f"{sc.gyr_bias.tolist()} rad/s, a swaying magnet at 62-77 s, shaking at 88-92 s.")
     print("RMS orientation error in degrees, 2·acos|<q, q_true>|:\n")
     header = f"{'filter':22s}" + "".join(f"{w or 'all':>16s}" for w in WINDOWS) + "   bias z at end"

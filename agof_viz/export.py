@@ -1,8 +1,8 @@
 """Export a recording for other tools: OpenSense orientations (.sto), joint angles (.csv, .mot), BVH.
 
 Why: OpenSim/OpenSense, spreadsheets and animation tools each want their own file, and each silently
-misreads a wrong frame or unit, so every writer here follows ``shared/docs/kinematics.md`` (§3.3 .sto,
-§3.5 BVH), has a reader written to the same text, and the tests read each file back.
+misreads a wrong frame or unit, so every writer here follows ``docs/kinematics.md`` (§3 .sto,
+§4 BVH), has a reader written to the same text, and the tests read each file back.
 
 Frames and units:
 
@@ -10,7 +10,7 @@ Frames and units:
   calibration: X the direction the subject faced, Y up, Z to the subject's right — OpenSim's ground
   convention (model facing +X), so IMUPlacer needs no heading correction and
   ``sensor_to_opensim_rotations`` stays ``0 0 0``. Without one: ENU turned by R_x(−90°) (X east, Y up,
-  Z south), which is kinematics.md's ``sensor_to_opensim_rotations = (−π/2, 0, 0)`` already applied.
+  Z south), which is docs/kinematics.md §3's ``sensor_to_opensim_rotations = (−π/2, 0, 0)`` already applied.
   The rotation used is written in the ``.sto`` header (``ground_from_enu=w,x,y,z``) and given by
   :func:`ground_from_enu`, so ``q_enu = ground_from_enu* ⊗ q_file``.
 * ``.sto``: one ``<body>_imu`` column per sensor (``humerus_r_imu`` for sensor 0, ``radius_r_imu`` for
@@ -76,7 +76,7 @@ OPENSIM_VERSION = "4.6"
 BVH_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 JOINTS = ("shoulder", "elbow", "wrist", "hand")
 ENU_TO_OPENSIM: FloatArray = qt.from_rotvec([-math.pi / 2.0, 0.0, 0.0])
-"""R_x(−90°): ENU → Y-up ground with X east, Y up, Z south (kinematics.md §3.3)."""
+"""R_x(−90°): ENU → Y-up ground with X east, Y up, Z south (docs/kinematics.md §3)."""
 
 
 def ground_from_enu(body: npt.ArrayLike | None = None) -> FloatArray:
@@ -140,7 +140,7 @@ def _read_header(lines: list[str], path: Path) -> tuple[dict[str, str], int]:
 def write_sto(path: str | Path, t: npt.ArrayLike, quats_by_body: Mapping[str, npt.ArrayLike], *,
               ground_from_enu: npt.ArrayLike | None = None, data_rate: float | None = None,
               metadata: Mapping[str, str] | None = None) -> Path:
-    """Write an OpenSense orientation table (kinematics.md §3.3): TAB-separated columns ``time`` and
+    """Write an OpenSense orientation table (docs/kinematics.md §3): TAB-separated columns ``time`` and
     ``<body>_imu`` (a key already ending in ``_imu`` is kept), cells ``w,x,y,z``.
 
     ``quats_by_body``: (N, 4) sensor orientations per OpenSim body name. ``ground_from_enu``: when
@@ -356,7 +356,7 @@ def _uniform(t: FloatArray, *quats: FloatArray) -> tuple[float, FloatArray, list
 def write_bvh(path: str | Path, t: npt.ArrayLike, humerus: npt.ArrayLike, forearm: npt.ArrayLike,
               lengths: tuple[float, float], units: Units = "m", *, side: str = "right",
               ground_from_enu: npt.ArrayLike | None = None) -> Path:
-    """The two-segment chain of kinematics.md §3.5: shoulder ROOT (position channels, zero) → elbow →
+    """The two-segment chain of docs/kinematics.md §4: shoulder ROOT (position channels, zero) → elbow →
     End Site at the wrist, ``Zrotation Xrotation Yrotation`` in degrees, unwrapped across ±180°.
 
     ``humerus``/``forearm``: (N, 4) segment orientations in the Y-up ground, or → ENU when

@@ -1,6 +1,6 @@
 """The upper limb from two sensors: sensor-to-segment calibration, ISB joint angles, forward kinematics.
 
-Frames (ISB, Wu et al. 2005; kinematics.md §3.2), right arm:
+Frames (ISB, Wu et al. 2005; docs/kinematics.md §2), right arm:
 
 * World: ENU (x east, y north, z up).
 * Body ("thorax") frame, fixed at calibration: X anterior (the direction the subject faces), Y up
@@ -303,7 +303,7 @@ class UpperLimb:
     def calibrate_static(self, upper_sensor: npt.ArrayLike, forearm_sensor: npt.ArrayLike, facing: float,
                          pose: Pose = "n_pose", palm: Palm = "forward",
                          gyr: tuple[npt.ArrayLike, npt.ArrayLike] | None = None) -> SegmentCalibration:
-        """Sensor-to-segment calibration from a static pose (kinematics.md §3.1).
+        """Sensor-to-segment calibration from a static pose (docs/kinematics.md §1).
 
         ``upper_sensor``/``forearm_sensor``: orientations (4,) or a still window (N, 4) of both sensors
         (sensor → ENU) while the subject holds ``pose`` facing the compass bearing ``facing`` (degrees).

@@ -2,7 +2,7 @@
 
 :func:`marg_from_motion` turns any orientation trajectory into the signals a sensor would give (gyro =
 body rate, accelerometer = specific force, magnetometer = earth field plus disturbances, with noise and
-bias); :func:`agof_scenario` is the test scenario of agof-spec §4 built on it.
+bias); :func:`agof_scenario` is the test scenario of docs/filter.md §4 built on it.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def rmse_deg(quat: FloatArray, truth: FloatArray, mask: npt.ArrayLike | None = N
 
 
 def _motion_angles(t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(roll, pitch, yaw) in rad of agof-spec §4: static, ±40° roll, ±30° pitch, ±60° yaw, all, static."""
+    """(roll, pitch, yaw) in rad of docs/filter.md §4: still, ±40° roll, ±30° pitch, ±60° yaw, all, still."""
     roll = np.zeros_like(t)
     pitch = np.zeros_like(t)
     yaw = np.zeros_like(t)
@@ -148,7 +148,7 @@ def agof_scenario(
     drop: float = 0.0,
     gap: tuple[float, float] | None = None,
 ) -> Scenario:
-    """The synthetic test of agof-spec §4 (scenario A by default).
+    """The synthetic test of docs/filter.md §4 (scenario A by default).
 
     Segments: static 0–10 s; roll ±40° 10–30; pitch ±30° 30–50; yaw ±60° 50–70; all three 70–100;
     static 100–120. A magnet swaying near the sensor adds up to ``magnet`` µT at 62–77 s; a shaking

@@ -1,4 +1,4 @@
-"""Shared fixtures: the synthetic scenario of agof-spec §4 (cached per session); hypothesis profiles; the
+"""Shared fixtures: the synthetic scenario of docs/filter.md §4 (cached per session); hypothesis profiles; the
 markers' rules (``slow``, ``browser``, ``broad``: see pyproject's pytest options) and the BROAD folder.
 
 ``python -m pytest -q -m "not slow"`` is the quick loop (no browser, no BROAD data, nothing over ~3 s);

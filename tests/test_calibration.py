@@ -1,5 +1,5 @@
 """Calibration: gyro bias at rest, accelerometer six-position / linear model, Li & Griffiths magnetometer
-fit with MotionCal's gates, and the per-sensor JSON files (protocols.md §2)."""
+fit with MotionCal's gates, and the per-sensor JSON files."""
 
 from __future__ import annotations
 

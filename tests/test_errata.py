@@ -1,4 +1,4 @@
-"""One test per erratum of the printed paper that applies to code (agof-spec §5, E1–E20).
+"""One test per erratum of the printed paper that applies to code (docs/filter.md §5, E1–E20).
 
 E8 (the second equality of (14) is not an identity) and E5 (an OCR drop in the symbolic matrix) have
 no code of their own: E5 is covered by the finite-difference check of all 24 entries in E2–E4."""
@@ -252,7 +252,7 @@ def test_e13_bias_step_uses_current_estimate():
     b_before = f.bias
     t, g, a, m = still(q_true, 0.01, t0=1.2)
     f.update(t[0], g[0], a[0], m[0])
-    # expected direction from q̂_f,t: u = H⁻¹ g (agof-spec §2.3), ω_e = 2u/‖u‖
+    # expected direction from q̂_f,t: u = H⁻¹ g (docs/filter.md §2.3), ω_e = 2u/‖u‖
     A = a[0] / np.linalg.norm(a[0])
     M = m[0] / np.linalg.norm(m[0])
     pa = qt.rotate_inverse(q_t, [0.0, 0.0, 1.0])

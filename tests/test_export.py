@@ -147,7 +147,7 @@ def test_ground_frames_are_the_documented_ones():
     assert np.allclose(qt.rotate(g, [1.0, 0.0, 0.0]), [1.0, 0.0, 0.0])  # east → X
     assert np.allclose(qt.rotate(g, [0.0, 1.0, 0.0]), [0.0, 0.0, -1.0])  # north → −Z
     assert np.allclose(g, qt.from_rotvec([-math.pi / 2, 0.0, 0.0])) and np.array_equal(g, ENU_TO_OPENSIM)
-    # kinematics.md's R_x(−90°) is the body frame of a subject facing east
+    # docs/kinematics.md §3's R_x(−90°) is the body frame of a subject facing east
     assert qt.angle_between(g, qt.conjugate(body_frame(90.0))) < 1e-12
     body = body_frame(FACING)
     gb = ground_from_enu(body)
@@ -297,7 +297,7 @@ def test_bvh_forward_kinematics_matches_the_recorded_positions(session, tmp_path
 
 
 def test_bvh_channel_order_by_hand(tmp_path):
-    """R = Rz·Rx·Ry as listed (kinematics.md §3.5), checked on hand-computed positions."""
+    """R = Rz·Rx·Ry as listed (docs/kinematics.md §4), checked on hand-computed positions."""
     text = ("HIERARCHY\nROOT A\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
             "Xrotation Yrotation\n\tJOINT B\n\t{\n\t\tOFFSET 0 -1 0\n\t\tCHANNELS 3 Zrotation Xrotation "
             "Yrotation\n\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 -2 0\n\t\t}\n\t}\n}\nMOTION\nFrames: 3\n"

@@ -3,7 +3,7 @@
 Property tests run each parser on streams built by the matching encoder, mixed with damaged lines of the
 kinds seen on real links (truncated, merged, wrong checksum, overlong, ``nan`` text, wrong field count),
 with random line endings and random chunking; unit tests pin the protocol details (examples of
-protocols.md §1.3, clock and sequence wrap, raw scales, MotionCal variants, the x-IMU3 manual's frame)."""
+docs/protocol.md §1, clock and sequence wrap, raw scales, MotionCal variants, the x-IMU3 manual's frame)."""
 
 from __future__ import annotations
 

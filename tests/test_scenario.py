@@ -1,4 +1,4 @@
-"""Accuracy on the synthetic scenario of agof-spec §4 (fixed seeds, so the figures are reproducible)."""
+"""Accuracy on the synthetic scenario of docs/filter.md §4 (fixed seeds, so the figures are reproducible)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def test_recommended_beats_gyro_and_madgwick(scenario_a):
     assert rmse <= 2.5
     assert gyro / rmse >= 20.0
     assert rmse < mad
-    # vector selection is what helps in the disturbance window (agof-spec §4, "how to read this")
+    # vector selection is what helps in the disturbance window (docs/filter.md §4)
     assert sc.rmse_deg(rec.quat, "mag_disturbance") < sc.rmse_deg(mad_q, "mag_disturbance")
 
 

@@ -17,7 +17,7 @@ from agof_viz.synthetic import agof_scenario
 
 @pytest.fixture(scope="module")
 def recording():
-    """30 s at 128 Hz of agof-spec §4's scenario A (static, then roll and pitch sweeps), seeded. 128 Hz:
+    """30 s at 128 Hz of docs/filter.md §4's scenario A (static, then roll and pitch sweeps), seeded. 128 Hz:
     every Δt is exactly 1/128 s in binary, so vqf's Ts from the first two timestamps (streaming) and from
     their median (batch) are the same number; see the 100 Hz test below for what one ulp of Ts does."""
     return agof_scenario(7, rate=128.0, duration=30.0)

@@ -1,4 +1,4 @@
-"""Sensor calibration as MotionCal / x-IMU3 / Fusion users expect it (protocols.md §2), as pure library code.
+"""Sensor calibration as MotionCal / x-IMU3 / Fusion users expect it, as pure library code.
 
 Why here: a GUI wizard drives the streaming helpers and the source edge applies the saved result, so the
 algorithms, their gates and the file format live in one place without any GUI.

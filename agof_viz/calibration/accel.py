@@ -58,7 +58,7 @@ def face_of(mean_acc: npt.ArrayLike) -> tuple[str, float]:
 
 
 class AccelSixPosition:
-    """Six-position accelerometer calibration from still windows (protocols.md §2.2).
+    """Six-position accelerometer calibration from still windows.
 
     Each ``window`` seconds of stillness (gyro std < 1 °/s, gyro within 3 °/s and acc within
     ``acc_dev_max`` = 0.02 g of the window mean, ``|acc|`` within 1 ± 0.1 g as the sensor is not yet

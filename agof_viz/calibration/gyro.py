@@ -33,7 +33,7 @@ class GyroBiasProgress:
 class GyroBiasEstimator:
     """Gyro bias (rad/s) as the mean gyro reading over ``duration`` seconds of stillness.
 
-    Motion thresholds (protocols.md §2.2; any failure restarts the window):
+    Motion thresholds (any failure restarts the window):
 
     * gyro std per axis < ``gyr_std_max`` (0.5 °/s) and each reading within ``gyr_dev_max`` (3 °/s,
       Fusion's stationary threshold) of the window mean, and ``|w|`` < ``gyr_abs_max`` (20 °/s, above

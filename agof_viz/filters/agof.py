@@ -5,10 +5,11 @@ phases (time, validity, initialisation, selection, direction, bias, integration)
 once per sample (the live path) and :func:`agof_batch` loops it over arrays (the batch path), so both
 always give the same numbers. Its parameters, state and scratch are flat arrays whose slots are declared
 once (``PARAM_LAYOUT``, ``STATE_LAYOUT``, ``WORK_LAYOUT``). The algorithm, its errata (E1–E20) and the
-fixes are restated in ``shared/docs/agof-spec.md``; comments below cite that page's sections.
+fixes are restated in ``docs/filter.md``; a bare section number below (§2.3) is that page's, a Roman one
+(§IV-D2) the paper's.
 
 Two presets (:meth:`AgofParams.paper`, :meth:`AgofParams.recommended`) select the printed algorithm with
-only the crash/divergence errata fixed, or the fixes of agof-spec §3 plus the mechanisms real recordings
+only the crash/divergence errata fixed, or the fixes of docs/filter.md §3 plus the mechanisms real recordings
 need (``docs/recommended-mode.md``). Every option can also be set alone.
 
 Conventions: quaternions ``[w, x, y, z]``; ``q`` rotates sensor vectors into the earth frame; the filter
@@ -138,7 +139,7 @@ class AgofParams:
     """ε_m as a fraction of ‖m₀‖ (for boards in arbitrary units); replaces ``eps_mag`` when set."""
     eps_dip: float | None = math.radians(5.0)
     """Dip-angle disturbance test (rad): also reject the magnetometer when its dip differs from the
-    reference dip by more than this (agof-spec §3.5); ``None`` turns the test off."""
+    reference dip by more than this (docs/filter.md §3.5); ``None`` turns the test off."""
     gravity: float = 9.81
     """‖g‖ (m/s²) of the accelerometer test."""
     gravity_ref: GravityRef = "initial"
@@ -159,7 +160,7 @@ class AgofParams:
     lm_mu: float = 1e-2
     """Damping μ of ``solver='lm'``."""
     selection: Selection = "replace"
-    """Vector selection (§IV-D2, reconstructed in agof-spec §2.1): 'replace' substitutes a rejected
+    """Vector selection (§IV-D2, reconstructed in docs/filter.md §2.1): 'replace' substitutes a rejected
     vector by its prediction from the current estimate (the paper); 'predicted' keeps the trusted
     magnetic reference and predicts the measurement; 'off' always uses both sensors."""
     mag_correction: MagCorrection = "heading_only"
@@ -306,7 +307,7 @@ class AgofParams:
 
     @classmethod
     def recommended(cls, **changes: object) -> AgofParams:
-        """The project's best filter: the fixes of agof-spec §3 and the mechanisms for real recordings
+        """The project's best filter: the fixes of docs/filter.md §3 and the mechanisms for real recordings
         (proportional correction, accelerometer low-pass, bias learned at rest)."""
         return cls(**changes)  # type: ignore[arg-type]
 
@@ -562,7 +563,7 @@ def half_form(q0, qx, qy, qz, dx, dy, dz):
 def half_form_jacobian(q0, qx, qy, qz, dx, dy, dz, homogeneous, out, row):
     """3×4 Jacobian of :func:`half_form` w.r.t. q into ``out[row:row+3]`` (eq. 13 corrected, E2–E5).
 
-    With ``homogeneous`` the constant ½ is written as ½‖q‖², which adds 2 d qᵀ (agof-spec §2.3)."""
+    With ``homogeneous`` the constant ½ is written as ½‖q‖², which adds 2 d qᵀ (docs/filter.md §2.3)."""
     out[row, 0] = 2 * dy * qz - 2 * dz * qy
     out[row, 1] = 2 * dy * qy + 2 * dz * qz
     out[row, 2] = -4 * dx * qy + 2 * dy * qx - 2 * dz * q0
@@ -699,7 +700,7 @@ def _solve_normal(p, ws, n):
 
 @njit(**_KERNEL)
 def _tilt_quat(ax, ay, az):
-    """Orientation with yaw 0 whose predicted gravity is a (roll = atan2(a_y, a_z), agof-spec §2.0)."""
+    """Orientation with yaw 0 whose predicted gravity is a (roll = atan2(a_y, a_z), docs/filter.md §2.0)."""
     roll = math.atan2(ay, az)
     pitch = math.atan2(-ax, math.sqrt(ay * ay + az * az))
     qy = exp_s(0.0, pitch, 0.0)
@@ -1461,7 +1462,7 @@ def _integration_phase(s, p, dt_c, dt_i, q0, qx, qy, qz, wx, wy, wz, dq0, dqx, d
 
 @njit(**_KERNEL)
 def step(s, p, ws, t, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag):
-    """One AGOF update (agof-spec §2.7) of state ``s`` with packed parameters ``p``, phase by phase.
+    """One AGOF update (docs/filter.md §2.7) of state ``s`` with packed parameters ``p``, phase by phase.
 
     ``has_mag`` False means the board sent no new magnetometer reading. Results are left in ``s``
     (``S_OUT_Q``, flags, ``S_CORR``, ``S_KT``, and what the disturbance tests tested in the ``S_TEST_…``

@@ -157,25 +157,26 @@ FIELDS: tuple[Field, ...] = (
     Field("rho_mag", "ρ_mag (weight)", "slider", "Weight of the magnetometer rows of ε (eq. 11).",
           high=5.0, step=0.05),
     Field("eps_acc", "ε_acc (m/s²)", "slider", "The accelerometer is used only while | ‖a‖ − g | ≤ ε_acc "
-          "(§IV-D2).", unit="m/s²", high=5.0, step=0.01),
+          "(the paper's §IV-D2).", unit="m/s²", high=5.0, step=0.01),
     Field("eps_mag", "ε_mag (µT)", "slider", "The magnetometer is used only while | ‖m‖ − ‖m₀‖ | ≤ ε_mag "
           "(the paper's 0.02 gauss = 2 µT).", unit="µT", high=20.0, step=0.1),
     Field("gravity", "g (m/s²)", "number", "The g of the accelerometer test | ‖a‖ − g | ≤ ε_acc (local "
           "gravity, 9.78 at the equator to 9.83 at the poles).", unit="m/s²", low=0.0, high=20.0, step=0.01),
     Field("eps_dip", "Dip threshold (°)", "slider", "Also reject the magnetometer when its dip angle differs "
-          "from the reference dip by more than this (agof-spec §3.5).", mode="recommended", unit="°",
+          "from the reference dip by more than this (docs/filter.md §3.5).", mode="recommended", unit="°",
           scale=DEG, low=0.5, high=30.0, step=0.5, optional="Dip test"),
     Field("delta_floor", "Soft floor (°)", "slider", "Errors below the floor are corrected proportionally "
-          "instead of by a full step (§3.6); 0 = the printed Δ/‖Δ‖.", mode="recommended", unit="°",
-          scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed"), advanced=True),
+          "instead of by a full step (docs/filter.md §3.6); 0 = the printed Δ/‖Δ‖.", mode="recommended",
+          unit="°", scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed"), advanced=True),
     Field("bias_freeze", "Bias freeze while rejected", "toggle", "Do not learn gyro bias on samples where a "
-          "sensor is rejected (§3.7).", mode="recommended", needs=("bias_rule", "eq19"), advanced=True),
-    Field("mag_correction", "Heading-only magnetometer", "toggle", "The magnetometer may only turn the "
-          "estimate about the vertical; tilt comes from the accelerometer alone (§3.3).", mode="recommended",
-          options=("full", "heading_only"), advanced=True),
-    Field("mag_ref", "Dip-adaptive magnetic reference", "toggle", "Reference heading from initialisation, "
-          "dip from the current sample (§3.3).", mode="recommended", options=("fixed", "dip_adaptive"),
+          "sensor is rejected (docs/filter.md §3.7).", mode="recommended", needs=("bias_rule", "eq19"),
           advanced=True),
+    Field("mag_correction", "Heading-only magnetometer", "toggle", "The magnetometer may only turn the "
+          "estimate about the vertical; tilt comes from the accelerometer alone (docs/filter.md §3.3).",
+          mode="recommended", options=("full", "heading_only"), advanced=True),
+    Field("mag_ref", "Dip-adaptive magnetic reference", "toggle", "Reference heading from initialisation, "
+          "dip from the current sample (docs/filter.md §3.3).", mode="recommended",
+          options=("fixed", "dip_adaptive"), advanced=True),
     Field("correction", "Proportional correction", "toggle", "Correct tilt and heading in proportion to "
           "their errors, each rate capped at 2β, instead of a fixed 2β step.", mode="recommended",
           options=("fixed", "proportional"), advanced=True),

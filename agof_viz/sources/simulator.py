@@ -23,7 +23,7 @@ Frames and angles (the later angle decomposition must use exactly these)
   - axial rotation positive = internal (a hand in front of the belly moves medially, to −Z).
 
   Pure forward flexion by θ is therefore (plane, elevation, axial) = (90, −θ, −90): the −90° axial
-  reading is the known ISB artefact (kinematics.md §3.2), not a twist. With the arm hanging
+  reading is the known ISB artefact (docs/kinematics.md §2), not a twist. With the arm hanging
   (elevation 0) plane and axial are not separable (only plane + axial matters); the script changes
   them together during rests (plane + axial constant), so the orientation does not move there.
 * Elbow, ISB Z-X′-Y″: ``R_world←forearm = R_world←humerus · R_Z(elbow_flexion) · R_X(elbow_carrying) ·

@@ -1,6 +1,6 @@
 """Serial wire formats of MARG boards: parsers (bytes → samples + events), detection and encoders.
 
-Three formats are read natively (protocols.md §1.2): our ``$MARG``/``$MARR`` line protocol (docs/protocol.md),
+Three formats are read natively (docs/protocol.md): our ``$MARG``/``$MARR`` line protocol,
 PJRC MotionCal's ``Raw:``/``Uni:`` lines, and x-IMU3's ASCII and binary messages. The parsers are pure code
 (no port, no clock) so the serial reader, file replay, the virtual board and the tests share one
 implementation. Every ``feed`` accepts arbitrary chunks, never raises, keeps at most

@@ -125,7 +125,7 @@ class FilterPanel:
         self.sensor_select = gui.add_dropdown("Sensor", sensor_choices(snap), visible=False)
         self.mode = gui.add_dropdown("Mode", MODES, initial_value=mode_of(p),
                                      hint="paper: the printed algorithm with only the crash/divergence "
-                                          "errata fixed; recommended: the fixes of agof-spec §3 and the "
+                                          "errata fixed; recommended: the fixes of docs/filter.md §3 and the "
                                           "mechanisms for real recordings (docs/recommended-mode.md)")
         # gains and thresholds first; the mechanisms' switches in a folder closed at first (short column)
         self.controls = {f.name: FieldControl(gui, f, getattr(p, f.name)) for f in FIELDS if not f.advanced}
