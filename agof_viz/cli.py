@@ -138,29 +138,31 @@ _prepare_lock = threading.Lock()
 
 
 def kernel_cached() -> bool:
-    """Whether numba's cache holds the AGOF and elbow-constraint kernels for this source (then they load in
-    a second or two instead of compiling for a minute or more). Reads numba's cache index of one function
-    per source file (an edited file makes all its functions stale together); a numba without such an index
-    counts as not cached."""
+    """Whether numba's cache holds the kernels :func:`prepare_filter` prepares (then they load in a second
+    or two instead of compiling for a minute). Reads numba's cache index of one function per source file
+    (an edited file makes all its functions stale together); a numba without such an index counts as not
+    cached."""
     from agof_viz.filters.agof import update_one
-    from agof_viz.joints.kernel import _track
+    from agof_viz.quaternion import _mul_rows
 
     try:
-        return all(f._cache._cache_file._load_index() for f in (update_one, _track))  # {}: missing or stale
+        return all(f._cache._cache_file._load_index() for f in (update_one, _mul_rows))  # {}: stale
     except Exception:  # numba internals: only a message depends on it
         return False
 
 
 def _prepare() -> None:
-    """Compile (or load from numba's cache) both paths of the AGOF kernel — the live one, which the
-    pipeline's first sample would otherwise compile while holding the pipeline's lock (nothing answered for
-    a minute), and the batch one a replay starts with — then the elbow constraint's kernel. The last is
-    waited for too: numba compiles one function at a time, so while it compiles, any other kernel the
-    pipeline meets first (a rotation, the limb's) would wait for it with the pipeline's lock held."""
+    """Compile (or load from numba's cache) the kernels the pipeline meets first: both paths of the AGOF
+    kernel — the live one, which the pipeline's first sample would otherwise compile while holding the
+    pipeline's lock (nothing answered for a minute), and the batch one a replay starts with — and the
+    rotation kernels of :mod:`agof_viz.quaternion` (every call reaches them with one signature). numba
+    compiles one function at a time, so these must be done before the elbow constraint's kernel starts
+    compiling beside the running pipeline (:func:`agof_viz.joints.compiled`), or the pipeline's first
+    rotation would wait for it with the pipeline's lock held."""
     import numpy as np
 
+    from agof_viz import quaternion as qt
     from agof_viz.filters.agof import Agof, agof_batch
-    from agof_viz.joints import compiled as joints_compiled
 
     try:
         t = np.array([0.0, 0.01])
@@ -169,9 +171,9 @@ def _prepare() -> None:
         for i in range(2):
             f.update(float(t[i]), gyr[i], acc[i], mag[i])
         agof_batch(t, gyr, acc, mag, AgofParams.recommended())
-        joint = joints_compiled()
-        while not joint.wait(0.5) and any(t.name == "joints-compile" for t in threading.enumerate()):
-            pass  # (a compile that failed ends its thread without setting the event)
+        q = qt.from_rotvec([0.1, 0.2, 0.3])
+        qt.multiply(q, q), qt.rotate(q, [1.0, 0.0, 0.0]), qt.rotate_inverse(q, [1.0, 0.0, 0.0])
+        qt.from_matrix(np.eye(3))
     finally:
         _prepared.set()  # a kernel that fails to compile fails again, with its reason, in the pipeline
 
