@@ -127,7 +127,7 @@ def recording_problem(path: Path) -> str:
             f"{MAGIC!r}), a Fusion sensor_data.csv or a BROAD .mat/.hdf5")
 
 
-PREPARING = "preparing the filter (first start only, 1–2 minutes)"
+PREPARING = "preparing the filter (first start only, about a minute)"
 """Said on the terminal while numba compiles the AGOF kernel (a fresh install); the page says the same."""
 LOADING = "loading the filter"
 """What the page says while the kernel loads from numba's cache (a second or two)."""

@@ -133,7 +133,7 @@ def test_the_viewer_serves_its_page_and_says_so_while_the_filter_compiles(tmp_pa
         assert viewer.said("preparing the filter"), viewer.lines
         with urllib.request.urlopen(viewer.url, timeout=10) as page:  # served before the kernel is ready
             assert page.status == 200 and b"<html" in page.read().lower()
-        assert "(first start only, 1–2 minutes)" in "\n".join(viewer.lines)
+        assert "(first start only, about a minute)" in "\n".join(viewer.lines)
         assert not viewer.started  # the source waits for the filter: no sample is read, so none is lost
     finally:
         viewer.stop.set()  # stopped (Ctrl-C) while preparing: it ends without opening the source
@@ -161,7 +161,7 @@ def test_the_page_shows_the_preparing_state_until_a_pipeline_is_attached(tmp_pat
 
     app = ViewerApp(None, port=free_port(), notice=cli.PREPARING)
     try:
-        assert app.preparing and app.notice == "Preparing the filter (first start only, 1–2 minutes)"
+        assert app.preparing and app.notice == "Preparing the filter (first start only, about a minute)"
         with urllib.request.urlopen(app.url, timeout=10) as page:
             assert page.status == 200
         pipeline = Pipeline("sim://arm?seed=1&speed=0&seconds=1", recordings=tmp_path,
@@ -190,7 +190,7 @@ def test_the_terminal_says_it_prepares_the_filter_and_then_tracks(tmp_path, monk
 
     cfg = _first_start_cfg(tmp_path)
     assert cli.run_terminal(cfg, cli.make_params(cfg), 30.0, report=report, prepare=lambda: compiled) == 0
-    assert lines[0].startswith("agof-viz: preparing the filter (first start only, 1–2 minutes)")
+    assert lines[0].startswith("agof-viz: preparing the filter (first start only, about a minute)")
     assert "the filter is ready" in lines[1] and lines[2].startswith("agof-viz: tracking sim://arm")
 
 
