@@ -159,9 +159,6 @@ def _prepare() -> None:
     compiles one function at a time, so these must be done before the elbow constraint's kernel starts
     compiling beside the running pipeline (:func:`agof_viz.joints.compiled`), or the pipeline's first
     rotation would wait for it with the pipeline's lock held."""
-    import numpy as np
-
-    from agof_viz import quaternion as qt
     from agof_viz.filters.agof import Agof, agof_batch
 
     try:
@@ -179,7 +176,8 @@ def _prepare() -> None:
 
 
 def prepare_filter() -> threading.Event:
-    """Set once the AGOF kernel is compiled; the first call starts compiling it in a background thread."""
+    """Set once the kernels of :func:`_prepare` are compiled; the first call starts compiling them in a
+    background thread."""
     global _preparing
     with _prepare_lock:
         if _preparing is None:
