@@ -548,10 +548,14 @@ def _check_lock(s, p, q1, q2, vert, modelled):
         return
     var = _heading_var(s, vert)
     sig = p[P_CONVERGED_SIGMA]
+    # confirmed while the grid rules out every other heading; kept while no other is much likelier (a grid
+    # that stops telling headings apart, its measurements spread by the frames' drift, is no evidence
+    # against the lock)
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
-        keep = var < (1.2 * sig) ** 2 and ratio >= 0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
+        keep = var < (1.2 * sig) ** 2 and ratio >= -0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
         s[S_STATUS] = CONVERGED if keep else TRACKING
-    elif (modelled and var < sig**2 and ratio >= need and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
+    elif (modelled and var < sig**2 and ratio >= need
+          and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
           and s[S_NIS_TIME] >= p[P_CONFIRM_EVIDENCE] and s[S_NIS] <= p[P_NIS_CONFIRM]):
         s[S_STATUS] = CONVERGED
 

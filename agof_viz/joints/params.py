@@ -57,7 +57,7 @@ class JointParams:
     heading_drift: float = math.radians(0.3)
     """rad/√s: how fast the heading offset between the two filters' earth frames may wander (6D: the two
     gyros' bias difference about the vertical)."""
-    mag_heading_drift: float = math.radians(3.0)
+    mag_heading_drift: float = math.radians(1.0)
     """rad/√s: the same with magnetometers: each filter's heading follows its own field, which may differ
     between the sensors and change along the motion."""
     acc_noise: float = 0.5
