@@ -686,7 +686,7 @@ def test_a_sensor_that_sends_nothing_at_all_is_lost_on_the_pipelines_clock(tmp_p
 
 @pytest.mark.slow
 def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_a_gap(tmp_path):
-    """The upper arm's board stops at 20 s for 3 s (9D, the constraint converged long before): every angle
+    """The upper arm's board stops at 50 s for 3 s (9D, the constraint converged long before): every angle
     row from 0.5 s after its last sample says "sensor lost" (the rows go on: one per forearm sample); when
     it sends again the shoulder is valid at once and the elbow only once the constraint, which took the
     silence as a gap, has converged again. The export of the session says the same (one rule, offline)."""
@@ -694,26 +694,26 @@ def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_
     from agof_viz.recording import load_session
     from agof_viz.validity import Reason
 
-    p, path = _silenced_pipeline(tmp_path, 30.0, _Silenced(0, 20.0, 23.0), lambda: 0.0, record=True)
+    p, path = _silenced_pipeline(tmp_path, 70.0, _Silenced(0, 50.0, 53.0), lambda: 0.0, record=True)
     try:
         assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 90.0)
-        assert wait_until(lambda: p.snapshot(history=False).t > 29.9, 10.0)
+        assert wait_until(lambda: p.snapshot(history=False).t > 69.9, 10.0)
         p.stop_recording()
         assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
     finally:
         p.close()
     s = load_session(path)  # type: ignore[arg-type]
     upper = np.array([x.t for x in s.samples_of(0)])
-    last = upper[upper < 20.0][-1]
+    last = upper[upper < 50.0][-1]
     t, valid = s.angles.t, s.angles.validity
     assert set(valid) == set(s.angles.angles) and len(valid) == 12
-    before = (t > 15.0) & (t < 20.0)
+    before = (t > 45.0) & (t < 50.0)
     assert all((valid[k][before] == Reason.OK).mean() > 0.9 for k in ("elbow_flexion", "shoulder_elevation"))
-    lost = (t > last + 0.5 + 1e-9) & (t < 23.0)
+    lost = (t > last + 0.5 + 1e-9) & (t < 53.0)
     assert lost.sum() > 240 and all((v[lost] == Reason.SENSOR_LOST).all() for v in valid.values())
     first_lost = t[valid["elbow_flexion"] == Reason.SENSOR_LOST][0]
     assert 0.5 < first_lost - last <= 0.52  # within 0.5 s and a sample
-    back = t >= 23.0
+    back = t >= 53.0
     assert (valid["shoulder_elevation"][back][:10] == Reason.OK).all()
     elbow = valid["elbow_flexion"][back]
     assert elbow[0] == Reason.NOT_CONVERGED  # the gap: the lock is checked again, not assumed
@@ -722,27 +722,28 @@ def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_
     csv = export_session(path, "csv", log=lambda _: None)
     et, flags = read_angles_csv(csv)[0], read_angles_validity(csv)
     for name in ("elbow_flexion", "shoulder_elevation"):
-        np.testing.assert_array_equal(flags[name] == Reason.SENSOR_LOST, (et > last + 0.5) & (et < 23.0))
+        np.testing.assert_array_equal(flags[name] == Reason.SENSOR_LOST, (et > last + 0.5) & (et < 53.0))
 
 
 def test_after_the_forearm_was_lost_its_first_row_is_not_converged_until_the_tracker_checks(tmp_path):
-    """The forearm's board stops at 20 s for 3 s: no angle rows while it is silent (one per forearm sample),
-    and its first sample back is a gap for the constraint: that row is not converged, not "as before"."""
+    """The forearm's board stops at 50 s for 3 s: no angle rows while it is silent (one per forearm sample),
+    and its first sample back is a gap for the constraint: that row is searching again, not "as before"."""
     from agof_viz.recording import load_session
     from agof_viz.validity import Reason
 
-    p, path = _silenced_pipeline(tmp_path, 26.0, _Silenced(1, 20.0, 23.0), lambda: 0.0, record=True)
+    p, path = _silenced_pipeline(tmp_path, 70.0, _Silenced(1, 50.0, 53.0), lambda: 0.0, record=True)
     try:
         assert wait_until(lambda: p.snapshot(history=False).stats.state == "finished", 90.0)
-        assert wait_until(lambda: p.snapshot(history=False).t > 25.9, 10.0)
+        assert wait_until(lambda: p.snapshot(history=False).t > 69.9, 10.0)
         p.stop_recording()
         assert wait_until(lambda: not p.recording_info().active, 10.0)  # type: ignore[union-attr]
     finally:
         p.close()
     angles = load_session(path).angles  # type: ignore[arg-type]
     t, elbow = angles.t, angles.validity["elbow_flexion"]
-    assert not ((t > 20.0) & (t < 23.0)).any()
-    back = np.flatnonzero(t >= 23.0)
-    assert (elbow[(t > 15.0) & (t < 20.0)] == Reason.OK).mean() > 0.9
-    assert elbow[back[0]] == Reason.NOT_CONVERGED and (elbow[back[-100:]] == Reason.OK).all()
+    assert not ((t > 50.0) & (t < 53.0)).any()
+    back = np.flatnonzero(t >= 53.0)
+    assert (elbow[(t > 45.0) & (t < 50.0)] == Reason.OK).mean() > 0.9
+    # the gap dropped the lock (what the joint did unseen is unknown): searched again, then confirmed again
+    assert elbow[back[0]] == Reason.SEARCHING and (elbow[back[-100:]] == Reason.OK).all()
     assert (angles.validity["shoulder_elevation"][back[:10]] != Reason.SENSOR_LOST).all()
