@@ -48,6 +48,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=float, help="body height in metres for segment lengths (default 1.75)")
     p.add_argument("--side", choices=("right", "left"), help="arm side (default right)")
     p.add_argument("--terminal", action="store_true", help="no browser: print a status line per second")
+    p.add_argument("--npose-after", type=float, metavar="SECONDS",
+                   help="take the N-pose calibration SECONDS into the run (3 s to get into the pose, then "
+                        "2 s still), e.g. for boards in --terminal mode")
     p.add_argument("--seconds", type=float, default=0.0, help="stop after N s (default: run until Ctrl-C)")
     p.add_argument("--demo", action="store_true", help="batch demo of the filter on the synthetic scenario")
     return p
@@ -63,7 +66,7 @@ def settings(args: argparse.Namespace) -> dict[str, object]:
             raise SystemExit(f"cannot read config {args.config}: {exc}") from exc
         if not isinstance(data, dict):
             raise SystemExit(f"config {args.config}: expected a JSON object")
-        unknown = set(data) - set(DEFAULTS) - {"port", "replay", "params"}
+        unknown = set(data) - set(DEFAULTS) - {"port", "replay", "params", "npose_after"}
         if unknown:
             raise SystemExit(f"config {args.config}: unknown keys {sorted(unknown)}")
         out.update({k.replace("-", "_"): v for k, v in data.items()})
@@ -218,6 +221,8 @@ def _start_pipeline(cfg: dict[str, object], params: AgofParams, *, timeline: boo
     if answer.startswith("cannot open"):
         pipeline.close()
         raise SystemExit(answer)
+    if cfg.get("npose_after") is not None:
+        pipeline.calibrate_npose(at=float(cfg["npose_after"]))  # type: ignore[arg-type]
     return pipeline
 
 

@@ -226,6 +226,29 @@ def test_the_npose_countdown_runs_on_the_injected_clock(tmp_path):
         p.close()
 
 
+def test_an_npose_can_be_scripted_on_sample_time(tmp_path):
+    """``launch.py --npose-after S`` (boards in --terminal mode have no button): the N-pose starts S s of
+    sample time into the run, its countdown and hold on sample time as well, so a flat-out source is
+    calibrated where the script said, whatever the clock (here standing still)."""
+    from agof_viz.cli import parser, settings
+    from agof_viz.recording import load_session
+
+    assert settings(parser().parse_args(["--npose-after", "4"]))["npose_after"] == 4.0
+    p = Pipeline("sim://arm?seed=1&speed=0&seconds=8", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal", auto_calibrate=False, clock=lambda: 0.0)
+    path = p.record_to(tmp_path / "scripted")
+    p.calibrate_npose(countdown=0.5, duration=2.0, at=0.5)  # held from 1.0 s to 3.0 s: the still N-pose
+    p.start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 8, 60.0)
+        snap = p.snapshot(history=False)
+    finally:
+        p.close()
+    assert snap.calibrated and any("N-pose calibration done" in m for m in snap.messages), snap.messages
+    rows = load_session(path).angles.t
+    assert rows.size > 400 and 2.9 < rows[0] < 3.2  # the first angle row: right after the hold
+
+
 def test_parameter_requests_are_applied_in_order_and_answered(tmp_path):
     p = Pipeline(_flat(1, 5), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:

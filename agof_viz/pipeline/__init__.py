@@ -230,6 +230,7 @@ class Pipeline:
         self._stale_shown = -math.inf  # the clock when a frame last showed a silent sensor's age
         self._mag_seen: set[int] = set()  # sensors that gave a magnetometer reading this run
         self._timed: list[tuple[float, int, Callable[[], None]]] = []  # requests due at a sample time
+        self._t0: float | None = None  # the run's first sample time (what those times count from)
         self._norths_trusted = True  # the constraint's view of the norths, as last said
         self._tracker: JointTracker | None = None  # the elbow constraint of this run's pair
         self._joint_q: FloatArray | None = None  # the forearm orientation it gives (None: none yet)
@@ -376,8 +377,9 @@ class Pipeline:
         self._requests.put(apply)
 
     def _post(self, apply: Callable[[], None], at: float | None = None) -> None:
-        """Hand ``apply`` to the thread: between two batches, or (``at``, s of this run's sample time) just
-        before the first sample at or after that time (a scripted session, a test on sample time)."""
+        """Hand ``apply`` to the thread: between two batches, or (``at``, s of sample time since this run's
+        first sample) just before the first sample at or after that time (a scripted session, a test on
+        sample time)."""
         if at is None:
             self._requests.put(apply)
         else:
@@ -558,8 +560,10 @@ class Pipeline:
 
     # --- calibrations -------------------------------------------------------------------------------------
     def calibrate_npose(self, countdown: float = 3.0, duration: float = 2.0,
-                        facing: float | None = None) -> None:
-        """Start an N-pose calibration: ``countdown`` s to get into the pose, then ``duration`` s still."""
+                        facing: float | None = None, at: float | None = None) -> None:
+        """Start an N-pose calibration: ``countdown`` s to get into the pose, then ``duration`` s still; now
+        (on the pipeline's clock), or ``at`` s of sample time into the run (``launch.py --npose-after``: the
+        countdown and the hold then run on sample time too)."""
         def apply() -> None:
             if self._player is not None:
                 self._cal_state = ("N-pose is for a live source: a replayed recording is calibrated on its "
@@ -567,10 +571,15 @@ class Pipeline:
                 self._message(self._cal_state)
                 return
             facing_deg = self.facing if facing is None else facing
-            self._cal = NPoseJob(self._clock() + countdown, duration, facing_deg)
+            if at is None:
+                self._cal = NPoseJob(self._clock() + countdown, duration, facing_deg)
+            else:
+                start = (self._t0 or 0.0) + at + countdown
+                self._cal = NPoseJob(start, duration, facing_deg, sample_clock=True)
             self._cal_state = f"N-pose in {countdown:.0f} s: get into the pose"
+            self._message(self._cal_state)
 
-        self._requests.put(apply)
+        self._post(apply, at)
 
     def set_calibrations(self, calibrations: Mapping[str, SensorCalibration]) -> None:
         """Apply sensor calibrations (by sensor name) from now on; the filters restart, so a bias they had
@@ -1036,7 +1045,9 @@ class Pipeline:
             self._sensor_names()
         rec = self._recorder
         for s in batch:
-            while self._timed and s.t >= self._timed[0][0]:
+            if self._t0 is None:
+                self._t0 = s.t
+            while self._timed and s.t - self._t0 >= self._timed[0][0]:
                 self._timed.pop(0)[2]()
             prev = self._latest.get(s.sensor)
             f = self._filters.get(s.sensor)
