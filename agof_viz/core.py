@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["FORE", "STANDARD_GRAVITY", "UPPER", "MargSample", "Quat", "Vec3"]
+__all__ = ["FORE", "STANDARD_GRAVITY", "UPPER", "MargSample", "Quat", "Vec3", "sensor_name"]
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -21,6 +21,12 @@ STANDARD_GRAVITY = 9.80665
 
 UPPER, FORE = 0, 1
 """Sensor ids of the upper-arm and the forearm sensor (the two-sensor arm's convention everywhere)."""
+
+
+def sensor_name(sid: int) -> str:
+    """A sensor's name when nothing names it: ``upper_arm`` and ``forearm`` for the arm's two (the first
+    and second board of ``--port``, or a board's sensors 0 and 1), else ``sensor N``."""
+    return {UPPER: "upper_arm", FORE: "forearm"}.get(sid, f"sensor {sid}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -670,10 +670,10 @@ def test_a_stopped_forearm_is_lost_after_half_a_second_of_sample_time(tmp_path, 
     if lost:
         assert set(elbow.values()) == {Reason.SENSOR_LOST}
         assert Reason.SENSOR_LOST not in shoulder.values()
-        assert snap.joint is not None and not snap.joint.converged and snap.joint.sensor_lost == "sensor 1"
+        assert snap.joint is not None and not snap.joint.converged and snap.joint.sensor_lost == "forearm"
         assert "sensor lost" in describe(snap.joint, "2d", True)
-        assert f"sensor 1: stale (no data for {silent:.1f} s)" in line and "invalid: sensor_lost" in line
-        assert "Hz" not in line.split("sensor 1:")[1].split("|")[0]
+        assert f"forearm: stale (no data for {silent:.1f} s)" in line and "invalid: sensor_lost" in line
+        assert "Hz" not in line.split("forearm:")[1].split("|")[0]
         assert readout_text(snap).count("sensor lost") == 3  # the elbow's three (the shoulder's are fine)
     else:
         assert Reason.SENSOR_LOST not in snap.validity.values() and not snap.joint.sensor_lost

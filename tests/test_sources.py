@@ -493,6 +493,8 @@ def test_two_virtual_boards_with_one_sensor_each_make_the_two_board_source(tmp_p
     counts = [sum(s.sensor == k for s in got) for k in (0, 1)]
     assert min(counts) > 100, counts
     assert stats.format == "marg+motioncal"  # each board in its own format, one sensor each
+    # named by the order of --port, as the README says (they once read "sensor 0" / "sensor 1" everywhere)
+    assert {sid: st.name for sid, st in stats.sensors.items()} == {0: "upper_arm", 1: "forearm"}
     assert all(not os.path.lexists(link) for link in links)
 
 

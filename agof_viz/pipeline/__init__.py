@@ -36,7 +36,7 @@ import numpy.typing as npt
 from agof_viz import offline, validity
 from agof_viz import quaternion as qt
 from agof_viz.calibration import CalibrationError, SensorCalibration, load_calibrations
-from agof_viz.core import FORE, UPPER, MargSample
+from agof_viz.core import FORE, UPPER, MargSample, sensor_name
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.filters.fields import describe
 from agof_viz.filters.streaming import PEERS, StreamingFilter, available_peers
@@ -979,7 +979,7 @@ class Pipeline:
             self.cpu_seconds = time.thread_time() - cpu0
 
     def _sensor_name(self, sid: int) -> str:
-        return self._names.get(sid) or f"sensor {sid}"
+        return self._names.get(sid) or sensor_name(sid)
 
     def _sensor_names(self) -> dict[int, str]:
         src = self._source

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
+from agof_viz.core import sensor_name
 from agof_viz.sources.base import MargSample, ParseEvent
 from agof_viz.sources.remap import SampleCalibration, SensorMapping
 
@@ -107,7 +108,7 @@ class StatsTracker:
         c = self._sensors.get(sid)
         if c is None:
             mapped = self._mappings.get(sid)
-            name = mapped.name if mapped is not None and mapped.name else f"sensor {sid}"
+            name = mapped.name if mapped is not None and mapped.name else sensor_name(sid)
             c = self._sensors[sid] = _SensorCounters(name)
         return c
 
