@@ -310,6 +310,8 @@ def status_line(snap: Snapshot, elapsed: float) -> str:
     not valid, why (:mod:`agof_viz.validity`)."""
     st = snap.stats
     parts = [f"{elapsed:6.1f} s  {st.state if st is not None else 'no source':12s}"]
+    if st is not None and len(st.boards) > 1:  # several boards: each one's own state, in --port's order
+        parts.append("boards " + ", ".join(f"{url} {state}" for url, state in st.boards))
     for sid, view in sorted(snap.sensors.items()):
         sensor = st.sensors.get(sid) if st is not None else None
         if view.stale:

@@ -485,16 +485,23 @@ def test_two_virtual_boards_with_one_sensor_each_make_the_two_board_source(tmp_p
         while min(sum(x.sensor == k for x in got) for k in (0, 1)) <= 100 and time.monotonic() < end:
             got.extend(src.read(timeout=0.1))
         stats = src.stats
+        procs[1].terminate()  # the forearm's board goes: the upper arm's streams on, and the state says so
+        procs[1].wait(10)
+        assert wait_until(lambda: src.read(timeout=0.05) is not None and src.stats.boards[1][1] != "connected",
+                          20.0)
+        boards = src.stats.boards
         src.close()
     finally:
         for p in procs:
             p.terminate()
             p.wait(10)
+    assert boards[0] == (links[0], "connected") and boards[1][1] in ("disconnected", "connecting"), boards
     counts = [sum(s.sensor == k for s in got) for k in (0, 1)]
     assert min(counts) > 100, counts
     assert stats.format == "marg+motioncal"  # each board in its own format, one sensor each
     # named by the order of --port, as the README says (they once read "sensor 0" / "sensor 1" everywhere)
     assert {sid: st.name for sid, st in stats.sensors.items()} == {0: "upper_arm", 1: "forearm"}
+    assert stats.boards == ((links[0], "connected"), (links[1], "connected"))  # each board's own state
     assert all(not os.path.lexists(link) for link in links)
 
 

@@ -139,7 +139,8 @@ class MultiSource(ThreadedSource):
                            sum(p.parse_errors for p in parts), sum(p.checksum_errors for p in parts),
                            sum(p.ignored_lines for p in parts), sum(p.no_checksum for p in parts),
                            sum(p.overflow for p in parts) + self._tracker.snapshot().overflow,
-                           sum(p.reconnects for p in parts), errors[-1] if errors else "")
+                           sum(p.reconnects for p in parts), errors[-1] if errors else "",
+                           tuple((s.url, p.state) for s, p in zip(self.sources, parts, strict=True)))
 
     def close(self) -> None:
         for s in self.sources:

@@ -55,6 +55,9 @@ class SourceStats:
     """Samples dropped because the consumer fell behind (live sources only)."""
     reconnects: int = 0
     last_error: str = ""
+    boards: tuple[tuple[str, SourceState], ...] = ()
+    """With several boards (``--port A --port B``): each board's URL and its own state, in ``--port``'s order
+    (``state`` above is the worst of them)."""
 
     @property
     def received(self) -> int:

@@ -233,6 +233,8 @@ class SourcePanel:
                 text += f"\n\nLast error: {md(last)}"
             return text
         parts = [f"**Source:** {md(st.url)} · format {md(st.format)} · state **{st.state}**"]
+        if len(st.boards) > 1:  # each board's own state: one may stream while the other is gone
+            parts.append("Boards: " + " · ".join(f"{md(url)} **{state}**" for url, state in st.boards))
         if st.last_error:
             parts.append(f"Last error: {md(st.last_error)}")
         parts.append(f"Unattributed: checksum {st.checksum_errors} + parse {st.parse_errors} errors · "
