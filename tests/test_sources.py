@@ -487,8 +487,8 @@ def test_two_virtual_boards_with_one_sensor_each_make_the_two_board_source(tmp_p
         stats = src.stats
         procs[1].terminate()  # the forearm's board goes: the upper arm's streams on, and the state says so
         procs[1].wait(10)
-        assert wait_until(lambda: src.read(timeout=0.05) is not None and src.stats.boards[1][1] != "connected",
-                          20.0)
+        gone = lambda: src.read(timeout=0.05) is not None and src.stats.boards[1][1] != "connected"  # noqa: E731
+        assert wait_until(gone, 20.0)
         boards = src.stats.boards
         src.close()
     finally:
