@@ -359,7 +359,9 @@ def test_the_replay_list_in_the_page_offers_recordings_only(viewer):
         labelled(pg, "Recordings").locator("input").first.click(timeout=PAGE)
         options = pg.get_by_role("option")
         expect(options.first).to_be_visible(timeout=PAGE)
-        assert options.all_inner_texts() == ["listed.csv"]  # not the session's own files, not notes
+        offered = options.all_inner_texts()  # (the module's page is shared: earlier tests' recordings too)
+        assert "listed.csv" in offered and not {"listed.estimates.csv", "listed.angles.csv", "notes.txt"} \
+            & set(offered), offered  # not the session's own files, not notes
         pg.keyboard.press("Escape")
     finally:  # back as it was, from the server's side (a page action costs seconds here)
         app.panel.source.source_kind.value = "simulator"
