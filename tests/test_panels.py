@@ -114,16 +114,16 @@ def test_the_fields_table_agrees_with_the_filter() -> None:
     assert by_name("eps_dip").shown(math.radians(5.0)) == pytest.approx(5.0)  # radians shown in degrees
     assert describe({"beta": 0.1, "eps_dip": None, "correction": "fixed"}) == \
         "β = 0.1 rad/s, Dip test off, Proportional correction off"
-    assert describe({"delta_floor": math.radians(2.0)}) == "Soft floor = 2°"
+    assert describe({"delta_floor": math.radians(2.0)}) == "Gentle below = 2°"
     assert describe(preset_fields("paper")) == "the paper mode"
     assert mode_of(AgofParams.paper(beta=0.2)) == "paper" and mode_of(AgofParams()) == "recommended"
     assert set(preset_fields("paper")) == set(PRESET_FIELDS)
     # a field acts where it should: ζ is the paper's integrator, the tilt gain the proportional correction
     rec = AgofParams.recommended()
-    assert "Bias learned at rest only off" in by_name("zeta").inactive(rec)
+    assert by_name("zeta").inactive(rec) == "used only when “Learn gyro bias at rest” is unticked"
     assert by_name("zeta").inactive(rec.replace(bias_rule="eq19")) == ""
     assert by_name("k_tilt").inactive(AgofParams.paper()) == "only in the recommended mode"
-    assert by_name("eps_dip").inactive(rec.replace(eps_dip=None)) == "acts only with Dip test on"
+    assert by_name("eps_dip").inactive(rec.replace(eps_dip=None)) == "used only when “Dip test” is ticked"
 
 
 def test_params_round_trip_through_the_session_form() -> None:
@@ -153,8 +153,8 @@ def test_the_filter_controls_are_the_table(rig: Rig) -> None:
     assert "Paper: none." in (rig.control("k_tilt").handle.hint or "")
     # recommended mode: ζ does nothing while the bias is learned at rest, and says so
     zeta = rig.control("zeta").handle
-    assert zeta.visible and zeta.disabled and "Bias learned at rest only off" in (zeta.hint or "")
-    assert "ζ: acts only with Bias learned at rest only off" in panel.filter.inactive.content
+    assert zeta.visible and zeta.disabled and "“Learn gyro bias at rest” is unticked" in (zeta.hint or "")
+    assert "ζ: used only when “Learn gyro bias at rest” is unticked" in panel.filter.inactive.content
     assert not rig.control("k_tilt").handle.disabled
     labels = [h.label for section in panel.sections for h in vars(section).values()
               if isinstance(h, viser.GuiInputHandle | viser.GuiButtonHandle)]
@@ -297,7 +297,7 @@ def test_readouts_plots_and_status_follow_the_snapshot(rig: Rig, monkeypatch: py
     x = plots.angles.handle.data[0]
     assert 10 < len(x) <= plots_panel.POINTS and x[-1] == 0.0 and x[0] >= -10.0
     states = plots.states[1].handle.data  # the forearm's bands: initialising, rest, acc, mag, gyro saturated
-    assert len(states) == 1 + len(plots_panel.LANES) and all(len(col) == len(x) for col in states)
+    assert len(states) == 1 + len(plots_panel.LANES) and all(len(col) == len(states[0]) for col in states)
     for lane, col in enumerate(states[1:]):  # each band stays in its own lane
         assert np.all((col >= lane) & (col <= lane + plots_panel.LANE_HEIGHT))
     acc = plots.acc_test.handle.data  # |‖a‖ − g| of both sensors, then each sensor's ε_acc

@@ -129,11 +129,14 @@ class Field:
         if not self.in_mode(params):
             return f"only in the {self.mode} mode"
         if self.optional and getattr(params, self.name) is None:
-            return f"acts only with {self.optional} on"
+            return f"used only when “{self.optional}” is ticked"
         if self.needs is not None:
             other, value = self.needs
             if getattr(params, other) != value:
-                return f"acts only with {by_name(other).describe(value)}"
+                need = by_name(other)
+                if need.kind == "toggle":
+                    return f"used only when “{need.label}” is {'ticked' if need.shown(value) else 'unticked'}"
+                return f"used only with {need.describe(value)}"
         return ""
 
 
@@ -165,16 +168,20 @@ FIELDS: tuple[Field, ...] = (
     Field("eps_dip", "Dip threshold (°)", "slider", "Also reject the magnetometer when its dip angle differs "
           "from the reference dip by more than this (agof-spec §3.5).", mode="recommended", unit="°",
           scale=DEG, low=0.5, high=30.0, step=0.5, optional="Dip test"),
-    Field("delta_floor", "Soft floor (°)", "slider", "Errors below the floor are corrected proportionally "
-          "instead of by a full step (§3.6); 0 = the printed Δ/‖Δ‖.", mode="recommended", unit="°",
+    Field("delta_floor", "Gentle below (°)", "slider", "Errors smaller than this are corrected in "
+          "proportion to their size instead of by a full step (§3.6); 0 = always the full step (the paper's "
+          "Δ/‖Δ‖).", mode="recommended", unit="°",
           scale=DEG, high=10.0, step=0.1, needs=("correction", "fixed"), advanced=True),
-    Field("bias_freeze", "Bias freeze while rejected", "toggle", "Do not learn gyro bias on samples where a "
-          "sensor is rejected (§3.7).", mode="recommended", needs=("bias_rule", "eq19"), advanced=True),
-    Field("mag_correction", "Heading-only magnetometer", "toggle", "The magnetometer may only turn the "
-          "estimate about the vertical; tilt comes from the accelerometer alone (§3.3).", mode="recommended",
+    Field("bias_freeze", "No bias learning while rejected", "toggle", "Do not learn the gyro bias from "
+          "samples whose accelerometer or magnetometer reading was rejected (§3.7).",
+          mode="recommended", needs=("bias_rule", "eq19"), advanced=True),
+    Field("mag_correction", "Magnetometer sets heading only", "toggle", "The magnetometer may only turn "
+          "the estimate about the vertical; tilt comes from the accelerometer alone (§3.3).",
+          mode="recommended",
           options=("full", "heading_only"), advanced=True),
-    Field("mag_ref", "Dip-adaptive magnetic reference", "toggle", "Reference heading from initialisation, "
-          "dip from the current sample (§3.3).", mode="recommended", options=("fixed", "dip_adaptive"),
+    Field("mag_ref", "North kept, dip followed", "toggle", "The magnetic north is the one found at the "
+          "start; how steeply the field points down (the dip) is taken from each sample (§3.3).",
+          mode="recommended", options=("fixed", "dip_adaptive"),
           advanced=True),
     Field("correction", "Proportional correction", "toggle", "Correct tilt and heading in proportion to "
           "their errors, each rate capped at 2β, instead of a fixed 2β step.", mode="recommended",
@@ -186,18 +193,20 @@ FIELDS: tuple[Field, ...] = (
     Field("acc_lowpass", "Accelerometer low-pass (s)", "slider", "Time constant of the accelerometer "
           "low-pass in a gyro-propagated frame; 0 uses each raw sample.", mode="recommended", unit="s",
           high=10.0, step=0.1),
-    Field("bias_rule", "Bias learned at rest only", "toggle", "Learn the gyro bias from the gyro itself "
-          "while the sensor is at rest, instead of the paper's integrator (eq. 19).", mode="recommended",
+    Field("bias_rule", "Learn gyro bias at rest", "toggle", "Learn the gyro bias from the gyro itself "
+          "while the sensor lies still, instead of the paper's integrator (eq. 19).", mode="recommended",
           options=("eq19", "rest"), advanced=True),
-    Field("bias_motion_tau", "Bias in motion τ (s)", "slider", "Also learn the bias components the "
-          "accelerometer (and a trusted magnetometer) make observable during motion, with this time "
-          "constant at full uncertainty; 0 = off.", mode="recommended", unit="s", high=120.0, step=1.0,
+    Field("bias_motion_tau", "Learn bias in motion (s)", "slider", "Also learn the gyro bias while "
+          "moving, where the accelerometer (and a trusted magnetometer) show it, over about this many "
+          "seconds; 0 = off.", mode="recommended", unit="s", high=120.0, step=1.0,
           advanced=True),
-    Field("predict_first", "Predict, then correct", "toggle", "Compare each sample with the estimate carried "
-          "to its time by its own gyro reading, not the previous one (one sample of lag, E13/E17).",
+    Field("predict_first", "Predict, then correct", "toggle", "Turn the estimate by the new gyro reading "
+          "first, then compare it with the sample's accelerometer and magnetometer (one sample less lag; "
+          "errata E13/E17).",
           mode="recommended", advanced=True),
-    Field("gravity_ref", "ε_acc from the rest norm", "toggle", "Test | ‖a‖ − ‖a₀‖ | with ‖a₀‖ the norm the "
-          "accelerometer reads at rest, so its scale error is not taken for acceleration.",
+    Field("gravity_ref", "Gravity as read at rest", "toggle", "The accelerometer test compares ‖a‖ with "
+          "what this accelerometer reads at rest instead of g, so its scale error is not taken for "
+          "acceleration.",
           mode="recommended", options=("fixed", "initial"), advanced=True),
     Field("gyr_range", "Gyro range (°/s)", "slider", "Readings at the range are saturated; off: the range "
           "is inferred from flat tops in the data.", unit="°/s", scale=DEG, low=100.0, high=4000.0,

@@ -642,7 +642,11 @@ class Pipeline:
         """Fit and save the magnetometer calibration being collected (or drop it with ``cancel``)."""
         def apply() -> None:
             job, self._sensor_cal = self._sensor_cal, None
-            if job is None:
+            if job is None:  # nothing under way: say so (a button that does nothing says nothing)
+                self._sensor_cal_state = (
+                    "nothing to cancel: no sensor calibration is under way" if cancel else
+                    "nothing to fit: press “Magnetometer: collect” first, then rotate the sensor slowly "
+                    "through every direction")
                 return
             if cancel:
                 self._sensor_cal_state = "sensor calibration cancelled"

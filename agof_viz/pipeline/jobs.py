@@ -28,38 +28,87 @@ FloatArray = npt.NDArray[np.float64]
 SensorCalibrationKind = Literal["gyro_bias", "magnetometer"]
 
 
+NPOSE_PATIENCE = 30.0
+"""Seconds (sample time) the N-pose waits for the wearer to hold still before it gives up."""
+STILL_CHECK_EVERY = 0.1
+"""Seconds (sample time) between two stillness checks of the window (not at every sample)."""
+
+
+def gyro_peak(gyr: FloatArray) -> float:
+    """The largest turn rate (rad/s) about the window's median: what :func:`check_still` tests."""
+    return float(np.max(np.linalg.norm(gyr - np.median(gyr, axis=0), axis=1))) if len(gyr) else 0.0
+
+
 @dataclass
 class NPoseJob:
-    """Collect both sensors' orientations while the subject holds the N-pose, then calibrate the limb.
+    """Wait until the subject holds the N-pose still, then calibrate the limb on that window.
 
-    ``start`` is on the pipeline's clock (a person counting down), or in sample time when
-    ``sample_clock`` (the automatic calibration: a file replayed flat out has seconds of data in
-    milliseconds)."""
+    ``start`` (the end of the countdown) is on the pipeline's clock (a person counting down), or in sample
+    time when ``sample_clock`` (the automatic calibration: a file replayed flat out has seconds of data in
+    milliseconds). From then on the job keeps each sensor's last ``duration`` s of samples (sample time)
+    and completes as soon as both windows pass :func:`check_still`; while the wearer moves it says "hold
+    still…" (with the peak turn rate) and waits, for up to ``patience`` s of samples, instead of failing
+    at the first motion."""
 
     start: float
     duration: float
     facing: float
     sample_clock: bool = False
+    patience: float = NPOSE_PATIENCE
+    t: dict[int, list[float]] = field(default_factory=lambda: {UPPER: [], FORE: []})
     q: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
     g: dict[int, list[FloatArray]] = field(default_factory=lambda: {UPPER: [], FORE: []})
+    held_from: dict[int, float] = field(default_factory=dict)
+    """Per sensor: the sample time its hold began (the first sample after the countdown)."""
+    checked: float = -np.inf
+    moving: str = ""
+    """Why the last window was not still ('' before the first check, or when it was)."""
+    gave_up: bool = False
 
     def add(self, s: MargSample, quat: FloatArray, now: float) -> tuple[str, bool]:
-        """Take one sample of the upper-arm or forearm sensor; returns (state line, window complete)."""
+        """Take one sample of the upper-arm or forearm sensor; returns (state line, job complete)."""
         t = s.t if self.sample_clock else now
         if t < self.start:
             return f"N-pose in {self.start - t:.0f} s: stand still, arm hanging, palm forward", False
-        self.q[s.sensor].append(quat)
-        self.g[s.sensor].append(np.asarray(s.gyr))
-        return "N-pose: hold still…", t - self.start >= self.duration
+        sid = s.sensor
+        begun = self.held_from.setdefault(sid, s.t)
+        ts, qs, gs = self.t[sid], self.q[sid], self.g[sid]
+        ts.append(s.t)
+        qs.append(quat)
+        gs.append(np.asarray(s.gyr, dtype=np.float64))
+        drop = 0
+        while drop < len(ts) and ts[-1] - ts[drop] > self.duration:
+            drop += 1
+        if drop > 1:  # keep one sample older than the window, so that the window spans ``duration``
+            del ts[:drop - 1], qs[:drop - 1], gs[:drop - 1]
+        full = all(len(w) > 1 and w[-1] - w[0] >= self.duration for w in (self.t[UPPER], self.t[FORE]))
+        if full and s.t - self.checked >= STILL_CHECK_EVERY:
+            self.checked = s.t
+            try:
+                for k in (UPPER, FORE):
+                    check_still(np.array(self.g[k]))
+            except CalibrationError:
+                peak = max(gyro_peak(np.array(self.g[k])) for k in (UPPER, FORE))
+                self.moving = f"moving ({np.degrees(peak):.0f} °/s)"
+            else:
+                return "N-pose: still, calibrating", True
+        if s.t - begun > self.patience:
+            self.gave_up = True
+            return "N-pose: not still", True
+        return "N-pose: hold still…" + (f" {self.moving}" if self.moving else ""), False
 
     def means(self) -> tuple[FloatArray, FloatArray, float]:
-        """Both sensors' mean orientations over the window, and the facing given."""
+        """Both sensors' mean orientations over the still window, and the facing given."""
         return qt.mean(np.array(self.q[UPPER])), qt.mean(np.array(self.q[FORE])), self.facing
 
     def finish(self, limb: UpperLimb) -> str:
-        """Calibrate ``limb`` on the collected window (CalibrationError says why it cannot)."""
+        """Calibrate ``limb`` on the still window (CalibrationError says why it cannot)."""
         if not self.q[UPPER] or not self.q[FORE]:
             raise CalibrationError("no samples from both sensors during the N-pose")
+        if self.gave_up:
+            raise CalibrationError(f"not still for {self.duration:g} s within {self.patience:.0f} s"
+                                   f"{' (' + self.moving + ')' if self.moving else ''}: hold the pose still "
+                                   "and try again")
         for g in self.g.values():
             check_still(np.array(g))
         limb.calibrate_static(np.array(self.q[UPPER]), np.array(self.q[FORE]), facing=self.facing)

@@ -118,14 +118,23 @@ def update_choices(dropdown: viser.GuiDropdownHandle[str], snap: Snapshot) -> No
         dropdown.value = next((c for c in choices if sensor_id(c) == keep), choices[0])
 
 
+_UNSET = object()
+
+
 class Feedback:
     """The pipeline's answer to the last request of one topic (``Snapshot.feedback``), or a refusal the
-    panel gave at once (a bad value never becomes a request), shown until the next answer arrives."""
+    panel gave at once (a bad value never becomes a request), shown until the next answer arrives.
+
+    An answer belongs to the state it arrived in (``context`` of :meth:`refresh`: the run, say, or the
+    run and the recording): once that state has changed, the answer is stale and no longer shown ("Nothing
+    to export" after a session was saved, an A/B line of a replay after going back to live)."""
 
     def __init__(self, gui: viser.GuiApi, topic: str, snap: Snapshot) -> None:
         self.topic = topic
         self._answer = snap.feedback.get(topic, "")
         self._note: tuple[str, str] | None = None  # (markdown, the answer it was written over)
+        self._seen: tuple[str, object] = (self._answer, _UNSET)  # an answer and the context it came in
+        self._stale = False
         self.handle = gui.add_markdown(md(self._answer))
 
     @property
@@ -138,12 +147,19 @@ class Feedback:
         show(self.handle, text)
 
     def asked(self) -> None:
-        """A request of this topic was posted: its answer is what to show next."""
+        """A request of this topic was posted: its answer is what to show next (the same words again
+        too: they answer a request made in the state of now)."""
         self._note = None
+        self._seen, self._stale = (self._answer, _UNSET), False
 
-    def refresh(self, snap: Snapshot) -> None:
+    def refresh(self, snap: Snapshot, context: object = None) -> None:
         self._answer = answer = snap.feedback.get(self.topic, "")
+        seen, where = self._seen
+        if answer != seen or where is _UNSET:  # a new answer: it belongs to the state it arrived in
+            self._seen, self._stale = (answer, context), False
+        elif context != where:
+            self._stale = True
         note = self._note
         if note is not None and note[1] != answer:
             self._note = note = None
-        show(self.handle, note[0] if note is not None else md(answer))
+        show(self.handle, note[0] if note is not None else "" if self._stale else md(answer))

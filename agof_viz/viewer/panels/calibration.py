@@ -138,5 +138,5 @@ class CalibrationPanel:
         show(self.sensor_status, md(snap.sensor_calibration_state) + (
             f"\n\napplied: {md(', '.join(snap.calibrations))}" if snap.calibrations else ""))
         update_choices(self.sensor, snap)
-        self.feedback.refresh(snap)
+        self.feedback.refresh(snap, context=snap.run)
         self._refresh_overlay(snap)

@@ -37,4 +37,4 @@ class ComparePanel:
         angles = [f"{md(v.name)} {deg(v.compare_deg)}" for _, v in sorted(snap.sensors.items())
                   if v.compare_deg is not None]
         show(self.text, "**Angle between the two estimates:** " + " · ".join(angles) if angles else "")
-        self.feedback.refresh(snap)
+        self.feedback.refresh(snap, context=snap.run)  # a replay's A/B line ends with the replay

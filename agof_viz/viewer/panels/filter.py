@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Mapping
+from decimal import Decimal
 from typing import Any
 
 import viser
@@ -43,8 +44,31 @@ def limited(field: Field, params: AgofParams) -> str:
     return ""
 
 
+def step_digits(step: float) -> int:
+    """Decimals of a field's step (0.01 → 2, 50 → 0): what its number box shows."""
+    return max(0, -int(Decimal(repr(float(step))).normalize().as_tuple().exponent))
+
+
+PAPER_MARK = (0.15, 0.85)
+"""The part of a slider's range (as fractions) where the paper's value is labelled "paper"; nearer an end
+the label would overlap the end's number, so it is an unlabelled dot there (the hint gives the value)."""
+
+
+def slider_marks(low: float, top: float, paper: float | None) -> tuple[float | tuple[float, str], ...]:
+    """The ends, numbered; the paper's value "paper" (a dot near an end)."""
+    marks: list[float | tuple[float, str]] = [(low, f"{low:g}"), (top, f"{top:g}")]
+    if paper is not None and low <= paper <= top:
+        at = (paper - low) / (top - low) if top > low else 0.0
+        marks.append((paper, "paper") if PAPER_MARK[0] <= at <= PAPER_MARK[1] else paper)
+    return tuple(sorted(marks, key=lambda m: m if isinstance(m, float) else m[0]))
+
+
 class FieldControl:
-    """The control of one table row (slider, tick box or number), with a tick box for an optional field."""
+    """The control of one table row (slider, tick box or number), with a tick box for an optional field.
+
+    Its first value is rounded to the field's step: viser fixes a number box's decimals from the values
+    it is created with, and 1/9 or 500.00000000000006 (500° in radians and back) filled the box with
+    digits."""
 
     def __init__(self, gui: viser.GuiApi, field: Field, value: object) -> None:
         self.field = field
@@ -58,16 +82,16 @@ class FieldControl:
         if field.kind == "toggle":
             self.handle = gui.add_checkbox(field.label, bool(shown), hint=self._hint)
         elif field.kind == "number":
+            shown = round(float(shown), step_digits(field.step))
             self.handle = gui.add_number(field.label, shown, min=field.low, max=field.high, step=field.step,
                                          hint=self._hint)
         else:
+            shown = round(float(shown), step_digits(field.step))
             top = max(field.high, shown)
-            marks = [(field.low, f"{field.low:g}"), (top, f"{top:g}")]
-            if field.in_paper and isinstance(paper, float) and field.low <= field.shown(paper) <= top:
-                at = field.shown(paper)  # the paper's mark wins over an end mark too close to read apart
-                marks = [m for m in marks if abs(m[0] - at) > 0.15 * (top - field.low)] + [(at, "paper")]
+            at = round(field.shown(paper), step_digits(field.step)) \
+                if field.in_paper and isinstance(paper, float) else None
             self.handle = gui.add_slider(field.label, field.low, top, field.step, shown, hint=self._hint,
-                                         marks=tuple(sorted(marks)))
+                                         marks=slider_marks(field.low, top, at))
         # a line right under a control that may act only in part (β: a cap under proportional correction)
         self.note = gui.add_markdown("") if field.name == "beta" else None
 
@@ -112,8 +136,15 @@ class FieldControl:
         return reason if visible else ""
 
 
+def recommended_fields() -> dict[str, object]:
+    """Every field of the table and every preset-specific one at the recommended mode's value."""
+    rec = AgofParams.recommended()
+    return {**preset_fields("recommended"), **{f.name: getattr(rec, f.name) for f in FIELDS}}
+
+
 class FilterPanel:
-    """Linked/Sensor, Mode, the table's controls, Reset to paper values, Reset filter and the answer."""
+    """Linked/Sensor, Mode, the table's controls, Reset to recommended, Reset to paper values, Reset filter
+    and the answer."""
 
     def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot) -> None:
         self.pipeline = pipeline
@@ -127,12 +158,17 @@ class FilterPanel:
                                      hint="paper: the printed algorithm with only the crash/divergence "
                                           "errata fixed; recommended: the fixes of agof-spec §3 and the "
                                           "mechanisms for real recordings (docs/recommended-mode.md)")
+        self.marks_note = gui.add_markdown("_Under a slider, **paper** (or a dot near its end) marks the "
+                                           "paper's value._")
         # gains and thresholds first; the mechanisms' switches in a folder closed at first (short column)
         self.controls = {f.name: FieldControl(gui, f, getattr(p, f.name)) for f in FIELDS if not f.advanced}
         with gui.add_folder("Mechanisms", expand_by_default=False):
             for f in (f for f in FIELDS if f.advanced):
                 self.controls[f.name] = FieldControl(gui, f, getattr(p, f.name))
         self.inactive = gui.add_markdown("")
+        self.reset_recommended = gui.add_button("Reset to recommended",
+                                                hint="every field and switch back to the recommended mode's "
+                                                     "values (switching the mode alone keeps the gains)")
         self.reset_paper = gui.add_button("Reset to paper values",
                                           hint="the fields of both modes (β, ζ, ρ, ε, g) back to the paper's "
                                                "values; the mode stays")
@@ -147,6 +183,7 @@ class FilterPanel:
         on_change(self.mode, lambda: self._post(preset_fields(self.mode.value)))
         on_change(self.linked, self._on_linked)
         on_change(self.sensor_select, self._on_sensor)
+        on_click(self.reset_recommended, lambda: self._post(recommended_fields()))
         on_click(self.reset_paper, lambda: self._post({f.name: f.paper for f in FIELDS if f.mode == "both"}))
         on_click(self.reset_filter, self._reset_filter)
 

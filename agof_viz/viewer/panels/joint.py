@@ -18,14 +18,21 @@ NO_MAG_DRIFT = ("No magnetometer: the arm's heading (which way it points in the 
                 "joint angles stay right while the elbow constraint holds.")
 
 
-def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: bool = True) -> str:
-    """The folder's status line (markdown)."""
+def describe(view: JointView | None, joint: Joint | None, use_mag: bool, ready: bool = True,
+             replay: bool = False, sensors: int = 2) -> str:
+    """The folder's status line (markdown) for the source of now (``replay``: a recording on the timeline;
+    ``sensors``: how many the source has)."""
     if joint is None:
         return ("Off: each sensor is filtered alone" + ("." if use_mag else
                 "; without magnetometers the forearm's heading drifts away from the upper arm's, and the "
                 "elbow angles with it."))
     if not ready:
         return "Starting: the constraint's compiled code is loading (the first run compiles it, ~30 s)."
+    if view is None and sensors == 1:
+        return "One sensor: there is no elbow between two sensors to constrain."
+    if view is None and replay:
+        return ("Replay: the whole recording is filtered again with this joint (the arm on screen rests on "
+                "it); the constraint's state is shown on a live source.")
     if view is None:
         return "Waiting for both sensors' filters to start."
     if not view.levers_found:
@@ -67,4 +74,5 @@ class JointPanel:
 
     def refresh(self, snap: Snapshot) -> None:
         p = self.pipeline
-        show(self.text, describe(snap.joint, p.joint, p.use_magnetometer, p.joint_ready))
+        show(self.text, describe(snap.joint, p.joint, p.use_magnetometer, p.joint_ready,
+                                 replay=snap.timeline is not None, sensors=len(snap.sensors) or 2))

@@ -5,6 +5,12 @@ Why it reads :meth:`Pipeline.history` itself: the history is the biggest part of
 refreshes without it and the plots copy it at most 4 times a second, and only when the pipeline moved.
 The threshold charts use the kernel's own numbers for each sample (design.md), so a threshold line that
 moves with its slider shows exactly which samples it lets through.
+
+Why each chart gets a seed row (:func:`_seeded`): uPlot takes the first value of each series in view as
+the start of its y range, and a NaN there (an angle before the N-pose, or unreliable near the gimbal lock;
+a dip while the dip test is off) makes the whole range NaN: the chart stayed blank while streaming and
+filled only where a replay's data had no leading gap. The pipeline's history keeps its NaN (they are
+honest gaps); only the chart's copy starts with one extra row at the first time, which draws nothing.
 """
 
 from __future__ import annotations
@@ -19,8 +25,8 @@ import numpy.typing as npt
 import viser
 import viser.uplot
 
-from agof_viz.pipeline import Pipeline, Snapshot
-from agof_viz.viewer.panels.base import SENSOR_NAMES, on_change
+from agof_viz.pipeline import UPPER, Pipeline, Snapshot
+from agof_viz.viewer.panels.base import SENSOR_NAMES, on_change, show
 
 FloatArray = npt.NDArray[np.float64]
 PERIOD = 0.25  # s between plot pushes: the charts need no more, the websocket is spared
@@ -36,6 +42,8 @@ LANES: tuple[tuple[str, str, str], ...] = (
 )
 """State bands, bottom to top: (history key prefix, label, colour)."""
 LANE_HEIGHT = 0.8
+LANE_NAMES = ("init", "rest", "acc rej.", "mag rej.", "gyro sat.")
+"""The state charts' y axis: one short name per lane (the legend's labels are the long ones)."""
 RAW = {"gyroscope (°/s)": "gyr", "accelerometer (m/s²)": "acc", "magnetometer (µT)": "mag"}
 
 
@@ -48,8 +56,9 @@ class Series:
     dash: bool = False
     lane: int | None = None
     """Drawn as a band in lane ``lane`` (0/1 flag) instead of a line."""
-    unwrap: bool = False
-    """An angle in degrees drawn without its ±180° jumps."""
+    wrap: bool = False
+    """An angle in degrees drawn in (−180°, 180°], the line broken where it wraps."""
+    width: float = 1.5
 
 
 @dataclass
@@ -59,11 +68,13 @@ class Chart:
 
 
 def _add_chart(gui: viser.GuiApi, title: str, series: tuple[Series, ...], *, aspect: float = 2.2,
-               y_range: tuple[float, float] | None = None) -> Chart:
+               y_range: tuple[float, float] | None = None, lanes: bool = False) -> Chart:
+    """A chart over the last 10 s; its legend names the series without the cursor's values (a static
+    legend: no "--" before the cursor is on the chart). ``lanes``: the y axis names the state lanes."""
     spec: list[viser.uplot.Series] = [{"label": "t (s)"}]
     for s in series:
         item: viser.uplot.Series = {"label": s.label, "stroke": s.colour, "width": 0.0 if s.lane is not None
-                                    else 1.5, "spanGaps": False}
+                                    else s.width, "spanGaps": False, "points": {"show": False}}
         if s.dash:
             item["dash"] = (6.0, 4.0)
         if s.lane is not None:
@@ -73,14 +84,22 @@ def _add_chart(gui: viser.GuiApi, title: str, series: tuple[Series, ...], *, asp
     scales: dict[str, viser.uplot.Scale] = {"x": {"time": False, "range": (-10.0, 0.0)}}
     if y_range is not None:
         scales["y"] = {"range": y_range}
+    axes: tuple[viser.uplot.Axis, ...] | None = None
+    if lanes:
+        axes = ({}, {"splits": tuple(i + LANE_HEIGHT / 2.0 for i in range(len(LANE_NAMES))),
+                     "values": LANE_NAMES, "size": 64, "grid": {"show": False}})
     empty = np.zeros(0)
     handle = gui.add_uplot((empty,) * (len(series) + 1), tuple(spec), title=title, aspect=aspect,
-                           scales=scales)
+                           scales=scales, axes=axes, legend={"show": not lanes, "live": False})
     return Chart(handle, series)
 
 
 def _per_sensor(prefix: str, label: str, dash: bool = False) -> tuple[Series, ...]:
-    return tuple(Series(f"{prefix}_{sid}", f"{name} {label}".strip(), _SENSOR_COLOURS[sid % 2], dash)
+    """One series per sensor; a dashed threshold wide and pale for the upper arm, thin for the forearm,
+    so the two still show where they are equal (both sensors linked: one line on top of the other)."""
+    return tuple(Series(f"{prefix}_{sid}", f"{name} {label}".strip(),
+                        _SENSOR_COLOURS[sid % 2] + ("88" if dash and sid == UPPER else ""), dash,
+                        width=(3.5 if sid == UPPER else 1.2) if dash else 1.5)
                  for sid, name in SENSOR_NAMES.items())
 
 
@@ -98,32 +117,37 @@ class PlotsPanel:
     # --- the Tune tab: each test against its threshold ----------------------------------------------
     def build_tuning(self, gui: viser.GuiApi) -> None:
         """| ‖a‖ − g | with ε_acc, | ‖m‖ − ‖m₀‖ | with ε_mag, the dip with its band, and the state bands."""
-        self.acc_test = _add_chart(gui, "Accelerometer test: | ‖a‖ − g | and ε_acc (m/s²)",
+        # the unit first: a title too long for the panel is cut at its end, not at its unit
+        self.acc_test = _add_chart(gui, "Accelerometer test (m/s²): | ‖a‖ − g | against ε_acc",
                                    _per_sensor("acc_error", "") + _per_sensor("eps_acc", "ε_acc", dash=True))
-        self.mag_test = _add_chart(gui, "Magnetometer test: | ‖m‖ − ‖m₀‖ | and ε_mag (µT)",
+        self.mag_test = _add_chart(gui, "Magnetometer test (µT): | ‖m‖ − ‖m₀‖ | against ε_mag",
                                    _per_sensor("mag_error", "") + _per_sensor("eps_mag", "ε_mag", dash=True))
-        self.dip_test = _add_chart(gui, "Dip test: dip angle and reference ± threshold (°)",
+        self.dip_test = _add_chart(gui, "Dip test (°): dip against reference ± threshold",
                                    _per_sensor("dip", "dip")
                                    + _per_sensor("dip_lo", "ref − threshold", dash=True)
                                    + _per_sensor("dip_hi", "ref + threshold", dash=True))
+        self.dip_note = gui.add_markdown("")
         self.states = {sid: _add_chart(gui, f"{name} sensor: states over time",
                                        tuple(Series(f"{key}_{sid}", label, colour, lane=i)
                                              for i, (key, label, colour) in enumerate(LANES)),
-                                       aspect=3.6, y_range=(0.0, float(len(LANES))))
+                                       aspect=3.0, y_range=(0.0, float(len(LANES))), lanes=True)
                        for sid, name in SENSOR_NAMES.items()}
         self.charts += [self.acc_test, self.mag_test, self.dip_test, *self.states.values()]
 
     # --- the Plots tab: angles, orientations, bias, raw samples -----------------------------------------
     def build_overview(self, gui: viser.GuiApi) -> None:
         self.angles = _add_chart(gui, "Joint angles (°): elbow ISB Z-X′-Y″, shoulder ISB Y-X′-Y″", (
-            Series("elbow_flexion", "elbow flexion", _COLOURS[0], unwrap=True),
-            Series("elbow_pronation", "elbow pronation", _COLOURS[1], unwrap=True),
-            Series("shoulder_elevation", "shoulder elevation", _COLOURS[2], unwrap=True),
-            Series("shoulder_plane", "shoulder plane", _COLOURS[3], unwrap=True)))
+            Series("elbow_flexion", "elbow flexion", _COLOURS[0], wrap=True),
+            Series("elbow_pronation", "elbow pronation", _COLOURS[1], wrap=True),
+            Series("shoulder_elevation", "shoulder elevation", _COLOURS[2], wrap=True),
+            Series("shoulder_plane", "shoulder plane", _COLOURS[3], wrap=True)))
+        self.angles_note = gui.add_markdown("")
         self.euler = {sid: _add_chart(gui, f"{name} sensor: yaw, pitch, roll (z-y′-x″ of sensor → ENU, °)",
-                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], unwrap=a != "pitch")
+                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], wrap=True)
                                             for i, a in enumerate(("yaw", "pitch", "roll"))))
                       for sid, name in SENSOR_NAMES.items()}
+        gui.add_markdown("_Angles are wrapped to ±180°: a line that leaves the top comes back at the "
+                         "bottom._")
         self.bias = {sid: _add_chart(gui, f"{name} sensor: gyro-bias estimate per axis (°/s)",
                                      tuple(Series(f"bias_{a}_{sid}", a, _COLOURS[i])
                                            for i, a in enumerate("xyz")))
@@ -144,19 +168,32 @@ class PlotsPanel:
 
     # --- drawing -------------------------------------------------------------------------------------
     def refresh(self, snap: Snapshot) -> None:
+        self._notes(snap)
         now = time.monotonic()
         if now - self._last < PERIOD or (snap.run, snap.seq) == self._drawn:
             return
         self._last, self._drawn = now, (snap.run, snap.seq)
         self.draw(self.pipeline.history())
 
+    def _notes(self, snap: Snapshot) -> None:
+        """Why a chart is empty, where it is for a reason (not for want of data)."""
+        if hasattr(self, "dip_note"):
+            off = [SENSOR_NAMES.get(sid, f"sensor {sid}") for sid, p in sorted(snap.params.items())
+                   if p.eps_dip is None]
+            show(self.dip_note, "" if not off else (
+                f"_The dip test is off for {' and '.join(off)} (paper mode, or Dip test unticked): the "
+                "filter tests no dip, so there is none to plot._"))
+        if hasattr(self, "angles_note"):
+            show(self.angles_note, "" if snap.calibrated else
+                 "_No joint angles before the N-pose calibration (Calibrate tab)._")
+
     def draw(self, history: dict[str, FloatArray]) -> None:
-        """Every chart from ``history``, decimated to ≤ ``POINTS`` from the newest sample backwards."""
+        """Every chart from ``history``, decimated to < ``POINTS`` from the newest sample backwards."""
         t = history.get("t")
         if t is None or len(t) < 2:
             return
         n = len(t)
-        step = max(1, math.ceil(n / POINTS))
+        step = max(1, math.ceil(n / (POINTS - 1)))  # one row left for the seed
         rows = np.arange(n - 1, -1, -step)[::-1]
         x = t[rows] - t[-1]
         raw = self._raw_kind()
@@ -168,19 +205,36 @@ class PlotsPanel:
                 if y is not None and len(y):
                     m = min(n, len(y))
                     full[n - m:] = y[len(y) - m:]
-                if s.unwrap:
-                    full = _unwrap_deg(full)
                 if s.lane is not None:  # a band: the lane's base, raised where the flag is set
                     full = s.lane + LANE_HEIGHT * np.nan_to_num(full)
-                columns.append(full[rows])
-            c.handle.data = tuple(columns)
+                shown = full[rows]
+                columns.append(_wrap_deg(shown) if s.wrap else shown)
+            c.handle.data = _seeded(columns)
 
 
-def _unwrap_deg(y: FloatArray) -> FloatArray:
-    """Degrees without ±180° jumps (NaN gaps kept), anchored at the newest sample, so the line does not
-    jump by 360° as the window slides."""
-    out = y.copy()
-    ok = np.isfinite(y)
-    if ok.sum() > 1:
-        out[ok] = np.degrees(np.unwrap(np.radians(y[ok][::-1])))[::-1]
+def _wrap_deg(y: FloatArray) -> FloatArray:
+    """Degrees in (−180°, 180°], with a gap (NaN) where consecutive points wrap, so that no line is
+    drawn across the chart at the wrap."""
+    out = 180.0 - (180.0 - y) % 360.0
+    jump = np.zeros(y.shape, dtype=bool)
+    jump[1:] = np.abs(np.diff(out)) > 180.0
+    out[jump] = math.nan
     return out
+
+
+def _seeded(columns: list[FloatArray]) -> tuple[FloatArray, ...]:
+    """The chart's columns (x first) with one row in front at the first x where a series starts with NaN:
+    each series' first finite value (or, for an empty series, the chart's), so that uPlot's y range starts
+    from a number. The seed row draws nothing: at the same x as the next row it is a zero-length segment
+    when that row has a value, a lone point (points are not drawn) when it has none. Unchanged when no
+    series starts with NaN, or when the chart has no value at all (an empty chart, said in its note)."""
+    ys = columns[1:]
+    if not ys or all(len(y) == 0 or math.isfinite(y[0]) for y in ys):
+        return tuple(columns)
+    firsts = [y[np.isfinite(y)][:1] for y in ys]
+    anything = next((f[0] for f in firsts if f.size), None)
+    if anything is None:
+        return tuple(columns)
+    seeds = [float(f[0]) if f.size else float(anything) for f in firsts]
+    x = columns[0]
+    return (np.concatenate([x[:1], x]), *(np.concatenate([[v], y]) for v, y in zip(seeds, ys, strict=True)))

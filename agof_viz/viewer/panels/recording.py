@@ -13,11 +13,11 @@ import viser
 from agof_viz.export import FORMATS as EXPORT_FORMATS
 from agof_viz.pipeline import Pipeline, Snapshot, recording_path
 from agof_viz.recording import EXPORTS, free_session, session_paths
-from agof_viz.viewer.panels.base import Feedback, md, on_click, show
+from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, show
 
 
 class RecordingPanel:
-    """Recording name, Start/Stop, the state; Export as, BVH units, Export and the answers."""
+    """Recording name, Start/Stop, the state; Export as, BVH units (for bvh), Export and the answers."""
 
     def __init__(self, gui: viser.GuiApi, pipeline: Pipeline, snap: Snapshot) -> None:
         self.pipeline = pipeline
@@ -33,13 +33,18 @@ class RecordingPanel:
         self.export_format = gui.add_dropdown("Export as", EXPORT_FORMATS, initial_value="sto",
                                               hint="sto: OpenSense orientations; csv / mot: joint angles; "
                                                    "bvh: the two-segment chain")
-        self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m")
+        self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m", visible=False,
+                                             hint="the BVH file's length unit (shown for bvh only)")
         self.export = gui.add_button("Export", hint="the recording on the timeline, else the last one "
                                                     f"recorded; written into {folder / EXPORTS}")
         self.export_feedback = Feedback(gui, "export", snap)
         on_click(self.start, self._start)
         on_click(self.stop, self._stop)
         on_click(self.export, self._export)
+        on_change(self.export_format, self._show_units)
+
+    def _show_units(self) -> None:
+        self.export_units.visible = self.export_format.value == "bvh"
 
     def next_name(self) -> str:
         """A new free session name: the time now, ``-2``, … when that is taken."""
@@ -73,5 +78,7 @@ class RecordingPanel:
             self.name.value = self.next_name()  # it stopped (or another began): a name typed since stays
         self._recording = snap.recording
         show(self.status, f"**Recording:** {md(snap.recording)}" if snap.recording else "not recording")
-        self.feedback.refresh(snap)
-        self.export_feedback.refresh(snap)
+        self.feedback.refresh(snap, context=snap.run)  # "Saved …" holds until another source starts
+        # "Nothing to export" or "Exported …" belong to the session of then: a start, a save, a new source
+        # makes them stale
+        self.export_feedback.refresh(snap, context=(snap.run, snap.recording))

@@ -64,9 +64,14 @@ class SourcePanel:
                                         hint=f"a recording name in {recordings} (e.g. trial-1.csv), a "
                                              "BROAD trial or an absolute path; it opens on the Timeline; "
                                              "only read, never written")
-        self.upload = gui.add_upload_button("Upload a recording",
-                                            hint=f"a small recording (.csv, .mat, .hdf5, ≤ 50 MB) from this "
-                                                 f"computer, saved into {recordings} and then chosen here")
+        # in a folder of its own: viser's upload button does not hide itself (its `visible` is ignored),
+        # a folder does, so it shows for replay only
+        self.upload_folder = gui.add_folder("From this computer", visible=kind == "replay")
+        with self.upload_folder:
+            self.upload = gui.add_upload_button("Upload a recording",
+                                                hint=f"a small recording (.csv, .mat, .hdf5, ≤ 50 MB) from "
+                                                     f"this computer, saved into {recordings} and then "
+                                                     "chosen here")
         self._uploaded = pipeline.uploaded()
         self.connect = gui.add_button("Connect", color="green")
         self.disconnect = gui.add_button("Disconnect")
@@ -106,7 +111,7 @@ class SourcePanel:
         for h in (self.port, self.port_text, self.second_port, self.swap_ports, self.refresh_ports, self.baud,
                   self.wire_format):
             h.visible = kind == "serial"
-        self.replay_file.visible = self.replay_choice.visible = self.upload.visible = kind == "replay"
+        self.replay_file.visible = self.replay_choice.visible = self.upload_folder.visible = kind == "replay"
         if kind == "replay":
             with quietly():
                 self.replay_choice.options = choices = self._recording_choices()

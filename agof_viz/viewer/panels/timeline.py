@@ -49,6 +49,8 @@ class TimelinePanel:
                 show(self.score, "")
                 if self.slider.value != 0.0:
                     self.slider.value = 0.0
+                if self.slider.max != 1.0:  # no recording: no end of one either
+                    self.slider.max = 1.0
                 return
             end = max(math.ceil(tl.duration * 100.0) / 100.0, 0.01)
             if self.slider.max != end:
