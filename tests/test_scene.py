@@ -293,11 +293,13 @@ def test_body_compass_and_scale(server: viser.ViserServer, snaps: tuple[Snapshot
     assert np.ptp(bar[..., 0]) == pytest.approx(1.0)
     assert "1 m" in nodes["/body/scale/label"].text
     assert nodes["/body/scale"].position[1] == pytest.approx(-SHOULDER[2], abs=0.01)  # on the floor
-    # the initial camera frames the arm and torso from near by, from the subject's right
+    # the initial camera frames the arm and torso from near by, from the front and the subject's right
+    # (issue 20: from behind, the face was a few dark bumps and front and back were hard to tell apart)
     cam = server.initial_camera
     look, pos = np.asarray(cam.look_at), np.asarray(cam.position)
-    assert np.linalg.norm(look - (0.0, 0.0, 1.1)) < 0.4
-    assert 1.2 < np.linalg.norm(pos - look) < 2.6 and pos[0] > 1.0  # east: the right of a north-facer
+    assert np.linalg.norm(look - (-0.3, 0.0, 1.0)) < 0.3  # on the torso, a little to the subject's left
+    assert 1.2 < np.linalg.norm(pos - look) < 3.0
+    assert pos[1] - look[1] > 1.0 and pos[0] > look[0]  # north (in front of a north-facer) and east (right)
     # calibrated (the simulator's subject faces north): the body stays facing north
     scene.update(a)
     assert a.calibrated

@@ -76,12 +76,20 @@ class ViewerApp:
                                                     "(simulator, BROAD): the arm, or one sensor's board")
             self.show_compare = gui.add_checkbox("Show A/B comparison (teal wire)", True,
                                                  hint="the second filter of Tune → A/B comparison")
+        self.server.on_client_connect(self._name_tab)
         self.show_truth.on_update(self._show_truth)
         self.show_compare.on_update(self._show_compare)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._push, name="viewer push", daemon=True)
         self.frames = 0
         self._thread.start()
+
+    def _name_tab(self, client: viser.ClientHandle) -> None:
+        """Each browser tab shows its own number, above the panel's tabs: the answers to a change say
+        which tab made it ("set from browser tab 2"), and all tabs share one panel."""
+        n = client.client_id
+        client.gui.add_markdown(f"This is **browser tab {n}**: changes made here say “set from browser tab "
+                                f"{n}”.", order=self.panel.tabs.order - 1)
 
     def _show_truth(self, _event: viser.GuiEvent) -> None:
         self.scene.ghost_visible = bool(self.show_truth.value)

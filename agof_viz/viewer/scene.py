@@ -28,6 +28,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
 ``/legend``                             "magenta wire = truth (reference)": shown with either ghost
 ``/legend_compare``                     "teal wire = <compare_label> (A/B)", just below: shown with
                                         either comparison ghost
+``/legend_trail``                       "orange line = wrist path (last 2 s)", below: shown with the
+                                        trail
 ``/arm/upper_arm``                      segment meshes: origin at the proximal joint (shoulder, elbow,
 ``/arm/forearm``, ``/arm/hand``         wrist), ``wxyz`` = the segment → ENU quaternion (the hand
                                         follows the forearm), local −Y along the segment, ``scale``
@@ -36,7 +38,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
 ``/sensors/<id>`` (0, 1)                axes (x red, y green, z blue) with ``wxyz`` = the sensor's
                                         quaternion; hidden while the snapshot has no such sensor
 ``/sensors/<id>/board``, ``/label``     the (amber) board mesh and the sensor's name, children of the
-                                        axes; the label sits behind the board (along the body's −x)
+                                        axes; the label sits beside the board, out of the skin and away
+                                        from the body's midline (:func:`label_offset`)
 ``/ghost/upper_arm|forearm|hand``       truth arm from ``truth_positions``: thin magenta wire cages a
                                         little wider than the arm (lines, no surfaces: the arm's colours
                                         show through); ``visible`` is False without truth or with
@@ -54,7 +57,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
                                         as a slightly larger teal wire board; hidden without it or with
                                         ``compare_visible`` off
 ``/trail``                              line segments through the wrist positions of the last
-                                        ``TRAIL_SECONDS`` (source time); hidden with fewer than 2 points
+                                        ``TRAIL_SECONDS`` (source time) to the wrist of now, fading
+                                        towards the oldest; hidden with fewer than 2 points
 ``/latency_probe``                      empty frame at the world root (renders nothing)
 ======================================  ================================================================
 
@@ -74,8 +78,9 @@ are worn z out of the skin) by the mesh radius there, so they show both where an
 worn.
 
 Camera: the initial camera (``server.initial_camera``: new clients and "Reset View") looks at the
-subject from its right side, a little behind (so the lateral upper-arm board and the dorsal forearm
-board both face it) and above, framing the arm and torso; it turns with the facing direction.
+subject from the front and to its right, a little above (the face and front show, the tracked right arm
+on the viewer's left, clear of the torso), framing the arm and torso; it turns with the facing
+direction. No node casts a shadow (the floor caught the arm's alone, a grey smudge).
 
 Before any data (no filter yet, empty ``positions``) the arm hangs in the anatomical pose facing north.
 """
@@ -141,20 +146,26 @@ AXES_LENGTH = 0.12
 SOLO_AXES_LENGTH = 0.3
 SOLO_LABEL_HEIGHT = 0.2
 """The one-sensor view's name sits this far (m) above the board's centre."""
-LABEL_OFFSET = 0.13
-"""Sensor labels sit this far (m) behind their board (the body's −x: beside the board as the camera
-sees it), so they never cover the board or its axes."""
+LABEL_OFFSET = 0.12
+"""Sensor labels sit this far (m) from their board, out of the skin and away from the body's midline (see
+:func:`label_offset`), so they follow the board and never land on the torso, the board or its axes."""
+TORSO_AXIS = -0.19
+"""The body's midline, in the body frame's z (m from the tracked right shoulder; mirrored on the left)."""
 BODY_COLOR = (178, 182, 192)
 FACE_COLOR = (95, 98, 110)
 SIDE = "right"
-CAMERA_BEARING = 124.0
-"""Degrees from the subject's forward direction towards its right (90 = from the right side)."""
-CAMERA_ELEVATION = 16.0
-CAMERA_DISTANCE = 2.05
+CAMERA_BEARING = 42.0
+"""Degrees from the subject's forward direction towards its right (90 = from the right side): in front
+of the subject and to its right, so the face and front show, with the tracked right arm on the viewer's
+left, clear of the torso."""
+CAMERA_ELEVATION = 12.0
+CAMERA_DISTANCE = 2.6
 CAMERA_FOV = 45.0
-CAMERA_TARGET = (0.12, -0.32, -0.06)
-"""Body frame (m from the shoulder: forward, up, right): the middle of the arm and torso, a little
-forward so the figure clears the control panel on the right of the page."""
+CAMERA_TARGET = (0.05, -0.45, -0.36)
+"""Body frame (m from the shoulder: forward, up, right): the middle of the arm and torso, shifted to the
+subject's left so the figure clears the control panel on the right of the page."""
+TRAIL_COLOR = (240, 150, 40)
+TRAIL_LEGEND = f"orange line = wrist path (last {TRAIL_SECONDS:g} s)"
 _Y = np.array([0.0, 1.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 _X = np.array([1.0, 0.0, 0.0])
@@ -259,6 +270,21 @@ def scale_bar(length: float = 1.0, tick: float = 0.25) -> FloatArray:
 def compare_legend(label: str) -> str:
     """The A/B ghost's legend line."""
     return f"teal wire = {label or 'second filter'} (A/B)"
+
+
+def label_offset(body: FloatArray, board: npt.ArrayLike, q: FloatArray, side: str = SIDE) -> FloatArray:
+    """World offset (m) of a sensor's label from its board: ``LABEL_OFFSET`` along the mean of the board's
+    normal (its +z, out of the skin) and the horizontal direction from the body's midline to the board,
+    so the label stays beside its board and off the torso in any arm pose (``board``: shoulder-relative
+    ENU, ``body``: body → ENU)."""
+    mid = TORSO_AXIS * (1.0 if side == "right" else -1.0)
+    b = qt.rotate_inverse(body, np.asarray(board, dtype=np.float64))
+    out = np.array([b[0], 0.0, b[2] - mid])
+    n = float(np.linalg.norm(out))
+    out = qt.rotate(body, out / n if n > 1e-6 else np.array([0.0, 0.0, 1.0 if side == "right" else -1.0]))
+    d = out + qt.rotate(q, _Z)
+    n = float(np.linalg.norm(d))
+    return LABEL_OFFSET * (d / n if n > 1e-6 else out)
 
 
 class _Trail:
@@ -368,8 +394,9 @@ class ArmScene:
         self._trail = _Trail()
         sc = server.scene
 
+        # no shadow catcher: the arm cast a lone grey smudge on the floor (the static body casts none)
         sc.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25, section_size=1.0,
-                    position=(0.0, 0.0, 0.0))
+                    position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
         self._compass = sc.add_frame("/compass", show_axes=False)
         for axis, tip, color, text in (("E", (0.4, 0.0, 0.0), (210, 40, 40), "E"),
                                        ("N", (0.0, 0.4, 0.0), (40, 160, 60), "N (magnetic)"),
@@ -395,6 +422,7 @@ class ArmScene:
                                     visible=False)
         self._legend_compare = sc.add_label("/legend_compare", compare_legend(""), anchor="center-right",
                                             visible=False)
+        self._legend_trail = sc.add_label("/legend_trail", TRAIL_LEGEND, anchor="center-right", visible=False)
 
         for root in ("arm", "joints", "sensors"):
             sc.add_frame(f"/{root}", show_axes=False, position=SHOULDER)
@@ -402,7 +430,8 @@ class ArmScene:
 
         self._seg: dict[str, viser.GlbHandle] = {}
         for name, *_ in SEGMENTS:
-            self._seg[name] = sc.add_glb(f"/arm/{name}", glbs[name], scale=self._scale(name))
+            self._seg[name] = sc.add_glb(f"/arm/{name}", glbs[name], scale=self._scale(name),
+                                         cast_shadow=False)
         scales = {name: self._scale(name) for name, *_ in SEGMENTS}
         self._truth_wire = _WireArm(sc, "/ghost", GHOST_COLOR, scales)
         self._compare_wire = _WireArm(sc, "/compare", COMPARE_COLOR, scales, widen=COMPARE_WIDEN,
@@ -418,8 +447,8 @@ class ArmScene:
         for sid in MOUNTS:
             self._sensors[sid] = sc.add_frame(f"/sensors/{sid}", axes_length=AXES_LENGTH, axes_radius=0.004,
                                               origin_radius=0.006, visible=False)
-            sc.add_glb(f"/sensors/{sid}/board", glbs["sensor_board"], scale=BOARD_SCALE)
-            self._labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}", anchor="center-right",
+            sc.add_glb(f"/sensors/{sid}/board", glbs["sensor_board"], scale=BOARD_SCALE, cast_shadow=False)
+            self._labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}", anchor="center-center",
                                              font_screen_scale=1.0)
 
         self._solo_frame = sc.add_frame("/solo", axes_length=SOLO_AXES_LENGTH, axes_radius=0.008,
@@ -436,7 +465,7 @@ class ArmScene:
                                         1.16 * SOLO_SCALE * BOARD[2])),
             COMPARE_COLOR, thickness=2.0, thickness_units="screen", position=SHOULDER, visible=False)
 
-        self._trail_handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), (240, 150, 40),
+        self._trail_handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), TRAIL_COLOR,
                                                   thickness=0.006, position=SHOULDER, visible=False)
         self._probe = sc.add_frame("/latency_probe", show_axes=False)
         self._place_arm(*self._rest_pose())
@@ -467,7 +496,7 @@ class ArmScene:
     @property
     def legends(self) -> tuple[str, ...]:
         """The legend lines the scene shows now (one per ghost on view), as sent to the browsers."""
-        return tuple(h.text for h in (self._legend, self._legend_compare) if h.visible)
+        return tuple(h.text for h in (self._legend, self._legend_compare, self._legend_trail) if h.visible)
 
     @property
     def facing(self) -> float:
@@ -485,9 +514,9 @@ class ArmScene:
         self._body.wxyz = body
         shoulder = np.array(SHOULDER)
         s = 1.0 if self._side == "right" else -1.0
-        # the compass on the floor in front of the subject's feet, clear of them as the camera sees it
-        self._compass.position = shoulder + qt.rotate(body, (0.8, -SHOULDER[2], -0.7 * s))
-        self._label_offset = -LABEL_OFFSET * qt.rotate(body, _X)
+        # the compass on the floor in front of the subject and to its right (the viewer's left), clear of
+        # the feet and of the panel on the page's right
+        self._compass.position = shoulder + qt.rotate(body, (0.55, -SHOULDER[2], 0.75 * s))
         self._aim_camera()
 
     def set_lengths(self, upper_arm: float, forearm: float, hand: float) -> None:
@@ -562,16 +591,24 @@ class ArmScene:
         else:
             target = np.array(SHOULDER) + qt.rotate(body, np.array(CAMERA_TARGET) * (1.0, 1.0, s))
             distance = CAMERA_DISTANCE
-        # the legend beside the board, else behind the subject's shoulder; the A/B line just below it
-        legend = (-0.2, 0.05, 0.0) if self._solo else (-0.3, 0.02, 0.0)
-        self._legend.position = np.array(SHOULDER) + qt.rotate(body, legend)
-        below = np.add(legend, (0.0, -0.06, 0.0))
-        self._legend_compare.position = np.array(SHOULDER) + qt.rotate(body, below)
+        # the legend beside the board, else above the subject's other shoulder (right-aligned there, clear
+        # of the tracked arm); the A/B and trail lines below it
+        legend = (-0.2, 0.05, 0.0) if self._solo else (0.0, 0.36, 0.1 * s)
+        self._legend_slots = [np.array(SHOULDER) + qt.rotate(body, np.add(legend, (0.0, -0.07 * k, 0.0)))
+                              for k in range(3)]
+        self._stack_legends()
         cam = self._server.initial_camera
         cam.look_at = target
         cam.position = target + distance * qt.rotate(body, view)
         cam.fov = math.radians(CAMERA_FOV)
         cam.up = (0.0, 0.0, 1.0)
+
+    def _stack_legends(self) -> None:
+        """The legend lines on view one under the other, without gaps (assigned only when they move)."""
+        shown = [h for h in (self._legend, self._legend_compare, self._legend_trail) if h.visible]
+        for h, at in zip(shown, getattr(self, "_legend_slots", ()), strict=False):
+            if not np.array_equal(h.position, at):
+                h.position = at
 
     def _set_solo(self, solo: bool) -> None:
         """Switch between the arm (with body) and the one-sensor view; only assigns when it changes."""
@@ -584,7 +621,7 @@ class ArmScene:
         if solo:
             for h in self._sensors.values():
                 h.visible = False
-            self._trail_handle.visible = False
+            self._trail_handle.visible = self._legend_trail.visible = False
             self._has_truth = False
             self._has_compare = False
         else:
@@ -605,6 +642,7 @@ class ArmScene:
         solo = self._compare_wanted and self._solo_compare_ok and bool(self._solo)
         self._solo_compare.visible = solo
         self._legend_compare.visible = arm or solo
+        self._stack_legends()
 
     def _set_compare_label(self, label: str) -> None:
         if label != self._compare_label:
@@ -631,7 +669,8 @@ class ArmScene:
             frame.position = axis_point + (radius + BOARD_SCALE * BOARD[2] / 2.0) * qt.rotate(q, _Z)
             frame.wxyz = q
             frame.visible = True
-            self._labels[sid].position = qt.rotate_inverse(q, self._label_offset)
+            offset = label_offset(body_frame(self._facing), frame.position, q, self._side)
+            self._labels[sid].position = qt.rotate_inverse(q, offset)
             if self._names.get(sid) != view.name:
                 self._names[sid] = view.name
                 self._labels[sid].text = view.name
@@ -677,12 +716,23 @@ class ArmScene:
         self._show_ghost()
 
     def _place_trail(self, t: float, wrist: FloatArray | None) -> None:
+        """The wrist's path of the last seconds, ending at the wrist of now (a slow drift adds no point,
+        and the line must not stop short of the hand), fading from the wrist back; said in the legend."""
         if wrist is not None and math.isfinite(t):
             self._trail.push(t, wrist)
         pts = self._trail.window(t, TRAIL_SECONDS) if math.isfinite(t) else np.zeros((0, 3))
+        if wrist is not None and len(pts) and np.linalg.norm(pts[-1] - wrist) > 0.0:
+            pts = np.concatenate([pts, wrist[None, :]])
         h = self._trail_handle
         if len(pts) < 2:
-            h.visible = False
+            if h.visible:
+                h.visible = self._legend_trail.visible = False
+                self._stack_legends()
             return
         h.points = np.stack([pts[:-1], pts[1:]], axis=1)
-        h.visible = True
+        fade = np.linspace(0.15, 1.0, len(pts) - 1)[:, None, None]  # old segments pale, new ones full
+        h.colors = (255.0 - fade * (255.0 - np.asarray(TRAIL_COLOR, dtype=np.float64))).repeat(2, axis=1) \
+            .astype(np.uint8)
+        if not h.visible:
+            h.visible = self._legend_trail.visible = True
+            self._stack_legends()

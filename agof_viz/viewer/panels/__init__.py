@@ -33,8 +33,12 @@ LABEL_WIDTH_CSS = """<style>
 /* viser's label column is 7.25 em less 0.64 em per folder level: 'Heading gain (1/s)' and half the
    Tune tab's labels wrapped there. One width for every level, wide enough for a label with its unit. */
 div:has(> p.mantine-Text-root > label[for]) { width: 9em !important; }
+/* the five tab titles in one row at 1600 px ("Plots" wrapped onto a second row) */
+[role=tablist] { flex-wrap: nowrap !important; }
+[role=tablist] > [role=tab] { padding-left: 0.45em !important; padding-right: 0.45em !important; }
 </style>"""
-"""A style for viser's control labels (viser has no setting for their width), sent as an HTML element."""
+"""A style for viser's control labels (viser has no setting for their width) and its tab row, sent as an HTML
+element."""
 
 __all__ = ["CalibrationPanel", "ControlPanel", "DisturbancesPanel", "FieldControl", "FilterPanel",
            "MessagesPanel", "PlotsPanel", "ReadoutsPanel", "RecordingPanel", "SourcePanel", "TimelinePanel",

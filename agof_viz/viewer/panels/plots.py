@@ -10,7 +10,7 @@ Why each chart gets a seed row (:func:`_seeded`): uPlot takes the first value of
 the start of its y range, and a NaN there (an angle before the N-pose, or unreliable near the gimbal lock;
 a dip while the dip test is off) makes the whole range NaN: the chart stayed blank while streaming and
 filled only where a replay's data had no leading gap. The pipeline's history keeps its NaN (they are
-honest gaps); only the chart's copy starts with one extra row at the first time, which draws nothing.
+honest gaps); only the chart's copy gets a number in its first row where that is NaN.
 """
 
 from __future__ import annotations
@@ -188,12 +188,12 @@ class PlotsPanel:
                  "_No joint angles before the N-pose calibration (Calibrate tab)._")
 
     def draw(self, history: dict[str, FloatArray]) -> None:
-        """Every chart from ``history``, decimated to < ``POINTS`` from the newest sample backwards."""
+        """Every chart from ``history``, decimated to ≤ ``POINTS`` from the newest sample backwards."""
         t = history.get("t")
         if t is None or len(t) < 2:
             return
         n = len(t)
-        step = max(1, math.ceil(n / (POINTS - 1)))  # one row left for the seed
+        step = max(1, math.ceil(n / POINTS))
         rows = np.arange(n - 1, -1, -step)[::-1]
         x = t[rows] - t[-1]
         raw = self._raw_kind()
@@ -223,11 +223,12 @@ def _wrap_deg(y: FloatArray) -> FloatArray:
 
 
 def _seeded(columns: list[FloatArray]) -> tuple[FloatArray, ...]:
-    """The chart's columns (x first) with one row in front at the first x where a series starts with NaN:
-    each series' first finite value (or, for an empty series, the chart's), so that uPlot's y range starts
-    from a number. The seed row draws nothing: at the same x as the next row it is a zero-length segment
-    when that row has a value, a lone point (points are not drawn) when it has none. Unchanged when no
-    series starts with NaN, or when the chart has no value at all (an empty chart, said in its note)."""
+    """The chart's columns (x first) with each series that starts with NaN given its first finite value
+    there (or, for an empty series, the chart's), so that uPlot's y range starts from a number. The seed
+    draws nothing of its own: a lone point when the next row has no value either (points are not drawn),
+    else a flat stub one row long (≤ 20 ms of 10 s) into the first real value. Unchanged when the chart
+    has no value at all (an empty chart, said in its note). In place: a row in front at the same time
+    would not do, as uPlot's window starts at the last of equal times."""
     ys = columns[1:]
     if not ys or all(len(y) == 0 or math.isfinite(y[0]) for y in ys):
         return tuple(columns)
@@ -235,6 +236,10 @@ def _seeded(columns: list[FloatArray]) -> tuple[FloatArray, ...]:
     anything = next((f[0] for f in firsts if f.size), None)
     if anything is None:
         return tuple(columns)
-    seeds = [float(f[0]) if f.size else float(anything) for f in firsts]
-    x = columns[0]
-    return (np.concatenate([x[:1], x]), *(np.concatenate([[v], y]) for v, y in zip(seeds, ys, strict=True)))
+    out = [columns[0]]
+    for y, first in zip(ys, firsts, strict=True):
+        if len(y) and not math.isfinite(y[0]):
+            y = y.copy()
+            y[0] = first[0] if first.size else anything
+        out.append(y)
+    return tuple(out)
