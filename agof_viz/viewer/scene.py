@@ -594,7 +594,7 @@ class ArmScene:
         # the legend beside the board, else above the subject's other shoulder (right-aligned there, clear
         # of the tracked arm); the A/B and trail lines below it
         legend = (-0.2, 0.05, 0.0) if self._solo else (0.0, 0.36, 0.1 * s)
-        self._legend_slots = [np.array(SHOULDER) + qt.rotate(body, np.add(legend, (0.0, -0.07 * k, 0.0)))
+        self._legend_slots = [np.array(SHOULDER) + qt.rotate(body, np.add(legend, (0.0, -0.045 * k, 0.0)))
                               for k in range(3)]
         self._stack_legends()
         cam = self._server.initial_camera

@@ -6,11 +6,13 @@ refreshes without it and the plots copy it at most 4 times a second, and only wh
 The threshold charts use the kernel's own numbers for each sample (design.md), so a threshold line that
 moves with its slider shows exactly which samples it lets through.
 
-Why each chart gets a seed row (:func:`_seeded`): uPlot takes the first value of each series in view as
-the start of its y range, and a NaN there (an angle before the N-pose, or unreliable near the gimbal lock;
-a dip while the dip test is off) makes the whole range NaN: the chart stayed blank while streaming and
-filled only where a replay's data had no leading gap. The pipeline's history keeps its NaN (they are
-honest gaps); only the chart's copy gets a number in its first row where that is NaN.
+Why the line charts get their y range from here (:func:`nice_range`): uPlot takes the first value of each
+series in view as the start of its y range, and a NaN there (an angle before the N-pose, or unreliable
+near the gimbal lock; a dip while the dip test is off) makes the whole range NaN: the joint-angle chart
+stayed blank while streaming and filled only where a replay's data had no leading gap. A range given
+from the finite values, rounded out and changed only when the data leave it or shrink well inside it
+(a new range rebuilds the chart), keeps the NaN where they are: viser sends float arrays, so uPlot
+cannot be given nulls, and it draws straight across a NaN inside a series.
 """
 
 from __future__ import annotations
@@ -56,8 +58,9 @@ class Series:
     dash: bool = False
     lane: int | None = None
     """Drawn as a band in lane ``lane`` (0/1 flag) instead of a line."""
-    wrap: bool = False
-    """An angle in degrees drawn in (−180°, 180°], the line broken where it wraps."""
+    unwrap: bool = False
+    """An angle in degrees drawn without its ±180° jumps (uPlot draws through a NaN, so a wrapped line
+    could not be broken at its wrap: it would cross the chart)."""
     width: float = 1.5
 
 
@@ -65,6 +68,10 @@ class Series:
 class Chart:
     handle: viser.GuiUplotHandle
     series: tuple[Series, ...]
+    y_range: tuple[float, float] | None = None
+    """The y range given (None: uPlot's own, for a chart with a fixed range)."""
+    auto: bool = True
+    """Whether :meth:`PlotsPanel.draw` sets the y range from the data."""
 
 
 def _add_chart(gui: viser.GuiApi, title: str, series: tuple[Series, ...], *, aspect: float = 2.2,
@@ -91,7 +98,20 @@ def _add_chart(gui: viser.GuiApi, title: str, series: tuple[Series, ...], *, asp
     empty = np.zeros(0)
     handle = gui.add_uplot((empty,) * (len(series) + 1), tuple(spec), title=title, aspect=aspect,
                            scales=scales, axes=axes, legend={"show": not lanes, "live": False})
-    return Chart(handle, series)
+    return Chart(handle, series, y_range, auto=y_range is None)
+
+
+def nice_range(lo: float, hi: float) -> tuple[float, float]:
+    """[lo, hi] rounded out to a step of 1, 2 or 5 × 10ⁿ giving at most five intervals."""
+    if not hi - lo > 1e-9:
+        lo, hi = lo - 1.0, hi + 1.0
+    span = hi - lo
+    step = 10.0 ** math.floor(math.log10(span / 5.0))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if span / (m * step) <= 5.0:
+            step *= m
+            break
+    return math.floor(lo / step) * step, math.ceil(hi / step) * step
 
 
 def _per_sensor(prefix: str, label: str, dash: bool = False) -> tuple[Series, ...]:
@@ -137,17 +157,17 @@ class PlotsPanel:
     # --- the Plots tab: angles, orientations, bias, raw samples -----------------------------------------
     def build_overview(self, gui: viser.GuiApi) -> None:
         self.angles = _add_chart(gui, "Joint angles (°): elbow ISB Z-X′-Y″, shoulder ISB Y-X′-Y″", (
-            Series("elbow_flexion", "elbow flexion", _COLOURS[0], wrap=True),
-            Series("elbow_pronation", "elbow pronation", _COLOURS[1], wrap=True),
-            Series("shoulder_elevation", "shoulder elevation", _COLOURS[2], wrap=True),
-            Series("shoulder_plane", "shoulder plane", _COLOURS[3], wrap=True)))
+            Series("elbow_flexion", "elbow flexion", _COLOURS[0], unwrap=True),
+            Series("elbow_pronation", "elbow pronation", _COLOURS[1], unwrap=True),
+            Series("shoulder_elevation", "shoulder elevation", _COLOURS[2], unwrap=True),
+            Series("shoulder_plane", "shoulder plane", _COLOURS[3], unwrap=True)))
         self.angles_note = gui.add_markdown("")
         self.euler = {sid: _add_chart(gui, f"{name} sensor: yaw, pitch, roll (z-y′-x″ of sensor → ENU, °)",
-                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], wrap=True)
+                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], unwrap=True)
                                             for i, a in enumerate(("yaw", "pitch", "roll"))))
                       for sid, name in SENSOR_NAMES.items()}
-        gui.add_markdown("_Angles are wrapped to ±180°: a line that leaves the top comes back at the "
-                         "bottom._")
+        gui.add_markdown("_Angles are drawn unwrapped: a line that passes ±180° goes on beyond it instead "
+                         "of jumping across the chart; the newest value is within ±180°._")
         self.bias = {sid: _add_chart(gui, f"{name} sensor: gyro-bias estimate per axis (°/s)",
                                      tuple(Series(f"bias_{a}_{sid}", a, _COLOURS[i])
                                            for i, a in enumerate("xyz")))
@@ -207,39 +227,35 @@ class PlotsPanel:
                     full[n - m:] = y[len(y) - m:]
                 if s.lane is not None:  # a band: the lane's base, raised where the flag is set
                     full = s.lane + LANE_HEIGHT * np.nan_to_num(full)
-                shown = full[rows]
-                columns.append(_wrap_deg(shown) if s.wrap else shown)
-            c.handle.data = _seeded(columns)
+                if s.unwrap:
+                    full = _unwrap_deg(full)
+                columns.append(full[rows])
+            if c.auto:
+                self._fit(c, np.concatenate(columns[1:]))
+            c.handle.data = tuple(columns)
+
+    @staticmethod
+    def _fit(c: Chart, values: FloatArray) -> None:
+        """Give ``c`` a y range for its finite ``values``: kept while they stay inside it and fill at least
+        a third of it, so that the chart is rebuilt rarely."""
+        ok = values[np.isfinite(values)]
+        if not ok.size:
+            return
+        lo, hi = float(ok.min()), float(ok.max())
+        cur = c.y_range
+        if cur is not None and cur[0] <= lo and hi <= cur[1] and (hi - lo) >= (cur[1] - cur[0]) / 3.0:
+            return
+        new = nice_range(lo, hi)
+        if new != cur:
+            c.y_range = new
+            c.handle.scales = {"x": {"time": False, "range": (-10.0, 0.0)}, "y": {"range": new}}
 
 
-def _wrap_deg(y: FloatArray) -> FloatArray:
-    """Degrees in (−180°, 180°], with a gap (NaN) where consecutive points wrap, so that no line is
-    drawn across the chart at the wrap."""
-    out = 180.0 - (180.0 - y) % 360.0
-    jump = np.zeros(y.shape, dtype=bool)
-    jump[1:] = np.abs(np.diff(out)) > 180.0
-    out[jump] = math.nan
+def _unwrap_deg(y: FloatArray) -> FloatArray:
+    """Degrees without ±180° jumps (NaN kept), anchored at the newest sample (within ±180°), so the line
+    does not jump by 360° as the window slides."""
+    out = y.copy()
+    ok = np.isfinite(y)
+    if ok.sum() > 1:
+        out[ok] = np.degrees(np.unwrap(np.radians(y[ok][::-1])))[::-1]
     return out
-
-
-def _seeded(columns: list[FloatArray]) -> tuple[FloatArray, ...]:
-    """The chart's columns (x first) with each series that starts with NaN given its first finite value
-    there (or, for an empty series, the chart's), so that uPlot's y range starts from a number. The seed
-    draws nothing of its own: a lone point when the next row has no value either (points are not drawn),
-    else a flat stub one row long (≤ 20 ms of 10 s) into the first real value. Unchanged when the chart
-    has no value at all (an empty chart, said in its note). In place: a row in front at the same time
-    would not do, as uPlot's window starts at the last of equal times."""
-    ys = columns[1:]
-    if not ys or all(len(y) == 0 or math.isfinite(y[0]) for y in ys):
-        return tuple(columns)
-    firsts = [y[np.isfinite(y)][:1] for y in ys]
-    anything = next((f[0] for f in firsts if f.size), None)
-    if anything is None:
-        return tuple(columns)
-    out = [columns[0]]
-    for y, first in zip(ys, firsts, strict=True):
-        if len(y) and not math.isfinite(y[0]):
-            y = y.copy()
-            y[0] = first[0] if first.size else anything
-        out.append(y)
-    return tuple(out)
