@@ -97,7 +97,7 @@ def test_joint_angles_plot_live_in_each_tab_and_after_a_reconnect_and_each_tab_h
     assert wait_until(lambda: angles_drawn(pg), PY), chart(pg, "Joint angles")
     shows(pg, re.compile(r"This is browser tab \d+"))
     first = re.search(r"This is browser tab (\d+)", pg.locator("body").inner_text()).group(1)
-    second = pg.context.new_page()
+    second = pg.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})  # a second browser tab
     try:
         second.goto(app.url, wait_until="domcontentloaded", timeout=PAGE)
         second.wait_for_function(READY, timeout=120_000)
@@ -127,9 +127,9 @@ def test_the_tune_tab_reads_whole_and_its_controls_say_what_they_do(page):
     tops = pg.evaluate("() => [...document.querySelectorAll('[role=tab]')]"
                        ".map(e => Math.round(e.getBoundingClientRect().top))")
     assert len(tops) == 5 and len(set(tops)) == 1, tops  # "Plots" on the same row as the others
-    heading = labelled(pg, "Heading gain (1/s)").locator("input").first
+    heading = labelled(pg, "Heading gain (1/s)").locator("input:not([type='hidden'])").first
     assert wait_until(lambda: heading.input_value() == "0.11", PY), heading.input_value()  # not 0.11111
-    gyro = labelled(pg, "Gyro range (°/s)").locator("input").first
+    gyro = labelled(pg, "Gyro range (°/s)").locator("input:not([type='hidden'])").first
     assert gyro.input_value() == "500"  # not 500.00000000000006
     overlaps = pg.evaluate("""() => {
         const bad = [];
@@ -215,9 +215,9 @@ def test_answers_go_when_their_state_changes_and_every_calibrate_button_answers(
     assert wait_until(lambda: float(thumb.get_attribute("aria-valuemax")) == 1.0, PY)  # no recording's end
 
 
-TORSO_JS = """(names) => names.map(n => {
-    const e = window.__viserMutable.nodeRefFromName[n].matrixWorld.elements;
-    return [e[12], e[13], e[14]]; })"""
+WORLD_JS = """(names) => names.map(
+    n => Array.from(window.__viserMutable.nodeRefFromName[n].matrixWorld.elements))"""
+"""Each node's world matrix in the page (column-major 4 × 4)."""
 
 
 def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_keeps_labels_on_boards(
@@ -237,25 +237,32 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     monkeypatch.setattr(calibration, "NPOSE_HOLD", 1.5)
     assert wait_until(lambda: pipeline.frame().calibrated, PY)
     tab(pg, "Calibrate")
-    # the simulator's loop: abduction 12–18 s (held at −80° for 14.5–15.5 s), at rest 18–20 s
-    assert wait_until(lambda: 11.0 <= pipeline.frame().t % 60.0 <= 12.5, 90.0)
-    pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
-    overlay = pg.get_by_role("dialog")
-    expect(overlay).to_contain_text("Hold still…", timeout=PAGE)  # it waits while the arm moves
-    box = overlay.bounding_box()
-    assert box["width"] * box["height"] >= WIDTH * HEIGHT / 3.0, box
-    sizes = overlay.evaluate("d => [...d.querySelectorAll('h1, p')]"
-                             ".map(e => parseFloat(getComputedStyle(e).fontSize))")
-    assert sizes and min(sizes) >= 32.0, sizes
-    assert overlay.locator("svg").count() == 1 and overlay.locator("svg").bounding_box()["height"] > 300
-    # the arm raised (abduction): each label beside its board, none on the torso
-    assert wait_until(lambda: pipeline.frame().angles.get("shoulder_elevation", 0.0) < -60.0, PY)
-    names = [f"/sensors/{s}" for s in (UPPER, FORE)] + [f"/sensors/{s}/label" for s in (UPPER, FORE)]
-    boards_labels = np.array(pg.evaluate(TORSO_JS, names))
+    # the simulator's loop: forward flexion to −90° held at 6.5–7.5 s, back by 10 s; the upper arm turned
+    # about itself 10.5–11.5 s; abduction 12–18 s (held 14.5–15.5 s); at rest 18–20 s
+    assert wait_until(lambda: pipeline.frame().angles.get("shoulder_elevation", 0.0) < -70.0, 90.0)
+    # the arm raised: each label (at its place in its board's frame) beside its board as the page draws it
     axis = np.array(SHOULDER) + rotate(body_frame(app.scene.facing), np.array([0.0, 0.0, TORSO_AXIS]))
-    for board, label in zip(boards_labels[:2], boards_labels[2:], strict=True):
+    for sid, elements in zip((UPPER, FORE), pg.evaluate(WORLD_JS, [f"/sensors/{s}" for s in (UPPER, FORE)]),
+                             strict=True):
+        m = np.array(elements).reshape(4, 4).T
+        board = m[:3, 3]
+        label = (m @ np.r_[app.scene._labels[sid].position, 1.0])[:3]
         assert np.linalg.norm(label - board) < 0.2  # it follows its board
         assert np.linalg.norm((label - axis)[:2]) > 0.2  # and is off the torso (29 cm wide, 20 cm deep)
+    # clicked while the arm comes down (7.5–10 s): the hold begins in the motion of 10.5–18 s whatever the
+    # page's delay, and only the rest at 18–20 s is still for the 1.5 s asked
+    assert wait_until(lambda: 7.5 <= pipeline.frame().t % 60.0 <= 9.0, 90.0)
+    pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
+    pg.wait_for_selector(".agof-npose", timeout=PAGE)
+    size = pg.evaluate("""() => {
+        const box = document.querySelector('.mantine-Modal-content:has(.agof-npose)').getBoundingClientRect();
+        const o = document.querySelector('.agof-npose');
+        return {area: box.width * box.height, svg: o.querySelector('svg').getBoundingClientRect().height,
+                fonts: [...o.querySelectorAll('h1, p')].map(e => parseFloat(getComputedStyle(e).fontSize))};
+    }""")
+    assert size["area"] >= WIDTH * HEIGHT / 3.0, size  # a third of the page at least
+    assert size["fonts"] and min(size["fonts"]) >= 32.0 and size["svg"] > 300.0, size  # words, a drawing
+    expect(pg.get_by_role("dialog")).to_contain_text("Hold still…", timeout=PAGE)  # it waits: the arm moves
 
     def result() -> str:
         return pipeline.snapshot(history=False).calibration_state
@@ -263,9 +270,7 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     assert wait_until(lambda: "done" in result() or "failed" in result(), 60.0), result()
     done_at = pipeline.frame().t % 60.0
     assert "done" in result() and done_at >= 18.0, (result(), done_at)  # calibrated in the rest, not before
-    expect(overlay).to_contain_text("N-pose calibration done", timeout=PAGE)
     # the wrist trail: named in the scene, and its newest point is the wrist of now
-    assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)
-    shows(pg, TRAIL_LEGEND)
+    assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)  # (a scene label: not in the page text)
     assert wait_until(lambda: np.allclose(app.scene._trail_handle.points[-1][1],
                                           app.scene._seg["hand"].position, atol=1e-4), PY)

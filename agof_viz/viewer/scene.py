@@ -516,7 +516,7 @@ class ArmScene:
         s = 1.0 if self._side == "right" else -1.0
         # the compass on the floor in front of the subject and to its right (the viewer's left), clear of
         # the feet and of the panel on the page's right
-        self._compass.position = shoulder + qt.rotate(body, (0.55, -SHOULDER[2], 0.75 * s))
+        self._compass.position = shoulder + qt.rotate(body, (0.75, -SHOULDER[2], 0.45 * s))
         self._aim_camera()
 
     def set_lengths(self, upper_arm: float, forearm: float, hand: float) -> None:
@@ -730,7 +730,7 @@ class ArmScene:
                 self._stack_legends()
             return
         h.points = np.stack([pts[:-1], pts[1:]], axis=1)
-        fade = np.linspace(0.15, 1.0, len(pts) - 1)[:, None, None]  # old segments pale, new ones full
+        fade = np.linspace(0.35, 1.0, len(pts) - 1)[:, None, None]  # old segments pale, new ones full
         h.colors = (255.0 - fade * (255.0 - np.asarray(TRAIL_COLOR, dtype=np.float64))).repeat(2, axis=1) \
             .astype(np.uint8)
         if not h.visible:
