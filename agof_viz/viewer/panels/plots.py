@@ -163,7 +163,7 @@ class PlotsPanel:
             Series("shoulder_plane", "shoulder plane", _COLOURS[3], unwrap=True)))
         self.angles_note = gui.add_markdown("")
         self.euler = {sid: _add_chart(gui, f"{name} sensor: yaw, pitch, roll (z-y′-x″ of sensor → ENU, °)",
-                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], unwrap=True)
+                                      tuple(Series(f"{a}_{sid}", a, _COLOURS[i], unwrap=a != "pitch")
                                             for i, a in enumerate(("yaw", "pitch", "roll"))))
                       for sid, name in SENSOR_NAMES.items()}
         gui.add_markdown("_Angles are drawn unwrapped: a line that passes ±180° goes on beyond it instead "
