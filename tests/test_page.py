@@ -236,8 +236,8 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     monkeypatch.setattr(calibration, "NPOSE_COUNTDOWN", 1.0)
     assert wait_until(lambda: pipeline.frame().calibrated, PY)
     tab(pg, "Calibrate")
-    # the simulator's loop: forward flexion to −90° held at 6.5–7.5 s; reaching 39–50 s (short holds); the
-    # upper arm turned about itself 51–52 s; at rest 52–60 s
+    # the simulator's loop: forward flexion to −90° held at 6.5–7.5 s; reaching 39–50 s (short holds); at
+    # rest from 50 s (the turn of plane and axial rotation at 51–52 s cancel at elevation 0)
     assert wait_until(lambda: pipeline.frame().angles.get("shoulder_elevation", 0.0) < -70.0, 90.0)
     # the arm raised: each label (at its place in its board's frame) beside its board as the page draws it
     axis = np.array(SHOULDER) + rotate(body_frame(app.scene.facing), np.array([0.0, 0.0, TORSO_AXIS]))
@@ -249,7 +249,7 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
         assert np.linalg.norm(label - board) < 0.2  # it follows its board
         assert np.linalg.norm((label - axis)[:2]) > 0.2  # and is off the torso (29 cm wide, 20 cm deep)
     # clicked while reaching (43–45 s): the hold begins in the motion whatever the page's delay, and the
-    # first still 2 s (NPOSE_HOLD) are those of the rest from 52 s
+    # first still 2 s (NPOSE_HOLD) are those of the rest from 50 s
     assert wait_until(lambda: 43.0 <= pipeline.frame().t % 60.0 <= 45.0, 90.0)
     pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
     pg.wait_for_selector(".agof-npose", timeout=PAGE)
@@ -268,7 +268,7 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
 
     assert wait_until(lambda: "done" in result() or "failed" in result(), 60.0), result()
     done_at = pipeline.frame().t % 60.0
-    assert "done" in result() and done_at >= 52.0, (result(), done_at)  # calibrated in the rest, not before
+    assert "done" in result() and done_at >= 50.0, (result(), done_at)  # calibrated in the rest, not before
     # the wrist trail: named in the scene, and its newest point is the wrist of now
     assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)  # (a scene label: not in the page text)
     assert wait_until(lambda: np.allclose(app.scene._trail_handle.points[-1][1],

@@ -564,7 +564,7 @@ def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
         text = p.calibration._overlay_text.content if p.calibration._overlay_text is not None else ""
         return "done" in text or "failed" in text
 
-    assert rig.shows(result, 15.0)
+    assert rig.shows(result, 45.0)  # it waits for stillness: up to its patience (30 s) after the countdown
 
 
 def test_the_ab_comparison_folder_starts_the_second_filter_and_shows_the_angles(rig: Rig) -> None:
