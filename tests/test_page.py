@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 
 import numpy as np
 import pytest
@@ -215,6 +216,13 @@ def test_answers_go_when_their_state_changes_and_every_calibrate_button_answers(
     assert wait_until(lambda: float(thumb.get_attribute("aria-valuemax")) == 1.0, PY)  # no recording's end
 
 
+SEEN_JS = """() => {
+    // every heading the N-pose overlay shows, however briefly (the page may be seconds behind the server)
+    window.__agofSeen = new Set();
+    new MutationObserver(() => {
+        for (const h of document.querySelectorAll('.agof-npose h1')) window.__agofSeen.add(h.textContent);
+    }).observe(document.body, {childList: true, subtree: true, characterData: true});
+}"""
 WORLD_JS = """(names) => names.map(
     n => Array.from(window.__viserMutable.nodeRefFromName[n].matrixWorld.elements))"""
 """Each node's world matrix in the page (column-major 4 × 4)."""
@@ -224,7 +232,6 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
         page, monkeypatch):
     """Item 13 (the overlay, and waiting while the wearer moves), 11 (labels with their boards when the arm
     is raised), 20 (the wrist trail named and ending at the wrist)."""
-    from playwright.sync_api import expect
 
     from agof_viz.core import FORE, UPPER
     from agof_viz.limb import body_frame
@@ -251,6 +258,18 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     # clicked while reaching (43–45 s): the hold begins in the motion whatever the page's delay, and the
     # first still 2 s (NPOSE_HOLD) are those of the rest from 50 s
     assert wait_until(lambda: 43.0 <= pipeline.frame().t % 60.0 <= 45.0, 90.0)
+    shown: set[str] = set()  # what the overlay is given (the page, seconds behind here, may skip a step)
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.wait(0.02):
+            overlay = app.panel.calibration._overlay_text
+            if overlay is not None:
+                shown.add(overlay.content)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    pg.evaluate(SEEN_JS)
     pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
     pg.wait_for_selector(".agof-npose", timeout=PAGE)
     size = pg.evaluate("""() => {
@@ -261,12 +280,19 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     }""")
     assert size["area"] >= WIDTH * HEIGHT / 3.0, size  # a third of the page at least
     assert size["fonts"] and min(size["fonts"]) >= 32.0 and size["svg"] > 300.0, size  # words, a drawing
-    expect(pg.get_by_role("dialog")).to_contain_text("Hold still…", timeout=PAGE)  # it waits: the arm moves
 
     def result() -> str:
         return pipeline.snapshot(history=False).calibration_state
 
-    assert wait_until(lambda: "done" in result() or "failed" in result(), 60.0), result()
+    try:
+        assert wait_until(lambda: "done" in result() or "failed" in result(), 60.0), result()
+    finally:
+        stop.set()
+        watcher.join(5.0)
+    said = [re.sub(r"<[^>]+>", " ", c.split("</svg>")[-1]).strip() for c in shown]
+    assert any("Hold still…" in c and "moving (" in c for c in said), (said, pipeline.frame().t % 60.0)
+    assert wait_until(lambda: "Hold still…" in pg.evaluate("() => [...window.__agofSeen]"), PY), \
+        pg.evaluate("() => [...window.__agofSeen]")  # and the page showed it
     done_at = pipeline.frame().t % 60.0
     assert "done" in result() and done_at >= 50.0, (result(), done_at)  # calibrated in the rest, not before
     # the wrist trail: named in the scene, and its newest point is the wrist of now
