@@ -117,6 +117,8 @@ def test_joint_angles_plot_live_in_each_tab_and_after_a_reconnect_and_each_tab_h
         c = chart(pg, title)                                                        # and it says so
         assert all(-180.0 <= vs[-1] <= 180.0 for vs in c["values"] if vs), title  # the newest within ±180°
     shows(pg, "Angles are drawn unwrapped")
+    tab(pg, "Live")  # item 12: each sensor's state on Live, in words
+    shows(pg, re.compile(r"forearm (tracking|at rest|acc rejected|mag rejected|initialising|gyro saturated)"))
 
 
 def test_the_tune_tab_reads_whole_and_its_controls_say_what_they_do(page):

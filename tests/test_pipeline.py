@@ -249,6 +249,28 @@ def test_an_npose_can_be_scripted_on_sample_time(tmp_path):
     assert rows.size > 400 and 2.9 < rows[0] < 3.2  # the first angle row: right after the hold
 
 
+def test_the_live_readouts_show_each_sensors_state_chips(tmp_path):
+    """Issue 20, item 12: the Live tab says, per sensor, what its filter is doing (the rejections were two
+    screens down on Tune): three still seconds of the simulator's N-pose are "at rest" for both sensors,
+    and a sensor whose filter has not started says "initialising"."""
+    from dataclasses import replace
+
+    from agof_viz.viewer.panels.readouts import readout_text, sensor_states
+
+    p = Pipeline("sim://arm?seed=1&speed=0&seconds=3", recordings=tmp_path / "rec",
+                 calibrations=tmp_path / "cal", clock=lambda: 0.0).start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 2 * 100 * 3, 60.0)
+        snap = p.snapshot(history=False)
+    finally:
+        p.close()
+    assert all(sensor_states(v) == ["at rest"] for v in snap.sensors.values()), snap.sensors
+    assert readout_text(snap).splitlines()[0] == r"**upper\_arm** `at rest` · **forearm** `at rest`"
+    starting = replace(snap.sensors[1], initialised=False, at_rest=False, mag_rejected=True)
+    assert sensor_states(starting) == ["initialising", "mag rejected"]
+    assert sensor_states(replace(starting, stale=True, age=1.25)) == ["stale (1.2 s)"]
+
+
 def test_parameter_requests_are_applied_in_order_and_answered(tmp_path):
     p = Pipeline(_flat(1, 5), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:

@@ -1286,7 +1286,7 @@ class Pipeline:
             age = ages.get(sid, 0.0)
             sensors[sid] = SensorView(sid, self._sensor_name(sid), s.t if s else math.nan, q, f.bias,
                                       f.acc_rejected, f.mag_rejected, f.initialised, truth, err, cq, c_deg,
-                                      age > self.stale_after, age)
+                                      age > self.stale_after, age, bool(f.at_rest), bool(f.gyr_saturated))
         angles: dict[str, float] = {}
         unrel: dict[str, bool] = {}
         pos: dict[str, FloatArray] = {}

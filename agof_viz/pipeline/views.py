@@ -55,6 +55,10 @@ class SensorView:
     age: float = 0.0
     """s since its last sample: on sample time (the other sensor's newer samples) or, when no sample
     arrives at all, on the pipeline's clock."""
+    at_rest: bool = False
+    """The filter's rest detector says the sensor is still (it learns the gyro bias then)."""
+    gyr_saturated: bool = False
+    """A gyro axis is at its range on the newest sample (the filter's saturation response runs)."""
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """The Readouts folder: the joint angles with their sequences named, and the error against truth when the
-source has one. An angle that is not valid (:mod:`agof_viz.validity`: a lost sensor, the elbow constraint
+source has one, and a line of state chips per sensor (stale, initialising, at rest, rejections, a saturated
+gyro). An angle that is not valid (:mod:`agof_viz.validity`: a lost sensor, the elbow constraint
 searching or not converged, a 6D calibration not ready, a gimbal lock) says why instead of being shown as
 if it were right; one line says it when every angle shares the reason."""
 
@@ -8,6 +9,7 @@ from __future__ import annotations
 import viser
 
 from agof_viz.pipeline import Snapshot
+from agof_viz.pipeline.views import SensorView
 from agof_viz.validity import TEXT, Reason, summary
 from agof_viz.viewer.panels.base import deg, md, show
 
@@ -34,8 +36,23 @@ class ReadoutsPanel:
         show(self.text, readout_text(snap))
 
 
+def sensor_states(view: SensorView) -> list[str]:
+    """What a sensor's filter is doing right now, in the words of its state chips (item 12 of the issue: the
+    rejections were two screens down on Tune): stale, initialising, at rest, accelerometer or magnetometer
+    rejected, gyro saturated; empty when it simply tracks."""
+    if view.stale:
+        return [f"stale ({view.age:.1f} s)"]
+    states = [] if view.initialised else ["initialising"]
+    for on, word in ((view.at_rest, "at rest"), (view.acc_rejected, "acc rejected"),
+                     (view.mag_rejected, "mag rejected"), (view.gyr_saturated, "gyro saturated")):
+        if on:
+            states.append(word)
+    return states
+
+
 def readout_text(snap: Snapshot) -> str:
-    lines = []
+    lines = [" · ".join(f"**{md(v.name)}** " + (" ".join(f"`{s}`" for s in sensor_states(v)) or "tracking")
+                        for _, v in sorted(snap.sensors.items()))] if snap.sensors else []
     if len(snap.sensors) == 1:
         lines.append("**No joint angles: this source has one sensor** (they need one on the upper arm and "
                      "one on the forearm); the scene shows that sensor's orientation.")
