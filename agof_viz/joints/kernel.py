@@ -15,12 +15,14 @@ Two estimators run side by side:
 
 The lock (the relative filter's heading) has a status (:data:`SEARCHING`, :data:`TRACKING`,
 :data:`CONVERGED`, :data:`LOST`): it is *converged* only while its heading is certain
-(``converged_sigma``), the grid finds it ``confirm_ratio`` times likelier than any heading farther than
-``confirm_width`` from it, enough independent heading measurements have been seen since it was taken
-(``confirm_evidence``), and the joint's recent normalised innovations agree with it (``nis_limit``). A
-lock the grid finds that much less likely than another heading, or whose innovations stop agreeing, is
-dropped (the reason in :data:`WHY_OTHER_HEADING`, :data:`WHY_RESIDUALS`); a sensor without data for
-``lost_after`` makes it lost, and it must be confirmed again."""
+(``converged_sigma``, the σ widened by the innovations where they exceed their noise), the grid finds it
+``confirm_ratio`` times likelier than any heading farther than ``confirm_width`` from it, enough
+heading-informative motion has been seen since it was taken (``confirm_evidence``), the joint's recent
+normalised innovations agree with it (``nis_confirm``) and, for a hinge or an elbow, its axes are fitted.
+It stays converged while no other heading is much likelier. A lock the grid finds that much less likely
+than another heading moves there; one whose innovations stop agreeing (``nis_limit``) is dropped (the
+reason in :data:`WHY_OTHER_HEADING`, :data:`WHY_RESIDUALS`); a sensor without data for ``lost_after``
+drops it too (:data:`WHY_GAP`): it is searched and confirmed again."""
 
 from __future__ import annotations
 
