@@ -246,15 +246,19 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     # the simulator's loop: forward flexion to −90° held at 6.5–7.5 s; reaching 39–50 s (short holds); at
     # rest from 50 s (the turn of plane and axial rotation at 51–52 s cancel at elevation 0)
     assert wait_until(lambda: pipeline.frame().angles.get("shoulder_elevation", 0.0) < -70.0, 90.0)
-    # the arm raised: each label (at its place in its board's frame) beside its board as the page draws it
+    # the arm raised: each label (at its place in its board's frame) beside its board as the page draws it,
+    # and, across the line of sight of the initial camera, clear of the body's midline (torso 29 cm wide)
     axis = np.array(SHOULDER) + rotate(body_frame(app.scene.facing), np.array([0.0, 0.0, TORSO_AXIS]))
+    view = np.asarray(app.scene._view)
+    up = np.array([0.0, 0.0, 1.0]) - view[2] * view
+    across = np.cross(up / np.linalg.norm(up), view)  # the screen's horizontal, in the world
     for sid, elements in zip((UPPER, FORE), pg.evaluate(WORLD_JS, [f"/sensors/{s}" for s in (UPPER, FORE)]),
                              strict=True):
         m = np.array(elements).reshape(4, 4).T
         board = m[:3, 3]
         label = (m @ np.r_[app.scene._labels[sid].position, 1.0])[:3]
-        assert np.linalg.norm(label - board) < 0.2  # it follows its board
-        assert np.linalg.norm((label - axis)[:2]) > 0.2  # and is off the torso (29 cm wide, 20 cm deep)
+        assert np.linalg.norm(label - board) < 0.4  # it follows its board
+        assert abs(float(np.dot(label - axis, across))) > 0.24  # and is off the body as the camera sees it
     # clicked while reaching (43–45 s): the hold begins in the motion whatever the page's delay, and the
     # first still 2 s (NPOSE_HOLD) are those of the rest from 50 s
     assert wait_until(lambda: 43.0 <= pipeline.frame().t % 60.0 <= 45.0, 90.0)

@@ -38,8 +38,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
 ``/sensors/<id>`` (0, 1)                axes (x red, y green, z blue) with ``wxyz`` = the sensor's
                                         quaternion; hidden while the snapshot has no such sensor
 ``/sensors/<id>/board``, ``/label``     the (amber) board mesh and the sensor's name, children of the
-                                        axes; the label sits beside the board, out of the skin and away
-                                        from the body's midline (:func:`label_offset`)
+                                        axes; the label sits beside the board, away from the body's
+                                        midline as the initial camera sees it (:func:`label_offset`)
 ``/ghost/upper_arm|forearm|hand``       truth arm from ``truth_positions``: thin magenta wire cages a
                                         little wider than the arm (lines, no surfaces: the arm's colours
                                         show through); ``visible`` is False without truth or with
@@ -147,8 +147,11 @@ SOLO_AXES_LENGTH = 0.3
 SOLO_LABEL_HEIGHT = 0.2
 """The one-sensor view's name sits this far (m) above the board's centre."""
 LABEL_OFFSET = 0.12
-"""Sensor labels sit this far (m) from their board, out of the skin and away from the body's midline (see
-:func:`label_offset`), so they follow the board and never land on the torso, the board or its axes."""
+"""Sensor labels sit this far (m) beside their board, away from the body's midline (see
+:func:`label_offset`), so they follow the board and never cover it or its axes …"""
+LABEL_CLEAR = 0.26
+"""… and at least this far (m) from the midline across the line of sight: clear of the torso (29 cm wide)
+and the legs, with room for the label's half width."""
 TORSO_AXIS = -0.19
 """The body's midline, in the body frame's z (m from the tracked right shoulder; mirrored on the left)."""
 BODY_COLOR = (178, 182, 192)
@@ -272,19 +275,22 @@ def compare_legend(label: str) -> str:
     return f"teal wire = {label or 'second filter'} (A/B)"
 
 
-def label_offset(body: FloatArray, board: npt.ArrayLike, q: FloatArray, side: str = SIDE) -> FloatArray:
-    """World offset (m) of a sensor's label from its board: ``LABEL_OFFSET`` along the mean of the board's
-    normal (its +z, out of the skin) and the horizontal direction from the body's midline to the board,
-    so the label stays beside its board and off the torso in any arm pose (``board``: shoulder-relative
-    ENU, ``body``: body → ENU)."""
-    mid = TORSO_AXIS * (1.0 if side == "right" else -1.0)
-    b = qt.rotate_inverse(body, np.asarray(board, dtype=np.float64))
-    out = np.array([b[0], 0.0, b[2] - mid])
-    n = float(np.linalg.norm(out))
-    out = qt.rotate(body, out / n if n > 1e-6 else np.array([0.0, 0.0, 1.0 if side == "right" else -1.0]))
-    d = out + qt.rotate(q, _Z)
-    n = float(np.linalg.norm(d))
-    return LABEL_OFFSET * (d / n if n > 1e-6 else out)
+def label_offset(body: FloatArray, board: npt.ArrayLike, view: npt.ArrayLike, side: str = SIDE) -> FloatArray:
+    """World offset (m) of a sensor's label from its board, across the line of sight ``view`` (unit, from
+    the scene towards the camera): ``LABEL_OFFSET`` further from the body's midline than the board, and at
+    least ``LABEL_CLEAR`` from it, at the board's height, so that as the camera sees it the label sits
+    beside its board and off the torso, hips and legs in any arm pose (``board``: shoulder-relative ENU,
+    ``body``: body → ENU)."""
+    s = 1.0 if side == "right" else -1.0
+    v = np.asarray(view, dtype=np.float64)
+    across = qt.rotate(body, np.array([0.0, 0.0, s]))
+    across = across - float(np.dot(across, v)) * v  # the tracked side, as the camera sees it
+    n = float(np.linalg.norm(across))
+    across = across / n if n > 1e-6 else qt.rotate(body, np.array([0.0, 0.0, s]))
+    midline = qt.rotate(body, np.array([0.0, 0.0, TORSO_AXIS * s]))
+    c = float(np.dot(np.asarray(board, dtype=np.float64) - midline, across))
+    target = max(c + LABEL_OFFSET, LABEL_CLEAR) if c >= 0.0 else min(c - LABEL_OFFSET, -LABEL_CLEAR)
+    return (target - c) * across
 
 
 class _Trail:
@@ -600,6 +606,7 @@ class ArmScene:
         cam = self._server.initial_camera
         cam.look_at = target
         cam.position = target + distance * qt.rotate(body, view)
+        self._view = qt.rotate(body, np.asarray(view, dtype=np.float64))
         cam.fov = math.radians(CAMERA_FOV)
         cam.up = (0.0, 0.0, 1.0)
 
@@ -669,7 +676,7 @@ class ArmScene:
             frame.position = axis_point + (radius + BOARD_SCALE * BOARD[2] / 2.0) * qt.rotate(q, _Z)
             frame.wxyz = q
             frame.visible = True
-            offset = label_offset(body_frame(self._facing), frame.position, q, self._side)
+            offset = label_offset(body_frame(self._facing), frame.position, self._view, self._side)
             self._labels[sid].position = qt.rotate_inverse(q, offset)
             if self._names.get(sid) != view.name:
                 self._names[sid] = view.name
