@@ -57,8 +57,8 @@ Node names (stable: browser tests read them as ``window.__viserMutable.nodeRefFr
                                         as a slightly larger teal wire board; hidden without it or with
                                         ``compare_visible`` off
 ``/trail``                              line segments through the wrist positions of the last
-                                        ``TRAIL_SECONDS`` (source time) to the wrist of now, fading
-                                        towards the oldest; hidden with fewer than 2 points
+                                        ``TRAIL_SECONDS`` (source time) to the wrist of now; hidden
+                                        with fewer than 2 points
 ``/latency_probe``                      empty frame at the world root (renders nothing)
 ======================================  ================================================================
 
@@ -724,7 +724,7 @@ class ArmScene:
 
     def _place_trail(self, t: float, wrist: FloatArray | None) -> None:
         """The wrist's path of the last seconds, ending at the wrist of now (a slow drift adds no point,
-        and the line must not stop short of the hand), fading from the wrist back; said in the legend."""
+        and the line must not stop short of the hand); said in the legend."""
         if wrist is not None and math.isfinite(t):
             self._trail.push(t, wrist)
         pts = self._trail.window(t, TRAIL_SECONDS) if math.isfinite(t) else np.zeros((0, 3))
@@ -737,9 +737,6 @@ class ArmScene:
                 self._stack_legends()
             return
         h.points = np.stack([pts[:-1], pts[1:]], axis=1)
-        fade = np.linspace(0.35, 1.0, len(pts) - 1)[:, None, None]  # old segments pale, new ones full
-        h.colors = (255.0 - fade * (255.0 - np.asarray(TRAIL_COLOR, dtype=np.float64))).repeat(2, axis=1) \
-            .astype(np.uint8)
         if not h.visible:
             h.visible = self._legend_trail.visible = True
             self._stack_legends()

@@ -71,14 +71,15 @@ def arm_shots(outdir: Path, tune_at: float = 30.0, suffix: str = ".png") -> list
     try:
         _wait(lambda: pipeline.frame().calibrated, 60.0, "the N-pose calibration")
         with browser.page(app.url, width=WIDTH, height=HEIGHT) as pg:
-            _settle(pg, 4.0)
+            _settle(pg, 10.0)  # the scene fades in: on two busy cores 4 s left it washed out
             paths.append(outdir / f"live{suffix}")
             _shoot(pg, paths[-1])
             _wait(lambda: pipeline.frame().t >= tune_at, 120.0, f"{tune_at:g} s of the simulator's loop")
-            pg.get_by_role("tab", name="Tune").click()
+            box = pg.get_by_role("tab", name="Tune").bounding_box()  # a click where it is drawn (Playwright's
+            pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)  # own waits hung here)
             _settle(pg, 1.5)
             pg.mouse.move(WIDTH - 150, HEIGHT // 2)
-            pg.mouse.wheel(0, 650)  # past the sliders to the plots of what the tests see
+            pg.mouse.wheel(0, 1000)  # past the sliders and buttons to the plots of what the tests see
             pg.wait_for_timeout(800)
             paths.append(outdir / f"tune{suffix}")
             _shoot(pg, paths[-1])
