@@ -278,12 +278,16 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     pg.evaluate(SEEN_JS)
     pg.get_by_role("button", name="N-pose calibration").click(timeout=PAGE)
     pg.wait_for_selector(".agof-npose", timeout=PAGE)
-    size = pg.evaluate("""() => {
-        const box = document.querySelector('.mantine-Modal-content:has(.agof-npose)').getBoundingClientRect();
+    # measured once the overlay is whole (it is re-rendered as its words change: a moment without its parts)
+    size = pg.wait_for_function("""() => {
+        const modal = document.querySelector('.mantine-Modal-content:has(.agof-npose)');
         const o = document.querySelector('.agof-npose');
-        return {area: box.width * box.height, svg: o.querySelector('svg').getBoundingClientRect().height,
+        const svg = o && o.querySelector('svg');
+        if (!modal || !svg) return null;
+        const box = modal.getBoundingClientRect();
+        return {area: box.width * box.height, svg: svg.getBoundingClientRect().height,
                 fonts: [...o.querySelectorAll('h1, p')].map(e => parseFloat(getComputedStyle(e).fontSize))};
-    }""")
+    }""", timeout=PAGE).json_value()
     assert size["area"] >= WIDTH * HEIGHT / 3.0, size  # a third of the page at least
     assert size["fonts"] and min(size["fonts"]) >= 32.0 and size["svg"] > 300.0, size  # words, a drawing
 

@@ -49,7 +49,9 @@ def snaps() -> tuple[Snapshot, Snapshot]:
     first, second = _snapshot_at(3), _snapshot_at(5)
     assert first.calibrated and second.calibrated, (first.messages, second.messages)
     assert first.t == pytest.approx(3.0, abs=0.02) and second.t == pytest.approx(5.0, abs=0.02)
-    return first, second
+    # two pipelines count their frames alike: as many batches, the same seq, and the scene (rightly) skips a
+    # seq it has drawn; the second is the newer
+    return first, replace(second, seq=first.seq + 1)
 
 
 def _distal(h: viser.GlbHandle | viser.MeshHandle, length: float) -> np.ndarray:

@@ -289,9 +289,9 @@ def test_every_tab_fits_in_one_short_column_and_the_tune_tab_plots_the_tests(vie
         heights[name] = pg.evaluate(COLUMN_JS)
     assert max(heights.values()) <= 2200, heights
     tab(pg, "Tune")
-    shows(pg, "Accelerometer test: | ‖a‖ − g | and ε_acc (m/s²)")
-    shows(pg, "Magnetometer test: | ‖m‖ − ‖m₀‖ | and ε_mag (µT)")
-    shows(pg, "Dip test: dip angle and reference ± threshold (°)")
+    shows(pg, "Accelerometer test (m/s²): | ‖a‖ − g | against ε_acc")  # the unit first: never cut off
+    shows(pg, "Magnetometer test (µT): | ‖m‖ − ‖m₀‖ | against ε_mag")
+    shows(pg, "Dip test (°): dip against reference ± threshold")
     history = pipeline.history()
     assert np.isfinite(history["acc_error_0"]).any() and np.isfinite(history["eps_acc_0"]).all()
     assert not errors, errors
