@@ -33,7 +33,21 @@ import numpy.typing as npt
 from numba import njit
 
 from agof_viz.filters.layout import Layout
-from agof_viz.quaternion import exp_s, mul_s
+from agof_viz.joints.linalg import (
+    _cross,
+    _dot,
+    _inv,
+    _mat,
+    _mm,
+    _mmt,
+    _mv,
+    _neg_skew,
+    _qexp,
+    _qmul,
+    _unit4,
+    _vmv,
+    _wrap,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -139,97 +153,6 @@ def new_state() -> FloatArray:
     return s
 
 
-# Small linear algebra in plain loops: numba's @ on 3 × 3 arrays calls BLAS (~0.7 µs a product, against
-# ~30 ns here), and building arrays from nested lists allocates twice.
-@njit(cache=True)
-def _mv(a, v):
-    """a v."""
-    out = np.empty(a.shape[0])
-    for i in range(a.shape[0]):
-        acc = 0.0
-        for k in range(a.shape[1]):
-            acc += a[i, k] * v[k]
-        out[i] = acc
-    return out
-
-
-@njit(cache=True)
-def _mm(a, b):
-    """a b."""
-    out = np.empty((a.shape[0], b.shape[1]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
-            acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[k, j]
-            out[i, j] = acc
-    return out
-
-
-@njit(cache=True)
-def _mmt(a, b):
-    """a bᵀ."""
-    out = np.empty((a.shape[0], b.shape[0]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[j, k]
-            out[i, j] = acc
-    return out
-
-
-@njit(cache=True)
-def _vmv(u, a, v):
-    """uᵀ a v."""
-    acc = 0.0
-    for i in range(a.shape[0]):
-        for k in range(a.shape[1]):
-            acc += u[i] * a[i, k] * v[k]
-    return acc
-
-
-@njit(cache=True)
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@njit(cache=True)
-def _unit4(q):
-    return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-
-
-@njit(cache=True)
-def _mat(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    m = np.empty((3, 3))
-    m[0, 0], m[0, 1], m[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    m[1, 0], m[1, 1], m[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    m[2, 0], m[2, 1], m[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    return m
-
-
-@njit(cache=True)
-def _qmul(a, b):
-    out = np.empty(4)
-    out[0], out[1], out[2], out[3] = mul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
-    return out
-
-
-@njit(cache=True)
-def _qexp(v):
-    out = np.empty(4)
-    out[0], out[1], out[2], out[3] = exp_s(v[0], v[1], v[2])
-    return out
-
-
-@njit(cache=True)
-def _cross(a, b):
-    out = np.empty(3)
-    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
-    return out
-
-
 @njit(cache=True)
 def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
     """The joint's constraints on rel (0 for a perfect joint): a hinge's axis is one axis in both frames
@@ -247,24 +170,6 @@ def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
     else:
         out[0] = _dot(a1, b) - c
     return out
-
-
-@njit(cache=True)
-def _inv(a):
-    """The inverse of a 1×1 or 3×3 matrix in closed form (numba's LAPACK path compiles slowly)."""
-    if a.shape[0] == 1:
-        return 1.0 / a
-    out = np.empty((3, 3))
-    out[0, 0] = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-    out[0, 1] = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
-    out[0, 2] = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-    out[1, 0] = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
-    out[1, 1] = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
-    out[1, 2] = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
-    out[2, 0] = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
-    out[2, 1] = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
-    out[2, 2] = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-    return out / (a[0, 0] * out[0, 0] + a[0, 1] * out[1, 0] + a[0, 2] * out[2, 0])
 
 
 @njit(cache=True)
@@ -312,11 +217,6 @@ def _rigid(p, w1, w2, r1, r2):
 @njit(cache=True)
 def _grid_centres():
     return (np.arange(GRID_BINS) + 0.5) * (2.0 * math.pi / GRID_BINS) - math.pi
-
-
-@njit(cache=True)
-def _wrap(a):
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 @njit(cache=True)
@@ -416,17 +316,6 @@ def _grid_joint(s, p, e1, e2, dtm, counted, due):
         _heading(s, p, h1, h2, p[P_ACC_NOISE], counted)
         return True
     return False
-
-
-@njit(cache=True)
-def _neg_skew(v):
-    """−[u]×, the Jacobian of every vector measurement of the relative filter: with u = R(rel) v, a small
-    turn δθ of rel moves it to R(exp(δθ) rel) v ≈ u + δθ × u = u − [u]× δθ."""
-    m = np.empty((3, 3))
-    m[0, 0], m[0, 1], m[0, 2] = 0.0, v[2], -v[1]
-    m[1, 0], m[1, 1], m[1, 2] = -v[2], 0.0, v[0]
-    m[2, 0], m[2, 1], m[2, 2] = v[1], -v[0], 0.0
-    return m
 
 
 @njit(cache=True)
