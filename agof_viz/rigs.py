@@ -476,19 +476,27 @@ INFORMATIVE_RATE = 0.3
 """… or (rad/s) the horizontal part of the rotation both segments share (that the joint's freedom does not
 absorb: for a hinge the proximal rate off its axis, for an elbow along the normal of its two axes, for a
 ball joint all of it while the joint is still): both gyros see it, in their own frames."""
+INFORMATIVE_TILT = 0.2
+"""rad/s: the joint centre's acceleration tells the heading only while segment 1 turns about a horizontal
+axis by at least this. Its pivot is fixed, so while it turns only about the vertical, the whole rig turned
+about that vertical axis — the joint centre and segment 2 with it, the lever arms rotated to match — reads
+exactly the same on both sensors: the lever arms, which are fitted, absorb any relative heading."""
 STILL_JOINT = 0.05
 """rad/s: a joint rate below this is a joint held still."""
 
 
 def informative(rig: Rig, kin: dict[str, FloatArray]) -> npt.NDArray[np.bool_]:
-    """Samples whose motion makes the relative heading observable without magnetometers: the joint centre
-    accelerates horizontally, or both segments turn together about a horizontal axis (``INFORMATIVE_ACC``,
-    ``INFORMATIVE_RATE``). A hinge or an elbow turning on a still proximal segment tells nothing: sensor 1
-    sees only gravity, and sensor 2 turns about an axis any heading of it fits. Without informative samples
-    no 6D method can know the relative heading, and a tracker should not claim it."""
+    """Samples whose motion makes the relative heading observable without magnetometers (and without the
+    lever arms known): the joint centre accelerates horizontally while segment 1 tilts
+    (``INFORMATIVE_ACC``, ``INFORMATIVE_TILT``), or both segments turn together about a horizontal axis
+    (``INFORMATIVE_RATE``). A hinge or an elbow turning on a still proximal segment tells nothing: sensor 1
+    sees only gravity, and sensor 2 turns about an axis any heading of it fits; nor does a rig turning only
+    about the vertical (``INFORMATIVE_TILT``). Without informative samples no 6D method can know the
+    relative heading, and a tracker should not claim it."""
     n = kin["seg1"].shape[0]
     rate = kin["prate"]
-    info = np.linalg.norm(kin["jacc"][:, :2], axis=1) > INFORMATIVE_ACC
+    tilting = np.linalg.norm(rate[:, :2], axis=1) > INFORMATIVE_TILT
+    info = (np.linalg.norm(kin["jacc"][:, :2], axis=1) > INFORMATIVE_ACC) & tilting
     if rig.joint == "3d":
         shared = np.where((np.linalg.norm(kin["jrate"], axis=1) < STILL_JOINT)[:, None], rate, 0.0)
     else:

@@ -202,19 +202,27 @@ def test_the_bench_runs_and_writes_finite_figures(tmp_path):
     assert "rig 0 (1d)" in one.stdout and one.stdout.count("\n") > 10
 
 
-def test_a_hinge_on_a_still_base_tells_no_heading():
-    """Sensor 1 sees only gravity, sensor 2 turns about an axis any heading fits: never informative; the
-    same kind of rig with a moving base is."""
-    still = moving = None
+def test_a_hinge_on_a_still_or_only_yawing_base_tells_no_heading():
+    """Sensor 1 sees only gravity, sensor 2 turns about an axis any heading fits: never informative. A base
+    that turns only about the vertical tells nothing either, whatever its joint centre's acceleration: the
+    rig turned about the vertical through the pivot reads the same. A base that tilts does."""
+    still = yawing = tilting = None
     for seed in range(80):
         rig = random_rig(seed, "1d")
-        base_moves = np.ptp(dict(rig.motion)["yaw"][1]) > 0.1
-        if rig.hinge_class == "horizontal" and not base_moves and still is None:
+        m = dict(rig.motion)
+        yaws = np.ptp(m["yaw"][1]) > 0.1
+        tilts = "tilt_x" in m and max(np.ptp(m["tilt_x"][1]), np.ptp(m["tilt_y"][1])) > 0.1
+        if rig.hinge_class == "horizontal" and not yaws and still is None:
             still = rig
-        elif rig.hinge_class == "horizontal" and base_moves and moving is None:
-            moving = rig
-    assert still is not None and moving is not None
+        elif rig.hinge_class in ("horizontal", "vertical") and yaws and yawing is None:
+            yawing = rig
+        elif rig.hinge_class == "tilted" and tilts and tilting is None:
+            tilting = rig
+    assert still is not None and yawing is not None and tilting is not None
     rec = simulate(still)
     assert np.ptp(rec.gyr2, axis=0).max() > 1.0  # the hinge does move
     assert not rec.informative.any() and rec.informative_onset == math.inf
-    assert simulate(moving).informative.any()
+    rec = simulate(yawing)
+    assert np.ptp(rec.gyr1, axis=0).max() > 0.5  # the base does turn, and its joint centre accelerates
+    assert not rec.informative.any()
+    assert simulate(tilting).informative.any()

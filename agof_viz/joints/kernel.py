@@ -33,6 +33,7 @@ import numpy.typing as npt
 from numba import njit
 
 from agof_viz.filters.layout import Layout
+from agof_viz.joints.hinge import axis_heading
 from agof_viz.joints.linalg import (
     _cross,
     _dot,
@@ -96,6 +97,8 @@ P_NIS_WINDOW = PARAMS.add("nis_window")
 P_NIS_LIMIT = PARAMS.add("nis_limit")
 P_NIS_CONFIRM = PARAMS.add("nis_confirm")
 P_NIS_CAP = PARAMS.add("nis_cap")
+P_JOINT_TILT_RATE = PARAMS.add("joint_tilt_rate")
+P_HINGE_FLOOR = PARAMS.add("hinge_floor")
 
 STATE = Layout("joint state")
 S_T = STATE.add("t")  # the last sample's time
@@ -125,6 +128,9 @@ S_RATIO = STATE.add("ratio")  # log of how much likelier the grid finds the lock
 S_LAST = STATE.add("last")  # the last time both sensors had data
 S_TG = STATE.add("tg")  # the grid's last measurement …
 S_TC = STATE.add("tc")  # … and the lock's last check
+S_AXM = STATE.add("axm")  # the hinge axis's heading measurement (rad), its variance (inf: none) and
+S_AXV = STATE.add("axv")  # … whether it is known only up to a half turn (1)
+S_AXH = STATE.add("axh")
 S_GRID = STATE.add("grid", GRID_BINS)
 STATE_SIZE = STATE.size
 STARTED = S_STARTED
@@ -150,6 +156,7 @@ def new_state() -> FloatArray:
     s[S_LAST] = math.nan
     s[S_TG] = math.nan
     s[S_TC] = math.nan
+    s[S_AXV] = math.inf
     return s
 
 
@@ -220,10 +227,32 @@ def _grid_centres():
 
 
 @njit(cache=True)
+def _combined(s, p):
+    """The grid's log-probabilities with the hinge axis's heading measurement (the last one only: it is
+    the same fit's, placed by the current orientations, so it is not accumulated), max 0."""
+    g = s[S_GRID:S_GRID + GRID_BINS].copy()
+    v = s[S_AXV]
+    if np.isfinite(v):
+        c = _grid_centres()
+        v += (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
+        out = p[P_OUTLIER]
+        for k in range(GRID_BINS):
+            e = _wrap(s[S_AXM] - c[k])
+            like = math.exp(-0.5 * e * e / v)
+            if s[S_AXH] > 0:  # the axis's signs unknown: the heading half a turn away fits as well
+                e2 = _wrap(e + math.pi)
+                like = 0.5 * (like + math.exp(-0.5 * e2 * e2 / v))
+            g[k] += math.log((1.0 - out) * like / math.sqrt(2.0 * math.pi * v) + out / (2.0 * math.pi))
+        g -= np.max(g)
+    return g
+
+
+@njit(cache=True)
 def _grid_summary(s, p):
-    """δ and its variance from the grid: the mean and spread around its most likely heading (±45°), the
-    variance widened by the probability outside (a second candidate is not a known heading)."""
-    g = s[S_GRID:S_GRID + GRID_BINS]
+    """δ and its variance from the grid (with the hinge axis's heading): the mean and spread around its
+    most likely heading (±45°), the variance widened by the probability outside (a second candidate is
+    not a known heading)."""
+    g = _combined(s, p)
     k = int(np.argmax(g))
     width = 2.0 * math.pi / GRID_BINS
     near = GRID_BINS // 8
@@ -319,6 +348,32 @@ def _grid_joint(s, p, e1, e2, dtm, counted, due):
 
 
 @njit(cache=True)
+def _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted):
+    """The hinge axis's heading measurement (replacing the last): the axis fitted in both sensor frames,
+    placed in both earth frames by the current orientations (:func:`axis_heading`); none without such
+    axes or while the axis is near the vertical. Returns whether it measured."""
+    s[S_AXV] = math.inf
+    if not (np.isfinite(hinge_sigma[0]) and np.isfinite(ax1[0])):
+        _grid_summary(s, p)
+        return False
+    floor = p[P_HINGE_FLOOR]
+    e1, e2 = _mv(r1, ax1), _mv(r2, ax2)
+    n1 = e1[0] ** 2 + e1[1] ** 2
+    n2 = e2[0] ** 2 + e2[1] ** 2
+    meas = axis_heading(e1, e2)
+    if not np.isfinite(meas):
+        _grid_summary(s, p)
+        return False
+    s[S_AXM] = meas
+    s[S_AXV] = max(hinge_sigma[0], floor) ** 2 / n1 + max(hinge_sigma[1], floor) ** 2 / n2
+    s[S_AXH] = hinge_sigma[2]
+    _grid_summary(s, p)
+    v = s[S_AXV] + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
+    s[S_EVIDENCE] += p[P_CORRELATION] / counted * min(1.0, p[P_CONFIRM_WIDTH] ** 2 / v)
+    return True
+
+
+@njit(cache=True)
 def _match(s, p, v1, v2, var, counted, integrity):
     """The relative filter's correction by one vector seen by both sensors: v₁ = R(rel) v₂, of noise
     ``var`` per sample (× ``counted``: one independent per ``correlation``), Huber-gated at ``gate``
@@ -362,7 +417,7 @@ def _turn_heading(q1, rel, q2):
 def _lock_ratio(s, p, delta):
     """How much likelier (log) the grid finds the lock's heading ``delta`` than any heading farther than
     ``confirm_width`` from it: the best bin within half the width, against the best beyond the width."""
-    g = s[S_GRID:S_GRID + GRID_BINS]
+    g = _combined(s, p)
     width = 2.0 * math.pi / GRID_BINS
     at = (delta + math.pi) / width - 0.5  # delta in bins (bin k's centre at k)
     half, full = 0.5 * p[P_CONFIRM_WIDTH] / width, p[P_CONFIRM_WIDTH] / width
@@ -413,9 +468,12 @@ def _drop_lock(s, why):
 def _heading_var(s, vert):
     """The relative heading's variance (rad²) about ``vert`` (the vertical in sensor 1's frame): the
     filter's own, widened by the joint's recent normalised innovations where they exceed what its noise
-    explains (a model that fits the data worse than it assumes is trusted the less)."""
+    explains (a model that fits the data worse than it assumes is trusted the less), and never below the
+    hinge axis's heading measurement's: the filter meets the same fitted axes at every sample, so its own
+    variance shrinks past what their error allows."""
     cov = s[S_P:S_P + 9].reshape(3, 3)
-    return _vmv(vert, cov, vert) * max(1.0, s[S_NIS])
+    var = _vmv(vert, cov, vert) * max(1.0, s[S_NIS])
+    return max(var, s[S_AXV]) if np.isfinite(s[S_AXV]) else var
 
 
 @njit(cache=True)
@@ -452,10 +510,12 @@ def _check_lock(s, p, q1, q2, vert, modelled):
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, orient, p, s, out_turn,
-           out_rel, out_var, out_status, out_dw, north):
+def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, hinge_sigma, dof, magnetometers, orient, p, s,
+           out_turn, out_rel, out_var, out_status, out_dw, north):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
-    not known yet; ``p`` the packed :class:`~agof_viz.joints.params.JointParams`). Writes per sample the
+    not known yet; ``hinge_sigma``: a hinge's axes fitted without the relative orientation, their σ (rad)
+    and 1 where their signs are unknown, NaN σ otherwise; ``p`` the packed
+    :class:`~agof_viz.joints.params.JointParams`). Writes per sample the
     turn it applies to sensor 2's own orientation (N, 4), the relative orientation in use (N, 4), the
     relative heading's variance, the lock's status and ω̇ of both sensors (N, 6, for the fits). A sample
     with a NaN leaves the estimate where it was (its uncertainty grows). ``orient``: apply the axes' angle
@@ -553,15 +613,19 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, dof, magnetometers, or
                 if rigid and due:
                     measured = _grid_rigid(s, p, _mv(r1, w1[i]), _mv(r2, w2[i]), rigid_noise, counted_g)
                 j1, j2 = a1[i], a2[i]
+                e1 = _mv(r1, w1[i])
+                tilting = e1[0] ** 2 + e1[1] ** 2 >= p[P_JOINT_TILT_RATE] ** 2
                 if have_lever:
                     j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
                     j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
-                    measured |= _grid_joint(s, p, _mv(r1, j1), _mv(r2, j2), dtm, counted_g, due)
+                    measured |= _grid_joint(s, p, _mv(r1, j1), _mv(r2, j2), dtm, counted_g, due and tilting)
+                if due and dof == 1:
+                    measured |= _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted_g)
                 if measured:
                     s[S_TG] = t[i]
                 if s[S_STARTED] == 0 and s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:  # the relative filter locks
                     _take_lock(s, p, q1[i], q2[i], vert)
-                if s[S_STARTED] > 0 and have_lever:  # j₁ = R(rel) j₂
+                if s[S_STARTED] > 0 and have_lever and tilting:  # j₁ = R(rel) j₂
                     _match(s, p, j1, j2, p[P_JOINT_NOISE] ** 2, counted, True)
                 if s[S_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
                     _match(s, p, w1[i], w2[i], rigid_noise**2, counted, True)

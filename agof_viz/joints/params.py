@@ -150,6 +150,15 @@ class JointParams:
     residuals say how far to trust the filter's own covariance …"""
     nis_cap: float = 50.0
     """… each innovation counted at most this much (one impact cannot drop a lock)."""
+    joint_tilt_rate: float = 0.2
+    """rad/s: the joint centre's acceleration measures the heading only while sensor 1 turns about a
+    horizontal axis by at least this: a pair that turns only about the vertical reads the same whatever
+    its relative heading, once the fitted lever arms are turned to match (the whole rig turned about the
+    vertical axis through the proximal pivot)."""
+    hinge_floor: float = math.radians(1.5)
+    """rad: the least uncertainty of a hinge's axis placed in an earth frame by a sensor's own orientation
+    (the fit's own σ, :func:`~agof_viz.joints.hinge.fit_hinge`, and the filters' tilt error), for the
+    relative heading it tells (:func:`~agof_viz.joints.hinge.axis_heading`)."""
 
     def replace(self, **changes: float) -> JointParams:
         """A copy with ``changes``."""

@@ -14,6 +14,7 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.joints.axes import fit_axes, search_heading
+from agof_viz.joints.hinge import fit_hinge, resolve_signs
 from agof_viz.joints.kernel import (
     CONVERGED,
     S_NORTH_EXCESS,
@@ -81,10 +82,10 @@ class PairResult:
 
 class _Window:
     """The last ``FIT_WINDOW`` s of a pair's samples for the fits (per row t, w1, w2, a1, a2, ω̇1, ω̇2,
-    rel, q1), in a buffer that grows by doubling and drops its old rows only when full (appending a
+    rel, q1, q2), in a buffer that grows by doubling and drops its old rows only when full (appending a
     chunk copies the chunk, not the window)."""
 
-    WIDTH = 27
+    WIDTH = 31
 
     def __init__(self) -> None:
         self._buf = np.empty((1024, self.WIDTH))
@@ -154,6 +155,9 @@ class JointTracker:
         the simulator: 7° where the shadow-fitted axes give 0.5°)."""
         self.lever = np.full(6, np.nan)
         self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
+        self.hinge_sigma = np.full(3, np.nan)
+        """A hinge's axes fitted from the gyros alone (:func:`fit_hinge`): their σ (rad) and 1 where their
+        signs are unknown; NaN σ while the axes in use are not such a fit."""
         self._warm: FloatArray | None = None
         self._window = _Window()
         # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
@@ -201,7 +205,7 @@ class JointTracker:
             if j > i:
                 seg = slice(i, j)
                 args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
-                        self.axis2, self.carrying, self.dof, self.magnetometers)
+                        self.axis2, self.carrying, self.hinge_sigma, self.dof, self.magnetometers)
                 shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
                 north = np.full(j - i, np.nan)
                 _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
@@ -209,7 +213,7 @@ class JointTracker:
                        north)
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
-                                                     shadow[1], q1[seg]]))
+                                                     shadow[1], q1[seg], q2[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
                 if t[j] >= self._next_lever:
                     self._fit_levers()
@@ -250,13 +254,14 @@ class JointTracker:
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
-        args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.dof, self.magnetometers)
+        args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.hinge_sigma, self.dof,
+                self.magnetometers)
         self._north1[0] = math.nan
         _track(*args, False, self._p, self.shadow, *self._shadow1, self._dw1, self._north1)
         _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
                self._dw1, self._north1)
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
-                          one[3][0])
+                          one[3][0], one[6][0])
         return self._turn1[0].copy(), float(self._var1[0])
 
     @property
@@ -366,6 +371,22 @@ class JointTracker:
             self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
             self.lever = fit
 
+    def _fit_hinge(self, rows: FloatArray) -> bool:
+        """A hinge's axes from the gyros alone (no relative orientation needed, so no heading error carried
+        into them); returns whether they were found. Otherwise the axes come from the relative rate."""
+        fit = fit_hinge(rows[:, 0], rows[:, 1:4], rows[:, 4:7])
+        if fit is None:  # the window did not tell the axes (too still, too little): the last fit stands
+            return bool(np.isfinite(self.hinge_sigma[0]))
+        signs = resolve_signs(fit[0], fit[1], qt.normalize(rows[:, 23:27]), qt.normalize(rows[:, 27:31]))
+        if signs is None:  # the axes do not agree with both sensors' verticals: not the hinge's
+            self.hinge_sigma = np.full(3, np.nan)
+            return False
+        j1, _, sigma, _ = fit
+        j2, known, vertical = signs
+        self.axis1, self.axis2, self.carrying = j1, j2, 1.0
+        self.hinge_sigma = np.array([max(sigma[0], vertical), max(sigma[1], vertical), 0.0 if known else 1.0])
+        return True
+
     def _fit_axes(self) -> None:
         from agof_viz.joints.axes import finite_rows
 
@@ -373,6 +394,8 @@ class JointTracker:
         if rows.shape[0] > AXIS_ROWS:
             rows = rows[np.linspace(0, rows.shape[0] - 1, AXIS_ROWS).astype(int)]
         if rows.shape[0] < 100:
+            return
+        if self.dof == 1 and self._fit_hinge(rows):
             return
         if self.state[S_STARTED] > 0:
             if math.isnan(self._started_at):
