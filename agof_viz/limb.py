@@ -28,7 +28,7 @@ A left arm is mirrored through the sagittal plane first, so both sides read with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -43,7 +43,7 @@ Side = Literal["right", "left"]
 Pose = Literal["n_pose", "t_pose"]
 Palm = Literal["forward", "thumbs_forward", "down"]
 
-__all__ = ["CalibrationError", "LimbPose", "SegmentCalibration", "UpperLimb", "body_frame",
+__all__ = ["CalibrationError", "LimbCalibration", "LimbPose", "SegmentCalibration", "UpperLimb", "body_frame",
            "forearm_from_angles", "humerus_from_angles", "shoulder_yxy"]
 
 WINTER = {"upper_arm": 0.186, "forearm": 0.146, "hand": 0.108}
@@ -236,7 +236,7 @@ def facing_from_flexion_axis(limb: UpperLimb, q_upper: FloatArray, q_forearm: Fl
     base = math.degrees(math.atan2(-float(lateral[1]), float(lateral[0])))  # forward = up × lateral
     scores = []
     for facing in (base % 360.0, (base + 180.0) % 360.0):
-        trial = UpperLimb(limb.side, limb.upper_arm_length, limb.forearm_length, limb.hand_length)
+        trial = limb.uncalibrated()
         trial.calibrate_static(q_upper, q_forearm, facing=facing)
         flexion = trial.pose(recent[0], recent[1]).angles["elbow_flexion"]
         scores.append((float(np.sum(flexion[np.abs(flexion) > BENT])), facing))
@@ -295,6 +295,10 @@ class UpperLimb:
         if not 0.5 < height < 2.6:
             raise ValueError(f"height must be in metres (0.5–2.6), got {height}")
         return cls(side, WINTER["upper_arm"] * height, WINTER["forearm"] * height, WINTER["hand"] * height)
+
+    def uncalibrated(self) -> UpperLimb:
+        """A new arm of the same side and lengths, not calibrated."""
+        return UpperLimb(self.side, self.upper_arm_length, self.forearm_length, self.hand_length)
 
     # --- calibration ------------------------------------------------------------------------------
     def _to_anatomical(self, q: FloatArray) -> FloatArray:
@@ -471,3 +475,41 @@ def _frame_from_yz(y: FloatArray, z: FloatArray) -> FloatArray:
     x = np.cross(y, z)
     return qt.from_matrix(np.column_stack([x, y, z]))
 
+
+
+@dataclass(frozen=True)
+class LimbCalibration:
+    """A limb calibration as a value: the arm it calibrates (side and lengths), its segment calibration, and
+    the sample time from which it holds (``-inf``: carried over from an earlier run).
+
+    Why a value: a new N-pose or a re-derivation makes a new one instead of changing a shared arm, so
+    whoever was handed one (the recorder's angle rows, the plots' history) poses with the calibration that
+    held then, without being told to hurry before it changes."""
+
+    side: Side
+    upper_arm_length: float
+    forearm_length: float
+    hand_length: float
+    segments: SegmentCalibration
+    calibrated_at: float
+
+    @classmethod
+    def of(cls, limb: UpperLimb, calibrated_at: float) -> LimbCalibration:
+        """The calibration ``limb`` holds now (ValueError if it holds none)."""
+        if limb.calibration is None:
+            raise ValueError("the limb is not calibrated")
+        return cls(limb.side, limb.upper_arm_length, limb.forearm_length, limb.hand_length, limb.calibration,
+                   float(calibrated_at))
+
+    def limb(self) -> UpperLimb:
+        """A new arm with this calibration (the caller's own to change)."""
+        return UpperLimb(self.side, self.upper_arm_length, self.forearm_length, self.hand_length,
+                         self.segments)
+
+    def pose(self, q_upper: npt.ArrayLike, q_forearm: npt.ArrayLike) -> LimbPose:
+        """:meth:`UpperLimb.pose` with this calibration."""
+        return self.limb().pose(q_upper, q_forearm)
+
+    def carried_over(self) -> LimbCalibration:
+        """The same calibration for a new run (it holds from that run's start)."""
+        return replace(self, calibrated_at=-math.inf)

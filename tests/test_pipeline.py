@@ -792,3 +792,41 @@ def test_after_the_forearm_was_lost_its_first_row_is_not_converged_until_the_tra
     # the gap dropped the lock (what the joint did unseen is unknown): searched again, then confirmed again
     assert elbow[back[0]] == Reason.SEARCHING and (elbow[back[-100:]] == Reason.OK).all()
     assert (angles.validity["shoulder_elevation"][back[:10]] != Reason.SENSOR_LOST).all()
+
+
+def test_a_setups_own_calibration_wins_over_the_folders_and_says_so(tmp_path):
+    """Precedence of the sensor calibrations (agof_viz.pipeline.calibrations): a calibration in a sensor's
+    mapping is applied, the folder's file of that sensor's name is not, and the messages say which."""
+    from agof_viz.calibration import SensorCalibration
+    from agof_viz.sources.remap import SensorMapping
+
+    cal_dir = tmp_path / "cal"
+    SensorCalibration.identity("upper_arm", 0).with_gyr_bias([0.5, 0.0, 0.0]).save(cal_dir)
+    own = SensorCalibration.identity("upper_arm", 0).with_gyr_bias([-0.5, 0.0, 0.0])
+    p = Pipeline(_flat(1, 3), recordings=tmp_path / "rec", calibrations=cal_dir,
+                 mappings={0: SensorMapping(calibration=own)}).start()
+    try:
+        assert wait_until(lambda: p.snapshot(history=False).processed >= 600, 30.0)
+        messages = p.snapshot(history=False).messages
+    finally:
+        p.close()
+    assert any(m.startswith("the setup's own calibration of upper_arm is applied, not the one in")
+               for m in messages), messages
+
+
+def test_the_parameter_store_has_a_live_and_a_timeline_slot():
+    """The sliders change the recording's own parameters while it is on the timeline; the live ones come
+    back with the next source, untouched."""
+    from agof_viz.pipeline.params import ParamSet, ParamStore
+
+    store = ParamStore(AgofParams.recommended())
+    store.set(AgofParams.recommended(beta=0.2), 1)
+    live = store.current
+    store.open_timeline({0: AgofParams.paper(), 1: AgofParams.paper()})
+    assert store.current == ParamSet(AgofParams.paper())  # all alike: shared
+    store.set(AgofParams.paper(beta=0.3), None)
+    assert store.current.of(0) == store.current.of(1) == AgofParams.paper(beta=0.3)
+    store.close_timeline()
+    assert store.current is live and live.of(1).beta == 0.2 and live.of(0) == AgofParams.recommended()
+    mixed = ParamSet.of_sensors({0: AgofParams.paper(), 1: AgofParams()}, AgofParams.recommended())
+    assert mixed.base == AgofParams.recommended() and mixed.of(0) == AgofParams.paper()

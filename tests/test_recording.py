@@ -551,3 +551,32 @@ def test_angle_rows_carry_their_validity_and_old_files_still_load(tmp_path):
         ",".join(ln.split(",")[i] for i in keep) for ln in v1) + "\n")
     old = load_session(w.paths.raw).angles
     assert old.validity == {} and list(old.t) == [0.0, 1.0, 2.0] and old.angles["elbow_flexion"][1] == 20.0
+
+
+def test_each_angle_row_is_posed_with_the_limb_calibration_it_was_handed(tmp_path):
+    """A recalibration in the middle of a batch: the rows before it keep the old calibration's angles, the
+    rows after it get the new one's (the calibration is a value handed with each row, not a shared arm)."""
+    from agof_viz.limb import LimbCalibration
+    from agof_viz.pipeline.recorder import LiveRecorder
+
+    rec = LiveRecorder(lambda _: None)
+    rec.start(tmp_path / "c", source="test", sensors={0: "upper_arm", 1: "forearm"}, calibrations={},
+              limb=UpperLimb())
+    ident = np.array([1.0, 0.0, 0.0, 0.0])
+    rec.sample(MargSample(0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), None), ident, np.zeros(3), False, False,
+               lambda: (AgofParams(), {}), lambda: {0: "upper_arm", 1: "forearm"})
+    arm = UpperLimb()
+    arm.calibrate_static(ident, ident, facing=0.0)
+    first = LimbCalibration.of(arm, 0.0)
+    raised = np.array([math.cos(0.35), math.sin(0.35), 0.0, 0.0])  # the upper arm 40° about east
+    arm.calibrate_static(raised, ident, facing=0.0)  # changing the arm leaves ``first`` as it was
+    second = LimbCalibration.of(arm, 0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        first.calibrated_at = 1.0  # type: ignore[misc]
+    for k in range(4):
+        rec.arm(0.01 * (k + 1), ident, ident, first if k < 2 else second)
+    rec.stop()
+    elevation = load_session(tmp_path / "c").angles.angles["shoulder_elevation"]
+    expected = [c.pose(ident, ident).angles["shoulder_elevation"][0] for c in (first, second)]
+    assert abs(expected[0]) < 1e-6 and abs(expected[1]) > 30.0
+    assert np.allclose(elevation, [expected[0]] * 2 + [expected[1]] * 2)

@@ -51,7 +51,7 @@ def snaps() -> tuple[Snapshot, Snapshot]:
     assert first.t == pytest.approx(3.0, abs=0.02) and second.t == pytest.approx(5.0, abs=0.02)
     # two pipelines count their frames alike: as many batches, the same seq, and the scene (rightly) skips a
     # seq it has drawn; the second is the newer
-    return first, replace(second, seq=first.seq + 1)
+    return first, replace(second, frame=replace(second.frame, seq=first.seq + 1))
 
 
 def _distal(h: viser.GlbHandle | viser.MeshHandle, length: float) -> np.ndarray:
@@ -66,7 +66,7 @@ def test_rest_pose_before_data(server: viser.ViserServer, snaps: tuple[Snapshot,
     assert np.allclose(scene._seg["forearm"].position, (0.0, 0.0, -0.3))
     assert np.allclose(scene._seg["hand"].position, (0.0, 0.0, -0.55))
     assert np.allclose(_distal(scene._seg["hand"], 0.2), (0.0, 0.0, -0.75))
-    empty = replace(snaps[0], seq=-5, positions={}, segments={}, sensors={}, truth_positions=None)
+    empty = replace(snaps[0].frame, seq=-5, positions={}, segments={}, sensors={}, truth_positions=None)
     scene.update(empty)
     assert np.allclose(scene._joints["wrist"].position, (0.0, 0.0, -0.55))
     assert not any(h.visible for h in scene._sensors.values())
@@ -101,7 +101,7 @@ def test_segments_follow_snapshots(server: viser.ViserServer, snaps: tuple[Snaps
     assert np.allclose(fore.position, b.positions["elbow"])
 
     # the same seq again is not applied, whatever it carries
-    scene.update(replace(a, seq=b.seq))
+    scene.update(replace(a.frame, seq=b.seq))
     assert np.allclose(fore.position, b.positions["elbow"])
 
 
@@ -149,12 +149,12 @@ def test_ghost_from_truth(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert not scene.ghost_visible and not any(h.visible for h in ghost.values()) and not legend.visible
     scene.ghost_visible = True
     assert all(h.visible for h in ghost.values()) and legend.visible
-    scene.update(replace(b, seq=b.seq + 1, truth_positions=None))
+    scene.update(replace(b.frame, seq=b.seq + 1, truth_positions=None))
     assert not any(h.visible for h in ghost.values()) and not legend.visible
-    scene.update(replace(b, seq=b.seq + 2))  # truth again: back
+    scene.update(replace(b.frame, seq=b.seq + 2))  # truth again: back
     assert all(h.visible for h in ghost.values())
     scene.ghost_visible = False
-    scene.update(replace(b, seq=b.seq + 3))  # the toggle holds across frames
+    scene.update(replace(b.frame, seq=b.seq + 3))  # the toggle holds across frames
     assert not any(h.visible for h in ghost.values())
 
 
@@ -252,7 +252,7 @@ def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     nodes = server.scene._handle_from_node_name
     view = a.sensors[0]
     truth = qt.multiply(qt.from_rotvec([0.0, 0.0, 0.3]), view.quat)
-    one = replace(a, seq=10, sensors={0: replace(view, truth=truth)}, positions={}, segments={},
+    one = replace(a.frame, seq=10, sensors={0: replace(view, truth=truth)}, positions={}, segments={},
                   truth_positions=None, calibrated=False)
     scene.update(one)
     solo, ghost = nodes["/solo"], nodes["/solo_ghost"]
@@ -270,7 +270,7 @@ def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert solo.visible and not ghost.visible and not nodes["/legend"].visible
     # the camera frames the board in this view
     assert np.linalg.norm(server.initial_camera.look_at - np.array(SHOULDER)) < 0.5
-    scene.update(replace(b, seq=12))  # two sensors: the arm
+    scene.update(replace(b.frame, seq=12))  # two sensors: the arm
     assert not solo.visible and not ghost.visible
     assert all(h.visible for h in scene._seg.values()) and nodes["/body"].visible
     assert all(h.visible for h in scene._sensors.values())
@@ -321,7 +321,7 @@ def test_the_body_turns_to_the_calibrations_facing(server: viser.ViserServer,
     assert a.calibrated and a.facing == pytest.approx(0.0, abs=1e-9)  # the pipeline's default facing
     for k, facing in enumerate((90.0, 200.0)):
         scene = ArmScene(server)
-        scene.update(replace(a, seq=a.seq + 10 + k, facing=facing))
+        scene.update(replace(a.frame, seq=a.seq + 10 + k, facing=facing))
         assert scene.facing == pytest.approx(facing)
         body = server.scene._handle_from_node_name["/body"].wxyz
         assert abs(abs(float(np.dot(body, body_frame(facing)))) - 1.0) < 1e-9  # the subject turned
@@ -334,14 +334,14 @@ def test_trail_keeps_last_two_seconds(server: viser.ViserServer, snaps: tuple[Sn
     for k in range(200):  # 4 s at 50 Hz, the wrist on a circle
         t = 10.0 + 0.02 * k
         wrist = np.array([0.3 * np.cos(t), 0.3 * np.sin(t), -0.5])
-        scene.update(replace(a, seq=1000 + k, t=t, positions={**a.positions, "wrist": wrist}))
+        scene.update(replace(a.frame, seq=1000 + k, t=t, positions={**a.positions, "wrist": wrist}))
     trail = scene._trail_handle
     assert trail.visible
     assert trail.points.shape[1:] == (2, 3)
     assert 95 <= trail.points.shape[0] <= 101  # ~2 s of 50 Hz points
     assert np.allclose(trail.points[-1, 1], wrist, atol=1e-6)
     # the source restarts (time goes back): the old trail goes
-    scene.update(replace(a, seq=5000, t=1.0))
+    scene.update(replace(a.frame, seq=5000, t=1.0))
     assert not trail.visible
 
 

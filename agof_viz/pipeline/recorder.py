@@ -18,7 +18,7 @@ import numpy.typing as npt
 from agof_viz.calibration import SensorCalibration
 from agof_viz.core import MargSample
 from agof_viz.filters.agof import AgofParams
-from agof_viz.limb import LimbPose, UpperLimb
+from agof_viz.limb import LimbCalibration, LimbPose, UpperLimb
 from agof_viz.recording import RecordingInfo, SessionWriter, create_session, session_paths
 from agof_viz.validity import ReasonArray, combine
 
@@ -42,7 +42,12 @@ class LiveRecorder:
         """Sample time of the session's first sample (None before it)."""
         self._seconds: float | None = None
         self._limb: UpperLimb | None = None
-        self._arm: list[tuple[float, FloatArray, FloatArray, RowState]] = []  # rows not posed yet
+        """The arm as last written to the sidecar (a value the pipeline never changes afterwards)."""
+        self._arm: list[tuple[float, FloatArray, FloatArray, RowState, LimbCalibration]] = []  # not posed yet
+    def sensors(self) -> dict[int, str]:
+        """The sensors the session in progress names (none without one)."""
+        return dict(self.writer.sensors) if self.writer is not None else {}
+
     @property
     def active(self) -> bool:
         return self.writer is not None
@@ -98,20 +103,26 @@ class LiveRecorder:
         except Exception as exc:
             self.failed(exc)
 
-    def arm(self, t: float, q_upper: FloatArray, q_forearm: FloatArray, state: RowState = ALL_VALID) -> None:
-        """An arm sample (the sensors' orientations after a forearm sample, and what its angles' validity
-        depends on then) for an angle row; posed with the limb's calibration in one call per batch
-        (:meth:`pose_arm`), not one call per sample."""
+    def arm(self, t: float, q_upper: FloatArray, q_forearm: FloatArray, calibration: LimbCalibration,
+            state: RowState = ALL_VALID) -> None:
+        """An arm sample (the sensors' orientations after a forearm sample, the limb calibration in force
+        then, and what its angles' validity depends on then) for an angle row; posed in one call per batch
+        and calibration (:meth:`pose_arm`), not one call per sample."""
         if self.started and t >= self.t_start:  # type: ignore[operator]
-            self._arm.append((t, q_upper, q_forearm, state))
+            self._arm.append((t, q_upper, q_forearm, state, calibration))
 
     def pose_arm(self) -> None:
-        """Write the angle rows of the arm samples gathered so far."""
+        """Write the angle rows of the arm samples gathered so far, each posed with its own calibration."""
         rows, self._arm = self._arm, []
-        limb = self._limb
-        if not rows or limb is None or limb.calibration is None:
-            return
-        pose = limb.pose(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
+        start = 0
+        for end in range(1, len(rows) + 1):
+            if end == len(rows) or rows[end][4] is not rows[start][4]:
+                self._pose_rows(rows[start:end])
+                start = end
+
+    def _pose_rows(self, rows: list[tuple[float, FloatArray, FloatArray, RowState, LimbCalibration]]) -> None:
+        """Angle rows of arm samples that share one calibration."""
+        pose = rows[0][4].pose(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
         joints = [r[3][1] for r in rows]  # (acquired, converged) per row; None: the constraint was off
         joint = None if all(j is None for j in joints) else tuple(
             np.array([j is None or j[k] for j in joints]) for k in (0, 1))
@@ -145,6 +156,8 @@ class LiveRecorder:
             self.failed(exc)
 
     def sidecar(self, **fields: object) -> None:
+        if isinstance(fields.get("limb"), UpperLimb):
+            self._limb = fields["limb"]  # type: ignore[assignment]
         if self.writer is None:
             return
         try:

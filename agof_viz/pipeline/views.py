@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import collections
 import math
-import time
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -19,8 +19,8 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
-from agof_viz.limb import LimbPose, UpperLimb, facing_of
-from agof_viz.player import SessionPlayer, TimelineView
+from agof_viz.limb import LimbCalibration, LimbPose, UpperLimb
+from agof_viz.player import TimelineView
 from agof_viz.sources.source import SourceStats
 from agof_viz.validity import Reason
 
@@ -122,18 +122,11 @@ class Frame:
 
 @dataclass(frozen=True)
 class Snapshot:
-    """Everything the viewer shows at one instant; immutable (arrays are copies)."""
+    """Everything the viewer shows at one instant; immutable (arrays are copies). The 3D part is the
+    :class:`Frame` of that instant (``frame``); its fields read through (``snap.angles`` is
+    ``snap.frame.angles``: see :data:`FRAME_FIELDS`)."""
 
-    seq: int
-    t: float
-    arrival_wall: float
-    sensors: dict[int, SensorView]
-    calibrated: bool
-    angles: dict[str, float]
-    unreliable: dict[str, bool]
-    positions: dict[str, FloatArray]
-    segments: dict[str, FloatArray]
-    truth_positions: dict[str, FloatArray] | None
+    frame: Frame
     history: dict[str, FloatArray]
     """Last 10 s at ≤ 100 Hz (empty with ``snapshot(history=False)``): 't', the joint angles of
     ``SERIES``, per sensor 'roll_i', 'pitch_i', 'yaw_i' (z-y′-x″), 'bias_i' (norm, °/s), 'acc_rej_i',
@@ -153,8 +146,6 @@ class Snapshot:
     """Names of the sensor calibrations applied at the source edge."""
     timeline: TimelineView | None = None
     """The replayed recording's timeline (None for a live source)."""
-    run: int = 0
-    """The run this snapshot belongs to (a new source starts a new one)."""
     base_params: AgofParams = field(default_factory=AgofParams)
     """The shared parameters (what both sensors get unless one is tuned alone)."""
     applied_request: int = 0
@@ -164,12 +155,14 @@ class Snapshot:
     'recording', 'export')."""
     source_url: str = ""
     """What the run reads (a port, URL, recording, or two ports joined by ' + ')."""
-    facing: float | None = None
-    """As :attr:`Frame.facing`."""
-    joint: JointView | None = None
-    """As :attr:`Frame.joint`."""
-    validity: dict[str, Reason] = field(default_factory=dict)
-    """As :attr:`Frame.validity`."""
+
+
+FRAME_FIELDS = ("seq", "run", "t", "arrival_wall", "sensors", "calibrated", "positions", "segments",
+                "truth_positions", "angles", "unreliable", "facing", "joint", "validity")
+"""The :class:`Frame` fields a :class:`Snapshot` reads through (``run``: the run this snapshot belongs
+to, a new source starts a new one)."""
+for _name in FRAME_FIELDS:
+    setattr(Snapshot, _name, property(operator.attrgetter(f"frame.{_name}"), doc=f"``frame.{_name}``."))
 
 
 class History:
@@ -213,9 +206,9 @@ class History:
                          *(s.gyr if s is not None else nan3), *(s.acc if s is not None else nan3),
                          *(s.mag if s is not None and s.mag is not None else nan3)))
 
-    def copy(self, limb: UpperLimb, calibrated_at: float | None) -> dict[str, FloatArray]:
-        """The keys of ``Snapshot.history``; joint angles where the limb was calibrated (NaN before
-        ``calibrated_at`` and where unreliable)."""
+    def copy(self, calibration: LimbCalibration | None) -> dict[str, FloatArray]:
+        """The keys of ``Snapshot.history``; joint angles where the limb was calibrated (NaN before the
+        calibration's ``calibrated_at`` and where unreliable)."""
         t = np.array(self.t)
         out: dict[str, FloatArray] = {"t": t}
         n = t.size
@@ -237,11 +230,12 @@ class History:
             quats[FORE] = np.where(np.isfinite(j[:, :1]), j[:, :4], quats[FORE])
         for name in SERIES:
             out[name] = np.full(n, math.nan)
-        if limb.calibration is None or calibrated_at is None or UPPER not in quats or FORE not in quats:
+        if calibration is None or UPPER not in quats or FORE not in quats:
             return out
-        ok = (t >= calibrated_at) & np.isfinite(quats[UPPER][:, 0]) & np.isfinite(quats[FORE][:, 0])
+        ok = (t >= calibration.calibrated_at) & np.isfinite(quats[UPPER][:, 0]) \
+            & np.isfinite(quats[FORE][:, 0])
         if ok.any():
-            pose = limb.pose(quats[UPPER][ok], quats[FORE][ok])
+            pose = calibration.pose(quats[UPPER][ok], quats[FORE][ok])
             for name in SERIES:
                 out[name][ok] = np.where(pose.unreliable.get(name, np.zeros(int(ok.sum()), bool)), math.nan,
                                          pose.angles[name])
@@ -290,67 +284,3 @@ def pose_row(pose: LimbPose, i: int) -> tuple[dict[str, float], dict[str, bool],
             {k: bool(v[i]) for k, v in pose.unreliable.items()},
             {k: v[i].copy() for k, v in pose.positions.items()},
             {"humerus": pose.humerus[i].copy(), "forearm": pose.forearm[i].copy()})
-
-
-def frame_of_player(pl: SessionPlayer, seq: int, run: int) -> Frame:
-    """The replayed recording at its playhead, in the same form as a live frame."""
-    sensors = {}
-    for sid, tr in pl.tracks.items():
-        i = tr.index(pl.t)
-        truth = tr.truth[i].copy() if tr.truth is not None and np.all(np.isfinite(tr.truth[i])) else None
-        q = tr.quat[i].copy()
-        err = (None if truth is None or not tr.initialised[i]
-               else math.degrees(float(qt.angle_between(q, truth))))
-        sensors[sid] = SensorView(sid, tr.name, float(tr.t[i]), q, tr.bias[i].copy(),
-                                  bool(tr.acc_rejected[i]), bool(tr.mag_rejected[i]), bool(tr.initialised[i]),
-                                  truth, err)
-    angles: dict[str, float] = {}
-    unrel: dict[str, bool] = {}
-    pos: dict[str, FloatArray] = {}
-    seg: dict[str, FloatArray] = {}
-    truth_pos = None
-    valid: dict[str, Reason] = {}
-    j = pl.limb_index()
-    if j is not None and pl.pose is not None:
-        angles, unrel, pos, seg = pose_row(pl.pose, j)
-        if pl.offline.validity is not None:
-            valid = {k: v[j] for k, v in pl.offline.validity.items()}
-            unrel = {k: v != Reason.OK for k, v in valid.items()}
-        t_up, t_fore = sensors[UPPER].truth, sensors[FORE].truth
-        if t_up is not None and t_fore is not None:
-            truth_pos = {k: v[0].copy() for k, v in pl.limb.pose(t_up, t_fore).positions.items()}
-    elif UPPER in sensors and FORE in sensors:
-        pos, seg = uncalibrated_arm(pl.limb, sensors[UPPER].quat, sensors[FORE].quat)
-    cal = pl.calibration
-    return Frame(seq, run, pl.t, time.time(), sensors, cal is not None, pos, seg, truth_pos, angles, unrel,
-                 facing=None if cal is None else facing_of(cal.body), validity=valid)
-
-
-def player_history(pl: SessionPlayer) -> dict[str, FloatArray]:
-    """The plots' last 10 s before the playhead, at ≤ 100 Hz, with the keys of a live history."""
-    out: dict[str, FloatArray] = {}
-    ref = pl.tracks.get(FORE) or next(iter(pl.tracks.values()))
-    end = ref.index(pl.t) + 1
-    start = int(np.searchsorted(ref.t, pl.t - HISTORY_SECONDS, side="left"))
-    period = float(np.median(np.diff(ref.t))) if ref.t.size > 1 else 1.0
-    idx = np.arange(start, end, max(1, round(1.0 / (HISTORY_RATE * max(period, 1e-9)))))
-    if not idx.size:
-        return out
-    t = ref.t[idx]
-    out["t"] = t
-    j = pl.limb_index()
-    for name in SERIES:
-        values = np.full(idx.size, math.nan)
-        if j is not None and pl.pose is not None:
-            rows = np.clip(np.searchsorted(pl.pose_t, t, side="right") - 1, 0, pl.pose_t.size - 1)
-            values = np.where(pl.pose.unreliable.get(name, np.zeros(pl.pose_t.size, bool))[rows], math.nan,
-                              pl.pose.angles[name][rows])
-        out[name] = values
-    for sid, tr in pl.tracks.items():
-        rows = np.clip(np.searchsorted(tr.t, t, side="right") - 1, 0, tr.t.size - 1)
-        c = {"acc_rej": tr.acc_rejected[rows].astype(float), "mag_rej": tr.mag_rejected[rows].astype(float),
-             "init": (~tr.initialised[rows]).astype(float)}
-        for k, axis in enumerate("xyz"):  # what the recording holds of the tests: the raw samples
-            c[f"g{axis}"], c[f"a{axis}"], c[f"m{axis}"] = tr.gyr[rows, k], tr.acc[rows, k], tr.mag[rows, k]
-        out.update(sensor_series(sid, tr.quat[rows], tr.bias[rows], c))
-    return out
