@@ -30,7 +30,6 @@ from agof_viz.pipeline.run import (
     Run,
     RunContext,
     TimeBase,
-    npose_job,
 )
 from agof_viz.pipeline.views import Frame, History, JointView, SensorView, pose_row, uncalibrated_arm
 from agof_viz.sources.source import SourceStats, ThreadedSource
@@ -298,7 +297,11 @@ class LiveRun(Run):
             self.compare.pop(sensor, None)
 
     def calibrate_npose(self, countdown: float, duration: float, facing: float, at: float | None) -> None:
-        self.arm.job = npose_job(self.ctx, countdown, duration, facing, at, self.time.t0)
+        if at is None:  # the countdown on the clock (a person counting down), else on sample time
+            self.arm.job = NPoseJob(self.ctx.clock() + countdown, duration, facing)
+        else:
+            start = (self.time.t0 or 0.0) + at + countdown
+            self.arm.job = NPoseJob(start, duration, facing, sample_clock=True)
         self.arm.state = f"N-pose in {countdown:.0f} s: get into the pose"
         self.ctx.say(self.arm.state)
 

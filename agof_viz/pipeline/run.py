@@ -14,7 +14,7 @@ asks the run, never which kind it is.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +28,7 @@ from agof_viz.filters.streaming import PEERS, StreamingFilter
 from agof_viz.joints import Joint
 from agof_viz.limb import LimbCalibration, UpperLimb
 from agof_viz.pipeline.calibrations import CalibrationStore
-from agof_viz.pipeline.jobs import NPoseJob, SensorCalibrationJob
+from agof_viz.pipeline.jobs import SensorCalibrationJob
 from agof_viz.pipeline.params import ParamStore
 from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.views import Frame
@@ -127,7 +127,7 @@ class Run:
     def step(self, elapsed: float, stop: threading.Event) -> None:
         """One turn of the pipeline thread (samples, or the playhead); ``elapsed``: s of clock since the
         last."""
-        stop.wait(0.05)
+        raise NotImplementedError
 
     def close(self) -> None:
         """The run ends."""
@@ -242,16 +242,3 @@ class Run:
             self.sensor_job = None
             self.save_sensor_calibration(job.sensor, gyr_bias=bias)
 
-
-def npose_job(ctx: RunContext, countdown: float, duration: float, facing: float, at: float | None,
-              t0: float | None) -> NPoseJob:
-    """An N-pose job: the countdown on the clock, or (``at``) on sample time from ``t0``."""
-    if at is None:
-        return NPoseJob(ctx.clock() + countdown, duration, facing)
-    return NPoseJob((t0 or 0.0) + at + countdown, duration, facing, sample_clock=True)
-
-
-def params_of(store: ParamStore, sensors: list[int]) -> Mapping[int, AgofParams]:
-    """Per sensor, the parameters in force (what ``Snapshot.params`` shows)."""
-    current = store.current
-    return {sid: current.of(sid) for sid in sensors}
