@@ -15,8 +15,8 @@ import numpy as np
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
-from agof_viz.recording import session_paths
-from agof_viz.sources.files import BROAD_SUFFIXES, MAGIC, is_recording_path
+from agof_viz.recordings.format import session_paths
+from agof_viz.recordings.raw import BROAD_SUFFIXES, MAGIC, is_recording_path
 from agof_viz.validity import Reason
 
 if TYPE_CHECKING:

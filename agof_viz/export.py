@@ -35,7 +35,7 @@ uses the one timeline of the offline path (:mod:`agof_viz.offline`: the forearm 
 upper arm's last sample at or before).
 
 Where: ``exports/NAME.sto``, ``exports/NAME.joint-angles.csv``, ``exports/NAME.mot``, ``exports/NAME.bvh``
-beside the recording (:meth:`agof_viz.recording.SessionPaths.export`), never beside the session's own
+beside the recording (:meth:`agof_viz.recordings.format.SessionPaths.export`), never beside the session's own
 ``NAME.angles.csv``.
 
 What is exported: a session's estimates **as recorded** (the timeline player shows the same ones), the
@@ -62,8 +62,8 @@ from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import AgofParams
-from agof_viz.recording import EXPORT_SUFFIXES, EXPORTS, SessionPaths, session_paths
-from agof_viz.sources.files import BROAD_SUFFIXES
+from agof_viz.recordings.format import EXPORT_SUFFIXES, EXPORTS, SessionPaths, session_paths
+from agof_viz.recordings.raw import BROAD_SUFFIXES
 from agof_viz.validity import STALE_AFTER, TEXT, Reason, ReasonArray
 
 FloatArray = npt.NDArray[np.float64]
@@ -746,7 +746,7 @@ def _parse_bodies(text: str) -> dict[int, str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m agof_viz.export RECORDING --to sto|csv|mot|bvh [-o PATH] [--units m|cm] [--refilter]``.
 
-    Exit codes (as ``python -m agof_viz.record``): 0 written; 2 a bad option, a missing or unreadable
+    Exit codes (as ``python -m agof_viz.recordings``): 0 written; 2 a bad option, a missing or unreadable
     recording, or nothing to export, with a one-line reason on stderr (``agof_viz.export: …``)."""
     parser = argparse.ArgumentParser(
         prog="python -m agof_viz.export",

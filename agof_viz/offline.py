@@ -4,9 +4,10 @@ the benchmarks::
     load ──▶ estimate ──▶ align ──▶ N-pose ──▶ poses
     (Trial)  (SensorEstimates)  (Aligned)  (NPose)  (LimbPose per aligned row)   — all in :class:`Offline`
 
-* :func:`load`: a session (any of its files, or ``NAME``, through :func:`agof_viz.recording.load_session`),
-  a plain v1 or Fusion CSV, a BROAD trial (its one reader, :func:`agof_viz.sources.files.read_broad_trial`,
-  with the ``movement`` flags that say which samples BROAD scores), or samples already in memory.
+* :func:`load`: a session (any of its files, or ``NAME``, through
+  :func:`agof_viz.recordings.reader.load_session`), a plain v1 or Fusion CSV, a BROAD trial (its one
+  reader, :func:`agof_viz.recordings.raw.read_broad_trial`, with the ``movement`` flags that say which
+  samples BROAD scores), or samples already in memory.
 * :func:`estimate`: per sensor, **the estimates the session recorded** — they are the truth of that
   session — turned into ENU where the parameters in force said NED or NWU. A sensor without recorded
   estimates is filtered here with :func:`agof_batch`, and so is every sensor when re-filtering is asked for
@@ -64,8 +65,8 @@ from agof_viz.limb import (
     facing_of,
     first_still_window,
 )
-from agof_viz.recording import EstimateSeries, ParamsChange, load_session
-from agof_viz.sources.files import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
+from agof_viz.recordings.raw import BROAD_SUFFIXES, Recording, SensorArrays, read_broad_trial, sensor_arrays
+from agof_viz.recordings.reader import EstimateSeries, ParamsChange, load_session
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -94,7 +94,7 @@ def test_recommended_mode_beats_vqf_6d_on_the_dfjimu_recordings():
     RMSE over the five shared dfjimu files ≤ vqf 6D's in the same run."""
     from agof_viz.bench.dfjimu import joint_files, relative_rmse
     from agof_viz.filters.agof import agof_batch
-    from agof_viz.sources.files import read_joint_trial
+    from agof_viz.recordings.raw import read_joint_trial
 
     files = joint_files(dfjimu_dir())
     if not files:

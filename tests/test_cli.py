@@ -227,7 +227,7 @@ def test_a_file_that_is_no_recording_gets_one_message_in_both_modes(tmp_path, ca
 
 
 def test_record_says_why_a_short_session_has_no_joint_angles(tmp_path, capsys):
-    from agof_viz.record import main as record_main
+    from agof_viz.recordings.command import main as record_main
 
     assert record_main(["--source", "sim://arm?seed=1&speed=0", "--seconds", "1.5", "--calibration",
                         str(tmp_path / "cal"), str(tmp_path / "short")]) == 0
@@ -240,7 +240,7 @@ def test_record_says_why_a_short_session_has_no_joint_angles(tmp_path, capsys):
 def test_the_no_angles_reason_tells_a_late_calibration_from_none():
     from types import SimpleNamespace
 
-    from agof_viz.record import no_angles_reason
+    from agof_viz.recordings.command import no_angles_reason
 
     late = no_angles_reason(SimpleNamespace(calibrated=True, calibration_state="N-pose done"), 2.0)  # type: ignore[arg-type]
     assert "ended (2.00 s) before the N-pose calibration was done" in late and "--seconds 5" in late

@@ -13,7 +13,7 @@ import pytest
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.sources import open_source, simulator_from_url
-from agof_viz.sources.replay import PacedSource
+from agof_viz.sources.paced import PacedSource
 from agof_viz.sources.simulator import (
     EMIT_BLOCK,
     MAGNET_POSE_TIME,

@@ -39,8 +39,8 @@ from agof_viz.limb import (
     forearm_from_angles,
     humerus_from_angles,
 )
+from agof_viz.recordings.raw import CsvRecordingWriter
 from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import CsvRecordingWriter
 from agof_viz.sources.simulator import SimConfig, Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -441,7 +441,7 @@ def test_cli_default_location_and_out(tmp_path):
 
 
 def test_cli_missing_file_fails_with_a_message(tmp_path, capsys):
-    """One exit-code convention with ``python -m agof_viz.record``: 2 and a one-line reason on stderr."""
+    """One exit-code convention with ``python -m agof_viz.recordings``: 2 and a one-line reason on stderr."""
     r = _cli(str(tmp_path / "nothing.csv"), "--to", "sto")
     assert r.returncode == 2 and r.stderr.startswith("agof_viz.export: no such recording")
     assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
@@ -466,7 +466,7 @@ def _live_session(folder: Path, name: str = "paper", calibrate: bool = False) ->
     the forearm through the elbow constraint as the pipeline tracks it (``Pipeline._joint_sample``)."""
     from agof_viz.filters.agof import Agof
     from agof_viz.joints import JointTracker, joint_quat
-    from agof_viz.recording import SessionWriter
+    from agof_viz.recordings.writer import SessionWriter
 
     tracker = JointTracker("2d", magnetometers=True)
     latest = {}
@@ -511,7 +511,7 @@ def _live_session(folder: Path, name: str = "paper", calibrate: bool = False) ->
 
 
 def test_a_paper_mode_session_exports_its_recorded_estimates_and_refilter_says_so(tmp_path):
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
 
     path = _live_session(tmp_path)
     session = load_session(path)
@@ -564,8 +564,8 @@ def test_replay_and_export_show_the_same_angles(tmp_path):
     """The timeline player and the exporter go through the one offline path: on a recorded session both
     show the recorded estimates and, with the recorded calibration, the same joint angles on the same
     rows — those the live app recorded."""
-    from agof_viz.player import SessionPlayer
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.player import SessionPlayer
+    from agof_viz.recordings.reader import load_session
 
     path = _live_session(tmp_path, "cal", calibrate=True)
     session = load_session(path)

@@ -180,7 +180,7 @@ def test_the_tune_tab_reads_whole_and_its_controls_say_what_they_do(page):
 def test_answers_go_when_their_state_changes_and_every_calibrate_button_answers(page):
     """Items 15 and 16: stale messages after a save, after going back to live, during replay; the timeline's
     end with no recording; "fit and save" with nothing collected."""
-    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.recordings.raw import CsvRecordingWriter
     from agof_viz.sources.simulator import SimConfig, Simulator
 
     _, pipeline, pg, tmp = page

@@ -433,7 +433,7 @@ def test_serial_errors_show_in_the_status(rig: Rig) -> None:
 
 def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> None:
     from agof_viz.export import read_sto
-    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.recordings.raw import CsvRecordingWriter
     from agof_viz.sources.simulator import SimConfig, Simulator
 
     rig.recordings.mkdir(parents=True, exist_ok=True)
@@ -520,7 +520,7 @@ def test_an_uploaded_recording_lands_in_the_recordings_folder_and_is_offered(tmp
     folder (a path in its name is dropped, an existing file is never overwritten), listed and chosen."""
     from viser._gui_handles import UploadedFile
 
-    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.recordings.raw import CsvRecordingWriter
     from agof_viz.sources.simulator import Simulator
 
     folder = tmp_path / "recordings"

@@ -13,8 +13,8 @@ from helpers import wait_until
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
 from agof_viz.pipeline import Pipeline, recording_path
+from agof_viz.recordings.raw import CsvRecordingWriter
 from agof_viz.sources import read_recording
-from agof_viz.sources.files import CsvRecordingWriter
 
 
 @pytest.fixture
@@ -161,7 +161,7 @@ def test_a_new_source_starts_a_new_run_and_the_history_follows_it(tmp_path):
 
 
 def test_a_recording_after_a_reconnect_has_an_angle_row_for_every_forearm_sample(tmp_path):
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
 
     p = Pipeline(_flat(1, 10), recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:
@@ -231,7 +231,7 @@ def test_an_npose_can_be_scripted_on_sample_time(tmp_path):
     sample time into the run, its countdown and hold on sample time as well, so a flat-out source is
     calibrated where the script said, whatever the clock (here standing still)."""
     from agof_viz.cli import parser, settings
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
 
     assert settings(parser().parse_args(["--npose-after", "4"]))["npose_after"] == 4.0
     p = Pipeline("sim://arm?seed=1&speed=0&seconds=8", recordings=tmp_path / "rec",
@@ -493,7 +493,7 @@ def test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_ses
     The shoulder's first swings, the elbow still, give the relative heading (both gyros see one
     rotation); the elbow's first flexion gives the facing; the N-pose follows both. Every recorded row
     counts: none is blank. Measured over seeds 1–3: flexion 0.25–0.42°, pronation 0.36–1.09°."""
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
     from agof_viz.sources.simulator import arm_script
 
     p, path = _joint_pipeline(tmp_path, "sim://arm?seed=2&speed=0&seconds=310&magnetometer=false", "rec6d")
@@ -523,7 +523,7 @@ def test_switching_the_magnetometers_mid_session_keeps_the_elbow_angles_right(tm
     right. Switched on in a 6D session, the frames turn to north: the calibration is dropped, the N-pose
     taken again (the simulator takes it by itself), and the angles are right again after it."""
     from agof_viz.joints import compiled
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
     from agof_viz.sources.simulator import arm_script
 
     assert compiled().wait(180.0)
@@ -554,7 +554,7 @@ def test_a_flat_out_session_records_the_same_angles_whatever_its_batches(tmp_pat
     rows, although the calibration changes three times on the way (the N-pose, the constraint's heading,
     the elbow's axis) and the pipeline's batches differ from run to run: each row is posed with the
     calibration in force when its sample came."""
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
 
     rows = []
     for k in range(2):
@@ -577,7 +577,7 @@ def test_the_elbows_fitted_axes_set_the_segment_axes_so_a_wrong_facing_does_not_
     elbow's axes they refine the calibration (no flexion/pronation trials asked) and the elbow angles
     are right again."""
     from agof_viz.joints import compiled
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
     from agof_viz.sources.simulator import arm_script
 
     assert compiled().wait(180.0)
@@ -736,7 +736,7 @@ def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_
     it sends again the shoulder is valid at once and the elbow only once the constraint, which took the
     silence as a gap, has converged again. The export of the session says the same (one rule, offline)."""
     from agof_viz.export import export_session, read_angles_csv, read_angles_validity
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
     from agof_viz.validity import Reason
 
     p, path = _silenced_pipeline(tmp_path, 70.0, _Silenced(0, 50.0, 53.0), lambda: 0.0, record=True)
@@ -773,7 +773,7 @@ def test_recorded_angle_rows_carry_the_flags_and_the_tracker_checks_again_after_
 def test_after_the_forearm_was_lost_its_first_row_is_not_converged_until_the_tracker_checks(tmp_path):
     """The forearm's board stops at 50 s for 3 s: no angle rows while it is silent (one per forearm sample),
     and its first sample back is a gap for the constraint: that row is searching again, not "as before"."""
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.reader import load_session
     from agof_viz.validity import Reason
 
     p, path = _silenced_pipeline(tmp_path, 70.0, _Silenced(1, 50.0, 53.0), lambda: 0.0, record=True)

@@ -9,8 +9,8 @@ from helpers import broad_dir
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.player import SessionPlayer
-from agof_viz.sources.files import CsvRecordingWriter, Recording
+from agof_viz.recordings.player import SessionPlayer
+from agof_viz.recordings.raw import CsvRecordingWriter, Recording
 from agof_viz.sources.simulator import SimConfig, Simulator
 
 BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad
@@ -102,7 +102,7 @@ def test_a_broad_trial_is_scored_on_its_movement_samples():
     assert p.pose is None  # one sensor: no arm
     assert 0.3 < p.rmse[0] < 3.0 and p.paper_rmse[0] > p.rmse[0]
     # the movement flags come from the one BROAD reader: nothing at run time imports the benchmarks
-    code = ("import sys; from agof_viz.player import SessionPlayer; "
+    code = ("import sys; from agof_viz.recordings.player import SessionPlayer; "
             f"SessionPlayer({str(BROAD / '02_undisturbed_slow_rotation_B.mat')!r}); "
             "print(sorted(m for m in sys.modules if m.startswith('agof_viz.bench')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -110,8 +110,8 @@ def test_a_broad_trial_is_scored_on_its_movement_samples():
 
 
 def test_a_recorded_session_replays_with_its_calibration_moment_and_arm(tmp_path, sim):
-    from agof_viz.record import main as record_main
-    from agof_viz.recording import load_session
+    from agof_viz.recordings.command import main as record_main
+    from agof_viz.recordings.reader import load_session
 
     simulator, rec = sim
     raw = tmp_path / "raw.csv"

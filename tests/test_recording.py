@@ -16,15 +16,18 @@ import numpy as np
 import pytest
 from helpers import wait_until
 
-import agof_viz.recording as recording
+import agof_viz.recordings.format as session_format
+import agof_viz.recordings.writer as session_writer
 from agof_viz.calibration import SensorCalibration
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import SegmentCalibration, UpperLimb
 from agof_viz.pipeline import Pipeline, recording_path
-from agof_viz.record import main as record_main
-from agof_viz.recording import SessionWriter, load_session, params_from_dict, params_to_dict
+from agof_viz.recordings.command import main as record_main
+from agof_viz.recordings.format import params_from_dict, params_to_dict
+from agof_viz.recordings.raw import CsvRecordingWriter, read_recording
+from agof_viz.recordings.reader import load_session
+from agof_viz.recordings.writer import SessionWriter
 from agof_viz.sources.base import MargSample
-from agof_viz.sources.files import CsvRecordingWriter, read_recording
 
 REPO = Path(__file__).resolve().parents[1]
 NASTY = (math.inf, -math.inf, math.nan, -0.0, 5e-324, 1e300, 0.1 + 0.2, -1.0 / 3.0)
@@ -63,14 +66,14 @@ def write_session(path: Path) -> dict[str, object]:
                  for i, s in enumerate(samples)]
     estimates[5][2][1] = math.nan
     estimates[6][3][0] = math.inf
-    names = recording.default_angle_names()
+    names = session_format.default_angle_names()
     angle_rows = []
     for i in range(25):
         a = {k: float(x) for k, x in zip(names, rng.normal(size=len(names)) * 90.0, strict=True)}
         a["elbow_flexion"] = NASTY[i % len(NASTY)]
         u = {k: bool(rng.random() < 0.3) for k in names}
-        pos = {k: rng.normal(size=3) for k in recording.POSITIONS}
-        seg = {k: rng.normal(size=4) for k in recording.SEGMENTS}
+        pos = {k: rng.normal(size=3) for k in session_format.POSITIONS}
+        seg = {k: rng.normal(size=4) for k in session_format.SEGMENTS}
         angle_rows.append((i * 0.01, a, u, pos, seg))
     params = [(0.0, None, AgofParams.paper()),  # bias_max and dt_max inf, eps_dip None
               (0.2, None, AgofParams.recommended(beta=1, eps_mag_rel=0.1 + 0.2, eps_acc=math.inf)),
@@ -101,7 +104,7 @@ def test_a_session_loads_back_bit_for_bit(tmp_path):
     """Every value comes back exactly; every time as the session's (seconds since its first row, here its
     first sample), with the source's clock there in the sidecar."""
     put = write_session(tmp_path / "s1.csv")
-    names = recording.default_angle_names()
+    names = session_format.default_angle_names()
     t0 = put["samples"][0].t  # type: ignore[index]
     assert t0 != 0.0
     for given in ("s1", "s1.csv", "s1.json", "s1.estimates.csv", "s1.params.jsonl"):
@@ -127,9 +130,9 @@ def test_a_session_loads_back_bit_for_bit(tmp_path):
         for k in names:  # an unreliable angle is an empty cell, read as NaN
             want = [math.nan if r[2][k] else r[1][k] for r in rows]  # type: ignore[union-attr]
             assert bits(s.angles.angles[k]) == bits(want), k
-        for k in recording.POSITIONS:
+        for k in session_format.POSITIONS:
             assert bits(s.angles.positions[k]) == bits([r[3][k] for r in rows])  # type: ignore[union-attr]
-        for k in recording.SEGMENTS:
+        for k in session_format.SEGMENTS:
             assert bits(s.angles.segments[k]) == bits([r[4][k] for r in rows])  # type: ignore[union-attr]
         want = [(t - t0, c, p) for t, c, p in put["params"]]  # type: ignore[attr-defined]
         assert [(c.t, c.sensor, c.params) for c in s.params] == want
@@ -187,7 +190,7 @@ def test_cut_short_last_lines_are_dropped_and_missing_files_leave_parts_empty(tm
 def test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush(tmp_path):
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "agof_viz.record", "--source", "simulator",
+    proc = subprocess.Popen([sys.executable, "-m", "agof_viz.recordings", "--source", "simulator",
                              "--seconds", "60", str(out)],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -248,8 +251,8 @@ class FullDisk:
 
 def test_a_full_disk_stops_the_recording_keeps_tracking_and_what_was_written_loads(tmp_path, monkeypatch):
     budget = [150_000]  # about a second and a half of the simulator's session
-    real_open = recording._open_text
-    monkeypatch.setattr(recording, "_open_text",
+    real_open = session_writer._open_text
+    monkeypatch.setattr(session_writer, "_open_text",
                         lambda path, mode="w": FullDisk(real_open(path, mode), budget))
     p = Pipeline("sim://arm?seed=3", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:
@@ -276,13 +279,13 @@ def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_p
         pytest.skip("no /dev/full")
     rec = tmp_path / "rec"
     rec.mkdir()
-    real_open = recording._open_text
+    real_open = session_writer._open_text
 
     def full(path: Path, mode: str = "w"):  # the estimates on /dev/full: ENOSPC on the first flush
         on_full = path.name.endswith(".estimates.csv")
         return real_open(Path("/dev/full"), "w") if on_full else real_open(path, mode)
 
-    monkeypatch.setattr(recording, "_open_text", full)
+    monkeypatch.setattr(session_writer, "_open_text", full)
     p = Pipeline("sim://arm?seed=3", recordings=rec, calibrations=tmp_path / "cal").start()
     try:
         p.start_recording("x")
@@ -371,7 +374,7 @@ def test_record_cli_refuses_a_bad_output_or_source_with_the_reason(tmp_path, cap
                         str(tmp_path / "p")]) == 2
     err = capsys.readouterr().err
     assert "cannot open /dev/does-not-exist-agof" in err
-    assert err.strip().splitlines()[-1].startswith("agof_viz.record: ")  # the one-line reason, last
+    assert err.strip().splitlines()[-1].startswith("agof_viz.recordings: ")  # the one-line reason, last
     assert not list(tmp_path.glob("p*"))  # nothing recorded, nothing left behind
     assert record_main(["--source", "/dev/does-not-exist-agof", "--seconds", "1", *cal,
                         str(tmp_path / "made" / "for" / "p")]) == 2
@@ -414,7 +417,7 @@ def test_record_says_the_file_ended_only_when_it_cut_the_recording_short(tmp_pat
     cal = ["--no-calibrate", "--calibration", str(tmp_path / "cal")]
     assert record_main(["--source", str(src), "--seconds", "100", *cal, str(tmp_path / "long")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("agof_viz.record: the file ended after 2.99 s of the 100 s asked for")
+    assert err[-1].startswith("agof_viz.recordings: the file ended after 2.99 s of the 100 s asked for")
     assert record_main(["--source", str(src), "--seconds", "2.99", *cal, str(tmp_path / "exact")]) == 0
     assert "ended" not in capsys.readouterr().err  # the whole file was asked for: a full run
 
@@ -425,7 +428,7 @@ def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_
     timeline showed 0…; now the session's files, the timeline and every export count from the session's
     first sample, and the sidecar keeps the source's clock there."""
     from agof_viz.export import export_session, read_angles_csv, read_bvh, read_mot, read_sto
-    from agof_viz.player import SessionPlayer
+    from agof_viz.recordings.player import SessionPlayer
 
     p = Pipeline("sim://arm?seed=2&speed=4&seconds=14", recordings=tmp_path / "rec",
                  calibrations=tmp_path / "cal").start()
@@ -462,7 +465,8 @@ def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_
 def test_a_taken_name_is_never_overwritten_from_any_path(tmp_path, capsys, monkeypatch):
     """A session is all its files, exports included: the writer refuses a taken name, create_session and
     the pipeline take the next free one, the record CLI refuses an explicit OUT unless --next-free."""
-    from agof_viz.recording import SessionExistsError, create_session, free_session
+    from agof_viz.recordings.format import free_session
+    from agof_viz.recordings.writer import SessionExistsError, create_session
 
     (tmp_path / "exports").mkdir()
     (tmp_path / "exports" / "old.sto").write_text("x")  # only an export of it is left: still taken
@@ -479,7 +483,7 @@ def test_a_taken_name_is_never_overwritten_from_any_path(tmp_path, capsys, monke
         create_session(tmp_path / "old-2", next_free=False)
     (tmp_path / "race.params.jsonl").write_text("x")  # made by another writer after the check passed:
     with monkeypatch.context() as m:  # the exclusive open still refuses, and the writer removes its own
-        m.setattr(recording.SessionPaths, "taken", lambda self: [])
+        m.setattr(session_format.SessionPaths, "taken", lambda self: [])
         with pytest.raises(SessionExistsError, match=r"race\.params\.jsonl"):
             SessionWriter(tmp_path / "race")
     assert sorted(f.name for f in tmp_path.glob("race*")) == ["race.params.jsonl"]
@@ -501,7 +505,7 @@ def test_a_taken_name_is_never_overwritten_from_any_path(tmp_path, capsys, monke
 def test_another_boards_sample_older_than_the_sessions_first_is_not_part_of_it(tmp_path):
     """Two boards' samples cross by a few ms: the session starts at its first sample (t = 0), so an older
     one of the other board is left out and no time in the session is negative."""
-    from agof_viz.pipeline.recorder import LiveRecorder
+    from agof_viz.recordings.live_recorder import LiveRecorder
 
     said: list[str] = []
     rec = LiveRecorder(said.append)
@@ -557,7 +561,7 @@ def test_each_angle_row_is_posed_with_the_limb_calibration_it_was_handed(tmp_pat
     """A recalibration in the middle of a batch: the rows before it keep the old calibration's angles, the
     rows after it get the new one's (the calibration is a value handed with each row, not a shared arm)."""
     from agof_viz.limb import LimbCalibration
-    from agof_viz.pipeline.recorder import LiveRecorder
+    from agof_viz.recordings.live_recorder import LiveRecorder
 
     rec = LiveRecorder(lambda _: None)
     rec.start(tmp_path / "c", source="test", sensors={0: "upper_arm", 1: "forearm"}, calibrations={},

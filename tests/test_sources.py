@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from helpers import broad_dir, wait_until
 
+from agof_viz.recordings.raw import read_broad
 from agof_viz.sources import (
     AxisRemap,
     CsvRecordingWriter,
@@ -24,7 +25,6 @@ from agof_viz.sources import (
     read_recording,
 )
 from agof_viz.sources.clock import ClockSync
-from agof_viz.sources.files import read_broad
 from agof_viz.sources.remap import all_remaps
 from agof_viz.sources.source import SourceStats
 from agof_viz.sources.virtual_board import BoardEncoder, PtyPort, corrupt_line

@@ -427,7 +427,7 @@ def test_the_legend_names_each_ghost_and_goes_with_its_toggle(viewer):
 
 def test_a_recording_on_the_timeline_scrubs_and_plays_in_the_page(viewer):
     """Last in this file: it leaves the shared viewer on a replayed recording."""
-    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.recordings.raw import CsvRecordingWriter
     from agof_viz.sources.simulator import SimConfig, Simulator
 
     _, pipeline, pg, tmp = viewer
@@ -463,7 +463,7 @@ def test_a_magnet_near_the_forearm_lights_its_band_and_the_dip_test_keeps_the_er
     """Last in this file too: on a simulated session with a magnet near the forearm, the Tune tab's
     magnetometer band lights while the magnet is near, and unticking the dip test in the page re-filters the
     whole recording with a larger forearm error (the Timeline's RMSE against truth)."""
-    from agof_viz.sources.files import CsvRecordingWriter
+    from agof_viz.recordings.raw import CsvRecordingWriter
     from agof_viz.sources.simulator import SimConfig, Simulator
 
     app, pipeline, pg, tmp = viewer

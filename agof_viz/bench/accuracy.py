@@ -28,7 +28,7 @@ from agof_viz import offline
 from agof_viz import quaternion as qt
 from agof_viz.bench import shared_data
 from agof_viz.filters import peers
-from agof_viz.sources.files import SensorArrays
+from agof_viz.recordings.raw import SensorArrays
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -4,7 +4,7 @@
 The metric of the data's README: each sensor's estimate has its heading aligned once to its reference at
 5 s (a rotation about the vertical: a 6D heading is arbitrary), then the relative orientation
 conj(q₁) ⊗ q₂ is compared with the reference's, RMSE in degrees over the samples after 5 s. The reader
-(:func:`agof_viz.sources.files.read_joint_trial`) already pairs estimate[i + 1] with reference[i] and
+(:func:`agof_viz.recordings.raw.read_joint_trial`) already pairs estimate[i + 1] with reference[i] and
 drops the reference's isolated 180° flips.
 """
 
@@ -20,7 +20,7 @@ import numpy.typing as npt
 from agof_viz import quaternion as qt
 from agof_viz.bench import shared_data
 from agof_viz.filters import peers
-from agof_viz.sources.files import JointTrial, read_joint_trial
+from agof_viz.recordings.raw import JointTrial, read_joint_trial
 
 FloatArray = npt.NDArray[np.float64]
 ALIGN_AT = 5.0

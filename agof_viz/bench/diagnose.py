@@ -32,7 +32,7 @@ from agof_viz.bench.accuracy import (
 )
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, AgofResult, agof_batch
-from agof_viz.sources.files import SensorArrays
+from agof_viz.recordings.raw import SensorArrays
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -39,7 +39,7 @@ from agof_viz.bench import dfjimu
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.joints import PairResult, track_pair, unit_free
-from agof_viz.sources.files import JointTrial, read_joint_trial
+from agof_viz.recordings.raw import JointTrial, read_joint_trial
 
 FloatArray = npt.NDArray[np.float64]
 TARGET_US = 5.0

@@ -19,7 +19,7 @@ from agof_viz import offline
 from agof_viz.core import FORE, UPPER
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
-from agof_viz.sources.files import Recording
+from agof_viz.recordings.raw import Recording
 from agof_viz.sources.simulator import Simulator
 
 ANGLES = ("elbow_flexion", "elbow_pronation", "elbow_carrying", "shoulder_elevation", "shoulder_plane",

@@ -108,7 +108,7 @@ def _dfjimu(cases: dict[str, AgofParams], folder: Path | None, have_vqf: bool) -
     """Each configuration (and vqf 6D) on the dfjimu recordings: {config: {recording: relative RMSE}};
     empty where the recordings are absent."""
     from agof_viz.bench import dfjimu
-    from agof_viz.sources.files import read_joint_trial
+    from agof_viz.recordings.raw import read_joint_trial
 
     out: dict[str, dict[str, float]] = {name: {} for name in cases}
     if have_vqf:

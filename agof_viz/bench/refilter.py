@@ -14,8 +14,8 @@ import time
 
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams
-from agof_viz.player import SessionPlayer
-from agof_viz.sources.files import Recording
+from agof_viz.recordings.player import SessionPlayer
+from agof_viz.recordings.raw import Recording
 from agof_viz.sources.simulator import SimConfig, Simulator
 
 TARGET_SECONDS = 0.5

@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial
 from agof_viz.filters.agof import AgofParams, agof_batch
-from agof_viz.sources.files import SensorArrays
+from agof_viz.recordings.raw import SensorArrays
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

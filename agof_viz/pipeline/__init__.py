@@ -49,15 +49,15 @@ from agof_viz.pipeline.calibrations import CalibrationStore
 from agof_viz.pipeline.jobs import SensorCalibrationJob, SensorCalibrationKind
 from agof_viz.pipeline.live import LiveRun
 from agof_viz.pipeline.params import ParamStore
-from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.run import COMPARE_LABELS, COMPARE_MODES, Run, RunContext
 from agof_viz.pipeline.session_io import UPLOAD_MAX, SessionIO, recording_path, upload_path
 from agof_viz.pipeline.timeline import TimelineRun
 from agof_viz.pipeline.views import HISTORY_RATE, HISTORY_SECONDS, SERIES, Frame, SensorView, Snapshot
-from agof_viz.player import SessionPlayer
-from agof_viz.recording import RecordingInfo
+from agof_viz.recordings.live_recorder import LiveRecorder
+from agof_viz.recordings.player import SessionPlayer
+from agof_viz.recordings.raw import is_recording_path
+from agof_viz.recordings.writer import RecordingInfo
 from agof_viz.sources import is_simulator_url, open_source
-from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.source import ThreadedSource
 from agof_viz.validity import STALE_AFTER
 

@@ -30,10 +30,10 @@ from agof_viz.limb import LimbCalibration, UpperLimb
 from agof_viz.pipeline.calibrations import CalibrationStore
 from agof_viz.pipeline.jobs import SensorCalibrationJob
 from agof_viz.pipeline.params import ParamStore
-from agof_viz.pipeline.recorder import LiveRecorder
 from agof_viz.pipeline.views import Frame
-from agof_viz.player import TimelineView
-from agof_viz.recording import RecordingInfo
+from agof_viz.recordings.live_recorder import LiveRecorder
+from agof_viz.recordings.player import TimelineView
+from agof_viz.recordings.writer import RecordingInfo
 from agof_viz.sources.source import SourceStats
 
 FloatArray = npt.NDArray[np.float64]

@@ -13,7 +13,8 @@ import threading
 from pathlib import Path
 
 from agof_viz.pipeline.run import Run, RunContext
-from agof_viz.recording import EXPORTS, RecordingInfo, free_session, session_paths
+from agof_viz.recordings.format import EXPORTS, free_session, session_paths
+from agof_viz.recordings.writer import RecordingInfo
 
 __all__ = ["UPLOAD_MAX", "UPLOAD_SUFFIXES", "SessionIO", "recording_path", "upload_path"]
 

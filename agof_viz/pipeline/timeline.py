@@ -1,5 +1,5 @@
-"""A timeline run: a recording on the timeline (:class:`~agof_viz.player.SessionPlayer`), seen at its
-playhead in the same form as a live run (frames, history, snapshots).
+"""A timeline run: a recording on the timeline (:class:`~agof_viz.recordings.player.SessionPlayer`), seen
+at its playhead in the same form as a live run (frames, history, snapshots).
 
 Why its own kind of run: a timeline has every instant at once, so the sliders re-filter the whole
 recording, the comparison is computed over it in the background, and there is nothing to calibrate or
@@ -34,8 +34,8 @@ from agof_viz.pipeline.views import (
     sensor_series,
     uncalibrated_arm,
 )
-from agof_viz.player import SessionPlayer, TimelineView
-from agof_viz.recording import RecordingInfo
+from agof_viz.recordings.player import SessionPlayer, TimelineView
+from agof_viz.recordings.writer import RecordingInfo
 from agof_viz.sources.source import SourceStats
 from agof_viz.validity import Reason
 

@@ -20,7 +20,7 @@ from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER, MargSample
 from agof_viz.filters.agof import Agof, AgofParams
 from agof_viz.limb import LimbCalibration, LimbPose, UpperLimb
-from agof_viz.player import TimelineView
+from agof_viz.recordings.player import TimelineView
 from agof_viz.sources.source import SourceStats
 from agof_viz.validity import Reason
 

@@ -12,10 +12,10 @@ from dataclasses import replace
 from typing import TYPE_CHECKING
 from urllib.parse import parse_qsl, urlsplit
 
+from agof_viz.recordings.raw import CsvRecordingWriter, Recording, is_recording_path, read_recording
 from agof_viz.sources.base import MargSample, ParseEvent
-from agof_viz.sources.files import CsvRecordingWriter, Recording, is_recording_path, read_recording
+from agof_viz.sources.paced import PacedSource, ReplaySource
 from agof_viz.sources.remap import AxisRemap, SampleCalibration, SensorMapping
-from agof_viz.sources.replay import PacedSource, ReplaySource
 from agof_viz.sources.serial_source import SerialSource, list_serial_ports
 from agof_viz.sources.source import SensorStats, SourceStats, ThreadedSource
 

@@ -191,7 +191,7 @@ def _samples(source: str, seed: int, rate: float) -> Iterable[MargSample]:
 
     if is_simulator_url(source):
         return simulator_from_url(source, seed=seed, rate=rate)[0].stream()
-    from agof_viz.sources.files import read_recording
+    from agof_viz.recordings.raw import read_recording
 
     return read_recording(source).samples
 

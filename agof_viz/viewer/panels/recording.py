@@ -12,7 +12,7 @@ import viser
 
 from agof_viz.export import FORMATS as EXPORT_FORMATS
 from agof_viz.pipeline import Pipeline, Snapshot, recording_path
-from agof_viz.recording import EXPORTS, free_session, session_paths
+from agof_viz.recordings.format import EXPORTS, free_session, session_paths
 from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, show
 
 

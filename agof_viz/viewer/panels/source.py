@@ -10,8 +10,8 @@ from pathlib import Path
 import viser
 
 from agof_viz.pipeline import Pipeline, SensorView, Snapshot
+from agof_viz.recordings.raw import is_recording_path
 from agof_viz.sources import is_simulator_url
-from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.serial_source import list_serial_ports
 from agof_viz.sources.source import SensorStats
 from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, on_upload, quietly, show

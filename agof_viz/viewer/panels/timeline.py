@@ -9,7 +9,7 @@ from pathlib import Path
 import viser
 
 from agof_viz.pipeline import Pipeline, Snapshot
-from agof_viz.player import PAPER_TABLE_I, SPEEDS
+from agof_viz.recordings.player import PAPER_TABLE_I, SPEEDS
 from agof_viz.viewer.panels.base import md, on_change, on_click, quietly, show, touched
 
 NO_RECORDING = "no recording open: choose Source kind **replay**"

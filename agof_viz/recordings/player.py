@@ -26,7 +26,7 @@ from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
 from agof_viz.joints import Joint
 from agof_viz.limb import LimbPose, SegmentCalibration, UpperLimb
-from agof_viz.sources.files import Recording
+from agof_viz.recordings.raw import Recording
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -24,8 +24,7 @@ from typing import TextIO
 import numpy as np
 
 from agof_viz import quaternion as qt
-from agof_viz.core import STANDARD_GRAVITY
-from agof_viz.sources.base import MargSample
+from agof_viz.core import STANDARD_GRAVITY, MargSample
 
 MAGIC = "# agof-viz recording v1"
 COLUMNS = ("sensor", "t", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz", "qw", "qx", "qy", "qz")
@@ -89,7 +88,7 @@ def _fmt(v: float) -> str:
 
 class CsvRecordingWriter:
     """Writes samples as they arrive (a plain writer: the flushing, the other files and the sidecar of a
-    session are :class:`agof_viz.recording.SessionWriter`'s).
+    session are :class:`agof_viz.recordings.writer.SessionWriter`'s).
 
     ``file``: an already open text file to write into instead of opening ``path`` (the session writer
     opens all its files in one place, so a test can make them fail like a full disk)."""

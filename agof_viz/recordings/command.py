@@ -1,4 +1,4 @@
-"""Record a session without the viewer: ``python -m agof_viz.record --source simulator --seconds 10 OUT``.
+"""Record a session without the viewer: ``python -m agof_viz.recordings --source simulator --seconds 10 OUT``.
 
 The same live pipeline as the viewer (source → one AGOF per sensor → limb) writes the five files of a
 session (``docs/recording-format.md``) to ``OUT`` (``NAME`` or ``NAME.csv``; a missing folder is created,
@@ -20,7 +20,7 @@ as ``python -m agof_viz.export -o`` does).
 Exit codes, the same convention as ``python -m agof_viz.export``: 0 recorded (also when stopped with
 Ctrl-C, or when a FILE ends before ``--seconds``: the session is complete, and the last line says so); 2 a
 bad source, output or option, or nothing recorded, with a one-line reason on stderr
-(``agof_viz.record: …``); 1 only here: the recording stopped early (a full disk, a source that went
+(``agof_viz.recordings: …``); 1 only here: the recording stopped early (a full disk, a source that went
 silent) and what was written is kept.
 """
 
@@ -40,9 +40,11 @@ from types import FrameType
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
 from agof_viz.pipeline import Pipeline, Snapshot
-from agof_viz.recording import RecordingInfo, SessionPaths, free_session, load_session, session_paths
+from agof_viz.recordings.format import SessionPaths, free_session, session_paths
+from agof_viz.recordings.raw import is_recording_path
+from agof_viz.recordings.reader import load_session
+from agof_viz.recordings.writer import RecordingInfo
 from agof_viz.sources import is_simulator_url
-from agof_viz.sources.files import is_recording_path
 from agof_viz.sources.remap import SensorMapping
 
 POLL = 0.05  # s between looks at the pipeline
@@ -53,7 +55,7 @@ class UsageError(Exception):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m agof_viz.record",
+    p = argparse.ArgumentParser(prog="python -m agof_viz.recordings",
                                 description="Record a session (raw samples, estimates, joint angles, "
                                             "parameters, sidecar) without the viewer.")
     p.add_argument("--source", default="simulator",
@@ -245,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         limb = UpperLimb.from_height(args.height, args.side)
         paths, made = _output(args.out, args.next_free)
     except (UsageError, ValueError) as exc:
-        print(f"agof_viz.record: {exc}", file=sys.stderr)
+        print(f"agof_viz.recordings: {exc}", file=sys.stderr)
         return 2
     params = AgofParams.paper() if args.mode == "paper" else AgofParams.recommended()
     auto = not args.no_calibrate
@@ -273,7 +275,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for f in info.paths.all():
                 f.unlink(missing_ok=True)
         _remove_empty(made)
-        print(f"agof_viz.record: {why if info is not None else f'nothing recorded ({why})'}", file=sys.stderr)
+        print(f"agof_viz.recordings: {why if info is not None else f'nothing recorded ({why})'}",
+              file=sys.stderr)
         return 2
     print(summary(info, url))
     if info.angles == 0 and not args.no_calibrate:
@@ -281,10 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if why == "the file ended":  # say it only when it cut the recording short
         short = args.seconds - info.seconds
         if short > _period(info):
-            print(f"agof_viz.record: the file ended after {info.seconds:.2f} s of the {args.seconds:g} s "
+            print(f"agof_viz.recordings: the file ended after {info.seconds:.2f} s of the {args.seconds:g} s "
                   "asked for", file=sys.stderr)
     elif code != 0 or why != "done":
-        print(f"agof_viz.record: {why}", file=sys.stderr)
+        print(f"agof_viz.recordings: {why}", file=sys.stderr)
     return 1 if code == 2 else code
 
 

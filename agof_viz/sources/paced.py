@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Iterator
 
+from agof_viz.recordings.raw import Recording, read_recording
 from agof_viz.sources.base import MargSample, ParseEvent
-from agof_viz.sources.files import Recording, read_recording
 from agof_viz.sources.remap import SampleCalibration, SensorMapping
 from agof_viz.sources.source import ThreadedSource
 

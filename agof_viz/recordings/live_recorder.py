@@ -1,5 +1,5 @@
 """The session being recorded from the live run: the glue between the pipeline's samples and a
-:class:`~agof_viz.recording.SessionWriter`.
+:class:`~agof_viz.recordings.writer.SessionWriter`.
 
 Why apart: a recording has its own life (a time base from its first sample, an optional length in
 sample time, the parameters in force written with the first sample, a full disk that stops it without
@@ -19,7 +19,8 @@ from agof_viz.calibration import SensorCalibration
 from agof_viz.core import MargSample
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import LimbCalibration, LimbPose, UpperLimb
-from agof_viz.recording import RecordingInfo, SessionWriter, create_session, session_paths
+from agof_viz.recordings.format import session_paths
+from agof_viz.recordings.writer import RecordingInfo, SessionWriter, create_session
 from agof_viz.validity import ReasonArray, combine
 
 FloatArray = npt.NDArray[np.float64]
