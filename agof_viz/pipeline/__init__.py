@@ -132,7 +132,8 @@ class Pipeline:
         self._seq = 0
         self.cpu_seconds = 0.0
         self.run: Run = LiveRun(self._ctx, 0, None, self._calibrates_itself())
-        """The run in progress (the pipeline thread replaces it; read it under no assumption)."""
+        """The run in progress (the pipeline thread makes a new one at every connect; readers take the
+        lock, or go through :meth:`frame`, :meth:`snapshot` and :meth:`history`)."""
 
     # --- settings read from any thread -----------------------------------------------------------------
     stale_after = _read_only("_ctx.stale_after", "s without a sample before a sensor is lost.")
@@ -415,8 +416,7 @@ class Pipeline:
                     problems.append(f"{name}: filter not initialised yet")
                     continue
                 try:
-                    with self._lock:
-                        saved.append(store.save(name, sid, gyr_bias=bias, note="AGOF estimate").name)
+                    saved.append(store.save(name, sid, gyr_bias=bias, note="AGOF estimate").name)
                 except (CalibrationError, OSError) as exc:
                     problems.append(f"{name}: not saved: {exc}")
             text = (f"Saved {', '.join(saved)} in {store.folder} and applied (the filters restart)."

@@ -67,7 +67,7 @@ class CalibrationStore:
         if note is not None:
             cal = replace(cal, quality={**cal.quality, "gyr_bias_from": note})
         path = cal.save(self.folder)
-        self._by_name[name] = cal
+        self._by_name = {**self._by_name, name: cal}  # a new dict: a reader never sees one change under it
         return path
 
     def source_options(self, options: Mapping[str, object]) -> dict[str, object]:
