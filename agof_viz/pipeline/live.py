@@ -136,13 +136,12 @@ class LiveRun(Run):
         now = ctx.clock()
         if any(s.sensor not in self.names for s in batch) or now - self._names_read > NAMES_REFRESH:
             self.sensor_names()
-        params = ctx.params.live
         for s in batch:
             self.time.sample(s.t)
             prev = self.latest.get(s.sensor)
             f = self.filters.get(s.sensor)
             if f is None:
-                f = self.filters[s.sensor] = Agof(params.of(s.sensor))
+                f = self.filters[s.sensor] = Agof(ctx.params.live.of(s.sensor))
             mag = s.mag if ctx.use_mag else None
             if mag is not None:
                 self._mag_seen.add(s.sensor)
