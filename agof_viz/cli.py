@@ -146,7 +146,7 @@ def kernel_cached() -> bool:
     or two instead of compiling for a minute). Reads numba's cache index of one function per source file
     (an edited file makes all its functions stale together); a numba without such an index counts as not
     cached."""
-    from agof_viz.filters.agof import update_one
+    from agof_viz.filters.kernel import update_one
     from agof_viz.quaternion import _mul_rows
 
     try:

@@ -110,6 +110,64 @@ def test_params_replaced_between_samples_keep_state():
     assert not f.initialised and f.counts["samples"] == 0
 
 
+@pytest.mark.parametrize("name", ["recommended", "paper", "predicted-ned"])
+def test_a_batch_continues_from_a_state(name):
+    """Two batches in a row, the second from the first's state, give exactly the numbers of one batch over
+    both, and so does the live filter started from that state; the state handed in is not written."""
+    params = make_params(CONFIGS[name])
+    sc = agof_scenario(2, duration=30.0)
+    whole = agof_batch(sc.t, sc.gyr, sc.acc, sc.mag, params)
+    cut = sc.t.shape[0] // 3
+    first = agof_batch(sc.t[:cut], sc.gyr[:cut], sc.acc[:cut], sc.mag[:cut], params)
+    assert first.state is not None
+    handed = first.state.copy()
+    rest = agof_batch(sc.t[cut:], sc.gyr[cut:], sc.acc[cut:], sc.mag[cut:], params, state=first.state)
+    assert np.array_equal(first.state, handed, equal_nan=True)
+    assert np.array_equal(np.vstack([first.quat, rest.quat]), whole.quat)
+    assert np.array_equal(np.vstack([first.bias, rest.bias]), whole.bias)
+    assert rest.counts == whole.counts
+    live = Agof(params, state=first.state)
+    for i in range(cut, cut + 200):
+        assert np.array_equal(live.update(sc.t[i], sc.gyr[i], sc.acc[i], sc.mag[i]), whole.quat[i])
+    other = Agof(params)
+    other.set_state(live.state)
+    assert np.array_equal(other.update(sc.t[cut + 200], sc.gyr[cut + 200], sc.acc[cut + 200],
+                                       sc.mag[cut + 200]), whole.quat[cut + 200])
+
+
+def test_state_is_a_copy_and_a_wrong_one_is_refused():
+    f = Agof()
+    s = f.state
+    s[:] = 7.0
+    assert not f.initialised and np.array_equal(f.quat, [1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="state"):
+        f.set_state(np.zeros(5))
+    with pytest.raises(ValueError, match="state"):
+        agof_batch([0.0], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 9.81]], state=np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_setting_quat_and_bias_moves_the_estimate(frame):
+    """A set orientation (in the output frame) and bias are what the filter reads back and continues from:
+    at rest with no usable vectors, the next sample turns it by (ω − ω_b)Δt only."""
+    f = Agof(AgofParams(frame=frame, acc_lowpass=0.0))
+    for i in range(150):
+        f.update(i / 100.0, [0.0, 0.0, 0.0], [0.0, 0.0, 9.81], [0.0, 20.0, -45.0])
+    assert f.initialised
+    q_set = qt.from_rotvec([0.3, -0.2, 1.1])
+    f.quat = 2.0 * q_set  # normalised
+    f.bias = [0.01, 0.0, -0.02]
+    assert qt.angle_between(f.quat, q_set) < 1e-12 and np.array_equal(f.bias, [0.01, 0.0, -0.02])
+    omega = np.array([0.5, 0.0, 0.0])
+    f.update(1.50, omega, [0.0, 0.0, 40.0], None)  # accelerometer rejected, no magnetometer
+    assert f.acc_rejected
+    assert qt.angle_between(f.quat, qt.multiply(q_set, qt.from_rotvec((omega - f.bias) * 0.01))) < 1e-9
+    with pytest.raises(ValueError):
+        f.quat = [0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(ValueError):
+        f.bias = [0.0, math.nan, 0.0]
+
+
 def test_frames_rotate_only_the_output():
     """A level sensor facing magnetic north: ENU Rz(90°), NED 180° about x, NWU identity."""
     q_enu = qt.from_rotvec([0.0, 0.0, math.pi / 2])

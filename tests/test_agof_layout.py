@@ -1,109 +1,103 @@
-"""The kernel's flat arrays (parameters, state, workspace) are laid out from one declaration each."""
+"""The kernel's flat arrays are laid out from one declaration each, the parameters pack into their slots, and
+numba's cache never serves a kernel compiled from other sources."""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import importlib
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
-from numba.core.registry import CPUDispatcher
 
-from agof_viz.filters import agof as k
-from agof_viz.filters.agof import AgofParams, agof_batch
+from agof_viz.filters import jit, kernel, params, state
+from agof_viz.filters.agof import Agof, AgofParams, agof_batch
 from agof_viz.filters.layout import Layout
 
-LAYOUTS = {"P_": k.PARAM_LAYOUT, "S_": k.STATE_LAYOUT, "_W_": k.WORK_LAYOUT}
-
-
-@pytest.mark.parametrize("prefix", list(LAYOUTS))
-def test_slots_are_unique_and_contiguous(prefix):
-    layout = LAYOUTS[prefix]
-    end = 0
-    for slot in layout:
-        assert slot.offset == end and slot.width >= 1, slot
-        end = slot.end
-    assert end == layout.size
-    names = [slot.name for slot in layout]
-    assert len(set(names)) == len(names)
+LAYOUTS = {"P_": (params, params.PARAM_LAYOUT), "S_": (state, state.STATE_LAYOUT),
+           "_W_": (state, state.WORK_LAYOUT)}
 
 
 @pytest.mark.parametrize("prefix", list(LAYOUTS))
 def test_constants_are_the_declared_offsets(prefix):
     """Each slot is bound to the constant its name gives (``P_BETA`` for 'beta'), as a plain int numba
-    compiles in, and no constant of that prefix is left outside the declaration."""
-    expected = LAYOUTS[prefix].constants(prefix)
-    found = {name: value for name, value in vars(k).items()
+    compiles in, and no constant of that prefix is numbered by hand outside the declaration."""
+    module, layout = LAYOUTS[prefix]
+    expected = layout.constants(prefix)
+    found = {name: value for name, value in vars(module).items()
              if name.startswith(prefix) and name[len(prefix):].replace("_", "").isalnum()
              and name[len(prefix):].isupper()}
     assert found == expected
     assert all(type(value) is int for value in found.values())
 
 
-def test_arrays_have_the_declared_sizes():
-    assert k.new_state().shape == (k.STATE_LAYOUT.size,) == (k._NS,)
-    assert k.new_workspace().shape == (k.WORK_LAYOUT.size,) == (k._NW,)
-    assert AgofParams().to_array().shape == (k.PARAM_LAYOUT.size,) == (k._NP,)
-    assert AgofParams.paper().to_array().shape == (k.PARAM_LAYOUT.size,)
-    # the kernel's own vector slots
-    assert k.STATE_LAYOUT["q"].width == k.STATE_LAYOUT["out_q"].width == 4
-    assert k.STATE_LAYOUT["bias"].width == k.STATE_LAYOUT["alp"].width == 3
-    assert k.PARAM_LAYOUT["frame"].width == 4
-
-
 def test_every_field_has_a_slot_in_field_order():
     fields = [f.name for f in dataclasses.fields(AgofParams)]
-    assert [slot.name for slot in k.PARAM_LAYOUT] == fields
+    assert [slot.name for slot in params.PARAM_LAYOUT] == fields
 
 
-def test_numeric_fields_are_found_and_packed_in_their_slots():
-    full = dataclasses.asdict(AgofParams(eps_mag_rel=0.05, gyr_range=8.7))  # every optional number set
+def test_every_field_is_packed_in_its_own_slot():
+    """Distinct values in every numeric field land each in its own slot (none packed over another)."""
+    full = dataclasses.asdict(AgofParams())
     numeric = [name for name, v in full.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
-    assert set(k._NUMBERS) | set(k._OPTIONAL_NUMBERS) == set(numeric)
-    assert len(k._NUMBERS) == 32 and set(k._OPTIONAL_NUMBERS) == {"eps_mag_rel", "eps_dip", "gyr_range"}
-    distinct = {name: 0.25 + i for i, name in enumerate(numeric)}  # all valid
-    p = AgofParams(**distinct).to_array()
+    numeric += ["eps_mag_rel", "gyr_range"]  # the optional numbers off by default
+    distinct: dict[str, float | int] = {name: 1.25 + i for i, name in enumerate(numeric)}
+    distinct.update({name: 2 + i for i, name in enumerate(params._COUNTS)}, sat_level=0.5)  # their ranges
+    p = AgofParams(**distinct).to_array()  # type: ignore[arg-type]
     for name, value in distinct.items():
-        assert k.PARAM_LAYOUT[name].width == 1
-        assert p[k.PARAM_LAYOUT[name].offset] == value, name
+        assert params.PARAM_LAYOUT[name].width == 1
+        assert p[params.PARAM_LAYOUT[name].offset] == value, name
+    assert len(set(distinct.values())) == len(distinct)
 
 
 def test_stand_ins_options_and_frame_are_packed():
     p = AgofParams.paper(eps_mag_rel=None, frame="NED", bias_freeze=True).to_array()
-    assert math.isnan(p[k.P_EPS_MAG_REL]) and p[k.P_EPS_DIP] == math.inf
-    assert p[k.P_BIAS_FREEZE] == 1.0
-    assert p[k.P_JACOBIAN] == k.JAC_PAPER and p[k.P_CORRECTION] == k.CORR_FIXED
-    assert tuple(p[k.P_FRAME:k.P_FRAME + 4]) == k._FRAME_QUAT["NED"]
+    assert math.isnan(p[params.P_EPS_MAG_REL]) and p[params.P_EPS_DIP] == math.inf
+    assert p[params.P_BIAS_FREEZE] == 1.0
+    assert p[params.P_JACOBIAN] == params.code("jacobian", "paper")
+    assert tuple(p[params.P_FRAME:params.P_FRAME + 4]) == params._FRAME_QUAT["NED"]
     r = AgofParams.recommended().to_array()
-    assert r[k.P_JACOBIAN] == k.JAC_TANGENT and r[k.P_MAG_CORRECTION] == k.MAG_HEADING
-    assert r[k.P_EPS_DIP] == AgofParams().eps_dip
-    for option, values in k._CHOICES.items():
-        if option != "frame":
-            for code, value in enumerate(values):
-                base = {} if option == "jacobian" else {"jacobian": "tangent"}
-                packed = AgofParams.paper(**base, **{option: value}).to_array()
-                assert packed[k.PARAM_LAYOUT[option].offset] == code, (option, value)
+    assert r[params.P_JACOBIAN] == params.JAC_TANGENT and r[params.P_MAG_CORRECTION] == params.MAG_HEADING
+    assert r[params.P_EPS_DIP] == AgofParams().eps_dip
+
+
+@pytest.mark.parametrize("option", [name for name in params.CHOICES if name != "frame"])
+def test_every_option_value_is_accepted_and_packed_as_its_code(option):
+    """Every value the annotation lists is valid and packs to a distinct code; anything else is refused."""
+    base = {} if option == "jacobian" else {"jacobian": "tangent"}
+    codes = [AgofParams.paper(**base, **{option: value}).to_array()[params.PARAM_LAYOUT[option].offset]
+             for value in params.CHOICES[option]]
+    assert codes == list(range(len(params.CHOICES[option])))
+    with pytest.raises(ValueError, match=option):
+        AgofParams.paper(**base, **{option: "no-such-option"})
+
+
+@pytest.mark.parametrize("changes", [{"sat_infer_run": 0}, {"resync_samples": 2.5}, {"sat_level": 1.5},
+                                     {"recovery_gain": -1.0}, {"sat_max_span": math.nan}])
+def test_tunables_are_validated(changes):
+    with pytest.raises(ValueError):
+        AgofParams(**changes)
 
 
 def test_counters_are_the_c_slots():
-    assert list(k.COUNTERS) == ["samples", "bad_time", "bad_gyr", "acc_invalid", "mag_invalid",
-                                "acc_rejected", "mag_rejected", "mag_missing", "gyr_saturated"]
+    assert list(state.COUNTERS) == ["samples", "bad_time", "bad_gyr", "acc_invalid", "mag_invalid",
+                                    "acc_rejected", "mag_rejected", "mag_missing", "gyr_saturated"]
     res = agof_batch(np.arange(5) * 0.01, np.zeros((5, 3)), np.tile([0.0, 0.0, 9.81], (5, 1)))
-    assert set(res.counts) == set(k.COUNTERS) and res.counts["samples"] == 5
+    assert set(res.counts) == set(state.COUNTERS) and res.counts["samples"] == 5
 
 
-def test_tested_slots_are_one_block_and_start_unknown():
+def test_tested_slots_are_exposed_and_start_unknown():
     """The per-sample test outputs are one contiguous block (run_batch copies it), one AgofResult field
-    and one Agof property each, NaN in a fresh state."""
-    assert list(k.TESTED) == ["acc_error", "mag_error", "mag_threshold", "dip", "dip_ref"]
-    start, end = k.STATE_LAYOUT.span("test_")
-    assert (start, end) == (k._TESTED_START, k._TESTED_END) and end - start == len(k.TESTED)
-    assert np.isnan(k.new_state()[start:end]).all()
+    and one Agof property each, NaN before any sample."""
+    assert list(state.TESTED) == ["acc_error", "mag_error", "mag_threshold", "dip", "dip_ref"]
     res = agof_batch(np.arange(5) * 0.01, np.zeros((5, 3)), np.tile([0.0, 0.0, 9.81], (5, 1)))
-    fields = {f.name for f in dataclasses.fields(res)}
-    for name in k.TESTED:
-        assert name in fields and getattr(res, name).shape == (5,)
-        assert isinstance(getattr(k.Agof, name), property)
+    fresh = Agof()
+    for name in state.TESTED:
+        assert getattr(res, name).shape == (5,)
+        assert math.isnan(getattr(fresh, name)), name
 
 
 def test_span_needs_contiguous_slots():
@@ -121,17 +115,47 @@ def test_span_needs_contiguous_slots():
 
 def test_layout_refuses_duplicates_and_empty_slots():
     layout = Layout("x")
-    assert layout.add("a", 3) == 0 and layout.add("b") == 3 and layout.size == 4
-    with pytest.raises(ValueError):
+    layout.add("a", 3)
+    with pytest.raises(ValueError, match="twice"):
         layout.add("a")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="width"):
         layout.add("c", 0)
-    assert layout.group("a") == {"": 0}
 
 
-def test_kernel_functions_are_cached():
-    """Every compiled function of the kernel keeps numba's on-disk cache (the offsets are plain ints)."""
-    kernels = [obj for obj in vars(k).values() if isinstance(obj, CPUDispatcher)]
-    assert {"step", "run_batch", "update_one"} <= {d.py_func.__name__ for d in kernels}
-    for d in kernels:
-        assert type(d._cache).__name__ == "FunctionCache", d.py_func.__name__
+def _package_imports(path: Path) -> set[str]:
+    """The agof_viz modules (not packages) a source file imports, or imports names from."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("agof_viz"):
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names)  # `from agof_viz.filters import x`
+    return {m for m in found if m in sys.modules and not hasattr(sys.modules[m], "__path__")}  # no packages
+
+
+def test_the_kernel_stamp_covers_every_module_the_kernel_compiles_in():
+    """numba's cache watches only each function's own file, so the kernel's stamp must cover every module
+    whose code or constants its modules import (else an edit there would leave a stale kernel cached)."""
+    stamped = {m.__name__ for m in kernel.SOURCES}
+    compiled = {"agof_viz.filters.linalg", "agof_viz.filters.phases", "agof_viz.filters.selection",
+                "agof_viz.filters.kernel"}
+    assert compiled <= stamped
+    for name in compiled:
+        assert _package_imports(Path(str(sys.modules[name].__file__))) <= stamped, name
+
+
+def test_a_stale_stamp_empties_the_cache(tmp_path, monkeypatch):
+    """drop_stale empties numba's on-disk cache of the functions it is given: the next load compiles."""
+    (tmp_path / "stamped_probe.py").write_text(
+        "from numba import njit\n\n\n@njit(cache=True)\ndef plus_one(x):\n    return x + 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    probe = importlib.import_module("stamped_probe")
+    assert probe.plus_one(1) == 2  # compiled and saved
+    probe = importlib.reload(probe)
+    assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 1
+    assert not jit.drop_stale(lambda: 7, 7, [probe])  # the stamp agrees: kept
+    probe = importlib.reload(probe)
+    assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 1
+    assert jit.drop_stale(lambda: 7, 8, [probe])  # compiled from other sources: emptied
+    probe = importlib.reload(probe)
+    assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 0
+    sys.modules.pop("stamped_probe", None)

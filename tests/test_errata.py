@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agof_viz import quaternion as qt
-from agof_viz.filters import agof as k
+from agof_viz.filters import kernel, linalg, params, state
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch
 from agof_viz.synthetic import agof_scenario, earth_field
 
@@ -53,7 +53,7 @@ def run_packed(p: np.ndarray, t, gyr, acc, mag) -> np.ndarray:
     """The batch kernel with a hand-edited packed parameter array (to run the printed variants)."""
     n = t.shape[0]
     out = np.empty((n, 4))
-    k.run_batch(k.new_state(), p, k.new_workspace(), t, gyr, acc, mag, out, np.empty((n, 3)),
+    kernel.run_batch(state.new_state(), p, state.new_workspace(), t, gyr, acc, mag, out, np.empty((n, 3)),
                 np.empty(n, dtype=np.int64), np.empty(n), np.empty(n))
     return out
 
@@ -66,9 +66,9 @@ def deg(a, b) -> float:
 def test_e1_error_function_is_q_conj_d_q_not_printed_order():
     for q in random_quats(20):
         d = qt.normalize(RNG.normal(size=3))
-        ours = np.array(k.half_form(*q, *d))
+        ours = np.array(linalg.half_form(*q, *d))
         assert np.allclose(ours, qt.rotate_inverse(q, d), atol=1e-12)  # q* ⊗ d ⊗ q
-        ez = np.array(k.half_form(*q, 0.0, 0.0, 1.0))
+        ez = np.array(linalg.half_form(*q, 0.0, 0.0, 1.0))
         printed = qt.rotate(q, [0.0, 0.0, 1.0])  # q ⊗ d ⊗ q*, as (11) is printed
         q0, qx, qy, _ = q
         assert np.allclose(ez - printed, [-4 * q0 * qy, 4 * q0 * qx, 0.0], atol=1e-12)
@@ -89,7 +89,7 @@ def printed_jacobian(q: np.ndarray, d: np.ndarray) -> np.ndarray:
     q0, _, qy, qz = q
     mx, my, mz = d
     out = np.empty((3, 4))
-    k.half_form_jacobian(*q, *d, False, out, 0)
+    linalg.half_form_jacobian(*q, *d, False, out, 0)
     out[1, 2] = 2 * mx * qz + 2 * mz * qz  # E3 as printed
     out[1, 3] = -2 * mx * q0 + 2 * my * qy + 2 * mz * qy  # E4 as printed
     return out
@@ -100,17 +100,17 @@ def test_e2_e4_jacobian_matches_finite_differences(homogeneous):
     for q in random_quats(30):
         d = qt.normalize(RNG.normal(size=3))
         if homogeneous:
-            fn = lambda x, d=d: np.array(k.half_form(*x, *d)) + d * (x @ x - 1.0)  # noqa: E731
+            fn = lambda x, d=d: np.array(linalg.half_form(*x, *d)) + d * (x @ x - 1.0)  # noqa: E731
         else:
-            fn = lambda x, d=d: k.half_form(*x, *d)  # noqa: E731
+            fn = lambda x, d=d: linalg.half_form(*x, *d)  # noqa: E731
         analytic = np.empty((3, 4))
-        k.half_form_jacobian(*q, *d, homogeneous, analytic, 0)
+        linalg.half_form_jacobian(*q, *d, homogeneous, analytic, 0)
         assert np.allclose(analytic, numeric_jacobian(fn, q), atol=1e-7)
 
 
 def test_e2_printed_accelerometer_entry_is_wrong():
     q = random_quats(1)[0]
-    fd = numeric_jacobian(lambda x: k.half_form(*x, 0.0, 0.0, 1.0), q)
+    fd = numeric_jacobian(lambda x: linalg.half_form(*x, 0.0, 0.0, 1.0), q)
     assert abs(fd[1, 1] - 2 * q[0]) < 1e-7  # corrected (2,2) = 2 q0
     assert abs(fd[1, 1] - 2 * q[1]) > 1e-3  # printed 2 qx
 
@@ -118,7 +118,7 @@ def test_e2_printed_accelerometer_entry_is_wrong():
 def test_e3_e4_printed_magnetometer_entries_are_wrong():
     q = random_quats(1)[0]
     d = qt.normalize(RNG.normal(size=3))
-    fd = numeric_jacobian(lambda x: k.half_form(*x, *d), q)
+    fd = numeric_jacobian(lambda x: linalg.half_form(*x, *d), q)
     printed = printed_jacobian(q, d)
     assert abs(printed[1, 2] - fd[1, 2]) > 1e-3
     assert abs(printed[1, 3] - fd[1, 3]) > 1e-3
@@ -134,8 +134,8 @@ def test_e6_printed_sign_diverges_ours_converges():
     p = AgofParams.paper().to_array()
     ours = run_packed(p, t, g, a, m)
     printed = p.copy()
-    printed[k.P_BETA] *= -1.0  # Δ = −(JᵀJ)⁻¹Jᵀε flips q̇_ε, i.e. both the β and the ζ terms
-    printed[k.P_ZETA] *= -1.0
+    printed[params.P_BETA] *= -1.0  # Δ = −(JᵀJ)⁻¹Jᵀε flips q̇_ε, i.e. both the β and the ζ terms
+    printed[params.P_ZETA] *= -1.0
     theirs = run_packed(printed, t, g, a, m)
     assert deg(ours[-1], q_true) < 0.5
     errors = np.degrees(qt.angle_between(theirs, np.tile(q_true, (len(t), 1))))
@@ -146,8 +146,8 @@ def test_e6_printed_sign_diverges_ours_converges():
 def test_e7_jtj_singular_at_identity_and_guarded():
     ident = np.array([1.0, 0.0, 0.0, 0.0])
     jac = np.empty((6, 4))
-    k.half_form_jacobian(*ident, 0.0, 0.0, 1.0, False, jac, 0)
-    k.half_form_jacobian(*ident, *(FIELD / 50.0), False, jac, 3)
+    linalg.half_form_jacobian(*ident, 0.0, 0.0, 1.0, False, jac, 0)
+    linalg.half_form_jacobian(*ident, *(FIELD / 50.0), False, jac, 3)
     assert np.linalg.matrix_rank(jac) == 3
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.inv(jac.T @ jac)
@@ -162,8 +162,8 @@ def cond_paper(phi_deg: float) -> float:
     axis = qt.normalize(RNG.normal(size=3))
     q = qt.from_rotvec(math.radians(phi_deg) * axis)
     jac = np.empty((6, 4))
-    k.half_form_jacobian(*q, 0.0, 0.0, 1.0, False, jac, 0)
-    k.half_form_jacobian(*q, *(FIELD / 50.0), False, jac, 3)
+    linalg.half_form_jacobian(*q, 0.0, 0.0, 1.0, False, jac, 0)
+    linalg.half_form_jacobian(*q, *(FIELD / 50.0), False, jac, 3)
     return float(np.linalg.cond(jac.T @ jac))
 
 
@@ -188,10 +188,10 @@ def test_e7_regularised_forms_agree_and_paper_form_loses_its_step_near_identity(
     for _ in range(50):
         q = qt.from_rotvec(math.radians(3.0) * qt.normalize(RNG.normal(size=3)))
         jac = np.empty((6, 4))
-        k.half_form_jacobian(*q, 0.0, 0.0, 1.0, False, jac, 0)
-        k.half_form_jacobian(*q, *(FIELD / 50.0), False, jac, 3)
-        eps = np.r_[np.array(k.half_form(*q, 0, 0, 1)) - [0, 0, 1],
-                    np.array(k.half_form(*q, *(FIELD / 50.0))) - FIELD / 50.0]
+        linalg.half_form_jacobian(*q, 0.0, 0.0, 1.0, False, jac, 0)
+        linalg.half_form_jacobian(*q, *(FIELD / 50.0), False, jac, 3)
+        eps = np.r_[np.array(linalg.half_form(*q, 0, 0, 1)) - [0, 0, 1],
+                    np.array(linalg.half_form(*q, *(FIELD / 50.0))) - FIELD / 50.0]
         delta = np.linalg.solve(jac.T @ jac, jac.T @ eps)
         shares.append(abs(q @ delta) / np.linalg.norm(delta))
     assert np.median(shares) > 0.9
@@ -233,7 +233,7 @@ def test_e11_gyro_term_uses_fused_estimate_and_compensated_rate():
     """With both sensors unusable the update is exactly q̂_f,t ⊗ exp((ω − ω_b)Δt)."""
     # raw accelerometer (no low-pass), so that ‖a‖ = 30 is rejected on this very sample
     f = initialised_filter(AgofParams.recommended(acc_lowpass=0.0), qt.from_rotvec([0.2, -0.1, 0.7]))
-    f._state[k.S_BIAS:k.S_BIAS + 3] = [0.01, -0.02, 0.03]
+    f.bias = [0.01, -0.02, 0.03]
     q_before = f.quat
     omega = np.array([0.4, 1.0, -0.3])
     f.update(1.21, omega, [0.0, 0.0, 30.0], None)  # ‖a‖ far from g: rejected; no magnetometer
@@ -247,8 +247,8 @@ def test_e13_bias_step_uses_current_estimate():
     params = AgofParams.paper(jacobian="tangent")
     q_true = qt.from_euler_zyx(1.0, 0.2, 0.1)
     f = initialised_filter(params, q_true)
-    f._state[k.S_Q:k.S_Q + 4] = qt.multiply(q_true, qt.from_rotvec([0.05, -0.03, 0.08]))
-    q_t = f._state[k.S_Q:k.S_Q + 4].copy()
+    f.quat = qt.multiply(q_true, qt.from_rotvec([0.05, -0.03, 0.08]))
+    q_t = f.quat
     b_before = f.bias
     t, g, a, m = still(q_true, 0.01, t0=1.2)
     f.update(t[0], g[0], a[0], m[0])
@@ -256,7 +256,7 @@ def test_e13_bias_step_uses_current_estimate():
     A = a[0] / np.linalg.norm(a[0])
     M = m[0] / np.linalg.norm(m[0])
     pa = qt.rotate_inverse(q_t, [0.0, 0.0, 1.0])
-    pm = qt.rotate_inverse(q_t, f._state[k.S_MREF:k.S_MREF + 3])
+    pm = qt.rotate_inverse(q_t, f.state[state.S_MREF:state.S_MREF + 3])
     h = 2 * np.eye(3) - np.outer(pa, pa) - np.outer(pm, pm)
     u = np.linalg.solve(h, np.cross(pa, A) + np.cross(pm, M))
     expected = b_before + params.zeta * 0.01 * 2 * u / np.linalg.norm(u)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agof_viz import quaternion as qt
-from agof_viz.filters import agof as k
+from agof_viz.filters import state
 from agof_viz.filters.agof import Agof, AgofParams, agof_batch
 from agof_viz.synthetic import earth_field
 
@@ -36,7 +36,7 @@ def settled(params: AgofParams) -> Agof:
 
 
 def perturb(f: Agof, q: np.ndarray) -> None:
-    f._state[k.S_Q:k.S_Q + 4] = q
+    f.quat = q
 
 
 def tilt_angle(q: np.ndarray, q_ref: np.ndarray) -> float:
@@ -121,7 +121,7 @@ def test_lowpass_is_carried_with_the_gyro_rotation():
     t, g, a, m, q = rotating(100.0, 3.0, np.array([1.0, 0.0, 0.3]))
     for row in zip(t + 1.5, g, a, m, strict=True):
         f.update(*row)
-    lp = f._state[k.S_ALP:k.S_ALP + 3]
+    lp = f.state[state.S_ALP:state.S_ALP + 3]
     assert np.allclose(lp, qt.rotate_inverse(q[-1], [0.0, 0.0, G]), atol=1e-6)
 
 
@@ -293,13 +293,13 @@ def test_a_bias_known_from_rest_is_kept_certain():
     for row in still_rows(Q_TRUE, 1000, t0=1.5):
         f.update(*row)
     assert f.at_rest
-    p = f._state[k.S_BIAS_P:k.S_BIAS_P + 9].reshape(3, 3)
+    p = f.state[state.S_BIAS_P:state.S_BIAS_P + 9].reshape(3, 3)
     sigma = AgofParams().bias_sigma
-    assert np.all(np.diag(p) < (2 * k.BIAS_REST_SIGMA * sigma) ** 2)  # the drift it allows on top
+    assert np.all(np.diag(p) < (2 * AgofParams().bias_rest_sigma * sigma) ** 2)  # the drift it allows on top
     fresh = Agof(AgofParams(rest_time=1e9))
     for row in still_rows(Q_TRUE, 150):
         fresh.update(*row)
-    p_fresh = fresh._state[k.S_BIAS_P:k.S_BIAS_P + 9].reshape(3, 3)
+    p_fresh = fresh.state[state.S_BIAS_P:state.S_BIAS_P + 9].reshape(3, 3)
     assert np.allclose(np.diag(p_fresh), sigma**2, rtol=0.05)
 
 
