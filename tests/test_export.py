@@ -14,18 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bvh_reader import forward_kinematics, read_bvh
 
 from agof_viz import quaternion as qt
 from agof_viz.export import (
     ENU_TO_OPENSIM,
     default_output,
     export_session,
-    forward_kinematics,
     ground_from_enu,
     main,
     read_angles_csv,
     read_angles_validity,
-    read_bvh,
     read_mot,
     read_sto,
     write_sto,

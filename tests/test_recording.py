@@ -424,7 +424,9 @@ def test_a_session_started_mid_run_counts_from_its_first_sample_and_its_exports_
     """Issue 20's "two time bases": a recording started 4 s into a run once exported t = 4… while the
     timeline showed 0…; now the session's files, the timeline and every export count from the session's
     first sample, and the sidecar keeps the source's clock there."""
-    from agof_viz.export import export_session, read_angles_csv, read_bvh, read_mot, read_sto
+    from bvh_reader import read_bvh
+
+    from agof_viz.export import export_session, read_angles_csv, read_mot, read_sto
     from agof_viz.player import SessionPlayer
 
     p = Pipeline("sim://arm?seed=2&speed=4&seconds=14", recordings=tmp_path / "rec",
