@@ -13,7 +13,7 @@ import pytest
 from helpers import broad_dir, dfjimu_dir
 
 from agof_viz import quaternion as qt
-from agof_viz.bench.accuracy import broad_errors, load_trial
+from agof_viz.bench.broad import broad_errors, load_trial
 from agof_viz.filters import peers
 
 BROAD = broad_dir()  # $AGOF_BROAD, else ../shared/data/broad

@@ -14,8 +14,8 @@ import pytest
 from helpers import broad_dir
 
 from agof_viz import quaternion as qt
-from agof_viz.bench import accuracy
-from agof_viz.bench.accuracy import broad_errors, broad_sample_errors
+from agof_viz.bench import plots
+from agof_viz.bench.broad import broad_errors, broad_sample_errors
 from agof_viz.bench.diagnose import parse_params
 from agof_viz.filters.agof import AgofParams
 
@@ -78,7 +78,7 @@ def test_missing_matplotlib_names_the_plot_extra(monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib"
                         else real(name, *a))
-    assert "plot" in (accuracy.plot_unavailable() or "")
+    assert "plot" in (plots.plot_unavailable() or "")
 
 
 @needs_broad

@@ -19,17 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
-from agof_viz.bench.accuracy import (
-    broad_errors,
-    broad_sample_errors,
-    broad_trials,
-    filter_colors,
-    load_trial,
-    new_figure,
-    pick_trial,
-    plot_unavailable,
-    shade,
-)
+from agof_viz.bench.broad import broad_errors, broad_sample_errors, broad_trials, load_trial, pick_trial
+from agof_viz.bench.plots import filter_colors, new_figure, plot_unavailable, shade
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, AgofResult, agof_batch
 from agof_viz.sources.files import SensorArrays

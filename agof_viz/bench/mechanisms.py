@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial, progress
+from agof_viz.bench.broad import broad_errors, broad_trials, load_trial, progress
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 

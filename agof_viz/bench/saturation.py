@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
+from agof_viz.bench.broad import broad_errors, load_trial
 from agof_viz.filters import peers
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.synthetic import recovery_time, swing_scenario
@@ -73,8 +74,6 @@ def swing(rate: float = 100.0, peak: float = 15.0,
 def clipped_broad(files: list[Path], gyr_range: float) -> dict[str, dict[str, float]]:
     """BROAD total RMSE (°) per filter on every trial of ``files`` whose gyro exceeds ``gyr_range``, the gyro
     clipped to it; 'agof (unclipped)' and 'vqf (unclipped)' for reference."""
-    from agof_viz.bench.accuracy import broad_errors, load_trial
-
     out: dict[str, dict[str, float]] = {}
     for path in files:
         a, movement = load_trial(path)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from agof_viz.bench.accuracy import broad_errors, broad_trials, load_trial
+from agof_viz.bench.broad import broad_errors, broad_trials, load_trial
 from agof_viz.filters.agof import AgofParams, agof_batch
 from agof_viz.sources.files import SensorArrays
 
