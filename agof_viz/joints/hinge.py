@@ -26,9 +26,9 @@ RATE_FLOOR = 0.2
 """rad/s: added to the rows' rates where they divide the residual (still rows)."""
 HINGE_MIN_ROWS = 60
 """Rows of motion a fit needs."""
-HINGE_ITERATIONS = 30
+HINGE_ITERATIONS = 20
 """Levenberg-Marquardt iterations per start."""
-HINGE_STARTS = 8
+HINGE_STARTS = 4
 """Cold starts per axis (spread over a half sphere: an axis and its opposite fit alike)."""
 HINGE_SIGMA_MAX = math.radians(5.0)
 """rad: axes less certain than this (per axis, from the fit's curvature and its residual) are not used: the

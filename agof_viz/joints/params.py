@@ -150,7 +150,7 @@ class JointParams:
     residuals say how far to trust the filter's own covariance …"""
     nis_cap: float = 50.0
     """… each innovation counted at most this much (one impact cannot drop a lock)."""
-    joint_tilt_rate: float = 0.2
+    joint_tilt_rate: float = 0.1
     """rad/s: the joint centre's acceleration measures the heading only while sensor 1 turns about a
     horizontal axis by at least this: a pair that turns only about the vertical reads the same whatever
     its relative heading, once the fitted lever arms are turned to match (the whole rig turned about the

@@ -125,6 +125,8 @@ class _Window:
             self._buf, self._size = buf, kept.shape[0]
 
 
+HINGE_STEADY = math.radians(1.0)
+"""rad: a hinge fit this close to the last one lets the next wait twice as long (to ``REFIT_MAX``)."""
 LEVER_TURN = 0.3
 """rad/s: the RMS rate a sensor needs over the fit's rows for its lever arm to be fitted."""
 
@@ -169,6 +171,7 @@ class JointTracker:
         self._gap = REFIT
         self._next_lever = math.nan
         self._next_axes = math.nan
+        self._axis_gap = AXIS_REFIT  # doubles (to REFIT_MAX) while a hinge's fits agree
         self._started_at = math.nan  # about when the relative filter took over (the first fit after)
         self._hint2: FloatArray | None = None
         self._next_quick = -math.inf
@@ -220,7 +223,7 @@ class JointTracker:
                     self._next_lever = t[j] + self._gap
                 if self.dof and t[j] >= self._next_axes:
                     self._fit_axes()
-                    self._next_axes = t[j] + AXIS_REFIT
+                    self._next_axes = t[j] + self._axis_gap
                 if self._quick_due() <= t[j]:
                     self._update_quick_axis()
                     self._next_quick = t[j] + QUICK_PERIOD
@@ -379,10 +382,13 @@ class JointTracker:
             return bool(np.isfinite(self.hinge_sigma[0]))
         signs = resolve_signs(fit[0], fit[1], qt.normalize(rows[:, 23:27]), qt.normalize(rows[:, 27:31]))
         if signs is None:  # the axes do not agree with both sensors' verticals: not the hinge's
+            self._axis_gap = AXIS_REFIT
             self.hinge_sigma = np.full(3, np.nan)
             return False
         j1, _, sigma, _ = fit
         j2, known, vertical = signs
+        same = np.isfinite(self.hinge_sigma[0]) and abs(float(j1 @ self.axis1)) > math.cos(HINGE_STEADY)
+        self._axis_gap = min(2.0 * self._axis_gap, REFIT_MAX) if same else AXIS_REFIT
         self.axis1, self.axis2, self.carrying = j1, j2, 1.0
         self.hinge_sigma = np.array([max(sigma[0], vertical), max(sigma[1], vertical), 0.0 if known else 1.0])
         return True
