@@ -199,7 +199,11 @@ def _correct(s, y, h, var):
 
 
 @njit(cache=True)
-def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
+def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var, vert, heading):
+    """The joint's constraint on rel; ``heading`` False: on its tilt only. An elbow's axes fitted on the
+    relative orientations carry those rows' heading: while sensor 1 only turns about the vertical (its
+    vertical fixed in its frame), a heading off by Δ and the first axis turned by −Δ about that vertical
+    fit alike, so the constraint would only confirm whatever heading the filter holds."""
     rel = s[S_REL:S_REL + 4].copy()
     e0 = _axis_residual(rel, w1, w2, a1, a2, c, dof, rate)
     h = np.zeros((3, 3))
@@ -208,6 +212,11 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var):
         d[k] = 1e-5
         h[:, k] = (_axis_residual(_qmul(_qexp(d), rel), w1, w2, a1, a2, c, dof, rate) - e0) / 1e-5
     m = 3 if dof == 1 else 1
+    if not heading:
+        for j in range(m):
+            along = _dot(h[j], vert)
+            for k in range(3):
+                h[j, k] -= along * vert[k]
     _correct(s, -e0[:m], h[:m].copy(), var)
 
 
@@ -651,9 +660,13 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, hinge_sigma, dof, magn
                         var = max(p[P_OWN_HEADING_NOISE] ** 2, p[P_NORTH_TRUST] ** 2 * north[i])
                         _correct(s, y, h, var * counted)
             if s[S_STARTED] > 0 and have_axes and measure:
+                e1 = _mv(r1, w1[i])
+                heading = dof == 1 or e1[0] ** 2 + e1[1] ** 2 >= p[P_JOINT_TILT_RATE] ** 2
                 if orient:
-                    _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, p[P_AXIS_NOISE] ** 2 * counted)
-                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, p[P_AXIS_RATE_NOISE] ** 2 * counted)
+                    _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, False, p[P_AXIS_NOISE] ** 2 * counted,
+                                 vert, heading)
+                _axis_update(s, w1[i], w2[i], ax1, ax2, c, dof, True, p[P_AXIS_RATE_NOISE] ** 2 * counted,
+                             vert, heading)
             if s[S_STARTED] > 0 and meas_ok and measure and not fresh \
                     and not t[i] - s[S_TC] < p[P_GRID_PERIOD]:  # at the grid's rate
                 s[S_TC] = t[i]

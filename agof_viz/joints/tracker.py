@@ -418,8 +418,10 @@ class JointTracker:
                 turn, var = found
                 heading_measurement(self.state, self._p, turn, var)
                 heading_measurement(self.shadow, self._p, turn, var)
-                rel = qt.multiply(qt.multiply(qt.conjugate(rows[:, 23:27]), qt.from_rotvec([0.0, 0.0, turn])),
-                                  qt.multiply(rows[:, 23:27], rel))
+            # the axes themselves wait for the relative filter's rows: fitted on the grid's rows they would
+            # carry its heading error (tens of degrees, an elbow's first axis turned with it), and the
+            # filter, meeting them at every sample, would hold that heading
+            return
         fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)
         if fit is None:
             return
