@@ -52,9 +52,25 @@ def test_the_lever_arms_come_from_the_motion_alone():
     from agof_viz.joints.levers import _gamma, angular_acceleration
 
     k1, k2 = _gamma(g1, angular_acceleration(t, g1)), _gamma(g2, angular_acceleration(t, g2))
-    x = fit_levers(a1[300::4], k1[300::4], a2[300::4], k2[300::4])
-    assert x is not None
+    fit = fit_levers(a1[300::4], k1[300::4], a2[300::4], k2[300::4])
+    assert fit is not None
+    x = fit.levers
     assert np.linalg.norm(x[:3] - LEVER1) < 0.02 and np.linalg.norm(x[3:] - LEVER2) < 0.02, x
+    assert abs(fit.scale - 1.0) < 0.005
+
+
+def test_the_lever_arms_stand_when_the_two_accelerometers_scale_differently():
+    """A board reading 4 % high (9.4–9.5 m/s² at rest is common) once bent the lever arms tens of
+    centimetres to explain the norms' difference; the fit now finds the scale between the two sensors."""
+    t, _, _, ((g1, a1, _), (g2, a2, _)) = pair(30.0)
+    from agof_viz.joints.levers import _gamma, angular_acceleration
+
+    k1, k2 = _gamma(g1, angular_acceleration(t, g1)), _gamma(g2, angular_acceleration(t, g2))
+    fit = fit_levers(a1[300::4], k1[300::4], 1.04 * a2[300::4], k2[300::4])
+    assert fit is not None
+    x = fit.levers
+    assert np.linalg.norm(x[:3] - LEVER1) < 0.02 and np.linalg.norm(x[3:] - LEVER2) < 0.02, x
+    assert abs(fit.scale * 1.04 - 1.0) < 0.005, fit.scale
 
 
 @pytest.mark.parametrize("joint", ["1d", "2d", "3d"])

@@ -335,7 +335,27 @@ def _grid_rigid(s, p, e1, e2, noise, counted):
 
 
 @njit(cache=True)
-def _grid_joint(s, p, e1, e2, dtm, counted, due):
+def _lever_var(w, dw, cov):
+    """m²/s⁴ per axis: what a lever arm of covariance ``cov`` puts into its centre acceleration,
+    tr(K Σ Kᵀ)/3 with K = [ω]×² + [ω̇]×."""
+    k = np.empty((3, 3))
+    x, y, z = w[0], w[1], w[2]
+    k[0, 0], k[1, 1], k[2, 2] = -(y * y + z * z), -(x * x + z * z), -(x * x + y * y)
+    k[0, 1], k[1, 0] = x * y - dw[2], x * y + dw[2]
+    k[0, 2], k[2, 0] = x * z + dw[1], x * z - dw[1]
+    k[1, 2], k[2, 1] = y * z - dw[0], y * z + dw[0]
+    total = 0.0
+    for i in range(3):
+        for j in range(3):
+            kc = 0.0
+            for m in range(3):
+                kc += k[i, m] * cov[m, j]
+            total += kc * k[i, j]
+    return total / 3.0
+
+
+@njit(cache=True)
+def _grid_joint(s, p, e1, e2, dtm, counted, due, lever_var):
     """The grid's measurement (when ``due``) from the joint-centre accelerations in their own earth frames,
     high-passed (a tilt error's gravity leak varies slowly; the high-pass runs at every measurement).
     Returns whether it measured."""
@@ -351,7 +371,7 @@ def _grid_joint(s, p, e1, e2, dtm, counted, due):
     h2 = e2[:2] - s[S_LP2:S_LP2 + 2]
     lim = p[P_MIN_HORIZONTAL] ** 2
     if due and h1[0] ** 2 + h1[1] ** 2 > lim and h2[0] ** 2 + h2[1] ** 2 > lim:
-        _heading(s, p, h1, h2, p[P_ACC_NOISE], counted)
+        _heading(s, p, h1, h2, math.sqrt(max(p[P_ACC_NOISE] ** 2, lever_var)), counted)
         return True
     return False
 
@@ -519,7 +539,8 @@ def _check_lock(s, p, q1, q2, vert, modelled):
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, hinge_sigma, dof, magnetometers, orient, p, s,
+def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, hinge_sigma, dof,
+           magnetometers, orient, p, s,
            out_turn, out_rel, out_var, out_status, out_dw, north):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
     not known yet; ``hinge_sigma``: a hinge's axes fitted without the relative orientation, their σ (rad)
@@ -625,9 +646,12 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, hinge_sigma, dof, magn
                 e1 = _mv(r1, w1[i])
                 tilting = e1[0] ** 2 + e1[1] ** 2 >= p[P_JOINT_TILT_RATE] ** 2
                 if have_lever:
+                    # a lever arm off by Δ puts (ω × ω × + ω̇ ×) Δ into that centre acceleration
+                    lever_var = _lever_var(w1[i], dw1, lever_cov[0]) + _lever_var(w2[i], dw2, lever_cov[1])
                     j1 = a1[i] + _cross(w1[i], _cross(w1[i], lever[:3])) + _cross(dw1, lever[:3])
-                    j2 = a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
-                    measured |= _grid_joint(s, p, _mv(r1, j1), _mv(r2, j2), dtm, counted_g, due and tilting)
+                    j2 = acc_scale * a2[i] + _cross(w2[i], _cross(w2[i], lever[3:])) + _cross(dw2, lever[3:])
+                    measured |= _grid_joint(s, p, _mv(r1, j1), _mv(r2, j2), dtm, counted_g, due and tilting,
+                                            lever_var)
                 if due and dof == 1:
                     measured |= _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted_g)
                 if measured:
@@ -635,7 +659,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, ax1, ax2, c, hinge_sigma, dof, magn
                 if s[S_STARTED] == 0 and s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:  # the relative filter locks
                     _take_lock(s, p, q1[i], q2[i], vert)
                 if s[S_STARTED] > 0 and have_lever and tilting:  # j₁ = R(rel) j₂
-                    _match(s, p, j1, j2, p[P_JOINT_NOISE] ** 2, counted, True)
+                    _match(s, p, j1, j2, max(p[P_JOINT_NOISE] ** 2, lever_var), counted, True)
                 if s[S_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
                     _match(s, p, w1[i], w2[i], rigid_noise**2, counted, True)
             if s[S_STARTED] > 0 and meas_ok and measure:  # the own filters' verticals (and norths) agree

@@ -8,6 +8,7 @@ pipeline thread and, over a recording, every few seconds of it."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -49,41 +50,37 @@ def _gamma(w: FloatArray, dw: FloatArray) -> FloatArray:
 
 @njit(cache=True)
 def _gauss_newton(acc1, k1, acc2, k2, x, iterations, free1, free2):
-    """The iterations of :func:`fit_levers` from ``x`` (changed in place; a lever not ``free`` is held);
-    False when the normal matrix is singular (the motion does not determine the lever arms)."""
+    """The iterations of :func:`fit_levers` from ``x`` = (r₁, r₂, s) (changed in place; a lever not
+    ``free`` is held); False when the normal matrix is singular (the motion does not determine them)."""
     n = acc1.shape[0]
-    jac = np.empty((n, 6))
+    jac = np.empty((n, 7))
     e = np.empty(n)
     for _ in range(iterations):
         m = 0
         for i in range(n):
-            g10 = acc1[i, 0] + k1[i, 0, 0] * x[0] + k1[i, 0, 1] * x[1] + k1[i, 0, 2] * x[2]
-            g11 = acc1[i, 1] + k1[i, 1, 0] * x[0] + k1[i, 1, 1] * x[1] + k1[i, 1, 2] * x[2]
-            g12 = acc1[i, 2] + k1[i, 2, 0] * x[0] + k1[i, 2, 1] * x[1] + k1[i, 2, 2] * x[2]
-            g20 = acc2[i, 0] + k2[i, 0, 0] * x[3] + k2[i, 0, 1] * x[4] + k2[i, 0, 2] * x[5]
-            g21 = acc2[i, 1] + k2[i, 1, 0] * x[3] + k2[i, 1, 1] * x[4] + k2[i, 1, 2] * x[5]
-            g22 = acc2[i, 2] + k2[i, 2, 0] * x[3] + k2[i, 2, 1] * x[4] + k2[i, 2, 2] * x[5]
-            n1 = math.sqrt(g10 * g10 + g11 * g11 + g12 * g12)
-            n2 = math.sqrt(g20 * g20 + g21 * g21 + g22 * g22)
+            g1 = acc1[i] + k1[i] @ x[:3]
+            g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
+            n1 = math.sqrt(np.sum(g1 * g1))
+            n2 = math.sqrt(np.sum(g2 * g2))
             if not (n1 > 1e-6 and n2 > 1e-6):
                 continue
             e[m] = n1 - n2
-            for c in range(3):  # d‖g‖/dr = (g/‖g‖)ᵀ K
-                jac[m, c] = (g10 * k1[i, 0, c] + g11 * k1[i, 1, c] + g12 * k1[i, 2, c]) / n1
-                jac[m, 3 + c] = -(g20 * k2[i, 0, c] + g21 * k2[i, 1, c] + g22 * k2[i, 2, c]) / n2
+            jac[m, :3] = (g1 @ k1[i]) / n1  # d‖g‖/dr = (g/‖g‖)ᵀ K
+            jac[m, 3:6] = -(g2 @ k2[i]) / n2
+            jac[m, 6] = -np.sum(g2 * acc2[i]) / n2
             m += 1
         if m == 0:
             return False
         scale = 1.4826 * np.median(np.abs(e[:m])) + 1e-9
-        a = np.zeros((6, 6))
-        b = np.zeros(6)
+        a = np.zeros((7, 7))
+        b = np.zeros(7)
         for i in range(m):
             w = min(1.0, 1.5 * scale / max(abs(e[i]), 1e-12))  # Huber
-            for r in range(6):
+            for r in range(7):
                 b[r] -= jac[i, r] * w * e[i]
-                for c in range(r, 6):
+                for c in range(r, 7):
                     a[r, c] += jac[i, r] * w * jac[i, c]
-        for r in range(6):
+        for r in range(7):
             for c in range(r):
                 a[r, c] = a[c, r]
         if not np.all(np.isfinite(a)):
@@ -99,7 +96,7 @@ def _gauss_newton(acc1, k1, acc2, k2, x, iterations, free1, free2):
                 a[r, r] = held if held > 0.0 else 1.0
                 b[r] = 0.0
         ev = np.linalg.eigvalsh(a)  # a is symmetric: its condition number is its eigenvalues' ratio
-        if not ev[0] > 0.0 or ev[5] > 1e8 * ev[0]:
+        if not ev[0] > 0.0 or ev[6] > 1e8 * ev[0]:
             return False
         step = np.linalg.solve(a, b)
         x += step
@@ -152,18 +149,95 @@ def lever_rows(rows):
     return acc1, w1, dw1, acc2, w2, dw2, motion
 
 
+@njit(cache=True)
+def _lever_covariance(acc1, k1, acc2, k2, x, free1, free2, rows_per_independent):
+    """(2, 3, 3) in m²: each lever arm's covariance, from the fit ``x`` = (r₁, r₂, s)'s curvature and its
+    residuals' robust scale (a held lever's, or with too few rows: ``LEVER_MAX`` per axis)."""
+    n = acc1.shape[0]
+    a = np.zeros((7, 7))
+    e = np.empty(n)
+    m = 0
+    jr = np.empty(7)
+    for i in range(n):
+        g1 = acc1[i] + k1[i] @ x[:3]
+        g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
+        n1 = math.sqrt(np.sum(g1 * g1))
+        n2 = math.sqrt(np.sum(g2 * g2))
+        if not (n1 > 1e-6 and n2 > 1e-6):
+            continue
+        e[m] = n1 - n2
+        jr[:3] = (g1 @ k1[i]) / n1
+        jr[3:6] = -(g2 @ k2[i]) / n2
+        jr[6] = -np.sum(g2 * acc2[i]) / n2
+        for r in range(7):
+            for c in range(7):
+                a[r, c] += jr[r] * jr[c]
+        m += 1
+    out = np.zeros((2, 3, 3))
+    for lever in range(2):
+        for j in range(3):
+            out[lever, j, j] = LEVER_MAX**2
+    if m < 12:
+        return out
+    scale = 1.4826 * np.median(np.abs(e[:m]))
+    free = np.array([free1, free1, free1, free2, free2, free2, True])
+    idx = np.where(free)[0]
+    sub = np.empty((idx.size, idx.size))
+    for r in range(idx.size):
+        for c in range(idx.size):
+            sub[r, c] = a[idx[r], idx[c]]
+    ev = np.linalg.eigvalsh(sub)
+    if not ev[0] > 0.0:
+        return out
+    cov = np.linalg.inv(sub) * scale**2 * max(1.0, rows_per_independent)
+    k = 0
+    for lever in range(2):
+        if free1 if lever == 0 else free2:
+            out[lever] = cov[k:k + 3, k:k + 3]
+            k += 3
+    return out
+
+
+def lever_covariance(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArray, fit: LeverFit,
+                     free: tuple[bool, bool], rows_per_independent: float) -> FloatArray:
+    """(2, 3, 3) in m²: the covariance of the lever arms ``fit`` fitted on these rows
+    (``rows_per_independent``: rows closer than the errors' correlation time count as one): the
+    joint-centre accelerations computed with them are that much less certain, which the heading
+    measurements made of them must say."""
+    x = np.append(fit.levers, fit.scale)
+    args = (np.ascontiguousarray(v, dtype=np.float64) for v in (acc1, k1, acc2, k2, x))
+    return _lever_covariance(*args, free[0], free[1], float(rows_per_independent))
+
+
+class LeverFit(NamedTuple):
+    """The lever arms (r₁, r₂), (6,) in m, and ``scale``: what sensor 2's accelerometer readings are
+    multiplied by to read as sensor 1's (boards' scale errors differ by a few per cent: 0.45 m/s² of
+    gravity at 4.6 %, which lever arms alone would absorb, tens of centimetres off)."""
+
+    levers: FloatArray
+    scale: float
+
+
+SCALE_MAX = 0.15
+"""The largest difference between the two accelerometers' scales a fit may find (beyond: not a scale)."""
+
+
 def fit_levers(acc1: FloatArray, k1: FloatArray, acc2: FloatArray, k2: FloatArray,
-               start: FloatArray | None = None, iterations: int = 15,
-               free: tuple[bool, bool] = (True, True)) -> FloatArray | None:
-    """Lever arms (r₁, r₂), (6,) in m, that make ‖a₁ + K₁ r₁‖ = ‖a₂ + K₂ r₂‖ on every sample (Seel 2012),
-    by Gauss-Newton with a robust (Huber) weight; None when the motion does not determine them (too little
-    rotation) or the answer is no segment's (longer than ``LEVER_MAX``). A lever not ``free`` (its sensor
-    hardly turned: only the gyros' noise would fit it) is held at ``start`` (0 without one): it hardly
-    enters the centre's acceleration either."""
-    x = np.zeros(6) if start is None else np.array(start, dtype=np.float64)
+               start: LeverFit | None = None, iterations: int = 15,
+               free: tuple[bool, bool] = (True, True)) -> LeverFit | None:
+    """Lever arms (r₁, r₂) and the accelerometers' scale ratio s that make ‖a₁ + K₁ r₁‖ = ‖s a₂ + K₂ r₂‖
+    on every sample (Seel 2012, with the scale), by Gauss-Newton with a robust (Huber) weight; None when
+    the motion does not determine them (too little rotation) or the answer is no segment's (longer than
+    ``LEVER_MAX``). A lever not ``free`` (its sensor hardly turned: only the gyros' noise would fit it) is
+    held at ``start`` (0 without one): it hardly enters the centre's acceleration either."""
+    x = np.zeros(7)
+    x[6] = 1.0
+    if start is not None:
+        x[:6], x[6] = start.levers, start.scale
     args = (np.ascontiguousarray(v, dtype=np.float64) for v in (acc1, k1, acc2, k2))
     if not _gauss_newton(*args, x, iterations, free[0], free[1]):
         return None
-    if not np.all(np.isfinite(x)) or np.linalg.norm(x[:3]) > LEVER_MAX or np.linalg.norm(x[3:]) > LEVER_MAX:
+    if not np.all(np.isfinite(x)) or np.linalg.norm(x[:3]) > LEVER_MAX or np.linalg.norm(x[3:6]) > LEVER_MAX \
+            or abs(x[6] - 1.0) > SCALE_MAX:
         return None
-    return x
+    return LeverFit(x[:6].copy(), float(x[6]))

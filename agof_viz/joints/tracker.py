@@ -25,7 +25,7 @@ from agof_viz.joints.kernel import (
     heading_measurement,
     new_state,
 )
-from agof_viz.joints.levers import _gamma, fit_levers
+from agof_viz.joints.levers import LeverFit, _gamma, fit_levers, lever_covariance
 from agof_viz.joints.params import (
     AXIS_RATE,
     AXIS_REFIT,
@@ -33,6 +33,7 @@ from agof_viz.joints.params import (
     FIT_MOTION,
     FIT_RATE,
     FIT_WINDOW,
+    LEVER_MAX,
     LEVER_STEADY,
     QUICK_MOTION,
     QUICK_PERIOD,
@@ -156,6 +157,8 @@ class JointTracker:
         the constrained filter's own rows, axes and estimate can hold each other a few degrees off (seen on
         the simulator: 7° where the shadow-fitted axes give 0.5°)."""
         self.lever = np.full(6, np.nan)
+        self.lever_cov = np.tile(np.eye(3) * LEVER_MAX**2, (2, 1, 1))  # m², each lever arm's (its fit's)
+        self.acc_scale = 1.0  # sensor 2's accelerometer against sensor 1's (from the lever fit)
         self.axis1, self.axis2, self.carrying = np.full(3, np.nan), np.full(3, np.nan), math.nan
         self.hinge_sigma = np.full(3, np.nan)
         """A hinge's axes fitted from the gyros alone (:func:`fit_hinge`): their σ (rad) and 1 where their
@@ -207,8 +210,9 @@ class JointTracker:
             j = i + int(np.searchsorted(t[i:], due))
             if j > i:
                 seg = slice(i, j)
-                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever, self.axis1,
-                        self.axis2, self.carrying, self.hinge_sigma, self.dof, self.magnetometers)
+                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever,
+                        self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
+                        self.hinge_sigma, self.dof, self.magnetometers)
                 shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
                 north = np.full(j - i, np.nan)
                 _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
@@ -257,8 +261,8 @@ class JointTracker:
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
-        args = (*one, self.lever, self.axis1, self.axis2, self.carrying, self.hinge_sigma, self.dof,
-                self.magnetometers)
+        args = (*one, self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
+                self.hinge_sigma, self.dof, self.magnetometers)
         self._north1[0] = math.nan
         _track(*args, False, self._p, self.shadow, *self._shadow1, self._dw1, self._north1)
         _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
@@ -362,7 +366,7 @@ class JointTracker:
         if motion < FIT_MOTION:
             return
         k1, k2 = _gamma(w1, dw1), _gamma(w2, dw2)
-        x = None if not np.all(np.isfinite(self.lever)) else self.lever
+        x = LeverFit(self.lever, self.acc_scale) if np.all(np.isfinite(self.lever)) else None
         # a sensor that hardly turned over the window (a still base, the proximal segment held) does not
         # tell its lever arm: the noise of its ω̇ would fit one; it is held instead (it then hardly matters)
         free = (_turned(w1), _turned(w2))
@@ -370,9 +374,10 @@ class JointTracker:
             return
         fit = fit_levers(a1, k1, a2, k2, x, free=free)
         if fit is not None:
-            steady = x is not None and float(np.linalg.norm(fit - x)) < LEVER_STEADY
+            steady = x is not None and float(np.linalg.norm(fit.levers - x.levers)) < LEVER_STEADY
             self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
-            self.lever = fit
+            self.lever, self.acc_scale = fit.levers, fit.scale
+            self.lever_cov = lever_covariance(a1, k1, a2, k2, fit, free, self.params.correlation * FIT_RATE)
 
     def _fit_hinge(self, rows: FloatArray) -> bool:
         """A hinge's axes from the gyros alone (no relative orientation needed, so no heading error carried
