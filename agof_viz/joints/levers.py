@@ -49,6 +49,26 @@ def _gamma(w: FloatArray, dw: FloatArray) -> FloatArray:
 
 
 @njit(cache=True)
+def _residuals(acc1, k1, acc2, k2, x, e, jac):
+    """Each row's ‖a₁ + K₁ r₁‖ − ‖s a₂ + K₂ r₂‖ at ``x`` = (r₁, r₂, s) into ``e`` and its derivatives into
+    ``jac`` (rows where a norm vanishes left out); returns how many rows were written."""
+    m = 0
+    for i in range(acc1.shape[0]):
+        g1 = acc1[i] + k1[i] @ x[:3]
+        g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
+        n1 = math.sqrt(np.sum(g1 * g1))
+        n2 = math.sqrt(np.sum(g2 * g2))
+        if not (n1 > 1e-6 and n2 > 1e-6):
+            continue
+        e[m] = n1 - n2
+        jac[m, :3] = (g1 @ k1[i]) / n1  # d‖g‖/dr = (g/‖g‖)ᵀ K
+        jac[m, 3:6] = -(g2 @ k2[i]) / n2
+        jac[m, 6] = -np.sum(g2 * acc2[i]) / n2
+        m += 1
+    return m
+
+
+@njit(cache=True)
 def _gauss_newton(acc1, k1, acc2, k2, x, iterations, free1, free2):
     """The iterations of :func:`fit_levers` from ``x`` = (r₁, r₂, s) (changed in place; a lever not
     ``free`` is held); False when the normal matrix is singular (the motion does not determine them)."""
@@ -56,19 +76,7 @@ def _gauss_newton(acc1, k1, acc2, k2, x, iterations, free1, free2):
     jac = np.empty((n, 7))
     e = np.empty(n)
     for _ in range(iterations):
-        m = 0
-        for i in range(n):
-            g1 = acc1[i] + k1[i] @ x[:3]
-            g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
-            n1 = math.sqrt(np.sum(g1 * g1))
-            n2 = math.sqrt(np.sum(g2 * g2))
-            if not (n1 > 1e-6 and n2 > 1e-6):
-                continue
-            e[m] = n1 - n2
-            jac[m, :3] = (g1 @ k1[i]) / n1  # d‖g‖/dr = (g/‖g‖)ᵀ K
-            jac[m, 3:6] = -(g2 @ k2[i]) / n2
-            jac[m, 6] = -np.sum(g2 * acc2[i]) / n2
-            m += 1
+        m = _residuals(acc1, k1, acc2, k2, x, e, jac)
         if m == 0:
             return False
         scale = 1.4826 * np.median(np.abs(e[:m])) + 1e-9
@@ -154,25 +162,10 @@ def _lever_covariance(acc1, k1, acc2, k2, x, free1, free2, rows_per_independent)
     """(2, 3, 3) in m²: each lever arm's covariance, from the fit ``x`` = (r₁, r₂, s)'s curvature and its
     residuals' robust scale (a held lever's, or with too few rows: ``LEVER_MAX`` per axis)."""
     n = acc1.shape[0]
-    a = np.zeros((7, 7))
+    jac = np.empty((n, 7))
     e = np.empty(n)
-    m = 0
-    jr = np.empty(7)
-    for i in range(n):
-        g1 = acc1[i] + k1[i] @ x[:3]
-        g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
-        n1 = math.sqrt(np.sum(g1 * g1))
-        n2 = math.sqrt(np.sum(g2 * g2))
-        if not (n1 > 1e-6 and n2 > 1e-6):
-            continue
-        e[m] = n1 - n2
-        jr[:3] = (g1 @ k1[i]) / n1
-        jr[3:6] = -(g2 @ k2[i]) / n2
-        jr[6] = -np.sum(g2 * acc2[i]) / n2
-        for r in range(7):
-            for c in range(7):
-                a[r, c] += jr[r] * jr[c]
-        m += 1
+    m = _residuals(acc1, k1, acc2, k2, x, e, jac)
+    a = jac[:m].T @ jac[:m]
     out = np.zeros((2, 3, 3))
     for lever in range(2):
         for j in range(3):
