@@ -226,3 +226,21 @@ def test_a_hinge_on_a_still_or_only_yawing_base_tells_no_heading():
     assert np.ptp(rec.gyr1, axis=0).max() > 0.5  # the base does turn, and its joint centre accelerates
     assert not rec.informative.any()
     assert simulate(tilting).informative.any()
+
+
+@pytest.mark.parametrize("seed", [68, 166, 183])
+def test_an_elbow_is_not_confidently_wrong_where_its_axes_or_lever_arms_were(seed):
+    """Three elbow rigs the tracker once confirmed 15–27° off (3σ 5–8°): axes fitted on the grid's rows
+    during acquisition (rig 166: 32° off, held by the filter after), axes that only confirmed a drifting
+    heading while the upper arm merely yawed (68, 183), lever arms bent by the accelerometers' scale
+    difference. Now every sample flagged converged is within 10° and within 3σ for ≥ 95 % of them, and on
+    the first two the heading is right by the end."""
+    rig = random_rig(seed, "2d")
+    rec = simulate(rig)
+    res = bench._pair(rec, "2d", False)
+    figures = bench.judge(rig, rec, res)
+    assert figures["max_flagged_error"] <= 10.0, figures
+    if figures["flagged"]:
+        assert figures["covered"] >= 0.95 * figures["flagged"], figures
+    if seed != 183:
+        assert figures["rmse_tail"] < 3.0, figures
