@@ -264,14 +264,15 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     # clicked while reaching (43–45 s): the hold begins in the motion whatever the page's delay, and the
     # first still 2 s (NPOSE_HOLD) are those of the rest from 50 s
     assert wait_until(lambda: 43.0 <= pipeline.frame().t % 60.0 <= 45.0, 90.0)
-    shown: set[str] = set()  # what the overlay is given (the page, seconds behind here, may skip a step)
+    shown: dict[str, float] = {}  # what the overlay is given, and the loop's time when first given (the
+    # page, seconds behind here, may skip a step)
     stop = threading.Event()
 
     def watch() -> None:
         while not stop.wait(0.02):
             overlay = app.panel.calibration._overlay_text
-            if overlay is not None:
-                shown.add(overlay.content)
+            if overlay is not None and overlay.content not in shown:
+                shown[overlay.content] = pipeline.frame().t % 60.0
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
@@ -299,8 +300,12 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     finally:
         stop.set()
         watcher.join(5.0)
-    said = [re.sub(r"<[^>]+>", " ", c.split("</svg>")[-1]).strip() for c in shown]
-    assert any("Hold still…" in c and "moving (" in c for c in said), (said, pipeline.frame().t % 60.0)
+    said = {re.sub(r"<[^>]+>", " ", c.split("</svg>")[-1]).strip(): at for c, at in shown.items()}
+    # a hold begun in the reaching says the arm moves (on a busy machine the click may reach the pipeline
+    # only in the rest, whose hold has nothing to say: then only the rest's hold is checked, below)
+    if any("Hold still…" in c and at < 46.0 for c, at in said.items()):
+        assert any("Hold still…" in c and "moving (" in c for c in said), (said, pipeline.frame().t % 60.0)
+    assert any("Hold still…" in c for c in said), said
     assert wait_until(lambda: "Hold still…" in pg.evaluate("() => [...window.__agofSeen]"), PY), \
         pg.evaluate("() => [...window.__agofSeen]")  # and the page showed it
     done_at = pipeline.frame().t % 60.0

@@ -539,8 +539,8 @@ def _check_lock(s, p, q1, q2, vert, modelled):
 
 
 @njit(cache=True)
-def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, hinge_sigma, dof,
-           magnetometers, orient, p, s,
+def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, ax2, c, hinge_sigma, dof,
+           magnetometers, magnetic_frames, orient, p, s,
            out_turn, out_rel, out_var, out_status, out_dw, north):
     """Advance the pair's state ``s`` over these samples (lever arms and axes fixed over them; NaN when
     not known yet; ``hinge_sigma``: a hinge's axes fitted without the relative orientation, their σ (rad)
@@ -549,16 +549,24 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, 
     turn it applies to sensor 2's own orientation (N, 4), the relative orientation in use (N, 4), the
     relative heading's variance, the lock's status and ω̇ of both sensors (N, 6, for the fits). A sample
     with a NaN leaves the estimate where it was (its uncertainty grows). ``orient``: apply the axes' angle
-    constraint and the norths (the shadow filter, whose rows the axes are fitted on, does neither)."""
+    constraint and the norths (the shadow filter, whose rows the axes are fitted on, does neither).
+
+    ``q1``, ``q2``: the sensors' own orientations the joint works in; ``f1``, ``f2``: the same sensors'
+    orientations the output turn applies to and whose norths are measured (with magnetometers: their
+    9D filters'). ``magnetic_frames``: q1, q2 are those 9D ones (their heading between them wanders
+    with the two fields); otherwise q1, q2 are 6D (drifting only with the gyros' biases) and the joint
+    alone is the same run as without magnetometers."""
     have_lever = np.isfinite(lever[0])
     have_axes = dof > 0 and np.isfinite(ax1[0])
-    drift = p[P_MAG_HEADING_DRIFT] if magnetometers else p[P_HEADING_DRIFT]
+    drift = p[P_MAG_HEADING_DRIFT] if magnetic_frames else p[P_HEADING_DRIFT]
     vert = np.zeros(3)
     r1, r2 = np.eye(3), np.eye(3)
+    n1, n2 = np.zeros(3), np.zeros(3)  # north in each sensor's frame (f1, f2)
     for i in range(t.shape[0]):
         gyro_ok = np.all(np.isfinite(w1[i])) and np.all(np.isfinite(w2[i])) and np.isfinite(t[i])
         meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
                    and np.all(np.isfinite(q2[i])))
+        north_ok = magnetometers and np.all(np.isfinite(f1[i])) and np.all(np.isfinite(f2[i]))
         out_dw[i] = np.nan
         if np.isfinite(t[i]) and np.isfinite(s[S_LAST]) and t[i] - s[S_LAST] > p[P_LOST_AFTER] \
                 and s[S_STATUS] != LOST:
@@ -625,6 +633,9 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, 
             if meas_ok and measure:  # both filters' orientations, for every measurement below
                 r1[:, :] = _mat(q1[i])
                 r2[:, :] = _mat(q2[i])
+                if north_ok:
+                    n1[:] = _mat(f1[i])[0]
+                    n2[:] = _mat(f2[i])[0]
                 vert[:] = r1[2]  # the vertical in sensor 1's frame
             if not meas_ok:
                 s[S_FRESH] = 1.0
@@ -663,11 +674,11 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, 
                 if s[S_STARTED] > 0 and rigid:  # ω₁ = R(rel) ω₂
                     _match(s, p, w1[i], w2[i], rigid_noise**2, counted, True)
             if s[S_STARTED] > 0 and meas_ok and measure:  # the own filters' verticals (and norths) agree
-                for axis in range(2 if magnetometers else 1):
+                for axis in range(2 if north_ok else 1):
                     row = 2 - 2 * axis  # the vertical (row 2), then north (row 0)
-                    v = _mv(_mat(s[S_REL:S_REL + 4]), r2[row])
+                    v = _mv(_mat(s[S_REL:S_REL + 4]), r2[row] if row == 2 else n2)
                     h = _neg_skew(v)
-                    y = r1[row] - v
+                    y = (r1[row] if row == 2 else n1) - v
                     if row == 2:
                         _correct(s, y, h, p[P_OWN_TILT_NOISE] ** 2 * counted)
                     elif not orient:  # the shadow (the joint alone): how far the norths disagree with it,
@@ -701,17 +712,22 @@ def _track(t, w1, a1, q1, w2, a2, q2, lever, lever_cov, acc_scale, ax1, ax2, c, 
             s[S_HAVE_PREV] = 1.0
         out_status[i] = s[S_STATUS]
         c1 = np.array([q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3]])
-        if s[S_STARTED] > 0:  # the turn: what rel does to sensor 2's own orientation, q₁ ⊗ rel ⊗ q₂*
+        if s[S_STARTED] > 0:  # the turn: what rel does to sensor 2's own orientation, f₁ ⊗ rel ⊗ f₂*
             out_rel[i] = s[S_REL:S_REL + 4]
-            c2 = np.array([q2[i, 0], -q2[i, 1], -q2[i, 2], -q2[i, 3]])
-            out_turn[i] = _qmul(_qmul(q1[i], out_rel[i]), c2)
+            c2 = np.array([f2[i, 0], -f2[i, 1], -f2[i, 2], -f2[i, 3]])
+            out_turn[i] = _qmul(_qmul(f1[i], out_rel[i]), c2)
             if np.all(np.isfinite(q1[i])):
                 vert[:] = _mat(q1[i])[2]
             out_var[i] = _heading_var(s, vert)
-        else:  # searching: sensor 2's filter turned by the grid's δ
+        else:  # searching: sensor 2's filter turned by the grid's δ; with magnetometers, as its own north
+            # says (the grid's δ is only its likeliest bin: with nothing measured yet, the first, half a turn
+            # off)
             hd = 0.5 * s[S_DELTA]
-            out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
-            out_rel[i] = _qmul(_qmul(c1, out_turn[i]), q2[i])
+            out_rel[i] = _qmul(_qmul(c1, np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])), q2[i])
+            if magnetometers:
+                out_turn[i] = np.array([1.0, 0.0, 0.0, 0.0])
+            else:
+                out_turn[i] = np.array([math.cos(hd), 0.0, 0.0, math.sin(hd)])
             out_var[i] = s[S_VAR]
         if not gyro_ok and np.isfinite(s[S_T]) and np.isfinite(t[i]):  # a gap: what may have happened unseen
             out_var[i] += (p[P_GAP_RATE] * max(t[i] - s[S_T], 0.0)) ** 2

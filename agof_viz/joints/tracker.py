@@ -167,6 +167,7 @@ class JointTracker:
         self._window = _Window()
         # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
         self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
+        self._fields1 = np.zeros((1, 4)), np.zeros((1, 4))
         self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
         self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._var1, self._dw1, self._north1 = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
@@ -188,14 +189,22 @@ class JointTracker:
         filter."""
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
-               a2: FloatArray, q2: FloatArray
+               a2: FloatArray, q2: FloatArray, f1: FloatArray | None = None, f2: FloatArray | None = None
                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.int8]]:
         """Take N samples of both sensors at common times ``t``: their rates with the filters' bias
         removed (rad/s), accelerations (m/s²) and orientations (each sensor → its own earth frame; NaN
         where the filter has none yet). Returns, per sample: the turn the joint applies to sensor 2's own
         orientation (N, 4; sensor 2 through the joint is turn ⊗ q₂, in sensor 1's earth frame), the
         relative heading's variance (N,) (rad²), the lever arms (N, 6) and the axes (N, 6) in use, and the
-        lock's status (N,) (:data:`~agof_viz.joints.kernel.SEARCHING` …)."""
+        lock's status (N,) (:data:`~agof_viz.joints.kernel.SEARCHING` …).
+
+        With magnetometers, ``q1``, ``q2`` may be the sensors' 6D orientations and ``f1``, ``f2`` their 9D
+        ones: the joint then works in frames that do not wander with the two fields (the run is the 6D
+        one), the norths are measured from ``f1``, ``f2``, and the turn applies to ``f2`` (sensor 2 through
+        the joint is turn ⊗ f₂). Without them, ``q1``, ``q2`` serve for both."""
+        magnetic_frames = f1 is None or f2 is None
+        if magnetic_frames:
+            f1, f2 = q1, q2
         n = t.shape[0]
         turn, rel, var = np.empty((n, 4)), np.empty((n, 4)), np.empty(n)
         dw, status = np.empty((n, 6)), np.empty(n)
@@ -210,9 +219,10 @@ class JointTracker:
             j = i + int(np.searchsorted(t[i:], due))
             if j > i:
                 seg = slice(i, j)
-                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], self.lever,
-                        self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
-                        self.hinge_sigma, self.dof, self.magnetometers)
+                args = (t[seg], w1[seg], a1[seg], q1[seg], w2[seg], a2[seg], q2[seg], f1[seg], f2[seg],
+                        self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
+                        self.hinge_sigma, self.dof, self.magnetometers,
+                        self.magnetometers and magnetic_frames)
                 shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
                 north = np.full(j - i, np.nan)
                 _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
@@ -250,19 +260,28 @@ class JointTracker:
         self._warm = None
 
     def step(self, t: float, w1: npt.ArrayLike, a1: npt.ArrayLike, q1: npt.ArrayLike, w2: npt.ArrayLike,
-             a2: npt.ArrayLike, q2: npt.ArrayLike) -> tuple[FloatArray, float]:
+             a2: npt.ArrayLike, q2: npt.ArrayLike, f1: npt.ArrayLike | None = None,
+             f2: npt.ArrayLike | None = None) -> tuple[FloatArray, float]:
         """One sample (the live path, per forearm sample): :meth:`update` of one row; returns the turn
         (4,) and the relative heading's variance."""
+        magnetic_frames = f1 is None or f2 is None
         if not t < self._due():  # a fit is due (or the first sample): the general path
             rows = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (w1, a1, q1, w2, a2, q2)]
-            turn, var, _, _, _ = self.update(np.array([t], dtype=np.float64), *rows)
+            fields = (None, None) if magnetic_frames else \
+                tuple(np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (f1, f2))
+            turn, var, _, _, _ = self.update(np.array([t], dtype=np.float64), *rows, *fields)
             return turn[0], float(var[0])
         one = self._one
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
-        args = (*one, self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
-                self.hinge_sigma, self.dof, self.magnetometers)
+        fields = (one[3], one[6])
+        if not magnetic_frames:
+            fields = self._fields1
+            fields[0][0], fields[1][0] = f1, f2
+        args = (*one, *fields, self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2,
+                self.carrying, self.hinge_sigma, self.dof, self.magnetometers,
+                self.magnetometers and magnetic_frames)
         self._north1[0] = math.nan
         _track(*args, False, self._p, self.shadow, *self._shadow1, self._dw1, self._north1)
         _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
@@ -462,13 +481,23 @@ def track_pair(
     p = params or AgofParams()
     if params is None and mag1 is not None and mag2 is not None:
         p = unit_free(p)
-    r1 = agof_batch(times, g1, a1, mag1, p)
-    r2 = agof_batch(times, g2, a2, mag2, p)
+    magnetometers = mag1 is not None and mag2 is not None
+    r1 = agof_batch(times, g1, a1, None, params or AgofParams())  # the joint's frames: 6D
+    r2 = agof_batch(times, g2, a2, None, params or AgofParams())
     q1 = np.where(r1.initialised[:, None], r1.quat, np.nan)
     q2 = np.where(r2.initialised[:, None], r2.quat, np.nan)
-    tracker = JointTracker(joint, magnetometers=mag1 is not None and mag2 is not None, params=joint_params)
-    turn, var, levers, axes, status = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
-    return pair_result(r1.quat, r2.quat, turn, var, levers, axes, status)
+    tracker = JointTracker(joint, magnetometers=magnetometers, params=joint_params)
+    if not magnetometers:
+        turn, var, levers, axes, status = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2)
+        return pair_result(r1.quat, r2.quat, turn, var, levers, axes, status)
+    # with magnetometers: the joint alone as in 6D, the norths from the 9D filters (see update)
+    m1 = agof_batch(times, g1, a1, mag1, p)
+    m2 = agof_batch(times, g2, a2, mag2, p)
+    f1 = np.where(m1.initialised[:, None], m1.quat, np.nan)
+    f2 = np.where(m2.initialised[:, None], m2.quat, np.nan)
+    turn, var, levers, axes, status = tracker.update(times, g1 - r1.bias, a1, q1, g2 - r2.bias, a2, q2,
+                                                     f1, f2)
+    return pair_result(m1.quat, m2.quat, turn, var, levers, axes, status)
 
 
 EARTH_FIELD = 50.0
