@@ -609,11 +609,17 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
         return None
     ready = np.flatnonzero(aligned.ready)
-    cols = {}
+    mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
+    cols, fields = {}, {}
     for sid in (UPPER, FORE):
         rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], estimates[sid]
+        fields[sid] = e.quat[rows]
+        if mags:  # the joint in each sensor's 6D frame, as live (LiveRun.joint_frames); the norths from e
+            own = filter_sensor(sid, dataclasses.replace(raw, mag=np.full_like(raw.mag, np.nan)),
+                                trial.schedule(sid) or e.params or AgofParams.recommended())
+            e = dataclasses.replace(e, quat=np.where(own.initialised[:, None], own.quat, np.nan),
+                                    bias=own.bias)
         cols[sid] = (raw.gyr[rows] - e.bias[rows], raw.acc[rows], e.quat[rows])
-    mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
     gap = aligned.gaps(estimates)[ready]
     if gap.any():
         w = cols[UPPER][0].copy()
@@ -630,7 +636,7 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
     if hint is not None and joint == "2d":  # the elbow's pronation axis, roughly: see fit_axes
         tracker.set_axis_hint(hint)
     turn[ready], var[ready], levers[ready], axes[ready], status[ready] = tracker.update(
-        aligned.t[ready], *cols[UPPER], *cols[FORE])
+        aligned.t[ready], *cols[UPPER], *cols[FORE], *((fields[UPPER], fields[FORE]) if mags else ()))
     return pair_result(aligned.quat[UPPER], aligned.quat[FORE], turn, var, levers, axes, status)
 
 

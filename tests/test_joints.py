@@ -101,8 +101,9 @@ def test_a_still_pair_learns_nothing_and_says_so():
 
 def test_a_correct_heading_is_not_moved():
     """9D with a clean field: both headings are right from the start, and once the joint alone has
-    confirmed its lock it keeps them so (it costs about a degree on this already-right pair: its own
-    noise). Before, the joint searches as in 6D (the norths are not trusted yet) and says so."""
+    confirmed its lock it keeps them so (it costs under two degrees on this already-right pair: the joint's
+    own noise, no more than the same run without the magnetometers). Before, the joint searches as in 6D
+    (the norths are not trusted yet) and says so."""
     t, q1, q2, ((g1, a1, m1), (g2, a2, m2)) = pair(heading2=70.0)
     r = track_pair(t, g1, a1, m1, g2, a2, m2, joint="3d")
     own = agof_batch(t, g2, a2, m2).quat  # sensor 2's own filter, already right
@@ -111,7 +112,10 @@ def test_a_correct_heading_is_not_moved():
     valid = r.converged & (t > 5.0)
     joint = np.sqrt(np.mean(relative_error_deg(r.quat1, r.quat2, q1, q2)[valid] ** 2))
     alone = np.sqrt(np.mean(relative_error_deg(r.quat1, own, q1, q2)[valid] ** 2))
-    assert joint < 1.5, (joint, alone)
+    r6 = track_pair(t, g1, a1, None, g2, a2, None, joint="3d")
+    valid6 = r6.converged & (t > 5.0)
+    six = np.sqrt(np.mean(relative_error_deg(r6.quat1, r6.quat2, q1, q2)[valid6] ** 2))
+    assert joint < 2.0 and joint <= 1.1 * six, (joint, six, alone)
 
 
 def test_bad_samples_leave_the_estimate_finite():

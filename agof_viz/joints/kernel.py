@@ -85,6 +85,7 @@ P_OWN_TILT_NOISE = PARAMS.add("own_tilt_noise")
 P_OWN_HEADING_NOISE = PARAMS.add("own_heading_noise")
 P_NORTH_TRUST = PARAMS.add("north_trust")
 P_NORTH_WINDOW = PARAMS.add("north_window")
+P_NORTH_CORRELATION = PARAMS.add("north_correlation")
 P_NORTH_REJECT = PARAMS.add("north_reject")
 P_CONVERGED_SIGMA = PARAMS.add("converged_sigma")
 P_OUTLIER = PARAMS.add("outlier")
@@ -693,7 +694,10 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
                         # the norths, once the joint alone has confirmed the lock, as far as they have lately
                         # agreed with it
                         var = max(p[P_OWN_HEADING_NOISE] ** 2, p[P_NORTH_TRUST] ** 2 * north[i])
-                        _correct(s, y, h, var * counted)
+                        # their disagreement is the fields', which changes only as the arm moves through
+                        # them: one independent north per north_correlation, not per sample
+                        var *= max(counted, p[P_NORTH_CORRELATION] / max(dtm, 1e-9))
+                        _correct(s, y, h, var)
             if s[S_STARTED] > 0 and have_axes and measure:
                 e1 = _mv(r1, w1[i])
                 heading = dof == 1 or e1[0] ** 2 + e1[1] ** 2 >= p[P_JOINT_TILT_RATE] ** 2

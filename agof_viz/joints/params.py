@@ -117,6 +117,9 @@ class JointParams:
     hold it (the arm still). The norths join only once the joint alone has converged."""
     north_window: float = 2.0
     """s: the time constant of that recent disagreement."""
+    north_correlation: float = 10.0
+    """s: the two norths' disagreement is the two fields' difference, which changes only as the sensors move
+    through the field: they count as one independent measurement per this long."""
     north_reject: float = math.radians(10.0)
     """rad: norths that have lately disagreed with the joint alone by more than this (RMS, beyond its own
     uncertainty) leave the tracker until they agree again: the field differs between the sensors."""

@@ -83,10 +83,10 @@ class PairResult:
 
 class _Window:
     """The last ``FIT_WINDOW`` s of a pair's samples for the fits (per row t, w1, w2, a1, a2, ω̇1, ω̇2,
-    rel, q1, q2), in a buffer that grows by doubling and drops its old rows only when full (appending a
+    rel, q1, q2, f1), in a buffer that grows by doubling and drops its old rows only when full (appending a
     chunk copies the chunk, not the window)."""
 
-    WIDTH = 31
+    WIDTH = 35
 
     def __init__(self) -> None:
         self._buf = np.empty((1024, self.WIDTH))
@@ -230,7 +230,7 @@ class JointTracker:
                        north)
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
-                                                     shadow[1], q1[seg], q2[seg]]))
+                                                     shadow[1], q1[seg], q2[seg], f1[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
                 if t[j] >= self._next_lever:
                     self._fit_levers()
@@ -249,8 +249,8 @@ class JointTracker:
         joint, (M, 4) each, the last ``FIT_WINDOW`` s at about ``rate`` Hz (for a calibration to check
         itself against)."""
         rows = self._rows(rate)
-        rows = rows[np.all(np.isfinite(rows[:, 19:27]), axis=1)]
-        q1 = qt.normalize(rows[:, 23:27])
+        rows = rows[np.all(np.isfinite(rows[:, 19:23]), axis=1) & np.all(np.isfinite(rows[:, 31:35]), axis=1)]
+        q1 = qt.normalize(rows[:, 31:35])  # in the frames the turn applies to (f1: the shown ones)
         return q1, qt.multiply(q1, qt.normalize(rows[:, 19:23]))
 
     def set_axis_hint(self, axis2: npt.ArrayLike) -> None:
@@ -287,7 +287,7 @@ class JointTracker:
         _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
                self._dw1, self._north1)
         self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
-                          one[3][0], one[6][0])
+                          one[3][0], one[6][0], fields[0][0])
         return self._turn1[0].copy(), float(self._var1[0])
 
     @property

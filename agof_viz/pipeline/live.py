@@ -49,6 +49,11 @@ class LiveRun(Run):
         super().__init__(ctx, run_id)
         self._source = source
         self.filters: dict[int, Agof] = {}
+        self.joint_frames: dict[int, Agof] = {}
+        self._joint_own = False  # the elbow's tracker works in joint_frames
+        """Per sensor that has used its magnetometer since its filter started: the same filter without it,
+        the frame the elbow constraint works in (its heading does not wander with the field; the norths
+        are measured from the filters above: :meth:`JointTracker.update`)."""
         self.compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self.latest: dict[int, MargSample] = {}
         self._arrived: dict[int, float] = {}  # per sensor, the clock when its last sample was processed
@@ -146,6 +151,11 @@ class LiveRun(Run):
             if mag is not None:
                 self._mag_seen.add(s.sensor)
             f.update(s.t, s.gyr, s.acc, mag)
+            own = self.joint_frames.get(s.sensor)
+            if own is None and mag is not None:
+                own = self.joint_frames[s.sensor] = Agof(ctx.params.live.of(s.sensor))
+            if own is not None:
+                own.update(s.t, s.gyr, s.acc, None)
             if ctx.compare is not None:
                 c = self.compare.get(s.sensor)
                 if c is None:
@@ -205,18 +215,31 @@ class LiveRun(Run):
                 or not ctx.joint_ready.is_set():
             el.q = el.view = None
             return fore.quat
+        up6, fore6 = self.joint_frames.get(UPPER), self.joint_frames.get(FORE)
+        own = up6 is not None and fore6 is not None  # the joint in the 6D frames, the norths from the 9D
+        if own and not (up6.initialised and fore6.initialised):
+            el.q = el.view = None
+            return fore.quat
+        if own != self._joint_own:  # frames of another kind (a magnetometer's first reading): afresh
+            self._joint_own = own
+            el.restart()
         if el.tracker is None:
             both = ctx.use_mag and {UPPER, FORE} <= self._mag_seen
             el.tracker = JointTracker(ctx.joint, magnetometers=both)
             self.arm.forget_derivation()  # derive it again
             self.arm.axis_hint(el.tracker)
-        w_up = np.asarray(su.gyr) - up.bias
+        j_up, j_fore = (up6, fore6) if own else (up, fore)
+        w_up = np.asarray(su.gyr) - j_up.bias
         held = s.t - su.t > ctx.stale_after
         if gap or held or el.upper_held:
             w_up = np.full(3, math.nan)
         el.upper_held = held
-        turn, var = el.tracker.step(s.t, w_up, su.acc, up.quat, np.asarray(s.gyr) - fore.bias, s.acc,
-                                    fore.quat)
+        w_fore = np.asarray(s.gyr) - j_fore.bias
+        if own:
+            turn, var = el.tracker.step(s.t, w_up, su.acc, up6.quat, w_fore, s.acc, fore6.quat, up.quat,
+                                        fore.quat)
+        else:
+            turn, var = el.tracker.step(s.t, w_up, su.acc, up.quat, w_fore, s.acc, fore.quat)
         q = joint_quat(fore.quat, turn)
         news = el.north_news()
         if news is not None:
@@ -256,8 +279,9 @@ class LiveRun(Run):
     def params_changed(self, params: AgofParams, sensor: int | None) -> None:
         with self.ctx.lock:
             for sid in (list(self.filters) if sensor is None else [sensor]):
-                if sid in self.filters:
-                    self.filters[sid].params = params
+                for filters in (self.filters, self.joint_frames):
+                    if sid in filters:
+                        filters[sid].params = params
         t = max((s.t for s in self.latest.values()), default=None)
         if t is not None:
             self.ctx.recorder.params_changed(t, sensor, params)
@@ -276,6 +300,7 @@ class LiveRun(Run):
             return
         for f in self.filters.values():
             f.reset()
+        self.joint_frames = {}  # made again with the magnetometers' first readings
         self.elbow.restart()
         if self.arm.value is not None:
             self.arm.clear()
@@ -291,9 +316,11 @@ class LiveRun(Run):
             for f in self.filters.values():
                 f.reset()
             self.compare = {}  # the comparison restarts with them
+            self.joint_frames = {}
         elif sensor in self.filters:
             self.filters[sensor].reset()
             self.compare.pop(sensor, None)
+            self.joint_frames.pop(sensor, None)
 
     def calibrate_npose(self, countdown: float, duration: float, facing: float, at: float | None) -> None:
         if at is None:  # the countdown on the clock (a person counting down), else on sample time
