@@ -50,10 +50,10 @@ class LiveRun(Run):
         self._source = source
         self.filters: dict[int, Agof] = {}
         self.joint_frames: dict[int, Agof] = {}
-        self._joint_own = False  # the elbow's tracker works in joint_frames
         """Per sensor that has used its magnetometer since its filter started: the same filter without it,
         the frame the elbow constraint works in (its heading does not wander with the field; the norths
         are measured from the filters above: :meth:`JointTracker.update`)."""
+        self._joint_own = False  # the elbow's tracker works in joint_frames
         self.compare: dict[int, StreamingFilter] = {}  # the A/B comparison per sensor, same samples
         self.latest: dict[int, MargSample] = {}
         self._arrived: dict[int, float] = {}  # per sensor, the clock when its last sample was processed
