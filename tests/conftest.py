@@ -47,6 +47,14 @@ SLOW_TESTS = (
     "tests/test_paper_table.py::test_bench_runs_and_writes_its_fields",  # these two share the bench run
     "tests/test_paper_table.py::test_agof_recommended_stays_below_two_degrees",
     "tests/test_pipeline.py::test_gyro_bias_step_saves_and_applies_a_calibration",  # 3 s still + 2 s moving
+    # minutes of a session through the live pipeline and its elbow (4–18 s each on 2 cores)
+    "tests/test_pipeline.py::test_without_magnetometers_the_elbow_angles_are_right_over_a_five_minute_session",
+    "tests/test_pipeline.py::test_the_elbows_fitted_axes_set_the_segment_axes_so_a_wrong_facing_does_not_skew_"
+    "the_elbow",
+    "tests/test_pipeline.py::test_without_magnetometers_the_elbow_constraint_carries_the_forearm_heading",
+    "tests/test_pipeline.py::test_a_flat_out_session_records_the_same_angles_whatever_its_batches",
+    "tests/test_pipeline.py::test_after_the_forearm_was_lost_its_first_row_is_not_converged_until_the_tracker_"
+    "checks",
     "tests/test_recording.py::test_record_cli_writes_all_five_files",
     "tests/test_recording.py::test_sigkill_leaves_a_session_that_loads_up_to_the_last_flush",
     "tests/test_recording.py::test_the_pipeline_records_parameter_changes_at_their_sample_time",

@@ -549,7 +549,17 @@ def test_an_uploaded_recording_lands_in_the_recordings_folder_and_is_offered(tmp
         assert sorted(q.name for q in folder.iterdir()) == ["walk-1.csv", "walk.csv"]
 
 
-def test_the_npose_overlay_counts_down_and_shows_the_result(rig: Rig) -> None:
+def test_the_npose_overlay_counts_down_and_shows_the_result(tmp_path: Path, monkeypatch) -> None:
+    """The overlay is up at the click, counts down, and shows the result once the arm held still (the
+    simulator at four times real time, a one-second countdown: the steps, not the waits, are tested)."""
+    from agof_viz.viewer.panels import calibration
+
+    monkeypatch.setattr(calibration, "NPOSE_COUNTDOWN", 1.0)
+    with make_rig(tmp_path, "sim://arm?seed=2&speed=4") as rig:
+        _npose_overlay_steps(rig)
+
+
+def _npose_overlay_steps(rig: Rig) -> None:
     cal = rig.panel.calibration
     click(cal.npose)
     assert cal._overlay is not None  # up at once: a person 2 m away sees it
