@@ -106,6 +106,10 @@ class _Window:
         self._buf[self._size:self._size + n] = rows
         self._size += n
 
+    def last_time(self) -> float:
+        """The newest row's time (−inf when empty)."""
+        return float(self._buf[self._size - 1, 0]) if self._size else -math.inf
+
     def push(self, t: float, *parts: FloatArray) -> None:
         """One row, written in place: t, then the parts' values in the row's order."""
         self._reserve(1)
@@ -238,9 +242,6 @@ class JointTracker:
                 if self.dof and t[j] >= self._next_axes:
                     self._fit_axes()
                     self._next_axes = t[j] + self._axis_gap
-                if self._quick_due() <= t[j]:
-                    self._update_quick_axis()
-                    self._next_quick = t[j] + QUICK_PERIOD
             i = j
         return turn, var, levers, axes, status.astype(np.int8)
 
@@ -324,25 +325,26 @@ class JointTracker:
         the quick one from the first flexions; None before either (or for another joint)."""
         if self.dof != 2:
             return None
+        if not np.isfinite(self.axis1).all():  # the quick axis is kept up to date when asked for (live)
+            last = self._window.last_time()
+            if last >= self._next_quick:
+                self._update_quick_axis()
+                self._next_quick = last + QUICK_PERIOD
         for axis in (self.axis1, self.quick_axis):
             if np.isfinite(axis).all():
                 return axis
         return None
 
-    def _quick_due(self) -> float:
-        """When the quick flexion axis updates next (never once the axes are fitted, or for another joint)."""
-        return self._next_quick if self.dof == 2 and not np.isfinite(self.axis1).all() else math.inf
-
     def _due(self) -> float:
         """The sample time of the next fit or update that runs between samples."""
-        return min(self._next_lever, self._next_axes if self.dof else math.inf, self._quick_due())
+        return min(self._next_lever, self._next_axes if self.dof else math.inf)
 
     def _update_quick_axis(self) -> None:
         """Add the flexing rows since the last update to the quick axis's sums (rows of the relative filter
         only: the acquisition's relative orientation is too rough), then take their main direction if it
         is a single axis."""
         rows = self._window.rows
-        rows = rows[rows[:, 0] > self._quick_from]
+        rows = rows[int(np.searchsorted(rows[:, 0], self._quick_from, side="right")):]  # in time order
         if rows.shape[0] < 2:
             return
         self._quick_from = float(rows[-1, 0])
