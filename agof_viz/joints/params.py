@@ -96,7 +96,7 @@ class JointParams:
     """rad: the joint's axis constraints on the orientation (slack in the joint, the fitted axes' error)."""
     axis_rate_noise: float = 0.3
     """rad/s: the relative rate's part off the joint's axes (gyro noise, slack, axis error)."""
-    measure_period: float = 0.008
+    measure_period: float = 0.016
     """s: the shortest time between two measurement updates (every sample up to 125 Hz)."""
     grid_period: float = 0.05
     """s: the shortest time between two of the grid's heading measurements and checks of the lock (the grid
