@@ -238,8 +238,9 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     from agof_viz.core import FORE, UPPER
     from agof_viz.limb import body_frame
     from agof_viz.quaternion import rotate
+    from agof_viz.viewer.geometry import TORSO_AXIS
     from agof_viz.viewer.panels import calibration
-    from agof_viz.viewer.scene import SHOULDER, TORSO_AXIS, TRAIL_LEGEND
+    from agof_viz.viewer.scene import SHOULDER, TRAIL_LEGEND
 
     app, pipeline, pg, _ = page
     monkeypatch.setattr(calibration, "NPOSE_COUNTDOWN", 1.0)

@@ -3,49 +3,10 @@
 Why: the live app, the filters and the joint-angle code need a source whose truth is known exactly:
 segment and sensor orientations, ISB joint angles and joint positions, at the instants the sensors sample.
 
-Frames and angles (the later angle decomposition must use exactly these)
--------------------------------------------------------------------------
-* World: ENU (x east, y north, z up); gravity ``g`` along −z, so a still accelerometer reads +g·up.
-* Thorax (ISB): X anterior (the facing direction), Y superior (= world up), Z to the subject's right.
-  ``heading`` is the compass bearing of the facing direction in degrees, clockwise from north
-  (0 = north, 90 = east), so ``R_world←thorax = [fwd | up | right]`` with fwd = (sin ψ, cos ψ, 0),
-  right = (cos ψ, −sin ψ, 0). The shoulder (GH) centre is the world origin; the trunk never moves.
-* Humerus: Y from the elbow centre up to the GH centre; forearm: Y from the wrist up to the elbow. X
-  anterior and Z lateral (right) in the anatomical pose, where both segment frames equal the thorax.
-* Shoulder, ISB Y-X′-Y″ (intrinsic, right-handed rotations, no sign flips needed):
-  ``R_world←humerus = R_world←thorax · R_Y(shoulder_plane) · R_X(shoulder_elevation) · R_Y(shoulder_axial)``.
-  The arm direction (shoulder → elbow) in the thorax frame is then
-  ``(−sin β sin α, −cos β, −sin β cos α)`` (α plane, β elevation), so
-
-  - elevation is **negative when the arm is raised** (ISB sign): β = −90° puts the arm horizontal;
-  - plane 0° = abduction in the frontal plane (arm goes to +Z, the subject's right);
-  - plane 90° = forward flexion in the sagittal plane (arm goes to +X, anterior);
-  - axial rotation positive = internal (a hand in front of the belly moves medially, to −Z).
-
-  Pure forward flexion by θ is therefore (plane, elevation, axial) = (90, −θ, −90): the −90° axial
-  reading is the known ISB artefact (docs/kinematics.md §2), not a twist. With the arm hanging
-  (elevation 0) plane and axial are not separable (only plane + axial matters); the script changes
-  them together during rests (plane + axial constant), so the orientation does not move there.
-* Elbow, ISB Z-X′-Y″: ``R_world←forearm = R_world←humerus · R_Z(elbow_flexion) · R_X(elbow_carrying) ·
-  R_Y(elbow_pronation)``. Flexion positive brings the hand forward/up (forearm direction in the humerus
-  frame (sin φ, −cos φ, 0)); pronation positive turns the palm from anterior towards medial (90° =
-  thumb forward, palm facing the thigh); 0 = palm forward. A positive carrying angle tilts the extended
-  forearm medially (−Z), so the anatomical valgus would be negative; the default script keeps it 0.
-* Positions: elbow = shoulder − L_upper·Y_humerus, wrist = elbow − L_forearm·Y_forearm; lengths from
-  body height by Winter (0.186 H, 0.146 H, hand 0.108 H) unless given.
-* Sensors: ``R_world←sensor = R_world←segment · R_segment←sensor`` (the mounting, not the identity).
-  Sensor 0 sits laterally on the upper arm (60 % down, 4 cm lateral, board z out of the skin, x
-  distal); sensor 1 dorsally near the wrist (80 % down, 3 cm dorsal, z out of the skin, x distal), each
-  with a few degrees of strap misalignment.
-
-The script (:func:`arm_script`, loops every 60 s; see its docstring for the timeline) is a function of
-continuous time with minimum-jerk transitions (C²), so rates and linear accelerations are continuous.
-The first 4 s are the anatomical pose (arm hanging, elbow extended, palm forward, all angles 0), which
-is the N-pose a calibration should assume for this source.
-
-Sensor errors are drawn per sample index from counter-based generators (seed, block), and the gyro
-bias drift is a random walk on a fixed knot grid, so any window (batch or streamed chunks) gives the
-same values for the same seed.
+The parts: the arm, its frames, joint angles and script (:mod:`agof_viz.sources.sim_arm`); the sensors'
+errors and disturbances (:mod:`agof_viz.sources.sim_sensors`); here the configuration, the recording and
+the :class:`Simulator` that puts them together, in batch or streamed. Every public name of the parts is
+importable from here too.
 
 As a source (``sim://arm?…``, any ``SimConfig`` field as a query option) the stream is paced by
 ``speed``: 1 real time (the default), 2 twice as fast, 0 flat out, as fast as the consumer reads, with
@@ -67,340 +28,57 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from agof_viz import quaternion as qt
-from agof_viz.limb import body_frame, forearm_from_angles, humerus_from_angles
 from agof_viz.sources.base import MargSample
-from agof_viz.synthetic import MU0_OVER_4PI_UT, dipole_field, earth_field, marg_from_motion
+from agof_viz.sources.sim_arm import (
+    ANGLE_NAMES,
+    WINTER_FRACTIONS,
+    Move,
+    Phase,
+    Script,
+    arm_script,
+    compose_forearm,
+    compose_humerus,
+    default_mounting,
+    minimum_jerk,
+    thorax_quat,
+)
+from agof_viz.sources.sim_sensors import (
+    DISTURBANCE_FIELDS,
+    MAGNET_POSE_TIME,
+    SHAKE_DIRECTION,
+    Disturbances,
+    GyroBias,
+    MagDisturbance,
+    MagnetPose,
+    SensorErrors,
+    default_disturbances,
+    disturb,
+    magnet_dipole,
+    noise_draws,
+)
+from agof_viz.synthetic import earth_field, marg_from_motion
+
+__all__ = [
+    "ANGLE_NAMES", "DISTURBANCE_FIELDS", "EMIT_BLOCK", "MAGNET_POSE_TIME", "SHAKE_DIRECTION",
+    "WINTER_FRACTIONS", "Disturbances", "MagDisturbance", "Move", "Phase", "Script", "SimConfig",
+    "SimRecording", "Simulator", "arm_script", "compose_forearm", "compose_humerus", "default_disturbances",
+    "default_mounting", "minimum_jerk", "thorax_quat",
+]
 
 FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
-
-ANGLE_NAMES: tuple[str, ...] = (
-    "shoulder_plane",
-    "shoulder_elevation",
-    "shoulder_axial",
-    "elbow_flexion",
-    "elbow_carrying",
-    "elbow_pronation",
-)
-"""Ground-truth joint angles (degrees), ISB shoulder Y-X′-Y″ then elbow Z-X′-Y″."""
-
-WINTER_FRACTIONS: Mapping[str, float] = {"upper_arm": 0.186, "forearm": 0.146, "hand": 0.108}
-
-_BLOCK = 1024
-"""Samples per noise block: the unit of the counter-based generators (fixed, or the data would change)."""
-_KNOT_BLOCK = 1024
-"""Bias-drift knots per block."""
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Script
-
-
-def minimum_jerk(u: npt.ArrayLike) -> FloatArray:
-    """10u³ − 15u⁴ + 6u⁵ on [0, 1], clamped: zero velocity and acceleration at both ends (C²)."""
-    u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
-    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
-
-
-@dataclass(frozen=True)
-class Move:
-    """One joint angle going to ``target`` (degrees) between ``t0`` and ``t1`` (s, within the loop)."""
-
-    angle: str
-    t0: float
-    t1: float
-    target: float
-
-
-@dataclass(frozen=True)
-class Phase:
-    """A labelled stretch of the script, for plots and the UI."""
-
-    t0: float
-    t1: float
-    label: str
-
-
-@dataclass(frozen=True)
-class Script:
-    """Joint angles as minimum-jerk moves that repeat every ``period`` seconds.
-
-    Every angle starts at 0 (the anatomical pose) and must end at 0, so the loop is C² at its seam."""
-
-    period: float
-    moves: tuple[Move, ...]
-    phases: tuple[Phase, ...] = ()
-    _steps: tuple[tuple[str, float, float, float], ...] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        unknown = {m.angle for m in self.moves} - set(ANGLE_NAMES)
-        if unknown:
-            raise ValueError(f"unknown angles {sorted(unknown)}; use {ANGLE_NAMES}")
-        steps = []
-        for name in ANGLE_NAMES:
-            value, end = 0.0, -math.inf
-            for m in sorted((m for m in self.moves if m.angle == name), key=lambda m: m.t0):
-                if not (0.0 <= m.t0 < m.t1 <= self.period):
-                    raise ValueError(f"move {m} outside [0, {self.period}] or empty")
-                if m.t0 < end:
-                    raise ValueError(f"move {m} overlaps the previous {name} move")
-                steps.append((name, m.t0, m.t1, m.target - value))
-                value, end = m.target, m.t1
-            if value != 0.0:
-                raise ValueError(f"{name} ends at {value}°: a looping script must return to 0")
-        object.__setattr__(self, "_steps", tuple(steps))
-
-    def angles(self, t: npt.ArrayLike) -> dict[str, FloatArray]:
-        """Joint angles (degrees) at times ``t`` (s, any real time: the script loops)."""
-        tl = np.mod(np.asarray(t, dtype=np.float64), self.period)
-        out = {name: np.zeros_like(tl) for name in ANGLE_NAMES}
-        for name, t0, t1, delta in self._steps:
-            out[name] += delta * minimum_jerk((tl - t0) / (t1 - t0))
-        return out
-
-    def phase(self, t: float) -> str:
-        """Label of the phase at time ``t`` ('' between labelled phases)."""
-        tl = t % self.period
-        return next((p.label for p in self.phases if p.t0 <= tl < p.t1), "")
-
-
-def arm_script() -> Script:
-    """The default 60 s loop (times in s within the loop; angles in degrees).
-
-    ====== ===================================================================================
-     0–4   rest, anatomical pose = N-pose (arm hanging, elbow extended, palm forward; all 0)
-           (3–4: plane 0→90 with axial 0→−90, invisible at elevation 0)
-     4–10  forward flexion: elevation 0→−90 (4–6.5), hold 6.5–7.5, back 7.5–10
-    10–12  rest (10.5–11.5: plane 90→0, axial −90→0)
-    12–18  abduction: elevation 0→−80 (12–14.5), hold 14.5–15.5, back 15.5–18
-    18–20  rest
-    20–25  elbow flexion 0→120 (20–22), hold 22–23, back 23–25
-    25–26  rest
-    26–37  elbow 0→90 (26–27.5); pronation 0→60→−60→60→−60→0 (27.5–35.5); elbow 90→0 (35.5–37)
-    37–39  rest (37.5–38.5: plane 0→90, axial 0→−90)
-    39–50  reaching: shoulder flexion 60 with elbow 90 (39–41); elbow 90→20 (41–42.5), hold, 20→90
-           (43–44.5); again 44.5–46, hold, 46.5–48; shoulder and elbow back to 0 (48–50)
-    50–60  rest (51–52: plane 90→0, axial −90→0)
-    ====== ===================================================================================
-
-    The default magnetic disturbance (:func:`default_disturbances`) is at 30–35 s, during
-    pronation/supination, on the forearm sensor."""
-
-    def m(angle: str, t0: float, t1: float, target: float) -> Move:
-        return Move(angle, t0, t1, target)
-
-    def relabel(t0: float, t1: float, plane: float) -> list[Move]:
-        return [m("shoulder_plane", t0, t1, plane), m("shoulder_axial", t0, t1, -plane)]
-
-    moves = [
-        *relabel(3.0, 4.0, 90.0),
-        m("shoulder_elevation", 4.0, 6.5, -90.0),
-        m("shoulder_elevation", 7.5, 10.0, 0.0),
-        *relabel(10.5, 11.5, 0.0),
-        m("shoulder_elevation", 12.0, 14.5, -80.0),
-        m("shoulder_elevation", 15.5, 18.0, 0.0),
-        m("elbow_flexion", 20.0, 22.0, 120.0),
-        m("elbow_flexion", 23.0, 25.0, 0.0),
-        m("elbow_flexion", 26.0, 27.5, 90.0),
-        m("elbow_pronation", 27.5, 28.5, 60.0),
-        m("elbow_pronation", 28.5, 30.5, -60.0),
-        m("elbow_pronation", 30.5, 32.5, 60.0),
-        m("elbow_pronation", 32.5, 34.5, -60.0),
-        m("elbow_pronation", 34.5, 35.5, 0.0),
-        m("elbow_flexion", 35.5, 37.0, 0.0),
-        *relabel(37.5, 38.5, 90.0),
-        m("shoulder_elevation", 39.0, 41.0, -60.0),
-        m("elbow_flexion", 39.0, 41.0, 90.0),
-        m("elbow_flexion", 41.0, 42.5, 20.0),
-        m("elbow_flexion", 43.0, 44.5, 90.0),
-        m("elbow_flexion", 44.5, 46.0, 20.0),
-        m("elbow_flexion", 46.5, 48.0, 90.0),
-        m("shoulder_elevation", 48.0, 50.0, 0.0),
-        m("elbow_flexion", 48.0, 50.0, 0.0),
-        *relabel(51.0, 52.0, 0.0),
-    ]
-    phases = (
-        Phase(0.0, 4.0, "rest (N-pose)"),
-        Phase(4.0, 10.0, "shoulder forward flexion"),
-        Phase(10.0, 12.0, "rest"),
-        Phase(12.0, 18.0, "shoulder abduction"),
-        Phase(18.0, 20.0, "rest"),
-        Phase(20.0, 25.0, "elbow flexion"),
-        Phase(25.0, 26.0, "rest"),
-        Phase(26.0, 37.0, "pronation/supination"),
-        Phase(37.0, 39.0, "rest"),
-        Phase(39.0, 50.0, "reaching"),
-        Phase(50.0, 60.0, "rest"),
-    )
-    return Script(period=60.0, moves=tuple(moves), phases=phases)
-
-
-@dataclass(frozen=True)
-class MagDisturbance:
-    """A magnet near one sensor: a world-frame field of up to ``peak`` µT whose direction turns slowly.
-
-    Active from ``t0`` for ``duration`` s within every script loop, with a sin² envelope."""
-
-    t0: float
-    duration: float
-    peak: float = 20.0
-    sensor: int = 1
-    azimuth: float = 30.0
-    """Initial horizontal direction of the added field (degrees from east towards north)."""
-
-    def field(self, t_loop: FloatArray) -> FloatArray:
-        """Added field (N, 3) µT in ENU at loop times ``t_loop``."""
-        s = t_loop - self.t0
-        inside = (s >= 0.0) & (s < self.duration)
-        env = np.where(inside, self.peak * np.sin(np.pi * s / self.duration) ** 2, 0.0)
-        az = math.radians(self.azimuth) + 2.0 * np.pi * 0.2 * s
-        el = 0.6 * np.sin(2.0 * np.pi * 0.15 * s)
-        d = np.stack([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)], axis=-1)
-        return env[:, None] * d
-
-
-def default_disturbances() -> tuple[MagDisturbance, ...]:
-    """One 5 s magnet event per loop on the forearm sensor, during pronation/supination."""
-    return (MagDisturbance(t0=30.0, duration=5.0, peak=20.0, sensor=1),)
-
-
-MAGNET_POSE_TIME = 27.5
-"""Loop time (s) of the pose that places the switchable magnet (:class:`Disturbances`): elbow at 90°, forearm
-horizontal and pointing forward, palm up, so the dorsal forearm sensor is on the underside; the start of
-the pronation/supination phase, where the scripted magnet event (:func:`default_disturbances`) is too."""
-SHAKE_DIRECTION = (1.0 / math.sqrt(2.09), 0.3 / math.sqrt(2.09), 1.0 / math.sqrt(2.09))
-"""World (ENU) direction of the shake: the shaking burst's of :func:`agof_viz.synthetic.agof_scenario`."""
-
-
-def _axes3(value: object, name: str) -> tuple[float, float, float]:
-    """A number (the same on each axis), three numbers, or their text ``"0.01,0,-0.02"``, as a 3-tuple."""
-    if isinstance(value, str):
-        value = [float(v) for v in value.replace(";", ",").split(",") if v.strip()]
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number or three numbers, not {value!r}")
-    if isinstance(value, (int, float)):
-        value = (value, value, value)
-    out = tuple(float(v) for v in value)  # type: ignore[union-attr]
-    if len(out) != 3 or not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name} must be a finite number or three finite numbers, got {value!r}")
-    return out  # type: ignore[return-value]
-
-
-@dataclass(frozen=True)
-class Disturbances:
-    """Disturbances a user switches on (URL options of ``sim://arm`` or :meth:`Simulator.set_disturbances`
-    while it runs); all off by default. They act on the readings only: the truth (sensor orientations,
-    angles, positions) stays the undisturbed arm, and ``noise=False`` does not turn them off (they are
-    the environment or a fault, not the sensors' ordinary errors).
-
-    * **magnet**: a bar magnet lying still in the world (on a table under the hand), ``magnet_distance``
-      m in front of the forearm sensor (along the facing direction) as the sensor is at loop time
-      :data:`MAGNET_POSE_TIME` (elbow at 90°, forearm forward, palm up), its dipole moment horizontal
-      along the subject's right; ``magnet`` is the field (µT) it adds at the sensor in that pose, so the
-      moment is |m| = magnet · distance³ / 0.1 A·m² (the equatorial field of a point dipole,
-      :func:`agof_viz.synthetic.dipole_field`; 60 µT at 5 cm is 0.075 A·m², a small magnet). The field at
-      each sensor follows the sensor's position (1/r³) and is seen in its turning frame, so ‖m‖ and the
-      dip change as the arm moves: strong while the forearm is over the magnet (elbow flexion,
-      pronation/supination, 20–37 s of the loop), a fraction of a µT with the arm hanging (the N-pose,
-      so the filters initialise undisturbed) and at the upper-arm sensor.
-    * **shake**: the whole arm translated back and forth, a world-frame acceleration ``shake`` ·
-      sin(2π · ``shake_hz`` · t) (m/s², Hz) along :data:`SHAKE_DIRECTION`, the same at both sensors; it
-      adds to the accelerometers only (a translation does not rotate: gyro and field unchanged).
-    * **bias_step**: a step in the gyro bias (rad/s) of both sensors while it is on (from the moment it
-      is switched on): a number is that much on each axis, or three numbers per axis
-      (``bias_step=0.02,0,-0.01`` in a URL). Included in the recording's ``gyr_bias``.
-    * **gyr_range**: the gyros saturate, each axis clipped to ±``gyr_range`` rad/s (8.73 = ±500 °/s);
-      None or 0 = no clipping. Applied last, to the reading with its bias and noise.
-    """
-
-    magnet: float = 0.0
-    """Field (µT) the magnet adds at the forearm sensor in the magnet's pose; 0 = no magnet."""
-    magnet_distance: float = 0.05
-    """Distance (m) from the magnet to the forearm sensor in the magnet's pose."""
-    shake: float = 0.0
-    """Amplitude (m/s²) of the shaking acceleration; 0 = none."""
-    shake_hz: float = 3.0
-    """Frequency (Hz) of the shake."""
-    bias_step: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Gyro-bias step (rad/s per axis)."""
-    gyr_range: float | None = None
-    """Gyro range (rad/s per axis); None = unlimited."""
-
-    def __post_init__(self) -> None:
-        def number(name: str, low: float, *, strict: bool = False) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (
-                    v <= low if strict else v < low):
-                raise ValueError(f"{name} must be a finite number {'>' if strict else '≥'} {low}, got {v!r}")
-            object.__setattr__(self, name, float(v))
-
-        number("magnet", 0.0)
-        number("magnet_distance", 0.0, strict=True)
-        number("shake", 0.0)
-        number("shake_hz", 0.0, strict=True)
-        object.__setattr__(self, "bias_step", _axes3(self.bias_step, "bias_step"))
-        r = self.gyr_range
-        if isinstance(r, str) and r.strip().lower() in ("", "none", "off", "inf"):
-            r = None
-        if r is False or r == 0 or (isinstance(r, (int, float)) and r == math.inf):
-            r = None
-        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not r > 0):
-            raise ValueError(f"gyr_range must be a positive number of rad/s (None or 0: none), got {r!r}")
-        object.__setattr__(self, "gyr_range", None if r is None else float(r))
-
-    @property
-    def active(self) -> bool:
-        """Whether any disturbance is on."""
-        return bool(self.magnet or self.shake or any(self.bias_step) or self.gyr_range is not None)
-
-    def replace(self, **changes: object) -> Disturbances:
-        """A copy with ``changes`` (field names as above); unknown names raise ``ValueError``."""
-        unknown = set(changes) - set(DISTURBANCE_FIELDS)
-        if unknown:
-            raise ValueError(f"unknown disturbances {sorted(unknown)}; use {DISTURBANCE_FIELDS}")
-        return replace(self, **changes)  # type: ignore[arg-type]
-
-
-DISTURBANCE_FIELDS: tuple[str, ...] = (
-    "magnet", "magnet_distance", "shake", "shake_hz", "bias_step", "gyr_range",
-)
-"""The :class:`Disturbances` fields, which are also :class:`SimConfig` fields (and ``sim://arm`` options)."""
 
 EMIT_BLOCK = 0.05
 """Sample time (s) per block to which :meth:`Simulator.stream` applies the disturbances in force: a change
 shows in the stream at most this much sample time after the samples already handed out."""
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Kinematics
-
-
-# The frames and angle sequences are the limb model's (agof_viz.limb): the simulator composes segments
-# exactly as the limb decomposes them.
-thorax_quat = body_frame
-compose_humerus = humerus_from_angles
-compose_forearm = forearm_from_angles
-
-
-def default_mounting() -> FloatArray:
-    """Segment ← sensor rotations (2, 4) of two strapped boards: z out of the skin, x distal, misaligned.
-
-    Upper arm (lateral): x = −Y, y = X, z = Z; forearm (dorsal): x = −Y, y = Z, z = −X; then a few
-    degrees of strap error each, as a real fitting would have."""
-    upper = qt.from_matrix(np.column_stack([(0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)]))
-    fore = qt.from_matrix(np.column_stack([(0.0, -1.0, 0.0), (0.0, 0.0, 1.0), (-1.0, 0.0, 0.0)]))
-    tilt_u = qt.from_euler_zyx(math.radians(8.0), math.radians(-5.0), math.radians(4.0))
-    tilt_f = qt.from_euler_zyx(math.radians(-6.0), math.radians(3.0), math.radians(-7.0))
-    return np.stack([qt.multiply(upper, tilt_u), qt.multiply(fore, tilt_f)])
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -540,26 +218,6 @@ class SimRecording:
 # Simulator
 
 
-@dataclass(frozen=True)
-class _Errors:
-    """The error parameters in force (all zero when ``noise`` is off)."""
-
-    gyr_noise: float
-    acc_noise: float
-    mag_noise: float
-    gyr_bias: float
-    gyr_bias_drift: float
-    scale_error: float
-    jitter: float
-
-    @classmethod
-    def of(cls, c: SimConfig) -> _Errors:
-        if not c.noise:
-            return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        jitter = min(0.0005, 0.1 / c.rate) if c.jitter is None else c.jitter
-        return cls(c.gyr_noise, c.acc_noise, c.mag_noise, c.gyr_bias, c.gyr_bias_drift, c.scale_error, jitter)
-
-
 class Simulator:
     """Two MARG sensors on a scripted right arm; deterministic for a given seed, in batch or streamed.
 
@@ -573,7 +231,7 @@ class Simulator:
         if cfg.rate <= 0:
             raise ValueError("rate must be positive")
         self.config = cfg
-        self.errors = _Errors.of(cfg)
+        self.errors = SensorErrors.of(cfg)
         if not 0.0 <= self.errors.jitter < 0.5 / cfg.rate:
             raise ValueError("jitter must be below half a sample period, or timestamps could reorder")
         if cfg.seconds is not None and not (cfg.seconds > 0 and math.isfinite(cfg.seconds)):
@@ -601,10 +259,9 @@ class Simulator:
         self._lock = threading.Lock()
         self._disturbances = Disturbances(**{name: getattr(cfg, name) for name in DISTURBANCE_FIELDS})
         pos = self.kinematics([MAGNET_POSE_TIME])[2]
-        self._magnet_pose = (pos["forearm_sensor"][0].copy(), qt.rotate(self.thorax, [1.0, 0.0, 0.0]),
-                             qt.rotate(self.thorax, [0.0, 0.0, 1.0]))
-        """Forearm sensor position (m) in the magnet's pose, the thorax's forward axis (where the magnet
-        lies from there) and its right axis (the moment's direction), in ENU."""
+        self._magnet_pose: MagnetPose = (pos["forearm_sensor"][0].copy(),
+                                         qt.rotate(self.thorax, [1.0, 0.0, 0.0]),
+                                         qt.rotate(self.thorax, [0.0, 0.0, 1.0]))
         self.field = earth_field(cfg.field_strength, cfg.dip)
         # per-seed constants; standard normals scaled afterwards, so a changed std keeps the draw
         const = np.random.default_rng([cfg.seed, 0])
@@ -615,8 +272,7 @@ class Simulator:
         wob = np.random.default_rng([cfg.seed, 3])
         self._wobble_weight = wob.uniform(0.3, 1.0, (2, 3, 3)) / 3.0
         self._wobble_phase = wob.uniform(0.0, 2.0 * math.pi, (2, 3, 3))
-        self._drift_prefix: list[FloatArray] = [np.zeros((2, 3))]
-        """W at the start of knot block b (grown on demand; a cache, not state that changes data)."""
+        self._gyr_bias = GyroBias(cfg.seed, self.bias0, self.errors.gyr_bias_drift, cfg.drift_interval)
 
     @property
     def script(self) -> Script:
@@ -652,15 +308,13 @@ class Simulator:
 
     def magnet_moment(self, d: Disturbances | None = None) -> FloatArray:
         """The magnet's dipole moment (A·m², ENU) for ``d`` (default: those in force); zero without one."""
-        d = self.disturbances if d is None else d
-        return (d.magnet * d.magnet_distance**3 / MU0_OVER_4PI_UT) * self._magnet_pose[2]
+        return magnet_dipole(self.disturbances if d is None else d, self._magnet_pose)[1]
 
     def magnet_position(self, d: Disturbances | None = None) -> FloatArray:
         """Where the magnet lies (m, ENU, shoulder at the origin): ``magnet_distance`` in front of the
         forearm sensor (along the facing direction, towards the hand) in the magnet's pose
         (:data:`MAGNET_POSE_TIME`)."""
-        d = self.disturbances if d is None else d
-        return self._magnet_pose[0] + d.magnet_distance * self._magnet_pose[1]
+        return magnet_dipole(self.disturbances if d is None else d, self._magnet_pose)[0]
 
     # --- public -----------------------------------------------------------------------------------------
 
@@ -669,7 +323,7 @@ class Simulator:
         if duration <= 0 or start < 0:
             raise ValueError("need duration > 0 and start ≥ 0")
         base = self._window(self._index(start), self._index(start + duration))
-        return self._disturb(base, self.disturbances)
+        return disturb(base, self.disturbances, self._magnet_pose)
 
     def stream(self, chunk: float = 1.0, start: float = 0.0) -> Iterator[MargSample]:
         """Time-ordered samples from ``start``, generated ``chunk`` seconds at a time, endless or for
@@ -692,7 +346,7 @@ class Simulator:
             base = self._window(k, k1)
             for a in range(0, k1 - k, block):
                 part = _slice(base, a, min(a + block, k1 - k))
-                yield from self._disturb(part, self.disturbances).samples()
+                yield from disturb(part, self.disturbances, self._magnet_pose).samples()
             k = k1
 
     def kinematics(self, t: npt.ArrayLike) -> tuple[dict[str, FloatArray], FloatArray, dict[str, FloatArray]]:
@@ -726,20 +380,6 @@ class Simulator:
         pos = self.kinematics(t)[2]
         return np.stack([pos["upper_arm_sensor"], pos["forearm_sensor"]])
 
-    def _draws(self, k: IntArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Standard draws per sample index: jitter U(−1, 1) (n,), gyr/acc/mag normals (2, n, 3) each."""
-        n = k.shape[0]
-        jit, gyr, acc, mag = np.zeros(n), np.zeros((2, n, 3)), np.zeros((2, n, 3)), np.zeros((2, n, 3))
-        blocks = k // _BLOCK
-        for b in np.unique(blocks[k >= 0]):
-            rng = np.random.default_rng([self.config.seed, 1, int(b)])
-            u = rng.uniform(-1.0, 1.0, _BLOCK)
-            g, a, m = (rng.standard_normal((2, _BLOCK, 3)) for _ in range(3))
-            sel = blocks == b
-            pos = k[sel] - b * _BLOCK
-            jit[sel], gyr[:, sel], acc[:, sel], mag[:, sel] = u[pos], g[:, pos], a[:, pos], m[:, pos]
-        return jit, gyr, acc, mag
-
     def _wobble(self, t: FloatArray, lin: FloatArray, s: int) -> FloatArray:
         """Sensor ← its place on the segment (N, 4): a few-hertz turn that grows with the linear
         acceleration, a function of time alone (any window of the timeline gives the same values)."""
@@ -754,84 +394,11 @@ class Simulator:
         drive = np.minimum(1.0, np.linalg.norm(lin, axis=1) / 5.0)
         return qt.from_rotvec(amp * drive[:, None] * turn)
 
-    def _knot_increments(self, b: int) -> FloatArray:
-        """Unit random-walk increments of knot block b (KB, 2, 3); W_0 = 0 (the bias starts at bias0)."""
-        inc = np.random.default_rng([self.config.seed, 2, b]).standard_normal((_KNOT_BLOCK, 2, 3))
-        if b == 0:
-            inc[0] = 0.0
-        return inc
-
-    def _knot_block(self, b: int) -> FloatArray:
-        """Random-walk values W at the knots of block b (KB, 2, 3)."""
-        while len(self._drift_prefix) <= b:
-            i = len(self._drift_prefix) - 1
-            self._drift_prefix.append(self._drift_prefix[i] + self._knot_increments(i).sum(axis=0))
-        return self._drift_prefix[b] + np.cumsum(self._knot_increments(b), axis=0)
-
-    def _bias(self, t: FloatArray) -> FloatArray:
-        """True gyro bias (2, n, 3) at times t: initial value plus a random walk, linear between knots."""
-        n = t.shape[0]
-        out = np.broadcast_to(self.bias0[:, None, :], (2, n, 3)).copy()
-        sigma = self.errors.gyr_bias_drift
-        if sigma == 0.0 or n == 0:
-            return out
-        step = self.config.drift_interval
-        x = np.maximum(t, 0.0) / step
-        j = np.floor(x).astype(np.int64)
-        frac = x - j
-        w = {}
-        for b in range(int(j.min()) // _KNOT_BLOCK, int(j.max() + 1) // _KNOT_BLOCK + 1):
-            w[b] = self._knot_block(b)
-
-        def at(idx: IntArray) -> FloatArray:
-            blk = idx // _KNOT_BLOCK
-            vals = np.empty((idx.shape[0], 2, 3))
-            for b in np.unique(blk):
-                sel = blk == b
-                vals[sel] = w[int(b)][idx[sel] - b * _KNOT_BLOCK]
-            return vals
-
-        walk = at(j) + frac[:, None, None] * (at(j + 1) - at(j))
-        return out + sigma * math.sqrt(step) * np.moveaxis(walk, 0, 1)
-
-    def _disturb(self, rec: SimRecording, d: Disturbances) -> SimRecording:
-        """``rec`` with the switchable disturbances ``d`` added to its readings (the truth unchanged).
-
-        Each one is linear in the ideal signal, so adding it after the window's noise is the same as
-        simulating it with the physics: the magnet's and the shake's world-frame vectors are rotated
-        into each sensor frame and scaled by that sensor's scale errors, the bias step is added, and
-        the saturation clips the final reading."""
-        if not d.active:
-            return rec if rec.disturbances == d else replace(rec, disturbances=d)
-        gyr, acc, mag, bias, dist = rec.gyr, rec.acc, rec.mag, rec.gyr_bias, rec.mag_disturbance
-        sc = rec.scale_error
-        shake_acc = rec.shake_acc
-        if d.magnet > 0.0:
-            where = np.stack([rec.positions["upper_arm_sensor"], rec.positions["forearm_sensor"]])
-            added = dipole_field(self.magnet_moment(d), where - self.magnet_position(d))
-            dist = dist + added
-            mag = mag + np.stack([qt.rotate_inverse(rec.sensor_quat[s], added[s]) for s in (0, 1)]) * (
-                1.0 + sc["mag"][:, None, :])
-        if d.shake > 0.0:
-            wave = d.shake * np.sin(2.0 * math.pi * d.shake_hz * rec.t)
-            lin = np.broadcast_to(wave[:, None] * np.asarray(SHAKE_DIRECTION), (2, len(rec), 3))
-            shake_acc = lin if shake_acc is None else shake_acc + lin
-            acc = acc + np.stack([qt.rotate_inverse(rec.sensor_quat[s], lin[s]) for s in (0, 1)]) * (
-                1.0 + sc["acc"][:, None, :])
-        if any(d.bias_step):
-            step = np.asarray(d.bias_step)
-            gyr = gyr + step
-            bias = bias + step
-        if d.gyr_range is not None:
-            gyr = np.clip(gyr, -d.gyr_range, d.gyr_range)
-        return replace(rec, gyr=gyr, acc=acc, mag=mag, gyr_bias=bias, mag_disturbance=dist,
-                       shake_acc=None if shake_acc is None else np.array(shake_acc), disturbances=d)
-
     def _window(self, k0: int, k1: int) -> SimRecording:
         """Samples k0 ≤ k < k1; index k0 − 1 is evaluated too, for the gyro's first interval."""
         cfg, err = self.config, self.errors
         k = np.arange(k0 - 1, k1, dtype=np.int64)
-        jit, n_gyr, n_acc, n_mag = self._draws(k)
+        jit, n_gyr, n_acc, n_mag = noise_draws(cfg.seed, k)
         t = k / cfg.rate + err.jitter * jit
         if k0 == 0:
             t[1] = max(t[1], 0.0)  # the first instant is not before the clock starts
@@ -856,7 +423,7 @@ class Simulator:
             for s in (0, 1)
         ]
         gyr, acc, mag = (np.stack([ideal[s][i] for s in (0, 1)])[:, 1:] for i in range(3))
-        bias = self._bias(t[1:])
+        bias = self._gyr_bias.at(t[1:])
         sc = self.scale_error
         gyr = gyr * (1.0 + sc["gyr"][:, None, :]) + bias + err.gyr_noise * n_gyr[:, 1:]
         acc = acc * (1.0 + sc["acc"][:, None, :]) + err.acc_noise * n_acc[:, 1:]
