@@ -227,8 +227,9 @@ def test_a_rigid_swing_gives_the_heading_before_any_lever_arm():
     assert np.median(err[t < 2.0]) > 60.0
     assert np.isnan(r.lever1[soon]).all()
     assert err[soon].max() < 2.0, err[soon].max()
-    # confirmed once confirm_evidence (2 s) of such motion has ruled out every other heading
-    confirmed = (t > 4.6) & (t < 5.0)
+    # confirmed once confirm_evidence (2 s) of such motion has ruled out every other heading (the swing
+    # ramps up over 2–2.5 s: about 4.8 s)
+    confirmed = (t > 4.9) & (t < 5.3)
     assert np.isnan(r.lever1[confirmed]).all() and r.converged[confirmed].all()
     assert not r.converged[t < 3.5].any()
 
