@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -141,6 +141,52 @@ def _turned(w: FloatArray) -> bool:
     return bool(w.shape[0] > 0 and math.sqrt(float(np.mean(np.sum(w * w, axis=1)))) >= LEVER_TURN)
 
 
+class _StepBuffers:
+    """The one-sample arrays :meth:`JointTracker.step` hands the kernel (made once: t, w1, a1, q1, w2, a2, q2
+    and the two shown orientations in; the turn, rel, the shadow's outputs, variance, ω̇, north excess and
+    status out)."""
+
+    def __init__(self) -> None:
+        self.inp = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
+        self.fields = np.zeros((1, 4)), np.zeros((1, 4))
+        self.turn, self.rel = np.zeros((1, 4)), np.zeros((1, 4))
+        self.shadow = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1), np.zeros(1)
+        self.var, self.dw, self.north = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
+        self.status = np.zeros(1)
+
+
+@dataclass
+class _FitTimes:
+    """When the fits between samples run next, and how far apart."""
+
+    gap: float = REFIT
+    """s between lever-arm fits (doubling to ``REFIT_MAX`` while they agree)."""
+    lever: float = math.nan
+    axes: float = math.nan
+    axis_gap: float = AXIS_REFIT
+    """s between axis fits (doubling to ``REFIT_MAX`` while a hinge's fits agree)."""
+    started_at: float = math.nan
+    """About when the relative filter took over (the first axis fit after)."""
+
+
+@dataclass
+class _QuickAxis:
+    """An elbow's flexion axis in sensor 1's frame from its first flexions, before the axes are fitted: the
+    main direction of the relative rate once the pronation axis (the hint) is taken out of it. Only the
+    limb calibration uses it (its facing and humerus axis, :meth:`JointTracker.flexion_axis`), not the
+    filter."""
+
+    next: float = -math.inf
+    """The window time of its next update."""
+    since: float = -math.inf
+    """Window rows after this time are not in its sums yet."""
+    sums: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
+    """Σ w⊥ w⊥ᵀ dt of the flexing rows (rad²/s) …"""
+    time: float = 0.0
+    """… and the seconds of flexing rows in them."""
+    axis: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+
+
 class JointTracker:
     """The pair's tracker, fed sample by sample or in chunks (the same answer either way): the outputs of
     both sensors' own filters in, the relative orientation and its certainty out. It owns the lever arms,
@@ -169,28 +215,10 @@ class JointTracker:
         signs are unknown; NaN σ while the axes in use are not such a fit."""
         self._warm: FloatArray | None = None
         self._window = _Window()
-        # one-sample buffers of :meth:`step`: t, w1, a1, q1, w2, a2, q2 in; rel, variance, ω̇ out
-        self._one = [np.zeros(1)] + [np.zeros((1, k)) for k in (3, 3, 4, 3, 3, 4)]
-        self._fields1 = np.zeros((1, 4)), np.zeros((1, 4))
-        self._turn1, self._rel1 = np.zeros((1, 4)), np.zeros((1, 4))
-        self._shadow1 = np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(1), np.zeros(1)
-        self._var1, self._dw1, self._north1 = np.zeros(1), np.zeros((1, 6)), np.zeros(1)
-        self._status1 = np.zeros(1)
-        self._gap = REFIT
-        self._next_lever = math.nan
-        self._next_axes = math.nan
-        self._axis_gap = AXIS_REFIT  # doubles (to REFIT_MAX) while a hinge's fits agree
-        self._started_at = math.nan  # about when the relative filter took over (the first fit after)
+        self._buf1 = _StepBuffers()
+        self._times = _FitTimes()
         self._hint2: FloatArray | None = None
-        self._next_quick = -math.inf
-        self._quick_from = -math.inf  # window rows after this time are not in the quick axis's sums yet
-        self._quick = np.zeros((3, 3))  # Σ w⊥ w⊥ᵀ dt of the flexing rows (rad²/s)
-        self._quick_time = 0.0  # s of flexing rows in it
-        self.quick_axis = np.full(3, np.nan)
-        """An elbow's flexion axis in sensor 1's frame from its first flexions, before the axes are fitted:
-        the main direction of the relative rate once the pronation axis (the hint) is taken out of it.
-        Only the limb calibration uses it (its facing and humerus axis, :meth:`flexion_axis`), not the
-        filter."""
+        self._quick = _QuickAxis()
 
     def update(self, t: FloatArray, w1: FloatArray, a1: FloatArray, q1: FloatArray, w2: FloatArray,
                a2: FloatArray, q2: FloatArray, f1: FloatArray | None = None, f2: FloatArray | None = None
@@ -215,8 +243,8 @@ class JointTracker:
         levers, axes = np.empty((n, 6)), np.empty((n, 6))
         if n == 0:
             return turn, var, levers, axes, status.astype(np.int8)
-        if math.isnan(self._next_lever):
-            self._next_lever, self._next_axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
+        if math.isnan(self._times.lever):
+            self._times.lever, self._times.axes = t[0] + REFIT, t[0] + 2 * AXIS_REFIT
         i = 0
         while i < n:
             due = self._due()
@@ -236,12 +264,12 @@ class JointTracker:
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
                                                      shadow[1], q1[seg], q2[seg], f1[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
-                if t[j] >= self._next_lever:
+                if t[j] >= self._times.lever:
                     self._fit_levers()
-                    self._next_lever = t[j] + self._gap
-                if self.dof and t[j] >= self._next_axes:
+                    self._times.lever = t[j] + self._times.gap
+                if self.dof and t[j] >= self._times.axes:
                     self._fit_axes()
-                    self._next_axes = t[j] + self._axis_gap
+                    self._times.axes = t[j] + self._times.axis_gap
             i = j
         return turn, var, levers, axes, status.astype(np.int8)
 
@@ -272,24 +300,24 @@ class JointTracker:
                 tuple(np.asarray(v, dtype=np.float64).reshape(1, -1) for v in (f1, f2))
             turn, var, _, _, _ = self.update(np.array([t], dtype=np.float64), *rows, *fields)
             return turn[0], float(var[0])
-        one = self._one
+        one = self._buf1.inp
         one[0][0] = t
         for k, v in enumerate((w1, a1, q1, w2, a2, q2), start=1):
             one[k][0] = v
         fields = (one[3], one[6])
         if not magnetic_frames:
-            fields = self._fields1
+            fields = self._buf1.fields
             fields[0][0], fields[1][0] = f1, f2
         args = (*one, *fields, self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2,
                 self.carrying, self.hinge_sigma, self.dof, self.magnetometers,
                 self.magnetometers and magnetic_frames)
-        self._north1[0] = math.nan
-        _track(*args, False, self._p, self.shadow, *self._shadow1, self._dw1, self._north1)
-        _track(*args, True, self._p, self.state, self._turn1, self._rel1, self._var1, self._status1,
-               self._dw1, self._north1)
-        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], self._dw1[0], self._shadow1[1][0],
-                          one[3][0], one[6][0], fields[0][0])
-        return self._turn1[0].copy(), float(self._var1[0])
+        b = self._buf1
+        b.north[0] = math.nan
+        _track(*args, False, self._p, self.shadow, *b.shadow, b.dw, b.north)
+        _track(*args, True, self._p, self.state, b.turn, b.rel, b.var, b.status, b.dw, b.north)
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], b.dw[0], b.shadow[1][0], one[3][0],
+                          one[6][0], fields[0][0])
+        return b.turn[0].copy(), float(b.var[0])
 
     @property
     def status(self) -> int:
@@ -320,6 +348,11 @@ class JointTracker:
         """The relative-orientation filter holds a lock (confirmed or not)."""
         return bool(self.state[S_STARTED] > 0)
 
+    @property
+    def quick_axis(self) -> FloatArray:
+        """An elbow's flexion axis from its first flexions (:class:`_QuickAxis`)."""
+        return self._quick.axis
+
     def flexion_axis(self) -> FloatArray | None:
         """An elbow's flexion axis in sensor 1's frame as best known (sign arbitrary): the fitted one, else
         the quick one from the first flexions; None before either (or for another joint)."""
@@ -327,27 +360,27 @@ class JointTracker:
             return None
         if not np.isfinite(self.axis1).all():  # the quick axis is kept up to date when asked for (live)
             last = self._window.last_time()
-            if last >= self._next_quick:
+            if last >= self._quick.next:
                 self._update_quick_axis()
-                self._next_quick = last + QUICK_PERIOD
-        for axis in (self.axis1, self.quick_axis):
+                self._quick.next = last + QUICK_PERIOD
+        for axis in (self.axis1, self._quick.axis):
             if np.isfinite(axis).all():
                 return axis
         return None
 
     def _due(self) -> float:
         """The sample time of the next fit or update that runs between samples."""
-        return min(self._next_lever, self._next_axes if self.dof else math.inf)
+        return min(self._times.lever, self._times.axes if self.dof else math.inf)
 
     def _update_quick_axis(self) -> None:
         """Add the flexing rows since the last update to the quick axis's sums (rows of the relative filter
         only: the acquisition's relative orientation is too rough), then take their main direction if it
         is a single axis."""
         rows = self._window.rows
-        rows = rows[int(np.searchsorted(rows[:, 0], self._quick_from, side="right")):]  # in time order
+        rows = rows[int(np.searchsorted(rows[:, 0], self._quick.since, side="right")):]  # in time order
         if rows.shape[0] < 2:
             return
-        self._quick_from = float(rows[-1, 0])
+        self._quick.since = float(rows[-1, 0])
         if self.state[S_STARTED] == 0:
             return
         rows = rows[np.all(np.isfinite(rows[:, 1:7]), axis=1) & np.all(np.isfinite(rows[:, 19:23]), axis=1)]
@@ -359,13 +392,13 @@ class JointTracker:
         flexing = np.linalg.norm(wrel, axis=1) > QUICK_RATE
         if rows.shape[0] > 1:
             dt = float(np.median(np.diff(rows[:, 0])))
-            self._quick += dt * wrel[flexing].T @ wrel[flexing]
-            self._quick_time += dt * int(flexing.sum())
-        if self._quick_time < QUICK_MOTION:
+            self._quick.sums += dt * wrel[flexing].T @ wrel[flexing]
+            self._quick.time += dt * int(flexing.sum())
+        if self._quick.time < QUICK_MOTION:
             return
-        vals, vecs = np.linalg.eigh(self._quick)
+        vals, vecs = np.linalg.eigh(self._quick.sums)
         if vals[1] < QUICK_PLANAR * vals[2]:
-            self.quick_axis = vecs[:, 2].copy()
+            self._quick.axis = vecs[:, 2].copy()
 
     def _rows(self, rate: float) -> FloatArray:
         """The window's rows decimated to about ``rate`` Hz."""
@@ -396,7 +429,7 @@ class JointTracker:
         fit = fit_levers(a1, k1, a2, k2, x, free=free)
         if fit is not None:
             steady = x is not None and float(np.linalg.norm(fit.levers - x.levers)) < LEVER_STEADY
-            self._gap = min(2.0 * self._gap, REFIT_MAX) if steady else REFIT
+            self._times.gap = min(2.0 * self._times.gap, REFIT_MAX) if steady else REFIT
             self.lever, self.acc_scale = fit.levers, fit.scale
             self.lever_cov = lever_covariance(a1, k1, a2, k2, fit, free, self.params.correlation * FIT_RATE)
 
@@ -408,13 +441,13 @@ class JointTracker:
             return bool(np.isfinite(self.hinge_sigma[0]))
         signs = resolve_signs(fit[0], fit[1], qt.normalize(rows[:, 23:27]), qt.normalize(rows[:, 27:31]))
         if signs is None:  # the axes do not agree with both sensors' verticals: not the hinge's
-            self._axis_gap = AXIS_REFIT
+            self._times.axis_gap = AXIS_REFIT
             self.hinge_sigma = np.full(3, np.nan)
             return False
         j1, _, sigma, _ = fit
         j2, known, vertical = signs
         same = np.isfinite(self.hinge_sigma[0]) and abs(float(j1 @ self.axis1)) > math.cos(HINGE_STEADY)
-        self._axis_gap = min(2.0 * self._axis_gap, REFIT_MAX) if same else AXIS_REFIT
+        self._times.axis_gap = min(2.0 * self._times.axis_gap, REFIT_MAX) if same else AXIS_REFIT
         self.axis1, self.axis2, self.carrying = j1, j2, 1.0
         self.hinge_sigma = np.array([max(sigma[0], vertical), max(sigma[1], vertical), 0.0 if known else 1.0])
         return True
@@ -430,11 +463,11 @@ class JointTracker:
         if self.dof == 1 and self._fit_hinge(rows):
             return
         if self.state[S_STARTED] > 0:
-            if math.isnan(self._started_at):
-                self._started_at = float(rows[-1, 0])
+            if math.isnan(self._times.started_at):
+                self._times.started_at = float(rows[-1, 0])
             # the axes from the relative filter's own rows only: rows from the acquisition carry its
             # heading error, which axes fitted on them would hand back to the filter
-            rows = rows[rows[:, 0] >= self._started_at]
+            rows = rows[rows[:, 0] >= self._times.started_at]
             if rows.shape[0] < 100:
                 return
         rel = qt.normalize(rows[:, 19:23])
