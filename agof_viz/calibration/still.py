@@ -4,10 +4,26 @@ look static, with running statistics (:class:`_StillWindow`)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from agof_viz.core import MargSample
+
+
+@dataclass(frozen=True)
+class _StillLimits:
+    """What a still window tolerates (see :class:`_StillWindow`)."""
+
+    gyr_std_max: float
+    gyr_dev_max: float
+    gyr_abs_max: float | None
+    acc_tolerance: float
+    acc_dev_max: float
+    mag_dev_max: float | None
+    mag_drift_max: float | None
+    max_gap: float
+    gravity: float
 
 
 class _StillWindow:
@@ -25,10 +41,8 @@ class _StillWindow:
     def __init__(self, *, gyr_std_max: float, gyr_dev_max: float, gyr_abs_max: float | None,
                  acc_tolerance: float, acc_dev_max: float, mag_dev_max: float | None,
                  mag_drift_max: float | None, max_gap: float, gravity: float) -> None:
-        self.gyr_std_max, self.gyr_dev_max, self.gyr_abs_max = gyr_std_max, gyr_dev_max, gyr_abs_max
-        self.acc_tolerance, self.acc_dev_max, self.mag_dev_max = acc_tolerance, acc_dev_max, mag_dev_max
-        self.mag_drift_max = mag_drift_max
-        self.max_gap, self.gravity = max_gap, gravity
+        self.limits = _StillLimits(gyr_std_max, gyr_dev_max, gyr_abs_max, acc_tolerance, acc_dev_max,
+                                   mag_dev_max, mag_drift_max, max_gap, gravity)
         self.reset()
 
     def reset(self) -> None:
@@ -59,26 +73,26 @@ class _StillWindow:
         if m is not None and not np.all(np.isfinite(m)):
             m = None
         an = float(np.linalg.norm(a))
-        if abs(an - self.gravity) > self.acc_tolerance * self.gravity:
-            return f"|acc| {an / self.gravity:.2f} g outside 1 ± {self.acc_tolerance:.2f} g"
-        if self.gyr_abs_max is not None and np.linalg.norm(g) > self.gyr_abs_max:
+        if abs(an - self.limits.gravity) > self.limits.acc_tolerance * self.limits.gravity:
+            return f"|acc| {an / self.limits.gravity:.2f} g outside 1 ± {self.limits.acc_tolerance:.2f} g"
+        if self.limits.gyr_abs_max is not None and np.linalg.norm(g) > self.limits.gyr_abs_max:
             return f"turning at {math.degrees(float(np.linalg.norm(g))):.0f} °/s"
         if self.n:
             dt = s.t - self.t_last
-            if dt < 0 or dt > self.max_gap:
+            if dt < 0 or dt > self.limits.max_gap:
                 return f"time step {dt:+.3f} s"
-            if np.linalg.norm(g - self.gyr_mean) > self.gyr_dev_max:
+            if np.linalg.norm(g - self.gyr_mean) > self.limits.gyr_dev_max:
                 return "gyro changed"
-            if np.linalg.norm(a - self.acc_mean) > self.acc_dev_max * self.gravity:
+            if np.linalg.norm(a - self.acc_mean) > self.limits.acc_dev_max * self.limits.gravity:
                 return "tilted or accelerated"
-            if (m is not None and self.mag_n and self.mag_dev_max is not None
-                    and np.linalg.norm(m - self.mag_mean) > self.mag_dev_max):
+            if (m is not None and self.mag_n and self.limits.mag_dev_max is not None
+                    and np.linalg.norm(m - self.mag_mean) > self.limits.mag_dev_max):
                 return "heading changed"
         n = self.n + 1
         d = g - self.gyr_mean
         gyr_mean = self.gyr_mean + d / n
         gyr_m2 = self.gyr_m2 + d * (g - gyr_mean)
-        if n >= 10 and float(np.max(np.sqrt(gyr_m2 / (n - 1)))) > self.gyr_std_max:
+        if n >= 10 and float(np.max(np.sqrt(gyr_m2 / (n - 1)))) > self.limits.gyr_std_max:
             return "gyro noisy (std)"
         t0 = s.t if self.n == 0 else self.t0
         mag_state = None
@@ -92,13 +106,13 @@ class _StillWindow:
             ctm = self.mag_ctm + dtm * (m - mmean)
             cmm = self.mag_cmm + dm * (m - mmean)
             mag_state = (k, tmean, mmean, ctt, ctm, cmm)
-            if self.mag_drift_max is not None and k >= 10 and ctt > 0:
+            if self.limits.mag_drift_max is not None and k >= 10 and ctt > 0:
                 slope = ctm / ctt
                 span = s.t - t0
                 resid = np.maximum(cmm - slope * ctm, 0.0) / (k - 2)
                 se = np.sqrt(resid / ctt) * span
                 drift = float(np.linalg.norm(slope)) * span
-                if drift > self.mag_drift_max and drift > 4.0 * float(np.linalg.norm(se)):
+                if drift > self.limits.mag_drift_max and drift > 4.0 * float(np.linalg.norm(se)):
                     return f"heading drifting ({drift:.1f} µT: a slow turn)"
         self.n, self.t0, self.t_last, self.gyr_mean, self.gyr_m2 = n, t0, s.t, gyr_mean, gyr_m2
         self.acc_mean = self.acc_mean + (a - self.acc_mean) / n
