@@ -34,9 +34,10 @@ import numpy.typing as npt
 from numba import njit
 
 from agof_viz.filters import jit
-from agof_viz.joints import hinge, layout, linalg
+from agof_viz.joints import hinge, layout, levers, linalg
 from agof_viz.joints.hinge import axis_heading
 from agof_viz.joints.layout import *  # the slots and codes: the tracker and the tests read them here too
+from agof_viz.joints.levers import rate_matrix
 from agof_viz.joints.linalg import (
     _cross,
     _dot,
@@ -248,21 +249,10 @@ def _grid_rigid(s, p, e1, e2, noise, counted):
 @njit(cache=True)
 def _lever_var(w, dw, cov):
     """m²/s⁴ per axis: what a lever arm of covariance ``cov`` puts into its centre acceleration,
-    tr(K Σ Kᵀ)/3 with K = [ω]×² + [ω̇]×."""
-    k = np.empty((3, 3))
-    x, y, z = w[0], w[1], w[2]
-    k[0, 0], k[1, 1], k[2, 2] = -(y * y + z * z), -(x * x + z * z), -(x * x + y * y)
-    k[0, 1], k[1, 0] = x * y - dw[2], x * y + dw[2]
-    k[0, 2], k[2, 0] = x * z + dw[1], x * z - dw[1]
-    k[1, 2], k[2, 1] = y * z - dw[0], y * z + dw[0]
-    total = 0.0
-    for i in range(3):
-        for j in range(3):
-            kc = 0.0
-            for m in range(3):
-                kc += k[i, m] * cov[m, j]
-            total += kc * k[i, j]
-    return total / 3.0
+    tr(K Σ Kᵀ)/3 with K the rate matrix (:func:`~agof_viz.joints.levers.rate_matrix`)."""
+    k = rate_matrix(w, dw)
+    kck = _mmt(_mm(k, cov), k)
+    return (kck[0, 0] + kck[1, 1] + kck[2, 2]) / 3.0
 
 
 @njit(cache=True)
@@ -657,7 +647,7 @@ def heading_measurement(s: FloatArray, p: FloatArray, turn: float, var: float) -
 
 # The modules whose code or constants the kernel compiles in, this one included: numba's cache follows each
 # function's own file, so an edit in any of them empties the cache of all (see agof_viz.filters.jit).
-SOURCES = (layout, linalg, hinge, sys.modules[__name__])
+SOURCES = (layout, linalg, hinge, levers, sys.modules[__name__])
 SOURCES_STAMP = jit.sources_stamp(SOURCES)
 
 
@@ -667,4 +657,4 @@ def compiled_stamp():
     return SOURCES_STAMP
 
 
-jit.drop_stale(compiled_stamp, SOURCES_STAMP, (linalg, hinge, sys.modules[__name__]))
+jit.drop_stale(compiled_stamp, SOURCES_STAMP, (linalg, hinge, levers, sys.modules[__name__]))

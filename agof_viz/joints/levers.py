@@ -28,23 +28,31 @@ def angular_acceleration(t: FloatArray, gyr: FloatArray) -> FloatArray:
 
 
 @njit(cache=True)
+def rate_matrix(w: FloatArray, dw: FloatArray) -> FloatArray:
+    """(3, 3) K with K r = ω × (ω × r) + ω̇ × r: the rotational part of a point's acceleration
+    ([ω]×² + [ω̇]×), for one sample."""
+    k = np.empty((3, 3))
+    x, y, z = w[0], w[1], w[2]
+    dx, dy, dz = dw[0], dw[1], dw[2]
+    k[0, 0] = -(y * y + z * z)
+    k[1, 1] = -(x * x + z * z)
+    k[2, 2] = -(x * x + y * y)
+    k[0, 1] = x * y - dz
+    k[1, 0] = x * y + dz
+    k[0, 2] = x * z + dy
+    k[2, 0] = x * z - dy
+    k[1, 2] = y * z - dx
+    k[2, 1] = y * z + dx
+    return k
+
+
+@njit(cache=True)
 def _gamma(w: FloatArray, dw: FloatArray) -> FloatArray:
-    """(N, 3, 3) K with K r = ω × (ω × r) + ω̇ × r: the rotational part of a point's acceleration
-    ([ω]×² + [ω̇]×)."""
+    """(N, 3, 3) :func:`rate_matrix` of every sample."""
     n = w.shape[0]
     k = np.empty((n, 3, 3))
     for i in range(n):
-        x, y, z = w[i, 0], w[i, 1], w[i, 2]
-        dx, dy, dz = dw[i, 0], dw[i, 1], dw[i, 2]
-        k[i, 0, 0] = -(y * y + z * z)
-        k[i, 1, 1] = -(x * x + z * z)
-        k[i, 2, 2] = -(x * x + y * y)
-        k[i, 0, 1] = x * y - dz
-        k[i, 1, 0] = x * y + dz
-        k[i, 0, 2] = x * z + dy
-        k[i, 2, 0] = x * z - dy
-        k[i, 1, 2] = y * z - dx
-        k[i, 2, 1] = y * z + dx
+        k[i] = rate_matrix(w[i], dw[i])
     return k
 
 
