@@ -8,6 +8,7 @@ import sys
 from agof_viz.bench import (
     accuracy,
     diagnose,
+    first_start,
     joints,
     limb,
     live,
@@ -22,7 +23,8 @@ from agof_viz.bench import (
 
 BENCHES = {"speed": speed, "parsers": parsers, "limb": limb, "live": live, "accuracy": accuracy,
            "diagnose": diagnose, "paper-table": paper_table, "mechanisms": mechanisms,
-           "tune": tune, "refilter": refilter, "joints": joints, "rigs": rigs}
+           "tune": tune, "refilter": refilter, "joints": joints, "rigs": rigs,
+           "first-start": first_start}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -94,7 +94,7 @@ def _add_chart(gui: viser.GuiApi, title: str, series: tuple[Series, ...], *, asp
     axes: tuple[viser.uplot.Axis, ...] | None = None
     if lanes:
         axes = ({}, {"splits": tuple(i + LANE_HEIGHT / 2.0 for i in range(len(LANE_NAMES))),
-                     "values": LANE_NAMES, "size": 64, "grid": {"show": False}})
+                     "values": LANE_NAMES, "size": 80, "grid": {"show": False}})
     empty = np.zeros(0)
     handle = gui.add_uplot((empty,) * (len(series) + 1), tuple(spec), title=title, aspect=aspect,
                            scales=scales, axes=axes, legend={"show": not lanes, "live": False})
