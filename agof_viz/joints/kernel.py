@@ -43,12 +43,11 @@ from agof_viz.joints.linalg import (
     _dot,
     _inv,
     _mat,
-    _mm,
-    _mmt,
     _mv,
     _neg_skew,
     _qexp,
     _qmul,
+    _sandwich,
     _unit4,
     _vmv,
     _wrap,
@@ -93,21 +92,78 @@ def _axis_residual(rel, w1, w2, a1, a2, c, dof, rate):
 
 @njit(cache=True)
 def _correct(s, y, h, var):
-    """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ, noise var."""
-    p = s[S_P:S_P + 9].reshape(3, 3)
+    """One Kalman correction of the relative orientation in the state: residual y ≈ H δθ (one or three
+    rows), noise var. Written out on the state's own covariance: the matrix helpers' temporaries and
+    views cost more than the arithmetic."""
     m = y.shape[0]
-    pht = _mmt(p, h)  # P Hᵀ
-    innov = _mm(h, pht)
-    for j in range(m):
-        innov[j, j] += var
-    k = _mm(pht, _inv(innov))
-    dx = _mv(k, y)
-    rel = _qmul(_qexp(dx), s[S_REL:S_REL + 4])
-    s[S_REL:S_REL + 4] = _unit4(rel)
-    new = p - _mm(k, _mm(h, p))
+    pht = np.empty((3, m))  # P Hᵀ
+    for i in range(3):
+        for r in range(m):
+            pht[i, r] = (s[S_P + 3 * i] * h[r, 0] + s[S_P + 3 * i + 1] * h[r, 1]
+                         + s[S_P + 3 * i + 2] * h[r, 2])
+    innov = np.empty((m, m))  # H P Hᵀ + var I
+    for r in range(m):
+        for q in range(m):
+            innov[r, q] = h[r, 0] * pht[0, q] + h[r, 1] * pht[1, q] + h[r, 2] * pht[2, q] \
+                + (var if r == q else 0.0)
+    inv = _inv(innov)
+    k = np.empty((3, m))  # P Hᵀ S⁻¹
+    for i in range(3):
+        for q in range(m):
+            acc = 0.0
+            for r in range(m):
+                acc += pht[i, r] * inv[r, q]
+            k[i, q] = acc
+    dx = np.zeros(3)
+    for i in range(3):
+        for r in range(m):
+            dx[i] += k[i, r] * y[r]
+    s[S_REL:S_REL + 4] = _unit4(_qmul(_qexp(dx), s[S_REL:S_REL + 4]))
+    new = np.empty((3, 3))  # P − K H P, H P = (P Hᵀ)ᵀ
+    for i in range(3):
+        for j in range(3):
+            acc = s[S_P + 3 * i + j]
+            for r in range(m):
+                acc -= k[i, r] * pht[j, r]
+            new[i, j] = acc
     for i in range(3):
         for j in range(3):
             s[S_P + 3 * i + j] = 0.5 * (new[i, j] + new[j, i])
+
+
+@njit(cache=True)
+def _axis_jacobian(rel, w1, w2, a1, a2, c, dof, rate):
+    """:func:`_axis_residual` and its derivative by a small turn δθ of rel (rel ← exp(δθ) ⊗ rel moves
+    u = R v to u + δθ × u), written out: a finite difference took four residuals and their temporaries
+    per update, half the kernel's time."""
+    r = _mat(rel)
+    b = _mv(r, a2)
+    u = _mv(r, w2)
+    h = np.zeros((3, 3))
+    if dof == 1:  # e = (u − w₁) × a₁ or a₁ × b: [a₁]×[u]× δθ or −[a₁]×[b]× δθ, [a]×[v]× = v aᵀ − (a·v) I
+        v, sign = (u, 1.0) if rate else (b, -1.0)
+        av = _dot(a1, v)
+        for j in range(3):
+            for k in range(3):
+                h[j, k] = sign * (v[j] * a1[k] - (av if j == k else 0.0))
+        return _axis_residual(rel, w1, w2, a1, a2, c, dof, rate), h
+    out = np.zeros(3)
+    if rate:  # e = n·x / ‖n‖, n = a₁ × b, x = u − w₁
+        n = _cross(a1, b)
+        x = u - w1
+        nn = math.sqrt(_dot(n, n))
+        big = nn > 1e-6
+        norm = nn if big else 1e-6
+        top = _dot(n, x)
+        out[0] = top / norm
+        g = (_cross(b, _cross(x, a1)) + _cross(u, n)) / norm  # dn·x + n·dx
+        if big:  # − n·x (n·dn) / ‖n‖³
+            g -= top / nn**3 * _cross(b, _cross(n, a1))
+    else:  # e = a₁·b − c: δθ·(b × a₁)
+        out[0] = _dot(a1, b) - c
+        g = _cross(b, a1)
+    h[0] = g
+    return out, h
 
 
 @njit(cache=True)
@@ -116,13 +172,7 @@ def _axis_update(s, w1, w2, a1, a2, c, dof, rate, var, vert, heading):
     relative orientations carry those rows' heading: while sensor 1 only turns about the vertical (its
     vertical fixed in its frame), a heading off by Δ and the first axis turned by −Δ about that vertical
     fit alike, so the constraint would only confirm whatever heading the filter holds."""
-    rel = s[S_REL:S_REL + 4].copy()
-    e0 = _axis_residual(rel, w1, w2, a1, a2, c, dof, rate)
-    h = np.zeros((3, 3))
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = 1e-5
-        h[:, k] = (_axis_residual(_qmul(_qexp(d), rel), w1, w2, a1, a2, c, dof, rate) - e0) / 1e-5
+    e0, h = _axis_jacobian(s[S_REL:S_REL + 4].copy(), w1, w2, a1, a2, c, dof, rate)
     m = 3 if dof == 1 else 1
     if not heading:
         for j in range(m):
@@ -143,8 +193,45 @@ def _rigid(p, w1, w2, r1, r2):
 
 
 @njit(cache=True)
-def _grid_centres():
-    return (np.arange(GRID_BINS) + 0.5) * (2.0 * math.pi / GRID_BINS) - math.pi
+def _centre(k):
+    """Bin ``k``'s heading (rad)."""
+    return (k + 0.5) * (2.0 * math.pi / GRID_BINS) - math.pi
+
+
+@njit(cache=True)
+def _log_likelihoods(g, meas, v, out, weight, halves):
+    """Adds ``weight`` × the log-likelihood of each bin's heading given a measurement ``meas`` (rad) of
+    variance ``v``, a Gaussian mixed with ``out`` of uniform (``halves``: the heading half a turn away fits
+    as well) to ``g``. Bins where the Gaussian is below what a double adds to the uniform part get the
+    uniform's log without an exp and a log (most bins, for a narrow measurement)."""
+    gauss = (1.0 - out) / math.sqrt(2.0 * math.pi * v)
+    flat = out / (2.0 * math.pi)
+    far = 2.0 * v * (math.log(gauss / flat) + 40.0) if flat > 0.0 else math.inf  # e² beyond: e^−40 × …
+    log_flat = math.log(flat) if flat > 0.0 else -math.inf
+    for k in range(GRID_BINS):
+        e = _wrap(meas - _centre(k))
+        if halves:
+            e2 = _wrap(e + math.pi)
+            if e * e > far and e2 * e2 > far:
+                g[k] += weight * log_flat
+            else:
+                g[k] += weight * math.log(
+                    0.5 * gauss * (math.exp(-0.5 * e * e / v) + math.exp(-0.5 * e2 * e2 / v)) + flat)
+        elif e * e > far:
+            g[k] += weight * log_flat
+        else:
+            g[k] += weight * math.log(gauss * math.exp(-0.5 * e * e / v) + flat)
+
+
+@njit(cache=True)
+def _normalise(s, p):
+    """The grid's log-probabilities with their maximum at 0 and none below the floor, in place."""
+    top = -math.inf
+    for k in range(GRID_BINS):
+        top = max(top, s[S_GRID + k])
+    floor = p[P_GRID_FLOOR]
+    for k in range(GRID_BINS):
+        s[S_GRID + k] = max(s[S_GRID + k] - top, floor)
 
 
 @njit(cache=True)
@@ -154,16 +241,8 @@ def _combined(s, p):
     g = s[S_GRID:S_GRID + GRID_BINS].copy()
     v = s[S_AXV]
     if np.isfinite(v):
-        c = _grid_centres()
-        v += (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
-        out = p[P_OUTLIER]
-        for k in range(GRID_BINS):
-            e = _wrap(s[S_AXM] - c[k])
-            like = math.exp(-0.5 * e * e / v)
-            if s[S_AXH] > 0:  # the axis's signs unknown: the heading half a turn away fits as well
-                e2 = _wrap(e + math.pi)
-                like = 0.5 * (like + math.exp(-0.5 * e2 * e2 / v))
-            g[k] += math.log((1.0 - out) * like / math.sqrt(2.0 * math.pi * v) + out / (2.0 * math.pi))
+        _log_likelihoods(g, s[S_AXM], v + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0, p[P_OUTLIER], 1.0,
+                         s[S_AXH] > 0)  # the axis's signs unknown: half a turn away fits as well
         g -= np.max(g)
     return g
 
@@ -200,10 +279,14 @@ def _grid_diffuse(s, p):
         return
     s[S_DIFFUSE] -= passes * step
     q = np.exp(s[S_GRID:S_GRID + GRID_BINS])
+    blurred = np.empty(GRID_BINS)
     for _ in range(passes):
-        q = 0.5 * q + 0.25 * (np.roll(q, 1) + np.roll(q, -1))
-    g = np.log(np.maximum(q, 1e-300))
-    s[S_GRID:S_GRID + GRID_BINS] = np.maximum(g - np.max(g), p[P_GRID_FLOOR])
+        for k in range(GRID_BINS):
+            blurred[k] = 0.5 * q[k] + 0.25 * (q[k - 1] + q[(k + 1) % GRID_BINS])
+        q, blurred = blurred, q
+    for k in range(GRID_BINS):
+        s[S_GRID + k] = math.log(max(q[k], 1e-300))
+    _normalise(s, p)
 
 
 @njit(cache=True)
@@ -212,15 +295,9 @@ def _grid_measure(s, p, meas, var, counted):
     its likelihood, a Gaussian mixed with ``outlier`` of uniform, tempered by ``counted``; it adds to the
     lock's evidence as much as it tells."""
     _grid_diffuse(s, p)
-    c = _grid_centres()
     v = var + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
-    g = s[S_GRID:S_GRID + GRID_BINS]
-    out = p[P_OUTLIER]
-    for k in range(GRID_BINS):
-        e = _wrap(meas - c[k])
-        like = (1.0 - out) * math.exp(-0.5 * e * e / v) / math.sqrt(2.0 * math.pi * v) + out / (2.0 * math.pi)
-        g[k] += math.log(like) / counted
-    s[S_GRID:S_GRID + GRID_BINS] = np.maximum(g - np.max(g), p[P_GRID_FLOOR])
+    _log_likelihoods(s[S_GRID:S_GRID + GRID_BINS], meas, v, p[P_OUTLIER], 1.0 / counted, False)
+    _normalise(s, p)
     _grid_summary(s, p)
     # the evidence: the time this measurement stands for, weighed by how much it tells (a measurement as
     # uncertain as the confirmation width counts fully; one three times as uncertain a ninth)
@@ -251,8 +328,7 @@ def _lever_var(w, dw, cov):
     """m²/s⁴ per axis: what a lever arm of covariance ``cov`` puts into its centre acceleration,
     tr(K Σ Kᵀ)/3 with K the rate matrix (:func:`~agof_viz.joints.levers.rate_matrix`)."""
     k = rate_matrix(w, dw)
-    kck = _mmt(_mm(k, cov), k)
-    return (kck[0, 0] + kck[1, 1] + kck[2, 2]) / 3.0
+    return (_vmv(k[0], cov, k[0]) + _vmv(k[1], cov, k[1]) + _vmv(k[2], cov, k[2])) / 3.0
 
 
 @njit(cache=True)
@@ -313,7 +389,7 @@ def _match(s, p, v1, v2, var, counted, integrity):
     y = v1 - v
     h = _neg_skew(v)
     cov = s[S_P:S_P + 9].reshape(3, 3)
-    hph = _mmt(_mm(h, cov), h)
+    hph = _sandwich(h, cov)
     s_full = hph.copy()
     for j in range(3):
         s_full[j, j] += var * counted
@@ -503,11 +579,11 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
                 if s[S_STARTED] > 0 and dt > 0:  # both gyros predict rel: rel ← Δq₁* ⊗ rel ⊗ Δq₂
                     d1 = _qexp(s[S_W1:S_W1 + 3] * dt)
                     d2 = _qexp(s[S_W2:S_W2 + 3] * dt)
-                    rel = _qmul(_qmul(np.array([d1[0], -d1[1], -d1[2], -d1[3]]), s[S_REL:S_REL + 4]), d2)
+                    back1 = np.array([d1[0], -d1[1], -d1[2], -d1[3]])  # Δq₁*
+                    rel = _qmul(_qmul(back1, s[S_REL:S_REL + 4]), d2)
                     s[S_REL:S_REL + 4] = _unit4(rel)
-                    a = _mat(d1)  # the error turns with sensor 1's frame: P ← Aᵀ P A, A = R(Δq₁)
-                    cov = s[S_P:S_P + 9].reshape(3, 3)
-                    new = _mm(_mm(a.T.copy(), cov), a)
+                    # the error turns with sensor 1's frame: P ← Aᵀ P A, A = R(Δq₁), Aᵀ = R(Δq₁*)
+                    new = _sandwich(_mat(back1), s[S_P:S_P + 9].reshape(3, 3))
                     q_drift = p[P_REL_DRIFT] ** 2 * dt
                     for r in range(3):
                         for c_ in range(3):

@@ -61,17 +61,20 @@ def _residuals(acc1, k1, acc2, k2, x, e, jac):
     """Each row's ‖a₁ + K₁ r₁‖ − ‖s a₂ + K₂ r₂‖ at ``x`` = (r₁, r₂, s) into ``e`` and its derivatives into
     ``jac`` (rows where a norm vanishes left out); returns how many rows were written."""
     m = 0
-    for i in range(acc1.shape[0]):
-        g1 = acc1[i] + k1[i] @ x[:3]
-        g2 = x[6] * acc2[i] + k2[i] @ x[3:6]
-        n1 = math.sqrt(np.sum(g1 * g1))
-        n2 = math.sqrt(np.sum(g2 * g2))
+    g1, g2 = np.empty(3), np.empty(3)
+    for i in range(acc1.shape[0]):  # written out: numba's @ on 3-vectors calls BLAS, ~1 µs a product
+        for r in range(3):
+            g1[r] = acc1[i, r] + k1[i, r, 0] * x[0] + k1[i, r, 1] * x[1] + k1[i, r, 2] * x[2]
+            g2[r] = x[6] * acc2[i, r] + k2[i, r, 0] * x[3] + k2[i, r, 1] * x[4] + k2[i, r, 2] * x[5]
+        n1 = math.sqrt(g1[0] * g1[0] + g1[1] * g1[1] + g1[2] * g1[2])
+        n2 = math.sqrt(g2[0] * g2[0] + g2[1] * g2[1] + g2[2] * g2[2])
         if not (n1 > 1e-6 and n2 > 1e-6):
             continue
         e[m] = n1 - n2
-        jac[m, :3] = (g1 @ k1[i]) / n1  # d‖g‖/dr = (g/‖g‖)ᵀ K
-        jac[m, 3:6] = -(g2 @ k2[i]) / n2
-        jac[m, 6] = -np.sum(g2 * acc2[i]) / n2
+        for c in range(3):  # d‖g‖/dr = (g/‖g‖)ᵀ K
+            jac[m, c] = (g1[0] * k1[i, 0, c] + g1[1] * k1[i, 1, c] + g1[2] * k1[i, 2, c]) / n1
+            jac[m, 3 + c] = -(g2[0] * k2[i, 0, c] + g2[1] * k2[i, 1, c] + g2[2] * k2[i, 2, c]) / n2
+        jac[m, 6] = -(g2[0] * acc2[i, 0] + g2[1] * acc2[i, 1] + g2[2] * acc2[i, 2]) / n2
         m += 1
     return m
 

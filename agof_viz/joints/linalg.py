@@ -26,27 +26,21 @@ def _mv(a, v):
 
 
 @njit(cache=True)
-def _mm(a, b):
-    """a b."""
-    out = np.empty((a.shape[0], b.shape[1]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
+def _sandwich(a, c):
+    """a c aᵀ (a covariance c carried through a)."""
+    n, m = a.shape[0], a.shape[1]
+    ac = np.empty(m)
+    out = np.empty((n, n))
+    for i in range(n):
+        for l_ in range(m):
             acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[k, j]
-            out[i, j] = acc
-    return out
-
-
-@njit(cache=True)
-def _mmt(a, b):
-    """a bᵀ."""
-    out = np.empty((a.shape[0], b.shape[0]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
+            for k in range(m):
+                acc += a[i, k] * c[k, l_]
+            ac[l_] = acc
+        for j in range(n):
             acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[j, k]
+            for l_ in range(m):
+                acc += ac[l_] * a[j, l_]
             out[i, j] = acc
     return out
 
@@ -133,4 +127,5 @@ def _neg_skew(v):
 
 @njit(cache=True)
 def _wrap(a):
-    return math.atan2(math.sin(a), math.cos(a))
+    """``a`` (rad) into [−π, π): arithmetic, not atan2(sin, cos) (three transcendentals a grid bin)."""
+    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
