@@ -259,7 +259,7 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
                              strict=True):
         m = np.array(elements).reshape(4, 4).T
         board = m[:3, 3]
-        label = (m @ np.r_[app.scene._labels[sid].position, 1.0])[:3]
+        label = (m @ np.r_[app.scene._sensors.labels[sid].position, 1.0])[:3]
         assert np.linalg.norm(label - board) < 0.4  # it follows its board
         assert abs(float(np.dot(label - axis, across))) > 0.24  # and is off the body as the camera sees it
     # clicked while reaching (43–45 s): the hold begins in the motion whatever the page's delay, and the
@@ -313,5 +313,5 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     assert "done" in result() and done_at >= 50.0, (result(), done_at)  # calibrated in the rest, not before
     # the wrist trail: named in the scene, and its newest point is the wrist of now
     assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)  # (a scene label: not in the page text)
-    assert wait_until(lambda: np.allclose(app.scene._trail_handle.points[-1][1],
-                                          app.scene._seg["hand"].position, atol=1e-4), PY)
+    assert wait_until(lambda: np.allclose(app.scene._trail.handle.points[-1][1],
+                                          app.scene._arm.segments["hand"].position, atol=1e-4), PY)

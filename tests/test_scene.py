@@ -63,18 +63,18 @@ def test_rest_pose_before_data(server: viser.ViserServer, snaps: tuple[Snapshot,
     scene = ArmScene(server, lengths={"upper_arm": 0.3, "forearm": 0.25, "hand": 0.2})
     nodes = server.scene._handle_from_node_name
     assert np.allclose(nodes["/arm"].position, SHOULDER)
-    assert np.allclose(scene._seg["forearm"].position, (0.0, 0.0, -0.3))
-    assert np.allclose(scene._seg["hand"].position, (0.0, 0.0, -0.55))
-    assert np.allclose(_distal(scene._seg["hand"], 0.2), (0.0, 0.0, -0.75))
+    assert np.allclose(scene._arm.segments["forearm"].position, (0.0, 0.0, -0.3))
+    assert np.allclose(scene._arm.segments["hand"].position, (0.0, 0.0, -0.55))
+    assert np.allclose(_distal(scene._arm.segments["hand"], 0.2), (0.0, 0.0, -0.75))
     empty = replace(snaps[0].frame, seq=-5, positions={}, segments={}, sensors={}, truth_positions=None)
     scene.update(empty)
-    assert np.allclose(scene._joints["wrist"].position, (0.0, 0.0, -0.55))
-    assert not any(h.visible for h in scene._sensors.values())
-    assert not any(h.visible for h in scene._ghost.values())
-    assert not scene._trail_handle.visible
+    assert np.allclose(scene._arm.joints["wrist"].position, (0.0, 0.0, -0.55))
+    assert not any(h.visible for h in scene._sensors.frames.values())
+    assert not any(h.visible for h in scene._truth_wire.handles.values())
+    assert not scene._trail.handle.visible
     scene.set_lengths(0.32, 0.26, 0.18)  # before data the rest pose follows the new lengths
-    assert np.allclose(scene._seg["hand"].position, (0.0, 0.0, -0.58))
-    assert scene._seg["upper_arm"].scale == (1.0, 0.32, 1.0)
+    assert np.allclose(scene._arm.segments["hand"].position, (0.0, 0.0, -0.58))
+    assert scene._arm.segments["upper_arm"].scale == (1.0, 0.32, 1.0)
     with pytest.raises(ValueError):
         scene.set_lengths(0.3, -1.0, 0.2)
 
@@ -82,17 +82,17 @@ def test_rest_pose_before_data(server: viser.ViserServer, snaps: tuple[Snapshot,
 def test_segments_follow_snapshots(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
     a, b = snaps
     scene = ArmScene(server)
-    lengths = scene._lengths
+    lengths = scene._arm.lengths
     scene.update(a)
-    fore, upper = scene._seg["forearm"], scene._seg["upper_arm"]
+    fore, upper = scene._arm.segments["forearm"], scene._arm.segments["upper_arm"]
     assert np.allclose(fore.position, a.positions["elbow"])
     assert np.allclose(fore.wxyz, a.segments["forearm"])
     assert np.allclose(upper.wxyz, a.segments["humerus"])
-    assert np.allclose(scene._seg["hand"].position, a.positions["wrist"])
+    assert np.allclose(scene._arm.segments["hand"].position, a.positions["wrist"])
     # each mesh's −Y runs from its proximal joint to its distal joint
     assert np.allclose(_distal(upper, lengths["upper_arm"]), a.positions["elbow"], atol=1e-6)
     assert np.allclose(_distal(fore, lengths["forearm"]), a.positions["wrist"], atol=1e-6)
-    assert np.allclose(scene._joints["elbow"].position, a.positions["elbow"])
+    assert np.allclose(scene._arm.joints["elbow"].position, a.positions["elbow"])
     p_a, q_a = fore.position.copy(), fore.wxyz.copy()
 
     scene.update(b)
@@ -112,14 +112,14 @@ def test_latency_probe_and_sensors(server: viser.ViserServer, snaps: tuple[Snaps
     probe = server.scene._handle_from_node_name["/latency_probe"]
     assert probe.position[0] == pytest.approx(a.arrival_wall % 1000.0, abs=1e-9)
     assert probe.position[1] == a.seq % 10000
-    for sid, frame in scene._sensors.items():
+    for sid, frame in scene._sensors.frames.items():
         assert frame.visible
         assert np.allclose(frame.wxyz, a.sensors[sid].quat)
-        assert scene._labels[sid].text == a.sensors[sid].name
+        assert scene._sensors.labels[sid].text == a.sensors[sid].name
     # the boards sit a few centimetres from their segment's axis, between its joints
     e, s, w = a.positions["elbow"], a.positions["shoulder"], a.positions["wrist"]
     for sid, (p0, p1) in {0: (s, e), 1: (e, w)}.items():
-        pos = scene._sensors[sid].position
+        pos = scene._sensors.frames[sid].position
         u = (p1 - p0) / np.linalg.norm(p1 - p0)
         along = (pos - p0) @ u
         off = np.linalg.norm(pos - p0 - along * u)
@@ -132,7 +132,7 @@ def test_ghost_from_truth(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert b.truth_positions is not None
     scene = ArmScene(server)
     scene.update(b)
-    ghost = scene._ghost
+    ghost = scene._truth_wire.handles
     assert all(h.visible for h in ghost.values())
     truth = b.truth_positions
     assert np.allclose(ghost["forearm"].position, truth["elbow"])
@@ -178,10 +178,10 @@ def test_compare_ghost(server: viser.ViserServer, snaps: tuple[Snapshot, Snapsho
     _, b = snaps
     scene = ArmScene(server)
     nodes = server.scene._handle_from_node_name
-    compare, legend = scene._compare, nodes["/legend_compare"]
+    compare, legend = scene._compare_wire.handles, nodes["/legend_compare"]
     scene.update(_frame(b))
     assert not any(h.visible for h in compare.values()) and not legend.visible
-    assert all(h.visible for h in scene._ghost.values())  # the truth ghost is unaffected
+    assert all(h.visible for h in scene._truth_wire.handles.values())  # the truth ghost is unaffected
     pos, seg = _turned(b, 0.4)
     f = _frame(b, seq=b.seq + 1, compare_positions=pos, compare_segments=seg, compare_label="paper mode")
     scene.update(f)
@@ -197,14 +197,14 @@ def test_compare_ghost(server: viser.ViserServer, snaps: tuple[Snapshot, Snapsho
         assert np.allclose(qt.rotate(h.wxyz, -Y), d / np.linalg.norm(d), atol=1e-6)
         assert qt.angle_between(h.wxyz, seg[orient]) < 1e-3  # the second filter's own orientation
     # distinct from the truth wire: another colour, a little wider
-    assert not np.allclose(compare["forearm"].colors, scene._ghost["forearm"].colors)
+    assert not np.allclose(compare["forearm"].colors, scene._truth_wire.handles["forearm"].colors)
     def radial(pts: np.ndarray) -> float:
         return float(np.hypot(pts[..., 0], pts[..., 2]).max())
 
-    assert radial(compare["forearm"].points) > radial(scene._ghost["forearm"].points)
+    assert radial(compare["forearm"].points) > radial(scene._truth_wire.handles["forearm"].points)
     scene.compare_visible = False
     assert not scene.compare_visible and not any(h.visible for h in compare.values()) and not legend.visible
-    assert all(h.visible for h in scene._ghost.values()) and nodes["/legend"].visible
+    assert all(h.visible for h in scene._truth_wire.handles.values()) and nodes["/legend"].visible
     scene.update(replace(f, seq=b.seq + 2))  # the toggle holds across frames
     assert not any(h.visible for h in compare.values())
     scene.compare_visible = True
@@ -233,7 +233,7 @@ def test_one_sensor_compare_board(server: viser.ViserServer, snaps: tuple[Snapsh
     assert board.visible and np.allclose(board.wxyz, other) and np.allclose(board.position, SHOULDER)
     assert legend.visible and "paper mode" in legend.text
     assert not nodes["/solo_ghost"].visible and not nodes["/legend"].visible
-    assert not any(h.visible for h in scene._compare.values())
+    assert not any(h.visible for h in scene._compare_wire.handles.values())
     scene.compare_visible = False
     assert not board.visible and not legend.visible
     scene.compare_visible = True
@@ -261,8 +261,8 @@ def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert nodes["/solo/label"].text == view.name
     assert ghost.visible and np.allclose(ghost.wxyz, truth) and np.allclose(ghost.position, SHOULDER)
     assert nodes["/legend"].visible
-    assert not any(h.visible for h in (*scene._seg.values(), *scene._joints.values()))
-    assert not any(h.visible for h in scene._sensors.values()) and not nodes["/body"].visible
+    assert not any(h.visible for h in (*scene._arm.segments.values(), *scene._arm.joints.values()))
+    assert not any(h.visible for h in scene._sensors.frames.values()) and not nodes["/body"].visible
     scene.ghost_visible = False
     assert not ghost.visible
     scene.ghost_visible = True
@@ -272,8 +272,8 @@ def test_one_sensor_frame(server: viser.ViserServer, snaps: tuple[Snapshot, Snap
     assert np.linalg.norm(server.initial_camera.look_at - np.array(SHOULDER)) < 0.5
     scene.update(replace(b.frame, seq=12))  # two sensors: the arm
     assert not solo.visible and not ghost.visible
-    assert all(h.visible for h in scene._seg.values()) and nodes["/body"].visible
-    assert all(h.visible for h in scene._sensors.values())
+    assert all(h.visible for h in scene._arm.segments.values()) and nodes["/body"].visible
+    assert all(h.visible for h in scene._sensors.frames.values())
 
 
 def test_body_compass_and_scale(server: viser.ViserServer, snaps: tuple[Snapshot, Snapshot]) -> None:
@@ -312,7 +312,7 @@ def test_body_compass_and_scale(server: viser.ViserServer, snaps: tuple[Snapshot
     assert np.asarray(cam.position)[1] < -1.0  # a subject facing east: its right is south
     # the sensor labels sit away from their boards
     for sid in (0, 1):
-        assert np.linalg.norm(scene._labels[sid].position) > 0.1
+        assert np.linalg.norm(scene._sensors.labels[sid].position) > 0.1
 
 
 def test_the_body_turns_to_the_calibrations_facing(server: viser.ViserServer,
@@ -335,7 +335,7 @@ def test_trail_keeps_last_two_seconds(server: viser.ViserServer, snaps: tuple[Sn
         t = 10.0 + 0.02 * k
         wrist = np.array([0.3 * np.cos(t), 0.3 * np.sin(t), -0.5])
         scene.update(replace(a.frame, seq=1000 + k, t=t, positions={**a.positions, "wrist": wrist}))
-    trail = scene._trail_handle
+    trail = scene._trail.handle
     assert trail.visible
     assert trail.points.shape[1:] == (2, 3)
     assert 95 <= trail.points.shape[0] <= 101  # ~2 s of 50 Hz points

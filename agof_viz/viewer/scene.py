@@ -100,7 +100,7 @@ import viser
 from agof_viz import quaternion as qt
 from agof_viz.core import FORE, UPPER
 from agof_viz.limb import UpperLimb, body_frame
-from agof_viz.pipeline import Frame, Snapshot
+from agof_viz.pipeline import Frame, SensorView, Snapshot
 from agof_viz.viewer.geometry import (
     BOARD,
     SIDE,
@@ -181,6 +181,10 @@ def compare_legend(label: str) -> str:
     return f"teal wire = {label or 'second filter'} (A/B)"
 
 
+_REST_Q = body_frame(0.0)
+"""The anatomical pose facing north: every segment's frame is the body frame."""
+
+
 class _WireArm:
     """A ghost arm: one thin wire cage per segment under its root frame (at the shoulder), posed from joint
     positions; used for the truth ghost and for the A/B comparison ghost."""
@@ -197,6 +201,8 @@ class _WireArm:
                                                       thickness_units="screen", scale=scales[name],
                                                       visible=False)
         self._visible = False
+        self.wanted = True  # its toggle (ghost_visible / compare_visible)
+        self.present = False  # the last arm frame had valid positions for it
 
     @staticmethod
     def valid(pos: dict[str, FloatArray] | None) -> bool:
@@ -226,40 +232,11 @@ class _WireArm:
             h.wxyz = q
 
 
-class ArmScene:
-    """The arm and its sensors in a viser scene, moved by :meth:`update` from pipeline snapshots."""
+class _Body:
+    """The static figure and the floor compass, together because the facing direction turns both."""
 
-    def __init__(self, server: viser.ViserServer, assets: Path | None = None,
-                 lengths: dict[str, float] | None = None, side: str = SIDE) -> None:
-        assets = ASSETS if assets is None else Path(assets)
-        limb = UpperLimb()
-        self._server = server
-        self._side = side
-        self._lengths = {"upper_arm": limb.upper_arm_length, "forearm": limb.forearm_length,
-                         "hand": limb.hand_length, **(lengths or {})}
-        self._rest_q = body_frame(0.0)  # anatomical pose facing north: segment frames = body frame
-        self._last_seq: int | None = None
-        self._run: int | None = None
-        self._had_data = False  # the last snapshot had a pose (otherwise the rest pose shows)
-        self._calibrated = False
-        self._has_truth = False
-        self._solo_truth = False
-        self._ghost_wanted = True
-        self._has_compare = False
-        self._solo_compare_ok = False
-        self._compare_wanted = True
-        self._compare_label = ""
-        self._solo: bool | None = None  # None: not decided yet (the first update decides)
-        self._facing = math.nan
-        self._names: dict[int, str] = {}
-        self._solo_name = ""
-        self._trail = Trail()
-        sc = server.scene
-
-        # no shadow catcher: the arm cast a lone grey smudge on the floor (the static body casts none)
-        sc.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25, section_size=1.0,
-                    position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
-        self._compass = sc.add_frame("/compass", show_axes=False)
+    def __init__(self, sc: viser.SceneApi, side: str) -> None:
+        self.compass: viser.FrameHandle = sc.add_frame("/compass", show_axes=False)
         for axis, tip, color, text in (("E", (0.4, 0.0, 0.0), (210, 40, 40), "E"),
                                        ("N", (0.0, 0.4, 0.0), (40, 160, 60), "N (magnetic)"),
                                        ("U", (0.0, 0.0, 0.4), (40, 80, 210), "U")):
@@ -268,7 +245,7 @@ class ArmScene:
             sc.add_label(f"/compass/label_{axis}", text, position=np.array(tip) * 1.18 + (0.0, 0.0, 0.004),
                          anchor="center-center", font_screen_scale=1.1)
 
-        self._body = sc.add_frame("/body", show_axes=False, position=SHOULDER)
+        self.frame: viser.FrameHandle = sc.add_frame("/body", show_axes=False, position=SHOULDER)
         figure, face = figure_meshes(side)
         sc.add_mesh_simple("/body/figure", figure.vertices, figure.faces, color=BODY_COLOR,
                            cast_shadow=False, receive_shadow=False)
@@ -280,85 +257,273 @@ class ArmScene:
                              position=(-0.8, -SHOULDER[2] + 0.003, -1.2 if side == "right" else 1.2))
         sc.add_label("/body/scale/label", "1 m (grid 0.25 m)", position=(0.5, 0.05, 0.0),
                      anchor="bottom-center", font_screen_scale=1.0)
-        self._legend = sc.add_label("/legend", "magenta wire = truth (reference)", anchor="center-right",
+
+    def face(self, degrees: float, side: str) -> None:
+        """Turn the body to the compass bearing ``degrees``; the compass goes on the floor in front of the
+        subject and to its right (the viewer's left), clear of the feet and of the page's panel."""
+        body = body_frame(degrees)
+        self.frame.wxyz = body
+        shoulder = np.array(SHOULDER)
+        s = 1.0 if side == "right" else -1.0
+        self.compass.position = shoulder + qt.rotate(body, (0.75, -SHOULDER[2], 0.45 * s))
+
+
+class _Legends:
+    """The legend lines (truth, A/B, trail), together so they stack without gaps under the camera's slots."""
+
+    def __init__(self, sc: viser.SceneApi) -> None:
+        self.truth = sc.add_label("/legend", "magenta wire = truth (reference)", anchor="center-right",
+                                  visible=False)
+        self.compare = sc.add_label("/legend_compare", compare_legend(""), anchor="center-right",
                                     visible=False)
-        self._legend_compare = sc.add_label("/legend_compare", compare_legend(""), anchor="center-right",
-                                            visible=False)
-        self._legend_trail = sc.add_label("/legend_trail", TRAIL_LEGEND, anchor="center-right", visible=False)
+        self.trail = sc.add_label("/legend_trail", TRAIL_LEGEND, anchor="center-right", visible=False)
+        self.slots: list[FloatArray] = []  # where the 1st, 2nd, 3rd line on view go (set with the camera)
+        self.label = ""  # the comparison's name in the A/B line
+
+    @property
+    def lines(self) -> tuple[str, ...]:
+        return tuple(h.text for h in (self.truth, self.compare, self.trail) if h.visible)
+
+    def move(self, slots: list[FloatArray]) -> None:
+        self.slots = slots
+        self.stack()
+
+    def stack(self) -> None:
+        """The legend lines on view one under the other, without gaps (assigned only when they move)."""
+        shown = [h for h in (self.truth, self.compare, self.trail) if h.visible]
+        for h, at in zip(shown, self.slots, strict=False):
+            if not np.array_equal(h.position, at):
+                h.position = at
+
+    def set_compare_label(self, label: str) -> None:
+        if label != self.label:
+            self.label = label
+            self.compare.text = compare_legend(label)
+
+
+class _Arm:
+    """The arm's segment meshes, joint spheres and lengths: posed, scaled and hidden together."""
+
+    def __init__(self, segments: dict[str, viser.GlbHandle], joints: dict[str, viser.IcosphereHandle],
+                 lengths: dict[str, float]) -> None:
+        self.segments = segments
+        self.joints = joints
+        self.lengths = lengths
+        self.posed = False  # the last snapshot had a pose (otherwise the rest pose shows)
+
+    def scale(self, name: str) -> tuple[float, float, float]:
+        return (1.0, self.lengths[name], 1.0)
+
+    def rest_pose(self) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
+        q = _REST_Q
+        down = -qt.rotate(q, _Y)
+        elbow = self.lengths["upper_arm"] * down
+        wrist = elbow + self.lengths["forearm"] * down
+        pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
+               "hand": wrist + self.lengths["hand"] * down}
+        return pos, {"humerus": q, "forearm": q}
+
+    def set_visible(self, visible: bool) -> None:
+        for h in (*self.segments.values(), *self.joints.values()):
+            h.visible = visible
+
+    def place(self, pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
+        for name, orient, prox, _ in SEGMENTS:
+            h = self.segments[name]
+            h.position = pos[prox]
+            h.wxyz = seg[orient]
+        for j, h in self.joints.items():
+            h.position = pos[j]
+
+
+class _Sensors:
+    """The arm's sensors (axes with board, label, shown name per mounted id), placed together each frame."""
+
+    def __init__(self, sc: viser.SceneApi, board: bytes) -> None:
+        self.frames: dict[int, viser.FrameHandle] = {}
+        self.labels: dict[int, viser.LabelHandle] = {}
+        self.names: dict[int, str] = {}
+        for sid in MOUNTS:
+            self.frames[sid] = sc.add_frame(f"/sensors/{sid}", axes_length=AXES_LENGTH, axes_radius=0.004,
+                                            origin_radius=0.006, visible=False)
+            sc.add_glb(f"/sensors/{sid}/board", board, scale=BOARD_SCALE, cast_shadow=False)
+            self.labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}", anchor="center-center",
+                                            font_screen_scale=1.0)
+
+    def hide(self) -> None:
+        for h in self.frames.values():
+            h.visible = False
+
+    def place(self, snap: Frame | Snapshot, pos: dict[str, FloatArray], facing: float, view: FloatArray,
+              side: str) -> None:
+        """Each board on the skin of its segment; its label beside it, off the body as the camera (line of
+        sight ``view``) sees it; hidden without a (finite) orientation."""
+        for sid, frame in self.frames.items():
+            sensor = snap.sensors.get(sid)
+            if sensor is None or not _finite(sensor.quat):
+                frame.visible = False
+                continue
+            prox, dist, frac, radius = MOUNTS[sid]
+            q = sensor.quat
+            axis_point = pos[prox] + frac * (pos[dist] - pos[prox])
+            frame.position = axis_point + (radius + BOARD_SCALE * BOARD[2] / 2.0) * qt.rotate(q, _Z)
+            frame.wxyz = q
+            frame.visible = True
+            offset = label_offset(body_frame(facing), frame.position, view, side)
+            self.labels[sid].position = qt.rotate_inverse(q, offset)
+            if self.names.get(sid) != sensor.name:
+                self.names[sid] = sensor.name
+                self.labels[sid].text = sensor.name
+
+
+class _SoloView:
+    """The one-sensor view's nodes and state (board, name, truth and A/B boards), shown instead of the arm."""
+
+    def __init__(self, sc: viser.SceneApi, board: bytes) -> None:
+        self.frame = sc.add_frame("/solo", axes_length=SOLO_AXES_LENGTH, axes_radius=0.008,
+                                  origin_radius=0.012, position=SHOULDER, visible=False)
+        sc.add_glb("/solo/board", board, scale=SOLO_SCALE)
+        self.label = sc.add_label("/solo/label", "sensor", anchor="bottom-center", font_screen_scale=1.1)
+        self.ghost = sc.add_line_segments(
+            "/solo_ghost", box_edges((1.08 * SOLO_SCALE * BOARD[0], 1.08 * SOLO_SCALE * BOARD[1],
+                                      1.08 * SOLO_SCALE * BOARD[2])),
+            GHOST_COLOR, thickness=2.5, thickness_units="screen", position=SHOULDER, visible=False)
+        self.compare = sc.add_line_segments(
+            "/solo_compare", box_edges((1.16 * SOLO_SCALE * BOARD[0], 1.16 * SOLO_SCALE * BOARD[1],
+                                        1.16 * SOLO_SCALE * BOARD[2])),
+            COMPARE_COLOR, thickness=2.0, thickness_units="screen", position=SHOULDER, visible=False)
+        self.name = ""
+        self.truth_ok = False  # the last frame had a (finite) reference orientation
+        self.compare_ok = False  # ... and a second filter's
+
+    def hide(self) -> None:
+        self.frame.visible = False
+        self.truth_ok = False
+        self.compare_ok = False
+
+    def place(self, view: SensorView) -> None:
+        """The board, its name, and the truth and A/B boards' orientations (their visibility is the
+        scene's, with the toggles)."""
+        ok = _finite(view.quat)
+        self.frame.visible = ok
+        if ok:
+            self.frame.wxyz = view.quat
+            # the name above the board whatever its orientation: a world offset, in the board's frame
+            self.label.position = qt.rotate_inverse(view.quat, (0.0, 0.0, SOLO_LABEL_HEIGHT))
+        if self.name != view.name:
+            self.name = view.name
+            self.label.text = view.name
+        truth = view.truth
+        self.truth_ok = truth is not None and _finite(truth)
+        if self.truth_ok:
+            self.ghost.wxyz = truth
+        compare = getattr(view, "compare", None)
+        self.compare_ok = compare is not None and _finite(compare)
+        if self.compare_ok:
+            self.compare.wxyz = compare
+
+
+class _WristTrail:
+    """The wrist trail's buffer (source time) and its line, so one object owns what the trail draws."""
+
+    def __init__(self, sc: viser.SceneApi) -> None:
+        self.buffer = Trail()
+        self.handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), TRAIL_COLOR, thickness=0.006,
+                                           position=SHOULDER, visible=False)
+
+    def place(self, t: float, wrist: FloatArray | None) -> bool | None:
+        """The wrist's path of the last seconds, ending at the wrist of now (a slow drift adds no point,
+        and the line must not stop short of the hand). Returns whether it shows when that changed (the
+        legend follows), else None."""
+        if wrist is not None and math.isfinite(t):
+            self.buffer.push(t, wrist)
+        pts = self.buffer.window(t, TRAIL_SECONDS) if math.isfinite(t) else np.zeros((0, 3))
+        if wrist is not None and len(pts) and np.linalg.norm(pts[-1] - wrist) > 0.0:
+            pts = np.concatenate([pts, wrist[None, :]])
+        h = self.handle
+        if len(pts) < 2:
+            if h.visible:
+                h.visible = False
+                return False
+            return None
+        h.points = np.stack([pts[:-1], pts[1:]], axis=1)
+        if not h.visible:
+            h.visible = True
+            return True
+        return None
+
+
+class ArmScene:
+    """The arm and its sensors in a viser scene, moved by :meth:`update` from pipeline snapshots."""
+
+    def __init__(self, server: viser.ViserServer, assets: Path | None = None,
+                 lengths: dict[str, float] | None = None, side: str = SIDE) -> None:
+        assets = ASSETS if assets is None else Path(assets)
+        limb = UpperLimb()
+        self._server = server
+        self._side = side
+        arm_lengths = {"upper_arm": limb.upper_arm_length, "forearm": limb.forearm_length,
+                       "hand": limb.hand_length, **(lengths or {})}
+        self._last_seq: int | None = None
+        self._run: int | None = None
+        self._calibrated = False
+        self._solo: bool | None = None  # None: not decided yet (the first update decides)
+        self._facing = math.nan
+        sc = server.scene
+
+        # no shadow catcher: the arm cast a lone grey smudge on the floor (the static body casts none)
+        sc.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25, section_size=1.0,
+                    position=(0.0, 0.0, 0.0), shadow_opacity=0.0)
+        self._body = _Body(sc, side)
+        self._legends = _Legends(sc)
 
         for root in ("arm", "joints", "sensors"):
             sc.add_frame(f"/{root}", show_axes=False, position=SHOULDER)
         glbs = {name: glb_bytes(assets, name) for name in ("upper_arm", "forearm", "hand", "sensor_board")}
 
-        self._seg: dict[str, viser.GlbHandle] = {}
-        for name, *_ in SEGMENTS:
-            self._seg[name] = sc.add_glb(f"/arm/{name}", glbs[name], scale=self._scale(name),
-                                         cast_shadow=False)
-        scales = {name: self._scale(name) for name, *_ in SEGMENTS}
+        scales = {name: (1.0, arm_lengths[name], 1.0) for name, *_ in SEGMENTS}
+        segments = {name: sc.add_glb(f"/arm/{name}", glbs[name], scale=scales[name], cast_shadow=False)
+                    for name, *_ in SEGMENTS}
         self._truth_wire = _WireArm(sc, "/ghost", GHOST_COLOR, scales)
         self._compare_wire = _WireArm(sc, "/compare", COMPARE_COLOR, scales, widen=COMPARE_WIDEN,
                                       thickness=1.5)
-        self._ghost = self._truth_wire.handles
-        self._compare = self._compare_wire.handles
-        self._joints = {j: sc.add_icosphere(f"/joints/{j}", radius=r, color=(60, 60, 70), subdivisions=3,
-                                            receive_shadow=False)
-                        for j, r in JOINTS.items()}
-
-        self._sensors: dict[int, viser.FrameHandle] = {}
-        self._labels: dict[int, viser.LabelHandle] = {}
-        for sid in MOUNTS:
-            self._sensors[sid] = sc.add_frame(f"/sensors/{sid}", axes_length=AXES_LENGTH, axes_radius=0.004,
-                                              origin_radius=0.006, visible=False)
-            sc.add_glb(f"/sensors/{sid}/board", glbs["sensor_board"], scale=BOARD_SCALE, cast_shadow=False)
-            self._labels[sid] = sc.add_label(f"/sensors/{sid}/label", f"sensor {sid}", anchor="center-center",
-                                             font_screen_scale=1.0)
-
-        self._solo_frame = sc.add_frame("/solo", axes_length=SOLO_AXES_LENGTH, axes_radius=0.008,
-                                        origin_radius=0.012, position=SHOULDER, visible=False)
-        sc.add_glb("/solo/board", glbs["sensor_board"], scale=SOLO_SCALE)
-        self._solo_label = sc.add_label("/solo/label", "sensor", anchor="bottom-center",
-                                        font_screen_scale=1.1)
-        self._solo_ghost = sc.add_line_segments(
-            "/solo_ghost", box_edges((1.08 * SOLO_SCALE * BOARD[0], 1.08 * SOLO_SCALE * BOARD[1],
-                                      1.08 * SOLO_SCALE * BOARD[2])),
-            GHOST_COLOR, thickness=2.5, thickness_units="screen", position=SHOULDER, visible=False)
-        self._solo_compare = sc.add_line_segments(
-            "/solo_compare", box_edges((1.16 * SOLO_SCALE * BOARD[0], 1.16 * SOLO_SCALE * BOARD[1],
-                                        1.16 * SOLO_SCALE * BOARD[2])),
-            COMPARE_COLOR, thickness=2.0, thickness_units="screen", position=SHOULDER, visible=False)
-
-        self._trail_handle = sc.add_line_segments("/trail", np.zeros((1, 2, 3)), TRAIL_COLOR,
-                                                  thickness=0.006, position=SHOULDER, visible=False)
+        joints = {j: sc.add_icosphere(f"/joints/{j}", radius=r, color=(60, 60, 70), subdivisions=3,
+                                      receive_shadow=False)
+                  for j, r in JOINTS.items()}
+        self._arm = _Arm(segments, joints, arm_lengths)
+        self._sensors = _Sensors(sc, glbs["sensor_board"])
+        self._solo_view = _SoloView(sc, glbs["sensor_board"])
+        self._trail = _WristTrail(sc)
         self._probe = sc.add_frame("/latency_probe", show_axes=False)
-        self._place_arm(*self._rest_pose())
+        self._arm.place(*self._arm.rest_pose())
         self.facing = 0.0
 
     # --- public ---------------------------------------------------------------------------------
     @property
     def ghost_visible(self) -> bool:
         """Whether the ghost (truth) arm, or board in the one-sensor view, is shown when there is truth."""
-        return self._ghost_wanted
+        return self._truth_wire.wanted
 
     @ghost_visible.setter
     def ghost_visible(self, value: bool) -> None:
-        self._ghost_wanted = bool(value)
+        self._truth_wire.wanted = bool(value)
         self._show_ghost()
 
     @property
     def compare_visible(self) -> bool:
         """Whether the comparison (A/B) ghost arm, or board in the one-sensor view, is shown when the frame
         has a second filter's estimate."""
-        return self._compare_wanted
+        return self._compare_wire.wanted
 
     @compare_visible.setter
     def compare_visible(self, value: bool) -> None:
-        self._compare_wanted = bool(value)
+        self._compare_wire.wanted = bool(value)
         self._show_ghost()
 
     @property
     def legends(self) -> tuple[str, ...]:
         """The legend lines the scene shows now (one per ghost on view), as sent to the browsers."""
-        return tuple(h.text for h in (self._legend, self._legend_compare, self._legend_trail) if h.visible)
+        return self._legends.lines
 
     @property
     def facing(self) -> float:
@@ -372,26 +537,21 @@ class ArmScene:
         if not math.isfinite(degrees) or abs((degrees - self._facing + 180.0) % 360.0 - 180.0) < 0.5:
             return
         self._facing = degrees
-        body = body_frame(degrees)
-        self._body.wxyz = body
-        shoulder = np.array(SHOULDER)
-        s = 1.0 if self._side == "right" else -1.0
-        # the compass on the floor in front of the subject and to its right (the viewer's left), clear of
-        # the feet and of the panel on the page's right
-        self._compass.position = shoulder + qt.rotate(body, (0.75, -SHOULDER[2], 0.45 * s))
+        self._body.face(degrees, self._side)
         self._aim_camera()
 
     def set_lengths(self, upper_arm: float, forearm: float, hand: float) -> None:
         """Segment lengths (m) for the meshes' scale; positions keep coming from the snapshots."""
+        arm = self._arm
         for name, v in (("upper_arm", upper_arm), ("forearm", forearm), ("hand", hand)):
             if not (math.isfinite(v) and 0.0 < v < 2.0):
                 raise ValueError(f"{name} must be a length in metres (0–2 m), got {v!r}")
-            self._lengths[name] = float(v)
-            self._seg[name].scale = self._scale(name)
-            self._truth_wire.set_scale(name, self._scale(name))
-            self._compare_wire.set_scale(name, self._scale(name))
-        if not self._had_data:
-            self._place_arm(*self._rest_pose())
+            arm.lengths[name] = float(v)
+            arm.segments[name].scale = arm.scale(name)
+            self._truth_wire.set_scale(name, arm.scale(name))
+            self._compare_wire.set_scale(name, arm.scale(name))
+        if not arm.posed:
+            arm.place(*arm.rest_pose())
 
     def update(self, snap: Frame | Snapshot) -> None:
         """Apply one frame (nothing to do for a seq already shown); a new run starts a new trail. A frame
@@ -402,7 +562,7 @@ class ArmScene:
         new_run = snap.run != self._run
         if new_run:
             self._run = snap.run
-            self._trail.clear()
+            self._trail.buffer.clear()
         self._set_solo(len(snap.sensors) == 1)
         if self._solo:
             self._place_solo(snap)
@@ -411,35 +571,23 @@ class ArmScene:
         pos, seg = snap.positions, snap.segments
         live = all(k in pos for k in ("shoulder", "elbow", "wrist", "hand")) and all(
             k in seg for k in ("humerus", "forearm")) and _finite(*pos.values(), *seg.values())
-        self._had_data = live
+        self._arm.posed = live
         if snap.calibrated != self._calibrated or (new_run and snap.calibrated):
             # the pose jumps at calibration: start a new trail; the body turns to the calibrated facing
             self._calibrated = snap.calibrated
-            self._trail.clear()
+            self._trail.buffer.clear()
             facing = snap.facing if snap.calibrated else None
             self.facing = 0.0 if facing is None else facing
         if not live:
-            pos, seg = self._rest_pose()
-        self._place_arm(pos, seg)
-        self._place_sensors(snap, pos)
+            pos, seg = self._arm.rest_pose()
+        self._arm.place(pos, seg)
+        self._sensors.place(snap, pos, self._facing, self._view, self._side)
         self._place_ghost(snap.truth_positions, seg)
         self._place_compare(snap, seg)
         self._place_trail(snap.t, pos["wrist"] if live else None)
         self._probe.position = (snap.arrival_wall % 1000.0, float(snap.seq % 10000), 0.0)
 
     # --- internals -------------------------------------------------------------------------------
-    def _scale(self, name: str) -> tuple[float, float, float]:
-        return (1.0, self._lengths[name], 1.0)
-
-    def _rest_pose(self) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
-        q = self._rest_q
-        down = -qt.rotate(q, _Y)
-        elbow = self._lengths["upper_arm"] * down
-        wrist = elbow + self._lengths["forearm"] * down
-        pos = {"shoulder": np.zeros(3), "elbow": elbow, "wrist": wrist,
-               "hand": wrist + self._lengths["hand"] * down}
-        return pos, {"humerus": q, "forearm": q}
-
     def _aim_camera(self) -> None:
         """The initial camera (new clients and "Reset View"; a connected view is not moved): from the
         subject's right, a little behind and above, on the arm and torso; on the board in the one-sensor
@@ -456,9 +604,8 @@ class ArmScene:
         # the legend beside the board, else above the subject's other shoulder (right-aligned there, clear
         # of the tracked arm); the A/B and trail lines below it
         legend = (-0.2, 0.05, 0.0) if self._solo else (0.0, 0.36, 0.1 * s)
-        self._legend_slots = [np.array(SHOULDER) + qt.rotate(body, np.add(legend, (0.0, -0.045 * k, 0.0)))
-                              for k in range(3)]
-        self._stack_legends()
+        self._legends.move([np.array(SHOULDER) + qt.rotate(body, np.add(legend, (0.0, -0.045 * k, 0.0)))
+                            for k in range(3)])
         cam = self._server.initial_camera
         cam.look_at = target
         cam.position = target + distance * qt.rotate(body, view)
@@ -466,133 +613,66 @@ class ArmScene:
         cam.fov = math.radians(CAMERA_FOV)
         cam.up = (0.0, 0.0, 1.0)
 
-    def _stack_legends(self) -> None:
-        """The legend lines on view one under the other, without gaps (assigned only when they move)."""
-        shown = [h for h in (self._legend, self._legend_compare, self._legend_trail) if h.visible]
-        for h, at in zip(shown, getattr(self, "_legend_slots", ()), strict=False):
-            if not np.array_equal(h.position, at):
-                h.position = at
-
     def _set_solo(self, solo: bool) -> None:
         """Switch between the arm (with body) and the one-sensor view; only assigns when it changes."""
         if solo == self._solo:
             return
         self._solo = solo
-        for h in (*self._seg.values(), *self._joints.values()):
-            h.visible = not solo
-        self._body.visible = not solo
+        self._arm.set_visible(not solo)
+        self._body.frame.visible = not solo
         if solo:
-            for h in self._sensors.values():
-                h.visible = False
-            self._trail_handle.visible = self._legend_trail.visible = False
-            self._has_truth = False
-            self._has_compare = False
+            self._sensors.hide()
+            self._trail.handle.visible = self._legends.trail.visible = False
+            self._truth_wire.present = False
+            self._compare_wire.present = False
         else:
-            self._solo_frame.visible = False
-            self._solo_truth = False
-            self._solo_compare_ok = False
+            self._solo_view.hide()
         self._show_ghost()
         self._aim_camera()
 
     def _show_ghost(self) -> None:
-        arm = self._ghost_wanted and self._has_truth and not self._solo
-        self._truth_wire.set_visible(arm)
-        solo = self._ghost_wanted and self._solo_truth and bool(self._solo)
-        self._solo_ghost.visible = solo
-        self._legend.visible = arm or solo
-        arm = self._compare_wanted and self._has_compare and not self._solo
-        self._compare_wire.set_visible(arm)
-        solo = self._compare_wanted and self._solo_compare_ok and bool(self._solo)
-        self._solo_compare.visible = solo
-        self._legend_compare.visible = arm or solo
-        self._stack_legends()
-
-    def _set_compare_label(self, label: str) -> None:
-        if label != self._compare_label:
-            self._compare_label = label
-            self._legend_compare.text = compare_legend(label)
-
-    def _place_arm(self, pos: dict[str, FloatArray], seg: dict[str, FloatArray]) -> None:
-        for name, orient, prox, _ in SEGMENTS:
-            h = self._seg[name]
-            h.position = pos[prox]
-            h.wxyz = seg[orient]
-        for j, h in self._joints.items():
-            h.position = pos[j]
-
-    def _place_sensors(self, snap: Frame | Snapshot, pos: dict[str, FloatArray]) -> None:
-        for sid, frame in self._sensors.items():
-            view = snap.sensors.get(sid)
-            if view is None or not _finite(view.quat):
-                frame.visible = False
-                continue
-            prox, dist, frac, radius = MOUNTS[sid]
-            q = view.quat
-            axis_point = pos[prox] + frac * (pos[dist] - pos[prox])
-            frame.position = axis_point + (radius + BOARD_SCALE * BOARD[2] / 2.0) * qt.rotate(q, _Z)
-            frame.wxyz = q
-            frame.visible = True
-            offset = label_offset(body_frame(self._facing), frame.position, self._view, self._side)
-            self._labels[sid].position = qt.rotate_inverse(q, offset)
-            if self._names.get(sid) != view.name:
-                self._names[sid] = view.name
-                self._labels[sid].text = view.name
+        """Each ghost (arm, or board in the one-sensor view) and its legend line: shown when wanted and
+        present."""
+        solo = bool(self._solo)
+        view, legends = self._solo_view, self._legends
+        for wire, board, ok, legend in ((self._truth_wire, view.ghost, view.truth_ok, legends.truth),
+                                        (self._compare_wire, view.compare, view.compare_ok, legends.compare)):
+            arm = wire.wanted and wire.present and not solo
+            wire.set_visible(arm)
+            on = wire.wanted and ok and solo
+            board.visible = on
+            legend.visible = arm or on
+        legends.stack()
 
     def _place_solo(self, snap: Frame | Snapshot) -> None:
-        view = next(iter(snap.sensors.values()))
-        ok = _finite(view.quat)
-        self._solo_frame.visible = ok
-        if ok:
-            self._solo_frame.wxyz = view.quat
-            # the name above the board whatever its orientation: a world offset, in the board's frame
-            self._solo_label.position = qt.rotate_inverse(view.quat, (0.0, 0.0, SOLO_LABEL_HEIGHT))
-        if self._solo_name != view.name:
-            self._solo_name = view.name
-            self._solo_label.text = view.name
-        truth = view.truth
-        self._solo_truth = truth is not None and _finite(truth)
-        if self._solo_truth:
-            self._solo_ghost.wxyz = truth
-        compare = getattr(view, "compare", None)
-        self._solo_compare_ok = compare is not None and _finite(compare)
-        if self._solo_compare_ok:
-            self._solo_compare.wxyz = compare
-            self._set_compare_label(getattr(snap, "compare_label", "") or "")
+        self._solo_view.place(next(iter(snap.sensors.values())))
+        if self._solo_view.compare_ok:
+            self._legends.set_compare_label(getattr(snap, "compare_label", "") or "")
         self._show_ghost()
 
     def _place_ghost(self, truth: dict[str, FloatArray] | None, seg: dict[str, FloatArray]) -> None:
         """The truth arm: the estimate's segment orientations turned to run along the true segments."""
-        self._has_truth = _WireArm.valid(truth)
-        if self._has_truth and self._ghost_wanted:
-            self._truth_wire.place(truth, seg)  # type: ignore[arg-type]
+        wire = self._truth_wire
+        wire.present = _WireArm.valid(truth)
+        if wire.present and wire.wanted:
+            wire.place(truth, seg)  # type: ignore[arg-type]
         self._show_ghost()
 
     def _place_compare(self, snap: Frame | Snapshot, seg: dict[str, FloatArray]) -> None:
         """The A/B arm from the second filter's positions and segments (the estimate's where it has none)."""
         pos = getattr(snap, "compare_positions", None)
-        self._has_compare = _WireArm.valid(pos)
-        if self._has_compare and self._compare_wanted:
+        wire = self._compare_wire
+        wire.present = _WireArm.valid(pos)
+        if wire.present and wire.wanted:
             cseg = getattr(snap, "compare_segments", None) or {}
             cseg = {k: cseg[k] if k in cseg and _finite(cseg[k]) else seg[k] for k in ("humerus", "forearm")}
-            self._compare_wire.place(pos, cseg)  # type: ignore[arg-type]
-            self._set_compare_label(getattr(snap, "compare_label", "") or "")
+            wire.place(pos, cseg)  # type: ignore[arg-type]
+            self._legends.set_compare_label(getattr(snap, "compare_label", "") or "")
         self._show_ghost()
 
     def _place_trail(self, t: float, wrist: FloatArray | None) -> None:
-        """The wrist's path of the last seconds, ending at the wrist of now (a slow drift adds no point,
-        and the line must not stop short of the hand); said in the legend."""
-        if wrist is not None and math.isfinite(t):
-            self._trail.push(t, wrist)
-        pts = self._trail.window(t, TRAIL_SECONDS) if math.isfinite(t) else np.zeros((0, 3))
-        if wrist is not None and len(pts) and np.linalg.norm(pts[-1] - wrist) > 0.0:
-            pts = np.concatenate([pts, wrist[None, :]])
-        h = self._trail_handle
-        if len(pts) < 2:
-            if h.visible:
-                h.visible = self._legend_trail.visible = False
-                self._stack_legends()
-            return
-        h.points = np.stack([pts[:-1], pts[1:]], axis=1)
-        if not h.visible:
-            h.visible = self._legend_trail.visible = True
-            self._stack_legends()
+        """The wrist trail, said in the legend while it shows."""
+        shown = self._trail.place(t, wrist)
+        if shown is not None:
+            self._legends.trail.visible = shown
+            self._legends.stack()
