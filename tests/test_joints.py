@@ -273,3 +273,29 @@ def test_with_magnetometers_in_a_field_that_differs_between_the_sensors_the_join
 
     joint, alone, six = rmse(r9.quat1, r9.quat2), rmse(*own), rmse(r6.quat1, r6.quat2)
     assert joint < 0.6 * alone and joint < 2.0, (joint, alone, six)
+
+
+@pytest.mark.parametrize("dof", [1, 2])
+@pytest.mark.parametrize("rate", [False, True])
+def test_the_joint_constraints_jacobian_is_their_residuals_derivative(dof, rate):
+    """The kernel's analytic derivative of a hinge's / an elbow's constraint residuals by a small turn of
+    the relative orientation (rel ← exp(δθ) ⊗ rel) is what central differences of the residuals give."""
+    from agof_viz.joints.kernel import _axis_jacobian, _axis_residual
+    from agof_viz.joints.linalg import _qexp, _qmul
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        rel = rng.normal(size=4)
+        rel /= np.linalg.norm(rel)
+        w1, w2 = rng.normal(size=3), rng.normal(size=3)
+        a1, a2 = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+        e0, h = _axis_jacobian(rel, w1, w2, a1, a2, 0.1, dof, rate)
+        assert np.allclose(e0, _axis_residual(rel, w1, w2, a1, a2, 0.1, dof, rate))
+        numeric = np.empty((3, 3))
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = 1e-6
+            plus = _axis_residual(_qmul(_qexp(d), rel), w1, w2, a1, a2, 0.1, dof, rate)
+            minus = _axis_residual(_qmul(_qexp(-d), rel), w1, w2, a1, a2, 0.1, dof, rate)
+            numeric[:, k] = (plus - minus) / 2e-6
+        assert np.allclose(h, numeric, atol=1e-7), (h, numeric)
