@@ -41,6 +41,7 @@ from agof_viz.joints.levers import rate_matrix
 from agof_viz.joints.linalg import (
     _cross,
     _dot,
+    _finite,
     _inv,
     _mat,
     _mv,
@@ -293,12 +294,12 @@ def _grid_diffuse(s, p):
 def _grid_measure(s, p, meas, var, counted):
     """The grid measures δ = ``meas`` (rad) with variance ``var``, one of ``counted`` correlated samples:
     its likelihood, a Gaussian mixed with ``outlier`` of uniform, tempered by ``counted``; it adds to the
-    lock's evidence as much as it tells."""
+    lock's evidence as much as it tells. δ and its variance follow at the next :func:`_grid_summary` (once
+    per grid update, after all its measurements)."""
     _grid_diffuse(s, p)
     v = var + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
     _log_likelihoods(s[S_GRID:S_GRID + GRID_BINS], meas, v, p[P_OUTLIER], 1.0 / counted, False)
     _normalise(s, p)
-    _grid_summary(s, p)
     # the evidence: the time this measurement stands for, weighed by how much it tells (a measurement as
     # uncertain as the confirmation width counts fully; one three times as uncertain a ninth)
     s[S_EVIDENCE] += p[P_CORRELATION] / counted * min(1.0, p[P_CONFIRM_WIDTH] ** 2 / v)
@@ -360,7 +361,6 @@ def _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted):
     axes or while the axis is near the vertical. Returns whether it measured."""
     s[S_AXV] = math.inf
     if not (np.isfinite(hinge_sigma[0]) and np.isfinite(ax1[0])):
-        _grid_summary(s, p)
         return False
     floor = p[P_HINGE_FLOOR]
     e1, e2 = _mv(r1, ax1), _mv(r2, ax2)
@@ -368,12 +368,10 @@ def _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted):
     n2 = e2[0] ** 2 + e2[1] ** 2
     meas = axis_heading(e1, e2)
     if not np.isfinite(meas):
-        _grid_summary(s, p)
         return False
     s[S_AXM] = meas
     s[S_AXV] = max(hinge_sigma[0], floor) ** 2 / n1 + max(hinge_sigma[1], floor) ** 2 / n2
     s[S_AXH] = hinge_sigma[2]
-    _grid_summary(s, p)
     v = s[S_AXV] + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
     s[S_EVIDENCE] += p[P_CORRELATION] / counted * min(1.0, p[P_CONFIRM_WIDTH] ** 2 / v)
     return True
@@ -540,10 +538,9 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
     r1, r2 = np.eye(3), np.eye(3)
     n1, n2 = np.zeros(3), np.zeros(3)  # north in each sensor's frame (f1, f2)
     for i in range(t.shape[0]):
-        gyro_ok = np.all(np.isfinite(w1[i])) and np.all(np.isfinite(w2[i])) and np.isfinite(t[i])
-        meas_ok = (np.all(np.isfinite(a1[i])) and np.all(np.isfinite(a2[i])) and np.all(np.isfinite(q1[i]))
-                   and np.all(np.isfinite(q2[i])))
-        north_ok = magnetometers and np.all(np.isfinite(f1[i])) and np.all(np.isfinite(f2[i]))
+        gyro_ok = _finite(w1[i]) and _finite(w2[i]) and np.isfinite(t[i])
+        meas_ok = _finite(a1[i]) and _finite(a2[i]) and _finite(q1[i]) and _finite(q2[i])
+        north_ok = magnetometers and _finite(f1[i]) and _finite(f2[i])
         out_dw[i] = np.nan
         if np.isfinite(t[i]) and np.isfinite(s[S_LAST]) and t[i] - s[S_LAST] > p[P_LOST_AFTER] \
                 and s[S_STATUS] != LOST:
@@ -642,6 +639,8 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
                                             lever_var)
                 if due and dof == 1:
                     measured |= _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted_g)
+                if measured or (due and dof == 1):  # δ and its variance from all of the update at once
+                    _grid_summary(s, p)
                 if measured:
                     s[S_TG] = t[i]
                 if s[S_STARTED] == 0 and s[S_VAR] < p[P_ACQUIRED_SIGMA] ** 2:  # the relative filter locks
@@ -696,7 +695,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
             out_rel[i] = s[S_REL:S_REL + 4]
             c2 = np.array([f2[i, 0], -f2[i, 1], -f2[i, 2], -f2[i, 3]])
             out_turn[i] = _qmul(_qmul(f1[i], out_rel[i]), c2)
-            if np.all(np.isfinite(q1[i])):
+            if _finite(q1[i]):
                 vert[:] = _mat(q1[i])[2]
             out_var[i] = _heading_var(s, vert)
         else:  # searching: sensor 2's filter turned by the grid's δ; with magnetometers, as its own north
@@ -718,6 +717,7 @@ def heading_measurement(s: FloatArray, p: FloatArray, turn: float, var: float) -
     over many seconds, so it adds nothing to a lock's evidence, which counts the motion seen since)."""
     evidence = s[S_EVIDENCE]
     _grid_measure(s, p, float(s[S_DELTA]) + turn, var, 1.0)
+    _grid_summary(s, p)
     s[S_EVIDENCE] = evidence
 
 

@@ -56,6 +56,15 @@ def _vmv(u, a, v):
 
 
 @njit(cache=True)
+def _finite(v):
+    """Every element of the vector ``v`` is finite (np.all(np.isfinite(v)) without its temporary)."""
+    for x in v:
+        if not math.isfinite(x):
+            return False
+    return True
+
+
+@njit(cache=True)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
