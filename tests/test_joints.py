@@ -238,7 +238,8 @@ def test_one_wild_heading_measurement_does_not_decide():
     """The acquisition's grid: a first sample far off (another motion's, read as rigid) and sure of itself,
     then thirty that agree: the thirty win, where a Kalman filter would settle halfway."""
     from agof_viz.joints import JointParams
-    from agof_viz.joints.kernel import S_DELTA, _grid_measure, _grid_summary, new_state
+    from agof_viz.joints.grid import _grid_measure, _grid_summary
+    from agof_viz.joints.kernel import S_DELTA, new_state
 
     s, p = new_state(), JointParams().pack()
     _grid_measure(s, p, 2.0, math.radians(1.0) ** 2, 1.0)
