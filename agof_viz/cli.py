@@ -210,17 +210,17 @@ def _start_pipeline(cfg: dict[str, object], params: AgofParams, *, timeline: boo
     """The pipeline on the configured source (it loads the saved calibrations itself); SystemExit when the
     source cannot be opened at all."""
     from agof_viz.limb import UpperLimb
-    from agof_viz.pipeline import Pipeline
+    from agof_viz.pipeline import Outcome, Pipeline
 
     url, options = source_url(cfg)
     limb = UpperLimb.from_height(float(cfg["height"]), cfg["side"])  # type: ignore[arg-type]
     pipeline = Pipeline(url, params=params, limb=limb, recordings=Path(str(cfg["recordings"])),
                         calibrations=Path(str(cfg["calibration"])), facing=float(cfg["facing"]),
                         timeline=timeline, **options).start()  # type: ignore[arg-type]
-    answer = pipeline.snapshot(history=False).feedback.get("source", "")
-    if answer.startswith("cannot open"):
+    snap = pipeline.snapshot(history=False)
+    if snap.outcomes.get("source") == Outcome.FAILED:
         pipeline.close()
-        raise SystemExit(answer)
+        raise SystemExit(snap.feedback["source"])
     if cfg.get("npose_after") is not None:
         pipeline.calibrate_npose(at=float(cfg["npose_after"]))  # type: ignore[arg-type]
     return pipeline

@@ -36,7 +36,7 @@ from agof_viz.filters.fields import (
     params_to_dict,
     preset_fields,
 )
-from agof_viz.pipeline import Pipeline, Snapshot
+from agof_viz.pipeline import Outcome, Pipeline, Snapshot
 from agof_viz.viewer.panels import ControlPanel, FieldControl
 from agof_viz.viewer.panels import base as panel_base
 from agof_viz.viewer.panels import plots as plots_panel
@@ -540,12 +540,13 @@ def test_an_uploaded_recording_lands_in_the_recordings_folder_and_is_offered(tmp
         assert (folder / "walk-1.csv").read_bytes() == made.read_bytes()
         assert not (tmp_path / "elsewhere").exists()
         assert "walk-1.csv" in src.replay_choice.options
-        assert "Uploaded walk-1.csv" in rig.snap().feedback["source"]
+        assert rig.snap().outcomes["source"] == Outcome.DONE and "walk-1.csv" in rig.snap().feedback["source"]
         click(src.connect)  # and it replays
         assert wait_until(lambda: (rig.snap().source_url or "").endswith("walk-1.csv"), 10.0)
         src.upload._impl.value = UploadedFile("notes.txt", b"x")
         src._upload()
-        assert rig.shows(lambda p: "Upload refused" in p.source.feedback.content, 5.0)
+        assert rig.shows(lambda p: "Upload refused" in p.source.feedback.content, 5.0)  # what the user reads
+        assert rig.snap().outcomes["source"] == Outcome.REFUSED
         assert sorted(q.name for q in folder.iterdir()) == ["walk-1.csv", "walk.csv"]
 
 

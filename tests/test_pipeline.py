@@ -12,7 +12,7 @@ from helpers import wait_until
 
 from agof_viz import quaternion as qt
 from agof_viz.filters.agof import AgofParams
-from agof_viz.pipeline import Pipeline, recording_path
+from agof_viz.pipeline import Outcome, Pipeline, recording_path
 from agof_viz.recordings.raw import CsvRecordingWriter
 from agof_viz.sources import read_recording
 
@@ -110,15 +110,15 @@ def test_gyro_bias_step_saves_and_applies_a_calibration(tmp_path):
     p = Pipeline("sim://arm?seed=4", recordings=tmp_path / "rec", calibrations=tmp_path / "cal").start()
     try:
         p.start_sensor_calibration("gyro_bias", 0)
-        assert wait_until(lambda: "saved" in p.snapshot().sensor_calibration_state, 8.0), \
-            p.snapshot().sensor_calibration_state
+        outcome = lambda: p.snapshot(history=False).outcomes.get("sensor_calibration")  # noqa: E731
+        assert wait_until(lambda: outcome() == Outcome.DONE, 8.0), p.snapshot().sensor_calibration_state
         assert p.snapshot().calibrations == ("upper_arm",)
         saved = load_calibrations(tmp_path / "cal")["upper_arm"]
         assert np.allclose(saved.gyr_bias, true_bias, atol=0.002)
         p.start_sensor_calibration("magnetometer", 1)
         assert wait_until(lambda: "points" in p.snapshot().sensor_calibration_state, 5.0)
         p.finish_sensor_calibration()  # a few arm movements never cover the sphere: refused, with why
-        assert wait_until(lambda: "refused" in p.snapshot().sensor_calibration_state, 5.0)
+        assert wait_until(lambda: outcome() == Outcome.REFUSED, 5.0)
         assert "coverage" in p.snapshot().sensor_calibration_state or "points" in \
             p.snapshot().sensor_calibration_state
         with pytest.raises(ValueError):
@@ -196,8 +196,8 @@ def test_saving_the_learned_bias_keeps_the_loaded_magnetometer_model(tmp_path):
         assert _done(p, 2 * 100 * 20)
         assert p.snapshot(history=False).calibrations == ("forearm",)
         p.save_learned_bias()
-        answer = lambda: p.snapshot(history=False).feedback.get("calibration", "")  # noqa: E731
-        assert wait_until(lambda: answer().startswith("Saved"), 10.0), answer()
+        outcome = lambda: p.snapshot(history=False).outcomes.get("calibration")  # noqa: E731
+        assert wait_until(lambda: outcome() == Outcome.DONE, 10.0), p.snapshot(history=False).feedback
     finally:
         p.close()
     saved = load_calibrations(cal_dir)
@@ -280,7 +280,7 @@ def test_parameter_requests_are_applied_in_order_and_answered(tmp_path):
         assert a < b < c
         assert wait_until(lambda: p.snapshot(history=False).applied_request >= c, 10.0)
         snap = p.snapshot(history=False)
-        assert snap.base_params.beta == 0.2 and snap.feedback["filter"].startswith("Not applied")
+        assert snap.base_params.beta == 0.2 and snap.outcomes["filter"] == Outcome.REFUSED
         assert p.params(1).k_tilt == 2.0 and p.params(1).beta == 0.2 and p.params(0).k_tilt == 1.0
     finally:
         p.close()
@@ -334,8 +334,7 @@ def test_an_ab_comparison_with_a_peer_filter_follows_the_truth_beside_agof(tmp_p
     try:
         p.set_compare(mode)
         assert _done(p, 2 * 100 * 12)
-        assert wait_until(lambda: p.snapshot(history=False).feedback.get("filter") == (
-            f"A/B comparison: {streaming.PEERS[mode].label}"), 10.0)
+        assert wait_until(lambda: p.snapshot(history=False).outcomes.get("filter") == Outcome.DONE, 10.0)
         fr = p.frame()
         assert fr.compare_label == streaming.PEERS[mode].label and fr.compare_positions is not None
         for v in fr.sensors.values():
@@ -380,7 +379,7 @@ def test_a_replayed_recording_shows_the_comparison_computed_over_it_at_the_playh
         assert p.frame().compare_label == ""
         p.set_compare(mode)
         assert wait_until(lambda: p.frame().compare_label == label, 30.0)
-        assert "over the whole recording" in p.snapshot(history=False).feedback["filter"]
+        assert wait_until(lambda: p.snapshot(history=False).outcomes["filter"] == Outcome.DONE, 10.0)
         p.seek(9.0)
         assert wait_until(lambda: p.snapshot(history=False).timeline.t == 9.0, 10.0)
         fr = p.frame()

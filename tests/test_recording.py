@@ -21,7 +21,7 @@ import agof_viz.recordings.writer as session_writer
 from agof_viz.calibration import SensorCalibration
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import SegmentCalibration, UpperLimb
-from agof_viz.pipeline import Pipeline, recording_path
+from agof_viz.pipeline import Outcome, Pipeline, recording_path
 from agof_viz.recordings.command import main as record_main
 from agof_viz.recordings.format import params_from_dict, params_to_dict
 from agof_viz.recordings.raw import CsvRecordingWriter, read_recording
@@ -289,7 +289,7 @@ def test_a_disk_full_from_the_start_refuses_to_record_and_tracking_goes_on(tmp_p
     p = Pipeline("sim://arm?seed=3", recordings=rec, calibrations=tmp_path / "cal").start()
     try:
         p.start_recording("x")
-        assert wait_until(lambda: any("cannot record" in m for m in p.snapshot().messages), 5.0)
+        assert wait_until(lambda: p.snapshot().outcomes.get("recording") == Outcome.FAILED, 5.0)
         assert any("No space left" in m for m in p.snapshot().messages) and p.snapshot().recording is None
         n = p.snapshot().processed
         assert wait_until(lambda: p.snapshot().processed > n, 3.0)

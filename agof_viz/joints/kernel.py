@@ -3,11 +3,12 @@ so that the live and the batch path carry it between calls alike.
 
 Two estimators run side by side:
 
-- **the grid** (:mod:`agof_viz.joints.grid`): log-probabilities of every relative heading δ between the two filters' earth frames (a
-  Bayesian filter of the hypotheses the data has not ruled out). Heading measurements — the horizontal
-  parts of one vector seen in both earth frames: the joint centre's acceleration (high-passed), and the
-  rotation rate while the joint does not move — each carry an ``outlier`` share, so no single sample
-  decides. It runs from the first sample to the last, also after the lock: it is what checks the lock.
+- **the grid** (:mod:`agof_viz.joints.grid`): log-probabilities of every relative heading δ between the
+  two filters' earth frames (a Bayesian filter of the hypotheses the data has not ruled out). Heading
+  measurements — the horizontal parts of one vector seen in both earth frames: the joint centre's
+  acceleration (high-passed), and the rotation rate while the joint does not move — each carry an
+  ``outlier`` share, so no single sample decides. It runs from the first sample to the last, also after
+  the lock: it is what checks the lock.
 - **the relative filter**: an error-state Kalman filter of the relative orientation rel (sensor 2 in
   sensor 1), which takes over from the grid once δ is known to ``acquired_sigma``: the gyros predict it,
   the joint's constraints (the joint-centre acceleration, rigid rates, the hinge's or elbow's axes, both

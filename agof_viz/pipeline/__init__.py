@@ -52,7 +52,15 @@ from agof_viz.pipeline.params import ParamStore
 from agof_viz.pipeline.run import COMPARE_LABELS, COMPARE_MODES, Run, RunContext
 from agof_viz.pipeline.session_io import UPLOAD_MAX, SessionIO, recording_path, upload_path
 from agof_viz.pipeline.timeline import TimelineRun
-from agof_viz.pipeline.views import HISTORY_RATE, HISTORY_SECONDS, SERIES, Frame, SensorView, Snapshot
+from agof_viz.pipeline.views import (
+    HISTORY_RATE,
+    HISTORY_SECONDS,
+    SERIES,
+    Frame,
+    Outcome,
+    SensorView,
+    Snapshot,
+)
 from agof_viz.recordings.live_recorder import LiveRecorder
 from agof_viz.recordings.player import SessionPlayer
 from agof_viz.recordings.raw import is_recording_path
@@ -65,7 +73,7 @@ if TYPE_CHECKING:
     from agof_viz.sources.simulator import Disturbances
 
 __all__ = ["COMPARE_LABELS", "COMPARE_MODES", "FORE", "HISTORY_RATE", "HISTORY_SECONDS", "SERIES",
-           "UPLOAD_MAX", "UPPER", "Frame", "Pipeline", "SensorView", "Snapshot", "compare_choices",
+           "UPLOAD_MAX", "UPPER", "Frame", "Outcome", "Pipeline", "SensorView", "Snapshot", "compare_choices",
            "recording_path", "upload_path"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -127,6 +135,7 @@ class Pipeline:
         self._thread = threading.Thread(target=self._loop, name="pipeline", daemon=True)
         self._messages: collections.deque[str] = collections.deque(maxlen=8)
         self._feedback: dict[str, str] = {}
+        self._outcomes: dict[str, Outcome] = {}
         self._request_id = self._applied_request = 0
         self._id_lock = threading.Lock()
         self._seq = 0
@@ -214,13 +223,14 @@ class Pipeline:
             try:
                 new = make(store.current.of(sensor))
             except (ValueError, TypeError) as exc:
-                self._reply("filter", f"Not applied: {exc}")
+                self._reply("filter", Outcome.REFUSED, f"Not applied: {exc}")
                 return
             with self._lock:
                 store.set(new, sensor)
                 self._changed()
             what = "both sensors" if sensor is None else self.run.sensor_name(sensor)
-            self._reply("filter", f"Applied to {what}" + (f": {describe(changes)}" if changes else "")
+            self._reply("filter", Outcome.DONE,
+                        f"Applied to {what}" + (f": {describe(changes)}" if changes else "")
                         + (f" (set from {origin})" if origin else ""))
             self.run.params_changed(new, sensor)
         finally:
@@ -267,7 +277,8 @@ class Pipeline:
     def reset_filters(self) -> None:
         def apply() -> None:
             self.run.restart_filters()
-            self._reply("filter", "Filters reset: they initialise again from the next still second.")
+            self._reply("filter", Outcome.DONE,
+                        "Filters reset: they initialise again from the next still second.")
 
         self._post(apply)
 
@@ -289,7 +300,7 @@ class Pipeline:
                 self.run = LiveRun(self._ctx, rid, None, self._calibrates_itself(), kept)
             text = f"disconnected from {what}" if what else "nothing to disconnect"
             self._message(text)
-            self._reply("source", text)
+            self._reply("source", Outcome.DONE if what else Outcome.REFUSED, text)
 
         self._post(apply)
 
@@ -300,17 +311,19 @@ class Pipeline:
         def apply() -> None:
             control = getattr(self.run.source, "set_disturbances", None)
             if control is None:
-                self._reply("disturbances", "Disturbances are for the simulator: this source is a real one.")
+                self._reply("disturbances", Outcome.REFUSED,
+                            "Disturbances are for the simulator: this source is a real one.")
                 return
             try:
                 now = control(**changes)
             except (TypeError, ValueError) as exc:
-                self._reply("disturbances", f"Not applied: {exc}")
+                self._reply("disturbances", Outcome.REFUSED, f"Not applied: {exc}")
                 return
             on = [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
                   for k, v in dataclasses.asdict(now).items()
                   if v not in (0, 0.0, None, (0.0, 0.0, 0.0)) and k not in ("magnet_distance", "shake_hz")]
-            self._reply("disturbances", "Simulator disturbances: " + (", ".join(on) if on else "none"))
+            self._reply("disturbances", Outcome.DONE,
+                        "Simulator disturbances: " + (", ".join(on) if on else "none"))
 
         self._post(apply)
 
@@ -369,7 +382,7 @@ class Pipeline:
         """The one place new sensor calibrations take effect: at the source edge from its next sample, and
         the filters (of ``sensor``, or all) restart so a bias they had learned is not subtracted twice."""
         self.run.apply_calibrations(sensor)
-        self._reply("calibration", text)
+        self._reply("calibration", Outcome.DONE, text)
         self._message(text)
 
     def set_calibrations(self, calibrations: Mapping[str, SensorCalibration]) -> None:
@@ -392,10 +405,10 @@ class Pipeline:
             try:
                 loaded = store.load()
             except CalibrationError as exc:
-                self._reply("calibration", "Not loaded: " + "; ".join(exc.reasons))
+                self._reply("calibration", Outcome.FAILED, "Not loaded: " + "; ".join(exc.reasons))
                 return
             if not loaded:
-                self._reply("calibration", f"No calibration files in {store.folder}.")
+                self._reply("calibration", Outcome.REFUSED, f"No calibration files in {store.folder}.")
                 return
             with self._lock:
                 store.replace_all(loaded)
@@ -426,7 +439,7 @@ class Pipeline:
             if saved:
                 self._calibrations_changed(text)
             else:
-                self._reply("calibration", text)
+                self._reply("calibration", Outcome.FAILED if problems else Outcome.REFUSED, text)
                 self._message(text)
 
         self._post(apply)
@@ -439,6 +452,7 @@ class Pipeline:
         def apply() -> None:
             self.run.sensor_job = job
             self.run.sensor_state = job.first_state
+            self._reply("sensor_calibration", Outcome.WORKING, job.first_state)
 
         self._post(apply)
 
@@ -452,16 +466,20 @@ class Pipeline:
                     "nothing to cancel: no sensor calibration is under way" if cancel else
                     "nothing to fit: press “Magnetometer: collect” first, then rotate the sensor slowly "
                     "through every direction")
+                self._reply("sensor_calibration", Outcome.REFUSED, run.sensor_state)
                 return
             if cancel:
                 run.sensor_state = "sensor calibration cancelled"
+                self._reply("sensor_calibration", Outcome.DONE, run.sensor_state)
             elif job.kind == "magnetometer":
                 try:
                     run.save_sensor_calibration(job.sensor, mag=job.estimator.fit())  # type: ignore[union-attr]
                 except CalibrationError as exc:
                     run.sensor_state = "magnetometer fit refused: " + "; ".join(exc.reasons)
+                    self._reply("sensor_calibration", Outcome.REFUSED, run.sensor_state)
             else:
                 run.sensor_state = "gyro bias not finished: hold still for the whole window"
+                self._reply("sensor_calibration", Outcome.REFUSED, run.sensor_state)
 
         self._post(apply)
 
@@ -508,7 +526,7 @@ class Pipeline:
     def stop_recording(self) -> None:
         def apply() -> None:
             if not self._io.stop(self.run):
-                self._reply("recording", "Nothing was recording.")
+                self._reply("recording", Outcome.REFUSED, "Nothing was recording.")
 
         self._post(apply)
 
@@ -532,10 +550,12 @@ class Pipeline:
         with self._lock:
             self._messages.append(text)
 
-    def _reply(self, topic: str, text: str) -> None:
-        """The answer to the last request of ``topic`` (shown next to its controls)."""
+    def _reply(self, topic: str, outcome: Outcome, text: str) -> None:
+        """The answer to the last request of ``topic``: its outcome (for programs) and a sentence (shown
+        next to its controls)."""
         with self._lock:
             self._feedback[topic] = text
+            self._outcomes[topic] = outcome
 
     def _changed(self) -> None:
         self._seq += 1
@@ -575,7 +595,7 @@ class Pipeline:
                 source, line = None, f"cannot open {text}: {exc}"
             self.run = LiveRun(self._ctx, rid, source, auto, kept)
         self._message(line)
-        self._reply("source", line)
+        self._reply("source", Outcome.FAILED if source is None else Outcome.DONE, line)
         hidden = self._ctx.calibrations.hidden(self._source_options.get("mappings"))
         if hidden and source is not None:
             self._message(f"the setup's own calibration of {', '.join(hidden)} is applied, not the one in "
@@ -588,7 +608,7 @@ class Pipeline:
         except (ValueError, OSError) as exc:
             line = f"cannot open {url}: {exc}"
             self._message(line)
-            self._reply("source", line)
+            self._reply("source", Outcome.FAILED, line)
             return LiveRun(self._ctx, run_id, None, auto, kept)
 
     # --- the thread --------------------------------------------------------------------------------
@@ -639,4 +659,4 @@ class Pipeline:
                 messages=tuple(self._messages), calibration_state=run.calibration_state,
                 sensor_calibration_state=run.sensor_state, calibrations=self._ctx.calibrations.names(),
                 timeline=run.timeline(), base_params=params.base, applied_request=self._applied_request,
-                feedback=dict(self._feedback), source_url=_url_text(self._url))
+                feedback=dict(self._feedback), outcomes=dict(self._outcomes), source_url=_url_text(self._url))

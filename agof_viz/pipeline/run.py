@@ -30,7 +30,7 @@ from agof_viz.limb import LimbCalibration, UpperLimb
 from agof_viz.pipeline.calibrations import CalibrationStore
 from agof_viz.pipeline.jobs import SensorCalibrationJob
 from agof_viz.pipeline.params import ParamStore
-from agof_viz.pipeline.views import Frame
+from agof_viz.pipeline.views import Frame, Outcome
 from agof_viz.recordings.live_recorder import LiveRecorder
 from agof_viz.recordings.player import TimelineView
 from agof_viz.recordings.writer import RecordingInfo
@@ -69,8 +69,8 @@ class RunContext:
     joint_ready: threading.Event
     say: Callable[[str], None]
     """A line among the messages."""
-    reply: Callable[[str, str], None]
-    """The answer to the last request of a topic."""
+    reply: Callable[[str, Outcome, str], None]
+    """The answer to the last request of a topic: its outcome and its sentence."""
     changed: Callable[[], None]
     """What readers see has changed (a new ``seq``)."""
 
@@ -144,7 +144,8 @@ class Run:
 
     def set_compare(self, mode: str | None) -> None:
         """The comparison changed (already in the context): say so."""
-        self.ctx.reply("filter", f"A/B comparison: {COMPARE_LABELS[mode]}" if mode else "A/B comparison off")
+        self.ctx.reply("filter", Outcome.DONE,
+                       f"A/B comparison: {COMPARE_LABELS[mode]}" if mode else "A/B comparison off")
 
     def restart_filters(self, sensor: int | None = None) -> None:
         """The filters of ``sensor`` (or all) begin again (new calibrations, a reset)."""
@@ -226,11 +227,13 @@ class Run:
             path = self.ctx.calibrations.save(name, sid, gyr_bias=gyr_bias, mag=mag)
         except (CalibrationError, OSError) as exc:
             self.sensor_state = f"calibration not saved: {exc}"
+            self.ctx.reply("sensor_calibration", Outcome.FAILED, self.sensor_state)
             return
         self.apply_calibrations(sid)
         what = "gyro bias" if gyr_bias is not None else "magnetometer"
         self.sensor_state = f"{what} calibration of {name} saved to {path.name} and applied"
         self.ctx.say(self.sensor_state)
+        self.ctx.reply("sensor_calibration", Outcome.DONE, self.sensor_state)
 
     def sensor_calibration_sample(self, s: MargSample, now: float) -> None:
         job = self.sensor_job

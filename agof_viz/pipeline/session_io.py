@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 
 from agof_viz.pipeline.run import Run, RunContext
+from agof_viz.pipeline.views import Outcome
 from agof_viz.recordings.format import EXPORTS, free_session, session_paths
 from agof_viz.recordings.writer import RecordingInfo
 
@@ -97,6 +98,7 @@ class SessionIO:
         """Start the session at ``path`` for ``run`` (or say why not)."""
         ctx = self._ctx
         text = run.recording_refused()
+        outcome = Outcome.REFUSED
         if text is None:
             try:
                 if mkdir:
@@ -106,7 +108,8 @@ class SessionIO:
                                           seconds=seconds, next_free=next_free)
             except OSError as exc:
                 text = f"cannot record: {exc}"
-        ctx.reply("recording", text)
+            outcome = Outcome.DONE if ctx.recorder.active else Outcome.FAILED
+        ctx.reply("recording", outcome, text)
         ctx.say(text)
 
     def stop(self, run: Run, reason: str = "") -> bool:
@@ -116,8 +119,8 @@ class SessionIO:
                            calibrations=ctx.calibrations.copy(), limb=run.limb())
         if stopped:
             info = rec.info()
-            ctx.reply("recording", (f"Saved {info.paths.raw.name}" if info is not None else "Saved.") + (
-                f" ({reason})" if reason else ""))
+            saved = f"Saved {info.paths.raw.name}" if info is not None else "Saved."
+            ctx.reply("recording", Outcome.DONE, saved + (f" ({reason})" if reason else ""))
         return stopped
 
     def info(self) -> RecordingInfo | None:
@@ -132,11 +135,11 @@ class SessionIO:
         reply = self._ctx.reply
         source, options, refused = run.export_source(self.info())
         if source is None:
-            reply("export", refused)
+            reply("export", Outcome.REFUSED, refused)
             return
         folder = self.recordings.resolve()
         out = None if source.resolve().parent == folder else folder / EXPORTS  # exports/ beside it
-        reply("export", f"Exporting {source.name} as {to}…")
+        reply("export", Outcome.WORKING, f"Exporting {source.name} as {to}…")
 
         def job() -> None:
             notes: list[str] = []
@@ -145,9 +148,9 @@ class SessionIO:
                 path = export_session(source, to, out, units=units, log=notes.append,  # type: ignore[arg-type]
                                       **options)  # type: ignore[arg-type]
             except Exception as exc:  # whatever went wrong, the answer must not stay "Exporting…"
-                reply("export", f"Not exported: {exc}")
+                reply("export", Outcome.FAILED, f"Not exported: {exc}")
                 return
-            reply("export", f"Exported {path.name} into {path.parent}."
+            reply("export", Outcome.DONE, f"Exported {path.name} into {path.parent}."
                   + "".join(f" {n}" for n in notes[-3:]))
 
         threading.Thread(target=job, name="export", daemon=True).start()
@@ -175,10 +178,10 @@ class SessionIO:
                     finally:
                         part.unlink(missing_ok=True)
             except (ValueError, OSError) as exc:
-                reply("source", f"Upload refused: {exc}")
+                reply("source", Outcome.REFUSED, f"Upload refused: {exc}")
                 return
-            reply("source", f"Uploaded {path.name} ({len(content) / 1e3:.0f} kB) to the recordings "
-                            "folder: Connect to replay it")
+            reply("source", Outcome.DONE, f"Uploaded {path.name} ({len(content) / 1e3:.0f} kB) to the "
+                  "recordings folder: Connect to replay it")
             with self._ctx.lock:
                 self._uploaded = path.name
 

@@ -29,6 +29,7 @@ from agof_viz.pipeline.views import (
     HISTORY_SECONDS,
     SERIES,
     Frame,
+    Outcome,
     SensorView,
     pose_row,
     sensor_series,
@@ -64,7 +65,7 @@ class TimelineRun(Run):
         line = (f"opened {pl.path.name} on the timeline: {pl.duration:.1f} s, {len(pl.tracks)} sensor(s), "
                 f"ready in {pl.refilter_seconds:.2f} s")
         ctx.say(line)
-        ctx.reply("source", line)
+        ctx.reply("source", Outcome.DONE, line)
         for n in pl.notes:
             ctx.say(n)
         if ctx.compare is not None:
@@ -124,17 +125,17 @@ class TimelineRun(Run):
             pl.set_compare(None)
             ctx.changed()
         if mode is None:
-            ctx.reply("filter", "A/B comparison off")
+            ctx.reply("filter", Outcome.DONE, "A/B comparison off")
             return
         label = COMPARE_LABELS[mode]
-        ctx.reply("filter", f"A/B comparison: computing {label} over the recording…")
+        ctx.reply("filter", Outcome.WORKING, f"A/B comparison: computing {label} over the recording…")
 
         def job() -> None:
             start = time.perf_counter()
             try:
                 estimates = offline.estimate_peer(pl.trial, mode)
             except Exception as exc:  # whatever went wrong, the answer must not stay "computing…"
-                ctx.reply("filter", f"A/B comparison not computed: {exc}")
+                ctx.reply("filter", Outcome.FAILED, f"A/B comparison not computed: {exc}")
                 return
             seconds = time.perf_counter() - start
 
@@ -144,7 +145,7 @@ class TimelineRun(Run):
                 with ctx.lock:
                     pl.set_compare(mode, estimates)
                     ctx.changed()
-                ctx.reply("filter", f"A/B comparison: {label} over the whole recording "
+                ctx.reply("filter", Outcome.DONE, f"A/B comparison: {label} over the whole recording "
                                     f"(computed in {seconds:.2f} s)")
 
             self._post(attach)

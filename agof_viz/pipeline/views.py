@@ -8,6 +8,7 @@ any thread without a lock.
 from __future__ import annotations
 
 import collections
+import enum
 import math
 import operator
 from collections.abc import Mapping
@@ -120,6 +121,20 @@ class Frame:
     """Per angle, why it is not valid (``Reason.OK`` when it is): :func:`agof_viz.validity.combine`."""
 
 
+class Outcome(enum.StrEnum):
+    """What became of a request (``Snapshot.outcomes[topic]``, beside its sentence in ``feedback``)."""
+
+    DONE = "done"
+    """Carried out."""
+    WORKING = "working"
+    """Under way (an export, a comparison computed over a recording): another answer follows."""
+    REFUSED = "refused"
+    """Not carried out because of what was asked or the state it was asked in (a bad value, nothing to
+    stop, not for this source); nothing changed."""
+    FAILED = "failed"
+    """Tried, and it went wrong (a file that cannot be read or written, a port that cannot be opened)."""
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """Everything the viewer shows at one instant; immutable (arrays are copies). The 3D part is the
@@ -152,7 +167,10 @@ class Snapshot:
     """Id of the last parameter request applied (the ids :meth:`Pipeline.change_params` returns)."""
     feedback: dict[str, str] = field(default_factory=dict)
     """The pipeline's answer to the last request of each topic ('source', 'filter', 'calibration',
-    'recording', 'export')."""
+    'sensor_calibration', 'recording', 'export', 'disturbances'), a sentence for people."""
+    outcomes: dict[str, Outcome] = field(default_factory=dict)
+    """What became of that request, per topic: the code programs and tests compare (the sentence may
+    change)."""
     source_url: str = ""
     """What the run reads (a port, URL, recording, or two ports joined by ' + ')."""
 
