@@ -137,8 +137,8 @@ def _correct(s, y, h, var):
 @njit(cache=True)
 def _axis_jacobian(rel, w1, w2, a1, a2, c, dof, rate):
     """:func:`_axis_residual` and its derivative by a small turn δθ of rel (rel ← exp(δθ) ⊗ rel moves
-    u = R v to u + δθ × u), written out: a finite difference took four residuals and their temporaries
-    per update, half the kernel's time."""
+    u = R v to u + δθ × u), written out (a finite difference took four residuals and their temporaries
+    per update)."""
     r = _mat(rel)
     b = _mv(r, a2)
     u = _mv(r, w2)
