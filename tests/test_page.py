@@ -298,6 +298,7 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
 
     try:
         assert wait_until(lambda: "done" in result() or "failed" in result(), 60.0), result()
+        done_at = pipeline.frame().t % 60.0  # at once: the waits below may take the loop past its minute
     finally:
         stop.set()
         watcher.join(5.0)
@@ -309,7 +310,6 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     assert any("Hold still…" in c for c in said), said
     assert wait_until(lambda: "Hold still…" in pg.evaluate("() => [...window.__agofSeen]"), PY), \
         pg.evaluate("() => [...window.__agofSeen]")  # and the page showed it
-    done_at = pipeline.frame().t % 60.0
     assert "done" in result() and done_at >= 50.0, (result(), done_at)  # calibrated in the rest, not before
     # the wrist trail: named in the scene, and its newest point is the wrist of now
     assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)  # (a scene label: not in the page text)
