@@ -36,7 +36,9 @@ READY = "() => window.__viserMutable && window.__viserMutable.nodeRefFromName['/
 @pytest.fixture(scope="module")
 def page(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("page")
-    pipeline = Pipeline("sim://arm", recordings=tmp / "recordings", calibrations=tmp / "calibration").start()
+    # the simulator at twice real time: the tests wait on its loop's minute (sample-time conditions)
+    pipeline = Pipeline("sim://arm?speed=2", recordings=tmp / "recordings",
+                        calibrations=tmp / "calibration").start()
     app = ViewerApp(pipeline, port=free_port())
     with browser.page(app.url, width=WIDTH, height=HEIGHT) as pg:
         pg.wait_for_function(READY, timeout=120_000)
@@ -110,7 +112,7 @@ def test_joint_angles_plot_live_in_each_tab_and_after_a_reconnect_and_each_tab_h
     finally:
         second.close()
     run = pipeline.frame().run
-    pipeline.connect("sim://arm")  # a reconnect: a new run, a new history
+    pipeline.connect("sim://arm?speed=2")  # a reconnect: a new run, a new history
     assert wait_until(lambda: pipeline.frame().run != run and pipeline.frame().calibrated, PY)
     assert wait_until(lambda: angles_drawn(pg, fewer_than=495), PY), chart(pg, "Joint angles")
     for title in ("Joint angles", "upper arm sensor: yaw", "forearm sensor: yaw"):  # item 19: unwrapped,
@@ -212,7 +214,7 @@ def test_answers_go_when_their_state_changes_and_every_calibrate_button_answers(
     shows(pg, "Replay: the whole recording is filtered again with this joint")
     hidden(pg, "Waiting for both sensors' filters to start")
     pipeline.set_compare(None)
-    pipeline.connect("sim://arm")  # back to live
+    pipeline.connect("sim://arm?speed=2")  # back to live
     hidden(pg, "over the whole recording")
     tab(pg, "Record / Replay")
     assert wait_until(lambda: float(thumb.get_attribute("aria-valuemax")) == 1.0, PY)  # no recording's end
