@@ -65,11 +65,12 @@ def _cut_last_line(path: Path, chars: int = 4) -> None:
 
 
 def make_session(folder: Path, name: str = "s1", n: int = 300, side: str = "right",
-                 cut: bool = False, frame: str = "ENU") -> Session:
+                 cut: bool = False, frame: str = "ENU", facing: float = FACING) -> Session:
     """The files of docs/recording-format.md for a known motion (exact segment and sensor quats);
-    ``frame``: the earth frame the estimates are written in (``AgofParams.frame``)."""
+    ``frame``: the earth frame the estimates are written in (``AgofParams.frame``); ``facing``: the
+    subject's compass bearing."""
     rng = np.random.default_rng(5)
-    body = body_frame(FACING)
+    body = body_frame(facing)
     off_u, off_f = qt.canonical(qt.normalize(rng.normal(size=(2, 4))))
     t = 12.5 + np.arange(n) / 100.0
     u = np.linspace(0.0, 1.0, n)

@@ -19,11 +19,12 @@ from agof_viz.export.csv import write_angles_csv
 from agof_viz.export.mot import write_mot
 from agof_viz.export.sto import write_sto
 from agof_viz.filters.agof import AgofParams
+from agof_viz.limb import SegmentCalibration
 from agof_viz.recordings.format import EXPORT_SUFFIXES, EXPORTS, SessionPaths, session_paths
 from agof_viz.recordings.raw import BROAD_SUFFIXES
 from agof_viz.validity import STALE_AFTER, Reason
 
-FORMATS: tuple[str, ...] = ("sto", "csv", "mot", "bvh")
+FORMATS: tuple[str, ...] = ("sto", "csv", "mot", "bvh", "opensense")
 OUTPUT_SUFFIX = EXPORT_SUFFIXES
 """Output ``NAME`` + suffix, in ``exports/`` beside the recording by default (``.joint-angles.csv``: never
 one character away from the session's own ``NAME.angles.csv``)."""
@@ -78,7 +79,8 @@ def _stderr(text: str) -> None:
 
 def export_session(recording: str | Path, to: str, out: str | Path | None = None, units: Units = "m", *,
                    bodies: Mapping[int, str] | None = None, log: Log | None = None, refilter: bool = False,
-                   params: AgofParams | None = None) -> Path:
+                   params: AgofParams | None = None, model: str | Path | None = None, side: str | None = None,
+                   run: bool = False) -> Path:
     """Export a recording as ``to`` (sto, csv, mot or bvh); returns the path written.
 
     A session's estimates are exported **as recorded** (their parameters named in the log and the file's
@@ -89,13 +91,21 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
     the first still second (``log`` says so; default: stderr). ``out``: a file or a folder (default:
     ``exports/`` beside the recording, :func:`default_output`); times count from the recording's first
     sample (:func:`time_origin`). ``bodies``: OpenSim body per sensor id (default humerus_r / radius_r,
-    ``_l`` on a left arm)."""
+    ``_l`` on a left arm). ``opensense``: the folder of :mod:`agof_viz.export.opensense` (``model``,
+    ``side`` and ``run`` are its options; ``out`` is the folder)."""
     fmt = to.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {to!r}: use one of {', '.join(FORMATS)}")
     if units not in ("m", "cm"):
         raise ValueError(f"units must be 'm' or 'cm', not {units!r}")
     say = log or _stderr
+    if fmt == "opensense":
+        from agof_viz.export.opensense import export_opensense
+
+        return export_opensense(recording, out, model=model, side=side, run=run, log=say, refilter=refilter,
+                                params=params)
+    if model is not None or run or side is not None:
+        raise ValueError("--model, --side and --run are options of --to opensense")
     trial = offline.load(recording)
     for note in trial.notes:
         say(note)
@@ -146,23 +156,26 @@ def export_session(recording: str | Path, to: str, out: str | Path | None = None
 
 
 def _export_sto(res: offline.Offline, dest: Path, bodies: Mapping[int, str] | None, meta: dict[str, str],
-                t0: float, say: Log) -> Path:
+                t0: float, say: Log, *, side: str | None = None,
+                calibration: SegmentCalibration | None = None) -> Path:
     """Every sensor's estimates on the one timeline, from the N-pose (or every filter initialised) on, in
-    the Y-up ground of the recorded calibration (else ENU turned by R_x(−90°))."""
+    the Y-up ground of the recorded calibration (else ENU turned by R_x(−90°)). The OpenSim bundle passes
+    its ``side`` and ``calibration`` (the recorded one, else the offline path's N-pose), so that its ground
+    is always a body frame."""
     trial, a = res.trial, res.aligned
     keep = np.ones(a.t.size, bool)
     if res.start is not None and a.t[0] < res.start and np.any(a.t >= res.start):
         keep = a.t >= res.start
         say(f"{trial.name}: .sto starts at t = {a.t[keep][0] - t0:.3f} s, {res.start_why}: IMUPlacer takes "
             "the first row as the model's default pose")
-    side = (trial.limb or res.limb).side
+    side = side or (trial.limb or res.limb).side
     suffix = "_l" if side == "left" else "_r"
     names = {UPPER: f"humerus{suffix}", FORE: f"radius{suffix}", **(bodies or {})}
     sensors = sorted(res.estimates)
     columns = {names.get(s, f"sensor{s}"): a.quat[s][keep] for s in sensors}
     if len(columns) != len(sensors):
         raise ValueError(f"two sensors map to the same body: {names}")
-    recorded = trial.limb.calibration if trial.limb is not None else None
+    recorded = calibration or (trial.limb.calibration if trial.limb is not None else None)
     body = recorded.body if recorded is not None else None
     if body is None:
         say(f"{trial.name}: no limb calibration, so the subject's heading is unknown: ground is X east, "

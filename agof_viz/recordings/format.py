@@ -47,8 +47,10 @@ TIME_BASE = "seconds since the session's first sample"
 EXPORTS = "exports"
 """The folder beside a session that its exports go into (so an export never sits one character away from
 the session's own files, and the recordings list shows recordings only)."""
-EXPORT_SUFFIXES = {"sto": ".sto", "csv": ".joint-angles.csv", "mot": ".mot", "bvh": ".bvh"}
-"""Export format → the suffix after ``NAME`` in :data:`EXPORTS` (``exports/NAME.joint-angles.csv``)."""
+EXPORT_SUFFIXES = {"sto": ".sto", "csv": ".joint-angles.csv", "mot": ".mot", "bvh": ".bvh",
+                   "opensense": ".opensense"}
+"""Export format → the suffix after ``NAME`` in :data:`EXPORTS` (``exports/NAME.joint-angles.csv``;
+``exports/NAME.opensense`` is a folder: the OpenSim bundle of :mod:`agof_viz.export.opensense`)."""
 LEGACY_EXPORT_SUFFIXES = (".sto", "_angles.csv", ".mot", ".bvh")
 """Where exports went before :data:`EXPORTS` (beside the session: ``NAME_angles.csv``, ``NAME.sto``, …):
 still part of the session when a name is checked for being free."""
