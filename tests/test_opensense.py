@@ -266,4 +266,4 @@ def test_a_rajagopal_like_model_runs_as_given_with_its_arm_unlocked(recorded, tm
     elev = rms(elevation, own["shoulder_elevation"])
     print(f"stand-in model: elevation {elev:.2f}°, elbow flexion {flex:.2f}°, pronation {pro:.2f}° "
           "vs limb.py")
-    assert elev < 3.0 and flex < 3.0 and pro < 3.0
+    assert elev < 1.0 and flex < 1.0 and pro < 1.0  # measured 0.10°, 0.26°, 0.23° (README)

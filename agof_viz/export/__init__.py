@@ -1,4 +1,5 @@
-"""Export a recording for other tools: OpenSense orientations (.sto), joint angles (.csv, .mot), BVH.
+"""Export a recording for other tools: OpenSense orientations (.sto), joint angles (.csv, .mot), BVH, and
+the OpenSim bundle (``opensense``: a folder IMUPlacer and IMU IK run as given, docs/kinematics.md §6).
 
 Why: OpenSim/OpenSense, spreadsheets and animation tools each want their own file, and each silently
 misreads a wrong frame or unit, so every writer here follows ``docs/kinematics.md`` (§3 .sto,

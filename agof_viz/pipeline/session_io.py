@@ -14,7 +14,7 @@ from pathlib import Path
 
 from agof_viz.pipeline.run import Run, RunContext
 from agof_viz.pipeline.views import Outcome
-from agof_viz.recordings.format import EXPORTS, free_session, session_paths
+from agof_viz.recordings.format import EXPORT_SUFFIXES, EXPORTS, free_session, session_paths
 from agof_viz.recordings.writer import RecordingInfo
 
 __all__ = ["UPLOAD_MAX", "UPLOAD_SUFFIXES", "SessionIO", "recording_path", "upload_path"]
@@ -138,7 +138,9 @@ class SessionIO:
             reply("export", Outcome.REFUSED, refused)
             return
         folder = self.recordings.resolve()
-        out = None if source.resolve().parent == folder else folder / EXPORTS  # exports/ beside it
+        out: Path | None = None if source.resolve().parent == folder else folder / EXPORTS  # exports/ there
+        if out is not None and to == "opensense":  # a folder of its own, inside exports/ all the same
+            out = out / (source.with_suffix("").name + EXPORT_SUFFIXES[to])
         reply("export", Outcome.WORKING, f"Exporting {source.name} as {to}…")
 
         def job() -> None:

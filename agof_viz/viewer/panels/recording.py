@@ -32,7 +32,8 @@ class RecordingPanel:
         self.feedback = Feedback(gui, "recording", snap)
         self.export_format = gui.add_dropdown("Export as", EXPORT_FORMATS, initial_value="sto",
                                               hint="sto: OpenSense orientations; csv / mot: joint angles; "
-                                                   "bvh: the two-segment chain")
+                                                   "bvh: the two-segment chain; opensense: the OpenSim "
+                                                   "bundle (a folder IMUPlacer and IMU IK run as given)")
         self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m", visible=False,
                                              hint="the BVH file's length unit (shown for bvh only)")
         self.export = gui.add_button("Export", hint="the recording on the timeline, else the last one "
