@@ -96,9 +96,11 @@ def test_a_left_arm_bundle_names_the_left_bodies(tmp_path):
 
 def stand_in_model(side_bodies: tuple[str, ...] = ("_r", "_l")) -> str:
     """A small full-body-like model with the body and coordinate names of Rajagopal's OpenSense model
-    (pelvis, torso, a leg, both arms: humerus, ulna, radius; arm coordinates locked, pro_sup 0–90°)."""
+    (pelvis, torso, a leg whose patella a coupler constraint drives, both arms: humerus, ulna, radius; arm
+    coordinates locked, pro_sup 0–90°)."""
     bodies = [_body("pelvis", 10.0, 0.0, 0.3), _body("torso", 25.0, 0.3, 0.5),
-              _body("femur_r", 8.0, -0.2, 0.4)]
+              _body("femur_r", 8.0, -0.2, 0.4), _body("tibia_r", 3.0, -0.2, 0.4),
+              _body("patella_r", 0.1, 0.0, 0.0)]
     rest = [(None, (1.0, 0.0, 0.0)), (None, (0.0, 1.0, 0.0))]  # no further rotation
     joints = [_custom_joint("ground_pelvis", "ground_body", "pelvis", (0.0, 0.9, 0.0),
                             [("pelvis_tilt", (0.0, 0.0, 1.0)), ("pelvis_list", (1.0, 0.0, 0.0)),
@@ -110,7 +112,20 @@ def stand_in_model(side_bodies: tuple[str, ...] = ("_r", "_l")) -> str:
                             [_coordinate("lumbar_extension", 0.0, -90.0, 90.0)]),
               _custom_joint("hip_r", "pelvis", "femur_r", (0.0, -0.07, 0.08),
                             [("hip_flexion_r", (0.0, 0.0, 1.0)), *rest],
-                            [_coordinate("hip_flexion_r", 0.0, -30.0, 120.0)])]
+                            [_coordinate("hip_flexion_r", 0.0, -30.0, 120.0)]),
+              _custom_joint("walker_knee_r", "femur_r", "tibia_r", (0.0, -0.4, 0.0),
+                            [("knee_angle_r", (0.0, 0.0, -1.0)), *rest],
+                            [_coordinate("knee_angle_r", 0.0, 0.0, 120.0)]),
+              _custom_joint("patellofemoral_r", "femur_r", "patella_r", (0.05, -0.4, 0.0),
+                            [("knee_angle_r_beta", (0.0, 0.0, 1.0)), *rest],
+                            [_coordinate("knee_angle_r_beta", 0.0, -120.0, 0.0)])]
+    coupler = ('<ConstraintSet name="constraintset"><objects>'
+               '<CoordinateCouplerConstraint name="patella_r"><coupled_coordinates_function>'
+               "<LinearFunction><coefficients>-1 0</coefficients></LinearFunction>"
+               "</coupled_coordinates_function><independent_coordinate_names>knee_angle_r"
+               "</independent_coordinate_names><dependent_coordinate_name>knee_angle_r_beta"
+               "</dependent_coordinate_name></CoordinateCouplerConstraint></objects><groups />"
+               "</ConstraintSet>")
     for s in side_bodies:
         m = -1.0 if s == "_l" else 1.0
         bodies += [_body(f"humerus{s}", 2.0, -0.15, 0.3), _body(f"ulna{s}", 0.6, -0.12, 0.25),
@@ -132,7 +147,7 @@ def stand_in_model(side_bodies: tuple[str, ...] = ("_r", "_l")) -> str:
             '<OpenSimDocument Version="40600"><Model name="stand_in">'
             '<Ground name="ground" /><BodySet name="bodyset"><objects>' + "".join(bodies)
             + '</objects><groups /></BodySet><JointSet name="jointset"><objects>' + "".join(joints)
-            + "</objects><groups /></JointSet></Model></OpenSimDocument>\n")
+            + "</objects><groups /></JointSet>" + coupler + "</Model></OpenSimDocument>\n")
     # the pelvis hangs from ground itself (the helper's frames are on bodies)
     text = text.replace("<socket_parent>/bodyset/ground_body</socket_parent>",
                         "<socket_parent>/ground</socket_parent>")
@@ -151,9 +166,11 @@ def test_the_model_copy_unlocks_exactly_the_sides_arm(tmp_path, side):
     edit = unlock_arm(src, tmp_path / "copy.osim", side)
     coords = _coordinates(tmp_path / "copy.osim")
     arm = {f"arm_flex{s}", f"arm_add{s}", f"arm_rot{s}", f"elbow_flex{s}", f"pro_sup{s}"}
-    assert set(edit.unlocked) == arm and set(edit.locked) == set(coords) - arm
+    assert set(edit.unlocked) == arm and set(edit.locked) == set(coords) - arm - {"knee_angle_r_beta"}
+    assert edit.coupled == ("knee_angle_r_beta",)  # its coupler moves it with the (locked) knee
+    assert coords["knee_angle_r_beta"].findtext("locked") == "false"
     for name, c in coords.items():
-        assert c.findtext("locked") == ("false" if name in arm else "true"), name
+        assert c.findtext("locked") == ("false" if name in arm | {"knee_angle_r_beta"} else "true"), name
     lo, hi = (math.degrees(float(v)) for v in coords[f"pro_sup{s}"].findtext("range").split())  # type: ignore
     assert lo < -45.0 and hi >= 90.0  # supination past the N-pose's palm forward
     assert math.degrees(float(coords[f"arm_flex{s}"].findtext("range").split()[1])) > 90.0  # type: ignore
@@ -228,12 +245,17 @@ def _compare(bundle: Path, rec: Recorded) -> dict[str, tuple[float, float]]:
 
 
 @pytest.mark.slow
-def test_opensim_runs_the_bundle_and_its_ik_is_the_projects_angles(recorded, tmp_path, capsys):
+def test_opensim_runs_the_bundle_and_its_ik_is_the_projects_angles(recorded, tmp_path, monkeypatch,
+                                                                   capsys):
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
     start = time.perf_counter()
     b = _bundle(recorded.session, tmp_path / "bundle", "--run")
     took = time.perf_counter() - start
     log = (b / "opensim.log").read_text(encoding="utf-8")
-    assert "Heading correction computed to be 0 degs" in log and not (Path.cwd() / "imu_ik.xml").exists()
+    assert "Heading correction computed to be 0 degs" in log
+    assert not any((tmp_path / "cwd").iterdir())  # OpenSim's log and results stay in the bundle
+    assert "[info]" not in capsys.readouterr().out  # OpenSim's console chatter is kept from the caller
     figures = _compare(b, recorded)
     print(f"facing {recorded.heading:g}: {took:.1f} s; " + "; ".join(
         f"{c} {own:.2f}° vs limb.py, {truth:.2f}° vs truth" for c, (own, truth) in figures.items()))

@@ -116,7 +116,9 @@ def readme_text(b: Bundle) -> str:
         e = b.edit
         model = (f"{b.model}: a copy of your model. Two sensors on one arm measure only that arm, so "
                  f"the {b.side} arm's coordinates are unlocked ({', '.join(e.unlocked)}) and every other "
-                 f"one is locked at its default value ({len(e.locked)} coordinates); ranges widened so the "
+                 f"one is locked at its default value ({len(e.locked)} coordinates"
+                 + (f"; {', '.join(e.coupled)} follow their coupler constraints" if e.coupled else "")
+                 + "); ranges widened so the "
                  "arm can move as recorded (shoulder flexion past 90 deg, supination past the N-pose): "
                  + ("; ".join(e.widened) if e.widened else "none needed") + ". IMUPlacer registers the "
                  "calibration row to this model's default pose, which should be the N-pose (arm hanging, "

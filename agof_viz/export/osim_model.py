@@ -170,6 +170,9 @@ class ModelEdit:
     unlocked: tuple[str, ...]
     locked: tuple[str, ...]
     widened: tuple[str, ...]
+    coupled: tuple[str, ...] = ()
+    """Coordinates left as they were because a CoordinateCouplerConstraint drives them (Rajagopal's knee
+    ``*_beta``): locking one too would over-constrain the model; they follow their locked driver."""
 
 
 def _joint_child_body(joint: ET.Element) -> str:
@@ -193,13 +196,16 @@ def unlock_arm(source: str | Path, dest: str | Path, side: str) -> ModelEdit:
     """Copy the model ``source`` to ``dest`` with the coordinates of the joints that move ``humerus``,
     ``ulna`` and ``radius`` of ``side`` unlocked (their ranges widened to :data:`WIDE_RANGES_DEG` where
     named there, never narrowed) and every other coordinate locked (at its default value: two sensors on
-    one arm measure nothing else). ValueError when the model has no such body."""
+    one arm measure nothing else) but those a coupler constraint drives. ValueError when the model has no
+    such body."""
     tree = ET.parse(source)
     root = tree.getroot()
     s = suffix(side)
     arm = {b + s for b in ARM_BODIES}
-    unlocked, locked, widened = [], [], []
+    unlocked, locked, widened, coupled = [], [], [], []
     found = set()
+    driven = {(c.findtext("dependent_coordinate_name") or "").strip()
+              for c in root.iter("CoordinateCouplerConstraint")} - {""}
     for joint in root.iter():
         if joint.find("socket_child_frame") is None or joint.find("coordinates") is None:
             continue
@@ -209,6 +215,9 @@ def unlock_arm(source: str | Path, dest: str | Path, side: str) -> ModelEdit:
             found.add(child)
         for coord in joint.find("coordinates").findall("Coordinate"):  # type: ignore[union-attr]
             name = coord.get("name", "")
+            if name in driven and not mine:
+                coupled.append(name)
+                continue
             _set(coord, "locked", "false" if mine else "true")
             (unlocked if mine else locked).append(name)
             if not mine:
@@ -227,4 +236,4 @@ def unlock_arm(source: str | Path, dest: str | Path, side: str) -> ModelEdit:
         raise ValueError(f"{source}: no joint moves humerus{s} (the {side} arm's bodies are named "
                          f"{', '.join(sorted(arm))} in OpenSense's models)")
     tree.write(dest, encoding="UTF-8", xml_declaration=True)
-    return ModelEdit(tuple(unlocked), tuple(locked), tuple(widened))
+    return ModelEdit(tuple(unlocked), tuple(locked), tuple(widened), tuple(coupled))
