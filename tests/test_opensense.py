@@ -225,9 +225,11 @@ def recorded(request, tmp_path_factory) -> Recorded:
     return Recorded(out.with_suffix(".csv"), heading)
 
 
-def _compare(bundle: Path, rec: Recorded) -> dict[str, tuple[float, float]]:
-    """Per angle: RMSE (°) of the IK coordinate against limb.py on the same orientations, and against the
-    simulator's truth."""
+def _compare(bundle: Path, rec: Recorded) -> dict[str, tuple[float, float, float]]:
+    """Per angle: RMSE (°) of the IK coordinate against limb.py on the same orientations, against the
+    simulator's truth, and against the session's own angles file (the live pipeline's, on the elbow
+    constraint's forearm)."""
+    from agof_viz.recordings.reader import load_session
     from agof_viz.sources.simulator import SimConfig, Simulator
 
     header, t, q = read_sto(bundle / "arm.sto")
@@ -239,7 +241,9 @@ def _compare(bundle: Path, rec: Recorded) -> dict[str, tuple[float, float]]:
                                                                            body=IDENTITY))
     own = UpperLimb.pose(limb, q["humerus_r_imu"], q["radius_r_imu"]).angles  # this ground is the body frame
     truth, _, _ = Simulator(SimConfig(heading=rec.heading)).kinematics(tm + float(header["source_t0"]))
-    return {c: (rms(ik[c], own[a]), rms(ik[c], truth[a])) for c, a in (
+    recorded = load_session(rec.session).angles
+    assert np.allclose(recorded.t, tm, atol=1e-9)  # the same rows: from the N-pose on
+    return {c: (rms(ik[c], own[a]), rms(ik[c], truth[a]), rms(ik[c], recorded.angles[a])) for c, a in (
         ("shoulder_elevation_r", "shoulder_elevation"), ("elbow_flex_r", "elbow_flexion"),
         ("pro_sup_r", "elbow_pronation"))}
 
@@ -258,9 +262,10 @@ def test_opensim_runs_the_bundle_and_its_ik_is_the_projects_angles(recorded, tmp
     assert "[info]" not in capsys.readouterr().out  # OpenSim's console chatter is kept from the caller
     figures = _compare(b, recorded)
     print(f"facing {recorded.heading:g}: {took:.1f} s; " + "; ".join(
-        f"{c} {own:.2f}° vs limb.py, {truth:.2f}° vs truth" for c, (own, truth) in figures.items()))
-    for c, (own, truth) in figures.items():
-        assert own < 1.0 and truth < 2.0, (c, own, truth)
+        f"{c} {own:.2f}° vs limb.py, {truth:.2f}° vs truth, {live:.2f}° vs the angles file"
+        for c, (own, truth, live) in figures.items()))
+    for c, (own, truth, live) in figures.items():
+        assert own < 1.0 and truth < 2.0 and live < 1.0, (c, own, truth, live)
 
 
 @pytest.mark.slow

@@ -110,7 +110,8 @@ def readme_text(b: Bundle) -> str:
                  f"(elbow_flex{s}, "
                  f"elbow_carrying{s} locked at the calibration's carrying angle, pro_sup{s}: ISB Z-X'-Y'' of "
                  "the forearm relative to the humerus, pronation positive, 0 = palm forward). Its IK "
-                 "coordinates are the joint angles agof-viz shows (docs/kinematics.md section 2). Its "
+                 "coordinates are agof-viz's joint angles of these orientations (its docs/kinematics.md "
+                 "section 2). Its "
                  "default pose is the arm's pose at the calibration row.")
     else:
         e = b.edit
@@ -132,8 +133,7 @@ Run it (from inside this folder; OpenSim 4.5 or later):
 
     {run_command()}
 
-or with OpenSim's command line: opensim-cmd run-tool {PLACER_SETUP} && opensim-cmd run-tool {IK_SETUP}
-(or: python -m agof_viz.export <recording> --to opensense --run, which also does this).
+(python -m agof_viz.export <recording> --to opensense --run does the same, in this folder).
 
 Files:
   {b.orientations}  sensor orientations (quaternions w,x,y,z, sensor -> ground), time {TIME_BASE};
@@ -141,7 +141,7 @@ Files:
   {b.calibration}  one row at the N-pose (the first row above) and {BASE_IMU}, the trunk frame
       the limb calibration fixed (the identity here): IMUPlacer's base IMU, heading axis {HEADING_AXIS}. Its
       heading correction is 0 by construction; an arm sensor's axis would rotate the arm against the trunk.
-  {model}
+{_wrap(model)}
   {PLACER_SETUP}  IMUPlacer: places the IMU frames on the model from the calibration row,
       writes {b.placed_model}.
   {IK_SETUP}  IMU inverse kinematics over the whole recording ({num(t0)} to {num(t1)} s), writes
@@ -152,6 +152,12 @@ What to expect: {b.motion} has one row per row of {b.orientations}. Two sensors 
 and the forearm only: the trunk is taken as fixed at calibration, so trunk lean or turn afterwards
 shows up as shoulder motion.
 """
+
+
+def _wrap(text: str) -> str:
+    import textwrap
+
+    return textwrap.fill(text, width=100, initial_indent="  ", subsequent_indent="      ")
 
 
 def _limb_for(res: offline.Offline, side: str | None, say: Log) -> UpperLimb:
