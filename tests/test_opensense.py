@@ -294,3 +294,29 @@ def test_a_rajagopal_like_model_runs_as_given_with_its_arm_unlocked(recorded, tm
     print(f"stand-in model: elevation {elev:.2f}°, elbow flexion {flex:.2f}°, pronation {pro:.2f}° "
           "vs limb.py")
     assert elev < 1.0 and flex < 1.0 and pro < 1.0  # measured 0.10°, 0.26°, 0.23° (README)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_either_arms_ik_reproduces_limb_py_on_exact_orientations(tmp_path, side):
+    """Exact sensor orientations (no filter) over wide ranges — elevation to −95°, flexion to 120°,
+    pronation ±80° — on either arm (the left model mirrored): OpenSim's IK and limb.py agree to within
+    what the solver's accuracy leaves."""
+    pytest.importorskip("opensim", reason="OpenSim's Python package (pip install opensim) runs the bundle")
+    s = make_session(tmp_path, "arm", side=side)
+    b = _bundle(s.path, tmp_path / "bundle", "--run")
+    _, tm, ik = read_mot(b / "arm.ik.mot")
+    x = "_l" if side == "left" else "_r"
+    assert tm.size == s.t.size
+    lock = s.pose.unreliable["shoulder_plane"]
+    errors = {}
+    for c, a in (("shoulder_elevation", "shoulder_elevation"), ("elbow_flex", "elbow_flexion"),
+                 ("pro_sup", "elbow_pronation"), ("shoulder_plane", "shoulder_plane"),
+                 ("shoulder_axial", "shoulder_axial")):
+        keep = ~lock if a in ("shoulder_plane", "shoulder_axial") else np.ones(tm.size, bool)
+        errors[c] = rms(ik[c + x][keep], s.pose.angles[a][keep])
+    print(side, {c: round(e, 2) for c, e in errors.items()})
+    # this motion's carrying angle swings ±5°, which the model (locked at the N-pose's) cannot follow: IK
+    # spreads that misfit over the shoulder (most into axial rotation); a real elbow's hardly changes
+    # (the same motion with the carrying angle held at 0: every angle within 0.04°, measured once)
+    assert max(errors.values()) < 2.5 and errors["elbow_flex"] < 0.5 and errors["pro_sup"] < 0.5, errors

@@ -172,6 +172,28 @@ def _limb_for(res: offline.Offline, side: str | None, say: Log) -> UpperLimb:
     return limb
 
 
+def default_pose(limb: UpperLimb, upper: np.ndarray, fore: np.ndarray) -> dict[str, float]:
+    """The own model's default pose: the angles ``limb.py`` reads on the calibration row (``upper[0]``,
+    ``fore[0]``, sensor → the bundle's ground). In the N-pose the shoulder is at its gimbal lock, where
+    only plane + axial is defined; the split is taken from the first row the arm is raised out of the lock
+    (its plane of elevation), so that IK, which follows the motion continuously from this pose, leaves
+    the lock on ISB's branch (elevation ≤ 0) instead of the equivalent (plane + 180°, −elevation,
+    axial + 180°)."""
+    from agof_viz.export.osim_model import ANGLE_OF
+    from agof_viz.limb import GIMBAL_MARGIN
+
+    at = UpperLimb(limb.side, limb.upper_arm_length, limb.forearm_length, limb.hand_length,
+                   dataclasses.replace(limb.calibration, body=IDENTITY)).pose(upper, fore).angles  # type: ignore[arg-type]
+    default = {c: float(at[ANGLE_OF[c]][0]) for c in OWN_COORDINATES}
+    out = np.flatnonzero(np.abs(at["shoulder_elevation"]) > GIMBAL_MARGIN)
+    if abs(default["shoulder_elevation"]) < GIMBAL_MARGIN and out.size:
+        turn = default["shoulder_plane"] + default["shoulder_axial"]
+        plane = float(at["shoulder_plane"][out[0]])
+        default["shoulder_plane"] = plane
+        default["shoulder_axial"] = (turn - plane + 180.0) % 360.0 - 180.0
+    return default
+
+
 def write_bundle(recording: str | Path, dest: Path, *, model: str | Path | None = None,
                  side: str | None = None,
                  log: Log, refilter: bool = False, params: AgofParams | None = None) -> Bundle:
@@ -215,11 +237,7 @@ def write_bundle(recording: str | Path, dest: Path, *, model: str | Path | None 
         facing = facing_of(cal.body)
     if model is None:
         # the segments in this ground are the sensors times the offsets (the ground is the body frame)
-        at = UpperLimb(limb.side, limb.upper_arm_length, limb.forearm_length, limb.hand_length,
-                       dataclasses.replace(cal, body=IDENTITY)).pose(upper[:1], fore[:1]).angles
-        from agof_viz.export.osim_model import ANGLE_OF
-
-        default = {c: float(at[ANGLE_OF[c]][0]) for c in OWN_COORDINATES}
+        default = default_pose(limb, upper, fore)
         model_name, edit = f"{name}.arm{s}.osim", None
         arm = ArmModel(limb.side, limb.upper_arm_length, limb.forearm_length, default)
         (dest / model_name).write_text(own_model_xml(arm), encoding="utf-8")

@@ -64,10 +64,16 @@ def _frame(name: str, parent: str, translation: tuple[float, float, float]) -> s
             "</PhysicalOffsetFrame>")
 
 
-def _coordinate(name: str, default: float, lo: float, hi: float, locked: bool = False) -> str:
-    """A rotational coordinate (degrees in, radians in the file); clamped so IK stays on its branch."""
+def _coordinate(name: str, default: float, lo: float, hi: float, locked: bool = False,
+                clamped: bool = True) -> str:
+    """A rotational coordinate (degrees in, radians in the file). The own model clamps only the
+    shoulder's elevation, to ISB's branch (−180…0°): unclamped, IK leaves a rest at the side on the
+    equivalent (plane + 180°, −elevation, axial + 180°) as often as not (measured on the simulated
+    session: 36° RMSE of elevation, all sign). A bound at ±180° on the others would stop IK turning past
+    it (limb.py wraps there instead), so they are not clamped."""
     return (f'<Coordinate name="{name}"><default_value>{math.radians(default)!r}</default_value>'
-            f"<range>{math.radians(lo)!r} {math.radians(hi)!r}</range><clamped>true</clamped>"
+            f"<range>{math.radians(lo)!r} {math.radians(hi)!r}</range>"
+            f"<clamped>{'true' if clamped else 'false'}</clamped>"
             f"<locked>{'true' if locked else 'false'}</locked></Coordinate>")
 
 
@@ -129,19 +135,19 @@ def own_model_xml(arm: ArmModel, name: str = "agof_arm") -> str:
         f"shoulder{s}", "torso", f"humerus_elevation{s}", (0.0, 0.0, 0.17 * m),
         [(n["shoulder_plane"], (0.0, m, 0.0)), (n["shoulder_elevation"], (m, 0.0, 0.0)),
          (None, (0.0, 0.0, 1.0))],
-        [_coordinate(n["shoulder_plane"], d["shoulder_plane"], -180.0, 180.0),
+        [_coordinate(n["shoulder_plane"], d["shoulder_plane"], -180.0, 180.0, clamped=False),
          _coordinate(n["shoulder_elevation"], d["shoulder_elevation"], -180.0, 0.0)])
     axial = _custom_joint(
         f"shoulder_axial{s}", f"humerus_elevation{s}", f"humerus{s}", (0.0, 0.0, 0.0),
         [(n["shoulder_axial"], (0.0, m, 0.0)), (None, (1.0, 0.0, 0.0)), (None, (0.0, 0.0, 1.0))],
-        [_coordinate(n["shoulder_axial"], d["shoulder_axial"], -180.0, 180.0)])
+        [_coordinate(n["shoulder_axial"], d["shoulder_axial"], -180.0, 180.0, clamped=False)])
     elbow = _custom_joint(
         f"elbow{s}", f"humerus{s}", f"radius{s}", (0.0, -lu, 0.0),
         [(n["elbow_flex"], (0.0, 0.0, 1.0)), (n["elbow_carrying"], (m, 0.0, 0.0)),
          (n["pro_sup"], (0.0, m, 0.0))],
-        [_coordinate(n["elbow_flex"], d["elbow_flex"], -90.0, 180.0),
+        [_coordinate(n["elbow_flex"], d["elbow_flex"], -90.0, 180.0, clamped=False),
          _coordinate(n["elbow_carrying"], carrying, carrying - 1.0, carrying + 1.0, locked=True),
-         _coordinate(n["pro_sup"], d["pro_sup"], -180.0, 180.0)])
+         _coordinate(n["pro_sup"], d["pro_sup"], -180.0, 180.0, clamped=False)])
     weld = ('<WeldJoint name="ground_torso"><socket_parent_frame>ground_offset</socket_parent_frame>'
             "<socket_child_frame>torso_offset</socket_child_frame><frames>"
             f"{_frame('ground_offset', '/ground', (0.0, 1.4, 0.0))}"
