@@ -316,9 +316,9 @@ def export_opensense(recording: str | Path, out: str | Path | None, *, model: st
     dest = Path(out) if out is not None else default_output(recording, "opensense")
     if dest.exists() and not dest.is_dir():
         raise ValueError(f"{dest} is a file: the OpenSim bundle is a folder")
-    for stale in (dest.glob("*.mot") if dest.is_dir() else ()):  # an earlier run's result is not this one's
-        stale.unlink()
     b = write_bundle(recording, dest, model=model, side=side, log=log, refilter=refilter, params=params)
+    for stale in (b.motion, b.motion + "_orientationErrors.sto"):  # an earlier run's: not of these files
+        (dest / stale).unlink(missing_ok=True)
     log(f"{b.name}: OpenSim bundle in {dest}: {', '.join(sorted(p.name for p in dest.iterdir()))}")
     if run:
         r = run_bundle(dest, b.motion)
