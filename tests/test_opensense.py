@@ -269,9 +269,8 @@ def test_opensim_runs_the_bundle_and_its_ik_is_the_projects_angles(recorded, tmp
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("recorded", [0.0], indirect=True, ids=["facing-north"])  # one facing: same ground
 def test_a_rajagopal_like_model_runs_as_given_with_its_arm_unlocked(recorded, tmp_path):
-    if recorded.heading != 0.0:
-        pytest.skip("one facing is enough for the user-model path (the ground is the same)")
     src = tmp_path / "Rajagopal_like.osim"
     src.write_text(stand_in_model(), encoding="utf-8")
     b = _bundle(recorded.session, tmp_path / "bundle", "--model", str(src), "--run")
