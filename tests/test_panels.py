@@ -483,9 +483,9 @@ def test_a_recording_opens_on_the_timeline_refilters_and_exports(rig: Rig) -> No
     assert header["time_base"] == "seconds since the recording's first sample (the timeline's 0)"
     assert 0.0 < t[0] < 5.0 and t[-1] == pytest.approx(rig.snap().timeline.duration, abs=0.05)
 
-    assert "opensense" in rec.export_format.options  # the OpenSim bundle: a folder, inside exports/ too
+    assert "OpenSim bundle" in rec.export_format.options  # --to opensense: a folder, inside exports/ too
     before = {p for p in rig.recordings.parent.rglob("*")}
-    rec.export_format.value = "opensense"
+    rec.export_format.value = "OpenSim bundle"
     click(rec.export)
     assert rig.shows(lambda p: "Exported trial.opensense" in p.recording.export_feedback.content, 20.0), \
         rec.export_feedback.content

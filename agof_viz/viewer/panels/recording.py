@@ -15,6 +15,9 @@ from agof_viz.pipeline import Pipeline, Snapshot, recording_path
 from agof_viz.recordings.format import EXPORTS, free_session, session_paths
 from agof_viz.viewer.panels.base import Feedback, md, on_change, on_click, show
 
+EXPORT_LABELS = {"opensense": "OpenSim bundle"}
+"""The Export as dropdown's words for a format whose code is not what a user looks for."""
+
 
 class RecordingPanel:
     """Recording name, Start/Stop, the state; Export as, BVH units (for bvh), Export and the answers."""
@@ -30,10 +33,11 @@ class RecordingPanel:
         self.stop = gui.add_button("Stop recording")
         self.status = gui.add_markdown("not recording")
         self.feedback = Feedback(gui, "recording", snap)
-        self.export_format = gui.add_dropdown("Export as", EXPORT_FORMATS, initial_value="sto",
+        labels = tuple(EXPORT_LABELS.get(f, f) for f in EXPORT_FORMATS)
+        self.export_format = gui.add_dropdown("Export as", labels, initial_value="sto",
                                               hint="sto: OpenSense orientations; csv / mot: joint angles; "
-                                                   "bvh: the two-segment chain; opensense: the OpenSim "
-                                                   "bundle (a folder IMUPlacer and IMU IK run as given)")
+                                                   "bvh: the two-segment chain; OpenSim bundle: a folder "
+                                                   "IMUPlacer and IMU IK run as given (--to opensense)")
         self.export_units = gui.add_dropdown("BVH units", ("m", "cm"), initial_value="m", visible=False,
                                              hint="the BVH file's length unit (shown for bvh only)")
         self.export = gui.add_button("Export", hint="the recording on the timeline, else the last one "
@@ -44,8 +48,12 @@ class RecordingPanel:
         on_click(self.export, self._export)
         on_change(self.export_format, self._show_units)
 
+    def export_choice(self) -> str:
+        """The format the Export as dropdown names (its words are :data:`EXPORT_LABELS`')."""
+        return {EXPORT_LABELS.get(f, f): f for f in EXPORT_FORMATS}[self.export_format.value]
+
     def _show_units(self) -> None:
-        self.export_units.visible = self.export_format.value == "bvh"
+        self.export_units.visible = self.export_choice() == "bvh"
 
     def next_name(self) -> str:
         """A new free session name: the time now, ``-2``, … when that is taken."""
@@ -71,7 +79,7 @@ class RecordingPanel:
         self.feedback.asked()
 
     def _export(self) -> None:
-        self.pipeline.export(self.export_format.value, units=self.export_units.value)
+        self.pipeline.export(self.export_choice(), units=self.export_units.value)
         self.export_feedback.asked()
 
     def refresh(self, snap: Snapshot) -> None:
