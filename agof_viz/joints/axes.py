@@ -303,7 +303,9 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
         a2 = in2.mean(axis=0)
         return a1, a2 / np.linalg.norm(a2), 1.0, None
 
-    # the first fit searches from several starts; later ones start from the last answer, used or not
+    # without a warm start the fit searches from several starts (the tracker gives none until its lock is
+    # confirmed: a first fit on motion that moved one degree of freedom at a time can land in another
+    # minimum, 72° off on rig 2d/196, which fits started only from it would keep)
     starts = [warm] if warm is not None else list(ELBOW_STARTS)
     if warm is None and hint2 is not None:
         h = _sph_of(hint2 / np.linalg.norm(hint2))
@@ -311,9 +313,13 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     # a warm start is near its answer: a few evaluations do (the fit runs in the pipeline thread)
     xs, costs = _fit_elbow(rel, wrel, starts, AXIS_EVALS if warm is not None else None)
     best = int(np.argmin(costs))
+    tied = [k for k in range(costs.size) if costs[k] <= HINT_TIE * costs[best]]
     if hint2 is not None:
-        tied = [k for k in range(costs.size) if costs[k] <= HINT_TIE * costs[best]]
         best = max(tied, key=lambda k: abs(float(_sph(xs[k, 2:]) @ hint2)))
+    elif any(min(abs(float(_sph(xs[k, :2]) @ _sph(xs[best, :2]))),
+                 abs(float(_sph(xs[k, 2:]) @ _sph(xs[best, 2:])))) < math.cos(AXES_APART) for k in tied):
+        # another pair of axes fits as well and nothing tells them apart: neither is the joint's (yet)
+        return np.full(3, np.nan), np.full(3, np.nan), math.nan, xs[best].copy()
     x = xs[best].copy()
     rms = float(np.sqrt(np.mean(_elbow_residual(x, rel, wrel, 0.0) ** 2)))
     a1, a2 = _sph(x[:2]), _sph(x[2:])
@@ -323,6 +329,8 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     return a1, a2, c, x
 
 
+AXES_APART = math.radians(20.0)
+"""rad: two fits whose flexion or pronation axes are this far apart (sign aside) are different answers."""
 HEADING_SEARCH = 10
 """Degrees between the trial headings of the axes' heading search (while acquiring)."""
 SEARCH_SHARP = 4.0

@@ -132,6 +132,9 @@ class _Window:
 
 HINGE_STEADY = math.radians(1.0)
 """rad: a hinge fit this close to the last one lets the next wait twice as long (to ``REFIT_MAX``)."""
+RATE_DERIVATIVE = 0.02
+"""s: the lever fit takes ω̇ as the gyros' central difference over ± this (a 40 ms span: its noise a tenth of
+a one-sample difference's at 200 Hz, and 94 % of a 5 Hz motion's ω̇ kept)."""
 LEVER_TURN = 0.3
 """rad/s: the RMS rate a sensor needs over the fit's rows for its lever arm to be fitted."""
 
@@ -400,20 +403,33 @@ class JointTracker:
         if vals[1] < QUICK_PLANAR * vals[2]:
             self._quick.axis = vecs[:, 2].copy()
 
-    def _rows(self, rate: float) -> FloatArray:
-        """The window's rows decimated to about ``rate`` Hz."""
+    def _rows(self, rate: float, derivative: float | None = None) -> FloatArray:
+        """The window's rows decimated to about ``rate`` Hz; with ``derivative`` (s), their ω̇ (columns 13:19)
+        by central differences of the gyros over ± that span instead of the kernel's own (a difference of
+        successive samples, whose noise at 200 Hz is √2·σ/5 ms: as large as the motion's ω̇, and noise in a
+        regressor biases a least-squares fit — the lever arms came out ~12 cm off on noisy rigs, 1 cm on
+        noise-free ones)."""
         from agof_viz.joints.levers import median_period
 
-        rows = self._window.rows
-        if rows.shape[0] < 2:
-            return rows
-        period = median_period(rows[:, 0])
-        return rows[:: max(1, round(1.0 / (rate * period))) if period > 0 else 1]
+        full = self._window.rows
+        if full.shape[0] < 2:
+            return full
+        period = median_period(full[:, 0])
+        idx = np.arange(0, full.shape[0], max(1, round(1.0 / (rate * period))) if period > 0 else 1)
+        rows = full[idx]
+        if derivative is not None and period > 0:
+            half = max(1, round(derivative / period))
+            lo, hi = idx - half, idx + half
+            ok = (lo >= 0) & (hi < full.shape[0])
+            rows[:, 13:19] = np.nan  # (rows is a copy: fancy indexing)
+            span = full[hi[ok], 0] - full[lo[ok], 0]
+            rows[ok, 13:19] = (full[hi[ok], 1:7] - full[lo[ok], 1:7]) / span[:, None]
+        return rows
 
     def _fit_levers(self) -> None:
         from agof_viz.joints.levers import lever_rows  # compiled: the row selection cost more than the fit
 
-        rows = self._rows(FIT_RATE)
+        rows = self._rows(FIT_RATE, derivative=RATE_DERIVATIVE)
         if rows.shape[0] < 2:
             return
         a1, w1, dw1, a2, w2, dw2, motion = lever_rows(rows)
@@ -481,12 +497,15 @@ class JointTracker:
             # carry its heading error (tens of degrees, an elbow's first axis turned with it), and the
             # filter, meeting them at every sample, would hold that heading
             return
-        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, self._warm, self._hint2)
+        # from the last answer once the lock is confirmed (the axes with it); until then a fresh search, which
+        # also finds when two pairs of axes fit alike
+        warm = self._warm if self.state[S_STATUS] == CONVERGED else None
+        fit = fit_axes(rel, rows[:, 1:4], rows[:, 4:7], self.dof, warm, self._hint2)
         if fit is None:
             return
-        a1, a2, c, self._warm = fit
-        if np.all(np.isfinite(a1)):
-            self.axis1, self.axis2, self.carrying = a1, a2, c
+        # NaN axes: the window's rows do not tell the joint's axes (they fit no elbow, or two pairs fit
+        # alike): the last fit's no longer stand either
+        self.axis1, self.axis2, self.carrying, self._warm = fit
 
 
 
