@@ -44,6 +44,9 @@ def _setup(path: Path) -> dict[str, str]:
 def test_the_setup_files_name_the_data_time_range_base_imu_and_heading(tmp_path, facing):
     s = make_session(tmp_path, "arm", facing=facing)
     b = _bundle(s.path, tmp_path / "bundle")
+    readme = " ".join((b / README).read_text(encoding="utf-8").split())
+    # which rows to trust: the stretches without data, and (no magnetometer here) the 6D headings' drift
+    assert "sent nothing for more than 0.5 s: none" in readme and "no magnetometer" in readme, readme
     placer, ik = _setup(b / PLACER_SETUP), _setup(b / IK_SETUP)
     _, t, quats = read_sto(b / ik["orientations_file"])
     _, tc, cal = read_sto(b / placer["orientation_file_for_calibration"])

@@ -40,6 +40,7 @@ from agof_viz.export.osim_model import OWN_COORDINATES, ArmModel, ModelEdit, own
 from agof_viz.export.sto import read_sto, write_sto
 from agof_viz.filters.agof import AgofParams
 from agof_viz.limb import UpperLimb
+from agof_viz.validity import STALE_AFTER
 
 PLACER_SETUP = "imu_placer.xml"
 IK_SETUP = "imu_ik.xml"
@@ -69,6 +70,8 @@ class Bundle:
     """The compass bearing the subject faced at the limb calibration (None: no magnetometer reference)."""
     edit: ModelEdit | None
     """What was changed in a user's model (None: the project's own model)."""
+    invalid_stretches: str = "none"
+    """The orientations' stretches without data (the ``.sto`` header's ``invalid_stretches``)."""
 
 
 def _xml(tag: str, fields: dict[str, str]) -> str:
@@ -98,6 +101,21 @@ def run_command() -> str:
     """The one command that runs a bundle, from inside its folder (OpenSim's Python package)."""
     return (f"python -c \"import opensim as o; o.IMUPlacer('{PLACER_SETUP}').run(False); "
             f"o.IMUInverseKinematicsTool('{IK_SETUP}').run(False)\"")
+
+
+def _trust(b: Bundle) -> str:
+    """What the bundle's README says of the rows that cannot be trusted, and why."""
+    text = (f"Stretches where a sensor sent nothing for more than {STALE_AFTER:g} s: {b.invalid_stretches} "
+            "(its last orientation is held there, and so are the angles IK finds). With the arm hanging "
+            "the shoulder is at its gimbal lock: only the sum of its plane of elevation and axial rotation "
+            "is defined, and as the arm leaves the side in another plane IK's elevation may lag for a moment "
+            "(agof-viz's docs/kinematics.md section 6).")
+    if b.facing is None:
+        text += (" This recording has no magnetometer: each orientation is its own sensor's 6D filter's, "
+                 "whose heading drifts with its gyro's bias, and the two drift apart, so the angles IK "
+                 "finds drift with them over minutes. agof-viz's own joint angles (the angles file, --to "
+                 "csv or mot) rest on the elbow constraint instead, with a validity column per angle.")
+    return text
 
 
 def readme_text(b: Bundle) -> str:
@@ -151,6 +169,9 @@ Files:
 What to expect: {b.motion} has one row per row of {b.orientations}. Two sensors measure the upper arm
 and the forearm only: the trunk is taken as fixed at calibration, so trunk lean or turn afterwards
 shows up as shoulder motion.
+
+Which rows to trust ({b.motion} carries no validity of its own):
+{_wrap(_trust(b))}
 """
 
 
@@ -249,7 +270,8 @@ def write_bundle(recording: str | Path, dest: Path, *, model: str | Path | None 
             + (f"; widened {'; '.join(edit.widened)}" if edit.widened else ""))
     stem = Path(model_name).stem
     b = Bundle(dest, name, limb.side, model_name, f"{stem}.placed.osim", sto.name, calibration,
-               f"{name}.ik.mot", (float(t[0]), float(t[-1])), facing, edit)
+               f"{name}.ik.mot", (float(t[0]), float(t[-1])), facing, edit,
+               header.get("invalid_stretches", "none"))
     (dest / PLACER_SETUP).write_text(placer_xml(b), encoding="utf-8")
     (dest / IK_SETUP).write_text(ik_xml(b), encoding="utf-8")
     (dest / README).write_text(readme_text(b), encoding="utf-8")
