@@ -149,7 +149,7 @@ def _axis_jacobian(rel, w1, w2, a1, a2, c, dof, rate):
         for j in range(3):
             for k in range(3):
                 h[j, k] = sign * (v[j] * a1[k] - (av if j == k else 0.0))
-        return _axis_residual(rel, w1, w2, a1, a2, c, dof, rate), h
+        return (_cross(u - w1, a1) if rate else _cross(a1, b)), h
     out = np.zeros(3)
     if rate:  # e = n·x / ‖n‖, n = a₁ × b, x = u − w₁
         n = _cross(a1, b)
