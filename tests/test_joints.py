@@ -302,3 +302,41 @@ def test_the_joint_constraints_jacobian_is_their_residuals_derivative(dof, rate)
             minus = _axis_residual(_qmul(_qexp(-d), rel), w1, w2, a1, a2, 0.1, dof, rate)
             numeric[:, k] = (plus - minus) / 2e-6
         assert np.allclose(h, numeric, atol=1e-7), (h, numeric)
+
+
+def test_a_converged_lock_whose_axes_are_dropped_is_no_longer_converged():
+    """A converged hinge or elbow lock stays so only while its axes are fitted: when a refit finds that the
+    window's rows fit no joint (or two pairs of axes alike) and drops them, the lock is unconfirmed."""
+    from agof_viz.joints import JointParams
+    from agof_viz.joints.grid import _grid_measure, _grid_summary
+    from agof_viz.joints.kernel import (
+        CONVERGED,
+        S_EVIDENCE,
+        S_NIS,
+        S_NIS_TIME,
+        S_P,
+        S_REL,
+        S_STARTED,
+        S_STATUS,
+        TRACKING,
+        _check_lock,
+        new_state,
+    )
+
+    p = JointParams().pack()
+    q, vert = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+
+    def converged_lock() -> np.ndarray:
+        s = new_state()
+        for _ in range(50):  # the grid sure of δ = 0, the lock's heading
+            _grid_measure(s, p, 0.0, math.radians(2.0) ** 2, 1.0)
+        _grid_summary(s, p)
+        s[S_REL:S_REL + 4] = q
+        s[S_P:S_P + 9] = (np.eye(3) * math.radians(0.5) ** 2).ravel()
+        s[S_STARTED], s[S_STATUS], s[S_NIS], s[S_NIS_TIME], s[S_EVIDENCE] = 1.0, CONVERGED, 0.5, 60.0, 60.0
+        return s
+
+    kept, dropped = converged_lock(), converged_lock()
+    _check_lock(kept, p, q, q, vert, True)
+    _check_lock(dropped, p, q, q, vert, False)
+    assert kept[S_STATUS] == CONVERGED and dropped[S_STATUS] == TRACKING

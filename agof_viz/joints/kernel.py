@@ -336,7 +336,7 @@ def _heading_var(s, vert):
 def _check_lock(s, p, q1, q2, vert, modelled):
     """After each measurement: confirm, keep, move or drop the lock (see the module's docstring).
     ``modelled``: the joint's model is whole (a hinge's or an elbow's axes fitted; a ball joint has none):
-    only then can a lock be confirmed."""
+    only then can a lock be confirmed, or stay so (axes dropped by a refit leave it unconfirmed)."""
     delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
     ratio = _lock_ratio(s, p, delta)
     s[S_RATIO] = ratio
@@ -357,7 +357,8 @@ def _check_lock(s, p, q1, q2, vert, modelled):
     # that stops telling headings apart, its measurements spread by the frames' drift, is no evidence
     # against the lock)
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
-        keep = var < (1.2 * sig) ** 2 and ratio >= -0.5 * need and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM]
+        keep = (modelled and var < (1.2 * sig) ** 2 and ratio >= -0.5 * need
+                and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM])
         s[S_STATUS] = CONVERGED if keep else TRACKING
     elif (modelled and var < sig**2 and ratio >= need
           and s[S_EVIDENCE] >= p[P_CONFIRM_EVIDENCE]
