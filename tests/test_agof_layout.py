@@ -144,7 +144,9 @@ def test_the_kernel_stamp_covers_every_module_the_kernel_compiles_in():
 
 
 def test_a_stale_stamp_empties_the_cache(tmp_path, monkeypatch):
-    """drop_stale empties numba's on-disk cache of the functions it is given: the next load compiles."""
+    """drop_stale empties numba's on-disk cache of the functions it is given unless the stamp file beside
+    it holds the sources' stamp: the next load compiles. The stamp lives in that file, not in a compiled
+    constant, so it is checked whichever of the sources changed."""
     (tmp_path / "stamped_probe.py").write_text(
         "from numba import njit\n\n\n@njit(cache=True)\ndef plus_one(x):\n    return x + 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -152,10 +154,17 @@ def test_a_stale_stamp_empties_the_cache(tmp_path, monkeypatch):
     assert probe.plus_one(1) == 2  # compiled and saved
     probe = importlib.reload(probe)
     assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 1
-    assert not jit.drop_stale(lambda: 7, 7, [probe])  # the stamp agrees: kept
+    assert jit.drop_stale("probe", 7, [probe])  # no stamp yet: emptied, to be sure, and 7 written
+    stamp = tmp_path / "__pycache__" / "probe.sources-stamp"
+    assert stamp.read_text().strip() == "7"
+    probe = importlib.reload(probe)
+    assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 0  # compiled again
+    probe = importlib.reload(probe)
+    assert not jit.drop_stale("probe", 7, [probe])  # the stamp agrees: kept
     probe = importlib.reload(probe)
     assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 1
-    assert jit.drop_stale(lambda: 7, 8, [probe])  # compiled from other sources: emptied
+    assert jit.drop_stale("probe", 8, [probe])  # compiled from other sources: emptied
     probe = importlib.reload(probe)
     assert probe.plus_one(1) == 2 and sum(probe.plus_one.stats.cache_hits.values()) == 0
+    assert stamp.read_text().strip() == "8"
     sys.modules.pop("stamped_probe", None)

@@ -5,17 +5,20 @@ Why the check: numba's cache follows each function's own file. The kernel is spl
 (:mod:`~agof_viz.filters.linalg`, :mod:`~agof_viz.filters.phases`, :mod:`~agof_viz.filters.selection`,
 :mod:`~agof_viz.filters.kernel`) and compiles in the slot offsets and option codes of others
 (:mod:`~agof_viz.filters.params`, :mod:`~agof_viz.filters.state`) and the rotations of
-:mod:`agof_viz.quaternion`; an edit there leaves ``step`` in the cache as it was. So the kernel compiles
-in one more constant, a checksum of all these sources (:func:`sources_stamp`); at import,
-:func:`drop_stale` compares the cached one with the files as they are and, where they differ, empties the
-cache of every kernel function, which then compiles afresh.
+:mod:`agof_viz.quaternion`; an edit there leaves ``step`` in the cache as it was. So a checksum of all
+these sources (:func:`sources_stamp`) is kept in a file beside numba's cache; at import,
+:func:`drop_stale` compares it with the files as they are and, where they differ, empties the cache of
+every kernel function, which then compiles afresh. (The stamp was once a compiled function's constant:
+an edit of that function's own file made numba recompile it with the new stamp, so the other files'
+stale caches were kept — an edit of the joint kernel and its slot layout together served a grid compiled
+for the old slots.)
 """
 
 from __future__ import annotations
 
 import types
 import zlib
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 from numba.core.cpu import CPUTargetOptions
@@ -46,14 +49,29 @@ def dispatchers(modules: Iterable[types.ModuleType]) -> list[CPUDispatcher]:
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == m.__name__]
 
 
-def drop_stale(compiled_stamp: Callable[[], int], stamp: int, modules: Iterable[types.ModuleType]) -> bool:
-    """Empty numba's cache of the modules' compiled functions when ``compiled_stamp()`` (a compiled
-    function that returns the stamp it was compiled with) is not ``stamp``; True when it did. Runs before
-    any kernel function is called, so none has loaded a stale version yet."""
-    if compiled_stamp() == stamp:
+def drop_stale(name: str, stamp: int, modules: Iterable[types.ModuleType]) -> bool:
+    """Empty numba's cache of the modules' compiled functions unless the stamp file ``name`` beside it
+    holds ``stamp`` (the sources the cache was compiled from), then write ``stamp`` there; True when it
+    emptied. Runs before any kernel function is called, so none has loaded a stale version yet. Without
+    a writable cache (numba then compiles in memory) nothing is kept, so nothing can be stale."""
+    caches = [d._cache for d in dispatchers(modules)  # numba's own attribute: without it, nothing to empty
+              if hasattr(getattr(d, "_cache", None), "flush")]
+    if not caches:
         return False
-    for d in dispatchers(modules):
-        cache = getattr(d, "_cache", None)  # numba's own attribute; without it there is nothing to empty
-        if cache is not None and hasattr(cache, "flush"):
-            cache.flush()
+    where = getattr(caches[0], "_cache_path", None)
+    path = Path(str(where)) / f"{name}.sources-stamp" if where else None
+    try:
+        if path is not None and path.read_text().strip() == str(stamp):
+            return False
+    except OSError:
+        pass  # none yet (a fresh cache, or one an older version wrote): emptied, to be sure
+    for cache in caches:
+        cache.flush()
+    if path is None:  # nowhere to keep the stamp (another numba): emptied at every import, never stale
+        return True
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"{stamp}\n")
+    except OSError:
+        pass  # a read-only install: numba cannot save there either
     return True

@@ -144,10 +144,4 @@ SOURCES = (quaternion, layout, jit, params, state, linalg, phases, selection, sy
 SOURCES_STAMP = jit.sources_stamp(SOURCES)
 
 
-@njit(**KERNEL)
-def compiled_stamp():
-    """The :data:`SOURCES_STAMP` this kernel was compiled with."""
-    return SOURCES_STAMP
-
-
-jit.drop_stale(compiled_stamp, SOURCES_STAMP, (linalg, phases, selection, sys.modules[__name__]))
+jit.drop_stale("agof-kernel", SOURCES_STAMP, (linalg, phases, selection, sys.modules[__name__]))
