@@ -178,6 +178,45 @@ def test_rest_detector_and_bias_learned_only_at_rest():
     assert np.array_equal(r.bias[n_still + 60:], np.tile(r.bias[n_still + 60], (240, 1)))
 
 
+def test_a_noisy_board_at_rest_is_found_at_rest_and_its_bias_learned():
+    """A consumer board's gyro noise (1 °/s per axis and sample at 200 Hz, 0.017 rad/s) put every raw
+    reading about as far from ω̄ as ``rest_gyr`` (2 °/s over three axes): the rest broke before
+    ``rest_time`` and no bias was learned. Judged on the reading low-passed against its noise, the rest
+    holds and the bias (0.8 °/s) is learned to within a fifth (ω̄'s own noise); on the raw reading
+    (``rest_noise_tau=0``) it is not."""
+    rng = np.random.default_rng(5)
+    rate, n = 200.0, 1600
+    bias = np.radians([0.5, -0.6, 0.2])
+    t = np.arange(n) / rate
+    gyr = bias + rng.normal(0.0, 0.017, (n, 3))
+    acc = np.tile(qt.rotate_inverse(Q_TRUE, [0.0, 0.0, G]), (n, 1)) + rng.normal(0.0, 0.1, (n, 3))
+    learned = {}
+    for tau in (AgofParams().rest_noise_tau, 0.0):
+        r = agof_batch(t, gyr, acc, None, AgofParams(rest_noise_tau=tau))
+        learned[tau] = (float(np.mean(r.rest[n // 2:])), float(np.linalg.norm(r.bias[-1] - bias)))
+    share, error = learned[AgofParams().rest_noise_tau]
+    assert share > 0.95 and error < 0.2 * np.linalg.norm(bias)
+    raw_share, raw_error = learned[0.0]
+    assert raw_share < 0.2 and raw_error > 0.5 * np.linalg.norm(bias)
+
+
+def test_a_slow_turn_at_constant_speed_is_no_rest():
+    """A turn about the vertical at 3 °/s, steady: ω − ω̄ is only noise and the accelerometer sees gravity
+    alone, so the deviation tests pass — learned as the bias, the turn would vanish from the estimate. ω̄
+    above ``rest_turn_max`` says it is a turn: no rest, no bias learned, the heading follows the turn."""
+    rate, n = 100.0, 2000
+    t = np.arange(n) / rate
+    w = np.radians(3.0)
+    gyr = np.tile([0.0, 0.0, w], (n, 1))
+    acc = np.tile([0.0, 0.0, G], (n, 1))
+    r = agof_batch(t, gyr, acc, None, AgofParams(init_window=0.0))
+    assert not r.rest.any() and np.linalg.norm(r.bias[-1]) < 1e-9
+    turned = 2.0 * math.atan2(r.quat[-1, 3], r.quat[-1, 0]) - 2.0 * math.atan2(r.quat[0, 3], r.quat[0, 0])
+    assert abs(math.degrees(turned) - 3.0 * (t[-1] - t[0])) < 0.5
+    slow = agof_batch(t, gyr, acc, None, AgofParams(init_window=0.0, rest_turn_max=1e9))
+    assert slow.rest.any() and np.linalg.norm(slow.bias[-1]) > 0.5 * w  # without the guard: taken for bias
+
+
 def test_rest_bias_does_not_run_away_on_magnetometer_only_corrections():
     """Cause 1 of broad-diagnosis.md: with the accelerometer rejected throughout a movement, the
     printed integrator (eq. 19) learns a bias from magnetometer-only corrections; the rest rule does

@@ -148,13 +148,23 @@ class AgofParams:
     bias_tau: float = 1.0
     """Time constant (s) with which ``bias_rule='rest'`` moves the bias towards the gyro at rest."""
     rest_gyr: float = math.radians(2.0)
-    """Rest test (rad/s): ‖ω − ω̄‖ stays below this, ω̄ the gyro low-passed with ``rest_tau`` …"""
+    """Rest test (rad/s): ‖ω − ω̄‖ stays below this, ω̄ the gyro low-passed with ``rest_tau`` (ω itself
+    low-passed with ``rest_noise_tau``) …"""
     rest_acc: float = 0.5
     """… and ‖a − ā‖ below this (m/s²) …"""
     rest_time: float = 1.5
     """… for at least this long (s)."""
     rest_tau: float = 0.5
     """Time constant (s) of the low-passes ω̄, ā of the rest test."""
+    rest_noise_tau: float = 0.05
+    """Time constant (s) of a short low-pass of ω and a before they are compared with ω̄, ā: a sample's
+    own noise (≈ 1 °/s per axis on a noisy board) is not motion, and against the raw reading it broke
+    every rest before ``rest_time``; the low-pass cuts the noise by √(2τ/Δt) (2.2× at 50 Hz, 4.5× at
+    200 Hz) and keeps a slow motion's changes of rate, which longer ones smooth into a false rest (0: the
+    raw reading)."""
+    rest_turn_max: float = math.radians(2.0)
+    """rad/s: a sensor whose ω̄ reads more than this is turning, not at rest — a slow turn at constant speed
+    passes the deviation tests, and learning it as the bias would take the turn away (vqf's bias clip)."""
     mag_clean_time: float = 0.0
     """Hysteresis (s) of the magnetometer tests: after a disturbance the field is trusted again only once
     it has passed them for this long, so a disturbed field that crosses the thresholds now and then does

@@ -42,8 +42,10 @@ from agof_viz.filters.params import (
     P_MAG_CLEAN_TIME,
     P_REST_ACC,
     P_REST_GYR,
+    P_REST_NOISE_TAU,
     P_REST_TAU,
     P_REST_TIME,
+    P_REST_TURN_MAX,
     P_RESYNC_SAMPLES,
     P_SAT_INFER_LONG,
     P_SAT_INFER_MIN,
@@ -98,7 +100,9 @@ from agof_viz.filters.state import (
     S_RECOVERING,
     S_REST,
     S_REST_A,
+    S_REST_AF,
     S_REST_G,
+    S_REST_GF,
     S_REST_T,
     S_SAT,
     S_SAT_ACTIVE,
@@ -313,28 +317,47 @@ def initialisation_phase(s, p, t, gnorm, ax, ay, az, acc_ok, mx, my, mz, mnorm, 
     write_output(s, p)
 
 
+REST_JUMP = 3.0
+"""A raw reading this many times ``rest_gyr`` (``rest_acc``) from ω̄ (ā) is motion whatever the noise (a
+board's gyro noise is ≈ 1 °/s per axis at worst): it ends a rest at once."""
+
+
 @njit(**KERNEL)
 def rest_step(s, p, dt, gx, gy, gz, ax, ay, az, acc_ok):
-    """Rest detection (deviation of ω and a from their low-passes, held for ``rest_time``) and, with
+    """Rest detection (deviation of ω and a, low-passed against their noise, from their slower low-passes,
+    held for ``rest_time``, while ω̄ is no turn) and, with
     ``bias_rule='rest'``, bias learning from the low-passed gyro while at rest."""
     if s[S_HAS_REST_LP] == 0:
         if not acc_ok:
             return
         s[S_REST_G], s[S_REST_G + 1], s[S_REST_G + 2] = gx, gy, gz
         s[S_REST_A], s[S_REST_A + 1], s[S_REST_A + 2] = ax, ay, az
+        s[S_REST_GF], s[S_REST_GF + 1], s[S_REST_GF + 2] = gx, gy, gz
+        s[S_REST_AF], s[S_REST_AF + 1], s[S_REST_AF + 2] = ax, ay, az
         s[S_HAS_REST_LP] = 1.0
         return
     k = lowpass_gain(dt, p[P_REST_TAU])
+    kf = lowpass_gain(dt, p[P_REST_NOISE_TAU]) if p[P_REST_NOISE_TAU] > 0 else 1.0
     g = (gx, gy, gz)
     a = (ax, ay, az)
-    dev_g, dev_a = 0.0, 0.0
+    dev_g, dev_a, jump_g, jump_a, turn = 0.0, 0.0, 0.0, 0.0, 0.0
     for i in range(3):
         s[S_REST_G + i] += k * (g[i] - s[S_REST_G + i])
-        dev_g += (g[i] - s[S_REST_G + i]) ** 2
+        s[S_REST_GF + i] += kf * (g[i] - s[S_REST_GF + i])
+        dev_g += (s[S_REST_GF + i] - s[S_REST_G + i]) ** 2
+        jump_g += (g[i] - s[S_REST_G + i]) ** 2
+        turn += s[S_REST_G + i] ** 2
         if acc_ok:
             s[S_REST_A + i] += k * (a[i] - s[S_REST_A + i])
-            dev_a += (a[i] - s[S_REST_A + i]) ** 2
-    still = acc_ok and dev_g <= p[P_REST_GYR] ** 2 and dev_a <= p[P_REST_ACC] ** 2
+            s[S_REST_AF + i] += kf * (a[i] - s[S_REST_AF + i])
+            dev_a += (s[S_REST_AF + i] - s[S_REST_A + i]) ** 2
+            jump_a += (a[i] - s[S_REST_A + i]) ** 2
+    # judged on the readings low-passed against their noise, but broken at once by a raw reading no noise
+    # explains (a jolt must not feed the rest's estimates while the low-pass catches up)
+    jump = REST_JUMP**2
+    still = (acc_ok and dev_g <= p[P_REST_GYR] ** 2 and dev_a <= p[P_REST_ACC] ** 2
+             and jump_g <= jump * p[P_REST_GYR] ** 2 and jump_a <= jump * p[P_REST_ACC] ** 2
+             and turn <= p[P_REST_TURN_MAX] ** 2)
     s[S_REST_T] = s[S_REST_T] + dt if still else 0.0
     s[S_REST] = 1.0 if still and s[S_REST_T] >= p[P_REST_TIME] else 0.0
     if s[S_REST] > 0 and s[S_INITIALISED] > 0 and int(p[P_GRAVITY_REF]) == G_INITIAL:
