@@ -601,24 +601,29 @@ def track_joint(trial: Trial, estimates: Mapping[int, SensorEstimates], aligned:
                 joint: Joint, hint: FloatArray | None = None) -> PairResult | None:
     """The upper-arm/forearm pair through the joint constraint (:class:`agof_viz.joints.JointTracker`) on
     the aligned rows: each forearm sample with the upper arm's last sample at or before it, on the rows
-    where both filters are initialised, as the live pipeline pairs them (elsewhere the forearm's own
+    where both filters are initialised (with magnetometers, the joint's 6D frames too), as the live pipeline
+    pairs them (elsewhere the forearm's own
     estimate); None without both sensors' raw samples. ``hint``: the forearm's long axis in its sensor
     (an elbow's, from the N-pose; default: the recorded calibration's). Rows where a sensor had no data
     (:meth:`Aligned.gaps`) reach the tracker as gaps (NaN rates): it does not predict across them, and
     its uncertainty grows by what may have happened unseen."""
     if UPPER not in trial.raw or FORE not in trial.raw or UPPER not in estimates or FORE not in estimates:
         return None
-    ready = np.flatnonzero(aligned.ready)
     mags = all(bool(np.isfinite(trial.raw[sid].mag).any()) for sid in (UPPER, FORE))
-    cols, fields = {}, {}
-    for sid in (UPPER, FORE):
-        rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], estimates[sid]
-        fields[sid] = e.quat[rows]
-        if mags:  # the joint in each sensor's 6D frame, as live (LiveRun.joint_frames); the norths from e
+    ready_rows = aligned.ready.copy()
+    joint_estimates = dict(estimates)
+    if mags:  # the joint in each sensor's 6D frame, as live (LiveRun.joint_frames); the norths from the 9D
+        for sid in (UPPER, FORE):
+            raw, e = trial.raw[sid], estimates[sid]
             own = filter_sensor(sid, dataclasses.replace(raw, mag=np.full_like(raw.mag, np.nan)),
                                 trial.schedule(sid) or e.params or AgofParams.recommended())
-            e = dataclasses.replace(e, quat=np.where(own.initialised[:, None], own.quat, np.nan),
-                                    bias=own.bias)
+            joint_estimates[sid] = dataclasses.replace(e, quat=own.quat, bias=own.bias)
+            ready_rows &= own.initialised[aligned.rows[sid]]  # live tracks once both 6D frames are too
+    ready = np.flatnonzero(ready_rows)
+    cols, fields = {}, {}
+    for sid in (UPPER, FORE):
+        rows, raw, e = aligned.rows[sid][ready], trial.raw[sid], joint_estimates[sid]
+        fields[sid] = estimates[sid].quat[rows]
         cols[sid] = (raw.gyr[rows] - e.bias[rows], raw.acc[rows], e.quat[rows])
     gap = aligned.gaps(estimates)[ready]
     if gap.any():

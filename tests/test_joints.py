@@ -78,7 +78,8 @@ def test_the_joint_carries_the_heading_between_the_sensors_without_a_magnetomete
     """6D: each filter's heading is its own (sensor 2 starts 70° away); after the first seconds of motion
     the relative orientation is right to a few degrees from the joint centre alone, whichever joint is
     assumed. The motion is a ball joint's: tracked as one, the lock is confirmed; tracked as a hinge or an
-    elbow, whose axes never fit it, it is never called converged (the model does not explain the data)."""
+    elbow, the lock rests on the centre alone until the first axis fit finds that no such joint explains
+    the rows, and from then on it is never called converged."""
     t, q1, q2, ((g1, a1, _), (g2, a2, _)) = pair()
     r = track_pair(t, g1, a1, None, g2, a2, None, joint=joint)
     err = relative_error_deg(r.quat1, r.quat2, q1, q2)
@@ -87,8 +88,10 @@ def test_the_joint_carries_the_heading_between_the_sensors_without_a_magnetomete
     assert np.sqrt(np.mean(err[late] ** 2)) < 3.0 and np.all(np.isfinite(r.lever1[late]))
     if joint == "3d":
         assert r.converged[late].all()
-    else:
-        assert not r.converged.any() and np.isnan(r.axis1).all()
+    else:  # a lock on the centre alone may be confirmed until the first axis fit refutes the joint
+        refuted = t > 21.0  # the first fit on the relative filter's own rows (100 of them, from 10 s): 20 s
+        assert not r.converged[refuted].any() and np.isnan(r.axis1[refuted]).all()
+        assert np.all(err[r.converged] < 5.0)
 
 
 def test_a_still_pair_learns_nothing_and_says_so():

@@ -281,8 +281,9 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
     use: the hinge's as the rate's principal direction, the elbow's as the axes whose plane holds the rate
     (least squares, Huber; ``warm`` is the last fit's answer to start from). Returns (j₁, j₂, c, warm):
     for a hinge j₂ is its axis in frame 2 and c = 1, for an elbow c is cos of the angle between the two
-    axes (the carrying angle's complement), held by the joint; None when the rows do not fit the joint
-    (``AXIS_PLANAR``), with the warm start still returned through the last element when there was one.
+    axes (the carrying angle's complement), held by the joint; NaN axes when the rows do not fit the joint
+    (``AXIS_PLANAR``) or two pairs of axes fit them alike, with the warm start still returned through the
+    last element when there was one; None when too few rows move.
 
     ``hint2`` (an elbow's): roughly where j₂ lies in frame 2 (the forearm's long axis from the N-pose). A
     motion that moves one degree of freedom at a time (flexion at one pronation, pronation at one
@@ -296,8 +297,8 @@ def fit_axes(rel: FloatArray, w1: FloatArray, w2: FloatArray, dof: int,
         return None
     if dof == 1:
         _, sv, vt = np.linalg.svd(wrel, full_matrices=False)
-        if sv[1] >= AXIS_PLANAR * sv[0]:
-            return None
+        if sv[1] >= AXIS_PLANAR * sv[0]:  # the relative rate turns about more than one axis: no hinge's
+            return np.full(3, np.nan), np.full(3, np.nan), math.nan, None
         a1 = vt[0]
         in2 = qt.rotate_inverse(rel, np.tile(a1, (rel.shape[0], 1)))
         a2 = in2.mean(axis=0)

@@ -19,7 +19,8 @@ The lock (the relative filter's heading) has a status (:data:`SEARCHING`, :data:
 (``converged_sigma``, the σ widened by the innovations where they exceed their noise), the grid finds it
 ``confirm_ratio`` times likelier than any heading farther than ``confirm_width`` from it, enough
 heading-informative motion has been seen since it was taken (``confirm_evidence``), the joint's recent
-normalised innovations agree with it (``nis_confirm``) and, for a hinge or an elbow, its axes are fitted.
+normalised innovations agree with it (``nis_confirm``) and, for a hinge or an elbow, no axis fit has
+found rows that fit no such joint (before the axes are fitted the lock rests on the joint centre alone).
 It stays converged while no other heading is much likelier. A lock the grid finds that much less likely
 than another heading moves there; one whose innovations stop agreeing (``nis_limit``) is dropped (the
 reason in :data:`WHY_OTHER_HEADING`, :data:`WHY_RESIDUALS`); a sensor without data for ``lost_after``
@@ -335,8 +336,10 @@ def _heading_var(s, vert):
 @njit(cache=True)
 def _check_lock(s, p, q1, q2, vert, modelled):
     """After each measurement: confirm, keep, move or drop the lock (see the module's docstring).
-    ``modelled``: the joint's model is whole (a hinge's or an elbow's axes fitted; a ball joint has none):
-    only then can a lock be confirmed, or stay so (axes dropped by a refit leave it unconfirmed)."""
+    ``modelled``: the joint's model is not refuted — a lock rests on the joint's centre (every joint has
+    one, and a ball joint's lock on it alone) and on a hinge's or an elbow's axes once fitted; a refit that
+    finds the rows fit no such joint, or two pairs of axes alike, drops the axes, and until a fit holds
+    again no lock can be confirmed or stay so."""
     delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
     ratio = _lock_ratio(s, p, delta)
     s[S_RATIO] = ratio
@@ -537,7 +540,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
             if s[S_STARTED] > 0 and meas_ok and measure and not fresh \
                     and not t[i] - s[S_TC] < p[P_GRID_PERIOD]:  # at the grid's rate
                 s[S_TC] = t[i]
-                _check_lock(s, p, q1[i], q2[i], vert, dof == 0 or have_axes)
+                _check_lock(s, p, q1[i], q2[i], vert, s[S_REFUTED] == 0)
             s[S_W1:S_W1 + 3] = w1[i]
             s[S_W2:S_W2 + 3] = w2[i]
             s[S_T] = t[i]
@@ -580,10 +583,4 @@ SOURCES = (layout, linalg, grid, hinge, levers, sys.modules[__name__])
 SOURCES_STAMP = jit.sources_stamp(SOURCES)
 
 
-@njit(cache=True)
-def compiled_stamp():
-    """The :data:`SOURCES_STAMP` this kernel was compiled with."""
-    return SOURCES_STAMP
-
-
-jit.drop_stale(compiled_stamp, SOURCES_STAMP, (linalg, grid, hinge, levers, sys.modules[__name__]))
+jit.drop_stale("joint-kernel", SOURCES_STAMP, (linalg, grid, hinge, levers, sys.modules[__name__]))

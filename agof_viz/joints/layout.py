@@ -86,6 +86,7 @@ S_TC = STATE.add("tc")  # … and the lock's last check
 S_AXM = STATE.add("axm")  # the hinge axis's heading measurement (rad), its variance (inf: none) and
 S_AXV = STATE.add("axv")  # … whether it is known only up to a half turn (1)
 S_AXH = STATE.add("axh")
+S_REFUTED = STATE.add("refuted")  # 1 while the last axis fit found rows no such joint (or two alike) fits
 S_GRID = STATE.add("grid", GRID_BINS)
 STATE_SIZE = STATE.size
 STARTED = S_STARTED
@@ -166,6 +167,7 @@ __all__ = [
     "S_NORTH_EXCESS",
     "S_P",
     "S_RATIO",
+    "S_REFUTED",
     "S_REL",
     "S_STARTED",
     "S_STATUS",

@@ -18,6 +18,7 @@ from agof_viz.joints.hinge import fit_hinge, resolve_signs
 from agof_viz.joints.kernel import (
     CONVERGED,
     S_NORTH_EXCESS,
+    S_REFUTED,
     S_STARTED,
     S_STATUS,
     S_WHY,
@@ -504,8 +505,10 @@ class JointTracker:
         if fit is None:
             return
         # NaN axes: the window's rows do not tell the joint's axes (they fit no elbow, or two pairs fit
-        # alike): the last fit's no longer stand either
+        # alike): the last fit's no longer stand either, and no lock is confirmed until a fit holds again
         self.axis1, self.axis2, self.carrying, self._warm = fit
+        refuted = 0.0 if np.isfinite(self.axis1).all() else 1.0
+        self.state[S_REFUTED] = self.shadow[S_REFUTED] = refuted
 
 
 
