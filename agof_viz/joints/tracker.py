@@ -209,7 +209,11 @@ class JointTracker:
         self.shadow = new_state()
         """The same filter without the elbow's angle constraint: the axes are fitted on its rows. Fitted on
         the constrained filter's own rows, axes and estimate can hold each other a few degrees off (seen on
-        the simulator: 7° where the shadow-fitted axes give 0.5°)."""
+        the simulator: 7° where the shadow-fitted axes give 0.5°). With magnetometers it also measures how
+        far the norths disagree with the joint alone."""
+        self._shadowed = self.dof > 0 or magnetometers
+        """A ball joint without magnetometers has neither axes nor norths: no shadow runs (half the cost),
+        and the window keeps the filter's own relative orientation."""
         self.lever = np.full(6, np.nan)
         self.lever_cov = np.tile(np.eye(3) * LEVER_MAX**2, (2, 1, 1))  # m², each lever arm's (its fit's)
         self.acc_scale = 1.0  # sensor 2's accelerometer against sensor 1's (from the lever fit)
@@ -259,14 +263,16 @@ class JointTracker:
                         self.lever, self.lever_cov, self.acc_scale, self.axis1, self.axis2, self.carrying,
                         self.hinge_sigma, self.dof, self.magnetometers,
                         self.magnetometers and magnetic_frames)
-                shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
                 north = np.full(j - i, np.nan)
-                _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
+                if self._shadowed:
+                    shadow = np.empty((j - i, 4)), np.empty((j - i, 4)), np.empty(j - i), np.empty(j - i)
+                    _track(*args, False, self._p, self.shadow, *shadow, dw[seg], north)
                 _track(*args, True, self._p, self.state, turn[seg], rel[seg], var[seg], status[seg], dw[seg],
                        north)
                 levers[seg], axes[seg] = self.lever, np.concatenate([self.axis1, self.axis2])
                 self._window.append(np.column_stack([t[seg], w1[seg], w2[seg], a1[seg], a2[seg], dw[seg],
-                                                     shadow[1], q1[seg], q2[seg], f1[seg]]))
+                                                     shadow[1] if self._shadowed else rel[seg], q1[seg],
+                                                     q2[seg], f1[seg]]))
             if j < n:  # a fit is due at sample j: on the samples before it
                 if t[j] >= self._times.lever:
                     self._fit_levers()
@@ -317,10 +323,11 @@ class JointTracker:
                 self.magnetometers and magnetic_frames)
         b = self._buf1
         b.north[0] = math.nan
-        _track(*args, False, self._p, self.shadow, *b.shadow, b.dw, b.north)
+        if self._shadowed:
+            _track(*args, False, self._p, self.shadow, *b.shadow, b.dw, b.north)
         _track(*args, True, self._p, self.state, b.turn, b.rel, b.var, b.status, b.dw, b.north)
-        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], b.dw[0], b.shadow[1][0], one[3][0],
-                          one[6][0], fields[0][0])
+        self._window.push(t, one[1][0], one[4][0], one[2][0], one[5][0], b.dw[0],
+                          (b.shadow[1] if self._shadowed else b.rel)[0], one[3][0], one[6][0], fields[0][0])
         return b.turn[0].copy(), float(b.var[0])
 
     @property
