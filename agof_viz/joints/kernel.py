@@ -230,7 +230,9 @@ def _grid_joint(s, p, e1, e2, dtm, counted, due, lever_var):
 def _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted):
     """The hinge axis's heading measurement (replacing the last): the axis fitted in both sensor frames,
     placed in both earth frames by the current orientations (:func:`axis_heading`); none without such
-    axes or while the axis is near the vertical. Returns whether it measured."""
+    axes or while the axis is near the vertical. Returns whether it measured. It adds nothing to a lock's
+    evidence: it is one fit, placed anew at each sample, not motion seen since the lock (counted as
+    evidence, a fit 9° off confirmed a lock 13° off within a grid period, rig 1d/176)."""
     s[S_AXV] = math.inf
     if not (np.isfinite(hinge_sigma[0]) and np.isfinite(ax1[0])):
         return False
@@ -244,8 +246,6 @@ def _grid_hinge(s, p, r1, r2, ax1, ax2, hinge_sigma, counted):
     s[S_AXM] = meas
     s[S_AXV] = max(hinge_sigma[0], floor) ** 2 / n1 + max(hinge_sigma[1], floor) ** 2 / n2
     s[S_AXH] = hinge_sigma[2]
-    v = s[S_AXV] + (2.0 * math.pi / GRID_BINS) ** 2 / 12.0
-    s[S_EVIDENCE] += p[P_CORRELATION] / counted * min(1.0, p[P_CONFIRM_WIDTH] ** 2 / v)
     return True
 
 
