@@ -170,11 +170,8 @@ def lever_rows(rows):
 
 @njit(cache=True)
 def _lever_covariance(acc1, k1, acc2, k2, x, free1, free2, rows_per_independent):
-    """(2, 3, 3) in m²: each lever arm's covariance, from the fit ``x`` = (r₁, r₂, s): the sandwich
-    (JᵀJ)⁻¹ Jᵀ diag(e²) J (JᵀJ)⁻¹, robust to residuals that differ between rows — the rows that tell a
-    lever arm (fast turns) are those where the model's errors show (the sensors' lag, their scale errors),
-    which one residual scale for all rows hid: 78 % of the hinge rigs' lever arms were within 3σ, 92 % now
-    (a held lever's, or with too few rows: ``LEVER_MAX`` per axis)."""
+    """(2, 3, 3) in m²: each lever arm's covariance, from the fit ``x`` = (r₁, r₂, s)'s curvature and its
+    residuals' robust scale (a held lever's, or with too few rows: ``LEVER_MAX`` per axis)."""
     n = acc1.shape[0]
     jac = np.empty((n, 7))
     e = np.empty(n)
@@ -186,21 +183,17 @@ def _lever_covariance(acc1, k1, acc2, k2, x, free1, free2, rows_per_independent)
             out[lever, j, j] = LEVER_MAX**2
     if m < 12:
         return out
-    weighted = jac[:m] * (e[:m] * e[:m]).reshape(-1, 1)
-    meat = weighted.T @ jac[:m]
+    scale = 1.4826 * np.median(np.abs(e[:m]))
     free = np.array([free1, free1, free1, free2, free2, free2, True])
     idx = np.where(free)[0]
     sub = np.empty((idx.size, idx.size))
-    filling = np.empty((idx.size, idx.size))
     for r in range(idx.size):
         for c in range(idx.size):
             sub[r, c] = a[idx[r], idx[c]]
-            filling[r, c] = meat[idx[r], idx[c]]
     ev = np.linalg.eigvalsh(sub)
     if not ev[0] > 0.0:
         return out
-    bread = np.linalg.inv(sub)
-    cov = bread @ filling @ bread * max(1.0, rows_per_independent)
+    cov = np.linalg.inv(sub) * scale**2 * max(1.0, rows_per_independent)
     k = 0
     for lever in range(2):
         if free1 if lever == 0 else free2:
