@@ -485,6 +485,7 @@ class JointTracker:
         if rows.shape[0] < 100:
             return
         if self.dof == 1 and self._fit_hinge(rows):
+            self.state[S_REFUTED] = self.shadow[S_REFUTED] = 0.0  # a hinge's axes fit: not refuted
             return
         if self.state[S_STARTED] > 0:
             if math.isnan(self._times.started_at):
