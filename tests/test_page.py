@@ -312,7 +312,9 @@ def test_the_npose_overlay_is_large_drawn_and_waits_for_stillness_and_the_scene_
     assert any("Hold still…" in c for c in said), said
     assert wait_until(lambda: "Hold still…" in pg.evaluate("() => [...window.__agofSeen]"), PY), \
         pg.evaluate("() => [...window.__agofSeen]")  # and the page showed it
-    assert "done" in result() and done_at >= 50.0, (result(), done_at)  # calibrated in the rest, not before
+    # calibrated in the rest, not before: the loop's rest from 50 s runs on into the next loop's first 4 s
+    # (its N-pose), where a click that reached the pipeline late completes
+    assert "done" in result() and (done_at >= 50.0 or done_at < 4.0), (result(), done_at)
     # the wrist trail: named in the scene, and its newest point is the wrist of now
     assert wait_until(lambda: TRAIL_LEGEND in app.scene.legends, PY)  # (a scene label: not in the page text)
     assert wait_until(lambda: np.allclose(app.scene._trail.handle.points[-1][1],
