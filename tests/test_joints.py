@@ -318,6 +318,7 @@ def test_a_converged_lock_whose_axes_are_dropped_is_no_longer_converged():
         S_NIS,
         S_NIS_TIME,
         S_P,
+        S_REFUTED,
         S_REL,
         S_STARTED,
         S_STATUS,
@@ -340,6 +341,7 @@ def test_a_converged_lock_whose_axes_are_dropped_is_no_longer_converged():
         return s
 
     kept, dropped = converged_lock(), converged_lock()
-    _check_lock(kept, p, q, q, vert, True)
-    _check_lock(dropped, p, q, q, vert, False)
+    dropped[S_REFUTED] = 1.0  # a refit found the rows fit no such joint
+    _check_lock(kept, p, q, q, vert)
+    _check_lock(dropped, p, q, q, vert)
     assert kept[S_STATUS] == CONVERGED and dropped[S_STATUS] == TRACKING

@@ -333,13 +333,18 @@ def _heading_var(s, vert):
     return max(var, s[S_AXV]) if np.isfinite(s[S_AXV]) else var
 
 
+KEEP_SIGMA = 1.2
+"""A converged lock stays so while its heading's σ is below this many times ``converged_sigma`` (so that
+it does not flicker as σ breathes with the motion)."""
+
+
 @njit(cache=True)
-def _check_lock(s, p, q1, q2, vert, modelled):
-    """After each measurement: confirm, keep, move or drop the lock (see the module's docstring).
-    ``modelled``: the joint's model is not refuted — a lock rests on the joint's centre (every joint has
-    one, and a ball joint's lock on it alone) and on a hinge's or an elbow's axes once fitted; a refit that
-    finds the rows fit no such joint, or two pairs of axes alike, drops the axes, and until a fit holds
-    again no lock can be confirmed or stay so."""
+def _check_lock(s, p, q1, q2, vert):
+    """After each measurement: confirm, keep, move or drop the lock (see the module's docstring). Only
+    while the joint's model is not refuted (``S_REFUTED``): a lock rests on the joint's centre (every joint
+    has one, and a ball joint's lock on it alone) and on a hinge's or an elbow's axes once fitted; a refit
+    that finds the rows fit no such joint, or two pairs of axes alike, drops the axes, and until a fit
+    holds again no lock can be confirmed or stay so."""
     delta = _turn_heading(q1, s[S_REL:S_REL + 4], q2)
     ratio = _lock_ratio(s, p, delta)
     s[S_RATIO] = ratio
@@ -356,11 +361,12 @@ def _check_lock(s, p, q1, q2, vert, modelled):
         return
     var = _heading_var(s, vert)
     sig = p[P_CONVERGED_SIGMA]
+    modelled = s[S_REFUTED] == 0
     # confirmed while the grid rules out every other heading; kept while no other is much likelier (a grid
     # that stops telling headings apart, its measurements spread by the frames' drift, is no evidence
     # against the lock)
     if s[S_STATUS] == CONVERGED:  # hysteresis: a converged lock stays so until clearly not
-        keep = (modelled and var < (1.2 * sig) ** 2 and ratio >= -0.5 * need
+        keep = (modelled and var < (KEEP_SIGMA * sig) ** 2 and ratio >= -0.5 * need
                 and s[S_NIS] <= 1.5 * p[P_NIS_CONFIRM])
         s[S_STATUS] = CONVERGED if keep else TRACKING
     elif (modelled and var < sig**2 and ratio >= need
@@ -540,7 +546,7 @@ def _track(t, w1, a1, q1, w2, a2, q2, f1, f2, lever, lever_cov, acc_scale, ax1, 
             if s[S_STARTED] > 0 and meas_ok and measure and not fresh \
                     and not t[i] - s[S_TC] < p[P_GRID_PERIOD]:  # at the grid's rate
                 s[S_TC] = t[i]
-                _check_lock(s, p, q1[i], q2[i], vert, s[S_REFUTED] == 0)
+                _check_lock(s, p, q1[i], q2[i], vert)
             s[S_W1:S_W1 + 3] = w1[i]
             s[S_W2:S_W2 + 3] = w2[i]
             s[S_T] = t[i]

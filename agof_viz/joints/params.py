@@ -125,9 +125,10 @@ class JointParams:
     uncertainty) leave the tracker until they agree again: the field differs between the sensors."""
     converged_sigma: float = math.radians(2.75)
     """rad: the relative heading's standard deviation below which a confirmed lock is called converged; it
-    stays so while σ is below 1.2× this (3.3°), so that a converged angle's 3σ stays within 9.9°, under the
-    10° no claimed angle may be off by. At 3° (kept to 3.6°, 3σ 10.8°) 0.34 % of the elbow rigs' converged
-    samples were more than 10° off, each within its own 3σ (bench rigs)."""
+    stays so while σ is below ``KEEP_SIGMA`` (1.2, :mod:`agof_viz.joints.kernel`) × this, 3.3°, so that a
+    converged angle's 3σ stays within 9.9°, under the 10° no claimed angle may be off by. At 3° (kept to
+    3.6°, 3σ 10.8°) 0.34 % of the elbow rigs' converged samples were more than 10° off, each within its own
+    3σ (bench rigs)."""
     outlier: float = 0.05
     """The share of heading measurements taken to be another motion's (the joint moved unseen, an impact):
     each measurement's likelihood on the grid is this much uniform, so that no single sample can decide."""
